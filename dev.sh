@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# One entry point for a fresh machine: makes .venv, installs vsgate with its extras, runs a job.
+#   ./dev.sh demo    gateway + simulated drives on a virtual CAN bus + loopback Zenoh client
+#   ./dev.sh test    the whole test suite
+#   ./dev.sh bench   the benchmarks under tools/
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV=${VSGATE_VENV:-.venv}
+if [ ! -x "$VENV/bin/python" ]; then
+  python3 -m venv "$VENV"
+fi
+stamp="$VENV/.installed-$(sha1sum pyproject.toml | cut -c1-12)"
+if [ ! -f "$stamp" ]; then
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  "$VENV/bin/python" -m pip install -q -e ".[test,bench]"
+  touch "$stamp"
+fi
+job=${1:-help}
+shift || true
+case "$job" in
+  demo)  exec "$VENV/bin/vsgate" demo "$@" ;;
+  test)  exec "$VENV/bin/python" -m pytest -q "$@" ;;
+  bench) "$VENV/bin/python" tools/bench_planner.py "$@" ;;
+  *) echo "usage: ./dev.sh demo|test|bench [args]" >&2; exit 2 ;;
+esac

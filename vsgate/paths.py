@@ -1,0 +1,74 @@
+"""Geometric paths q(s) in joint space, with the toppra path interface.
+
+Every path is a callable ``path(ss, order=0)`` returning q (order 0), q' (1) or
+q'' (2) at an array of path coordinates ``ss`` as an array of shape
+``(len(ss), dof)`` (or ``(dof,)`` for a scalar ``ss``), plus ``path_interval``
+(``np.array([s_start, s_end])``) and ``dof``. Joint angles are in rad, s is
+dimensionless unless a subclass says otherwise (Cartesian paths use arc length
+in metres). Such an object can be handed to toppra directly.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from vsgate.errors import PathError
+
+
+class Path:
+    """Base class: subclasses implement ``_eval(ss: 1-D array, order) -> (len(ss), dof)``."""
+
+    dof: int
+    path_interval: np.ndarray
+
+    def __call__(self, ss, order: int = 0) -> np.ndarray:
+        if order not in (0, 1, 2):
+            raise ValueError(f"order must be 0, 1 or 2, got {order}")
+        arr = np.asarray(ss, dtype=float)
+        out = self._eval(np.atleast_1d(arr), order)
+        return out[0] if arr.ndim == 0 else out
+
+    def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def duration(self) -> float:
+        """toppra calls the path length ``duration``; this is s_end - s_start."""
+        return float(self.path_interval[1] - self.path_interval[0])
+
+
+class JointSplinePath(Path):
+    """C2 cubic spline through joint-space waypoints.
+
+    Knots: at cumulative chord length of the waypoints in joint space,
+    s_k = Σ_{j<k} ‖q_{j+1} - q_j‖₂ (rad), so s runs from 0 to the total chord
+    length and ‖q'(s)‖ stays close to 1. End conditions: natural (q'' = 0 at
+    both ends) for 3 or more waypoints, which keeps the spline from
+    overshooting at rest-to-rest ends; two waypoints give the straight segment.
+    Consecutive duplicate waypoints are rejected (they would give a zero-length
+    knot interval).
+    """
+
+    def __init__(self, waypoints: Sequence[Sequence[float]] | np.ndarray):
+        wp = np.asarray(waypoints, dtype=float)
+        if wp.ndim != 2 or wp.shape[0] < 2:
+            raise PathError(f"joint path needs at least 2 waypoints as a (n, dof) array, got shape {wp.shape}")
+        if not np.all(np.isfinite(wp)):
+            k, j = np.argwhere(~np.isfinite(wp))[0]
+            raise PathError(f"waypoints[{k}][{j}] is not a finite number")
+        seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+        for k, d in enumerate(seg):
+            if d < 1e-9:
+                raise PathError(f"waypoints[{k + 1}] duplicates waypoints[{k}] (distance {d:.3g} rad)")
+        self.waypoints = wp
+        self.knots = np.concatenate([[0.0], np.cumsum(seg)])
+        self.dof = wp.shape[1]
+        self.path_interval = np.array([0.0, self.knots[-1]])
+        bc = "natural" if wp.shape[0] >= 3 else "not-a-knot"
+        self._spline = CubicSpline(self.knots, wp, axis=0, bc_type=bc)
+        self._derivs = [self._spline, self._spline.derivative(1), self._spline.derivative(2)]
+
+    def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
+        return self._derivs[order](ss)

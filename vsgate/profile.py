@@ -1,0 +1,312 @@
+"""Robot and drive profiles: YAML + URDF under ``profiles/``.
+
+A profile holds everything vsgate knows about one arm, in SI units (rad, rad/s,
+rad/s², N·m, s). Drive counts appear only in :class:`DriveMapping`, which
+converts at the drive boundary. Every key is validated on load; an error names
+the file and the key (e.g. ``ur10.yaml: joints[2].velocity: ...``).
+
+YAML layout (see ``profiles/README.md`` for the full reference)::
+
+    name: ur10
+    urdf: ur10.urdf                 # relative to the YAML file
+    tool_frame: tool0               # frame whose pose Cartesian paths prescribe
+    servo_period: 0.004             # s, default for resampling and streaming
+    home: [0, -1.57, 1.57, ...]     # rad, default IK seed
+    tool_orientation: [x, y, z, w]  # default tool orientation, base frame
+    bus: {interface: virtual, channel: vsgate, bitrate: 1000000}
+    streaming: {start_tolerance: 0.01, following_error_window: 0.1, ...}
+    joints:
+      - name: shoulder_pan_joint
+        position: [-6.28, 6.28]     # rad
+        velocity: 2.09              # rad/s
+        acceleration: 8.0           # rad/s²
+        torque: 330.0               # N·m
+        coulomb_friction: 0.0       # N·m, optional
+        viscous_friction: 0.0       # N·m·s/rad, optional
+        drive: {node_id: 1, counts_per_rev: 524288, gear_ratio: 101.0,
+                direction: 1, zero_offset: 0}
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from vsgate.errors import ProfileError
+
+PROFILES_DIR = Path(os.environ.get("VSGATE_PROFILES", Path(__file__).resolve().parent.parent / "profiles"))
+
+
+@dataclass(frozen=True)
+class DriveMapping:
+    """How one joint maps onto its CANopen drive.
+
+    counts = direction · q · counts_per_rev · gear_ratio / 2π + zero_offset,
+    where q is the joint angle (rad) and counts the drive's position unit
+    (0x607A target position, 0x6064 position actual value).
+    """
+
+    node_id: int
+    counts_per_rev: int
+    gear_ratio: float = 1.0
+    direction: int = 1
+    zero_offset: int = 0
+
+    @property
+    def counts_per_rad(self) -> float:
+        return self.direction * self.counts_per_rev * self.gear_ratio / (2.0 * math.pi)
+
+    def to_counts(self, q: float | np.ndarray) -> np.ndarray:
+        """Joint angle (rad) -> drive position (counts, int64, rounded to nearest)."""
+        return np.rint(np.asarray(q, dtype=float) * self.counts_per_rad + self.zero_offset).astype(np.int64)
+
+    def to_rad(self, counts: int | np.ndarray) -> np.ndarray:
+        """Drive position (counts) -> joint angle (rad)."""
+        return (np.asarray(counts, dtype=float) - self.zero_offset) / self.counts_per_rad
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """python-can bus selection. ``interface`` is a python-can interface name."""
+
+    interface: str = "virtual"
+    channel: str = "vsgate"
+    bitrate: int = 1_000_000
+
+
+@dataclass(frozen=True)
+class StreamingConfig:
+    """Drive-layer settings (SI units).
+
+    start_tolerance: max |first setpoint - actual position| per joint before motion (rad).
+    following_error_window: 0x6065 following error window (rad at the joint).
+    heartbeat_period: producer heartbeat 0x1017 of drives and gateway (s).
+    heartbeat_timeout: consumer heartbeat 0x1016 timeout (s).
+    max_bus_load: refuse a servo period whose worst-case bus load exceeds this fraction.
+    """
+
+    start_tolerance: float = 0.01
+    following_error_window: float = 0.1
+    heartbeat_period: float = 0.1
+    heartbeat_timeout: float = 0.5
+    max_bus_load: float = 0.7
+
+
+@dataclass(frozen=True)
+class Profile:
+    """One arm. Arrays are per joint, in URDF joint order, SI units."""
+
+    name: str
+    source: Path
+    urdf_path: Path
+    tool_frame: str
+    joint_names: tuple[str, ...]
+    position_limits: np.ndarray  # (dof, 2): lower, upper (rad)
+    velocity_limits: np.ndarray  # (dof,) rad/s
+    acceleration_limits: np.ndarray  # (dof,) rad/s²
+    torque_limits: np.ndarray  # (dof,) N·m
+    coulomb_friction: np.ndarray  # (dof,) N·m
+    viscous_friction: np.ndarray  # (dof,) N·m·s/rad
+    servo_period: float  # s
+    home: np.ndarray  # (dof,) rad, default IK seed
+    tool_orientation: np.ndarray  # (4,) quaternion x, y, z, w
+    drives: tuple[DriveMapping, ...]
+    bus: BusConfig = field(default_factory=BusConfig)
+    streaming: StreamingConfig = field(default_factory=StreamingConfig)
+    description: str = ""
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @cached_property
+    def model(self):
+        """Pinocchio model built from the URDF (joints reordered/checked against ``joint_names``)."""
+        import pinocchio as pin
+
+        model = pin.buildModelFromUrdf(str(self.urdf_path))
+        names = [model.names[i] for i in range(1, model.njoints)]
+        if tuple(names) != self.joint_names or model.nq != self.dof:
+            raise ProfileError(
+                f"{self.source.name}: joints {list(self.joint_names)} do not match the URDF's "
+                f"{names} (nq={model.nq}) in {self.urdf_path.name}"
+            )
+        if not model.existFrame(self.tool_frame):
+            raise ProfileError(f"{self.source.name}: tool_frame: frame {self.tool_frame!r} not in {self.urdf_path.name}")
+        return model
+
+
+# --------------------------------------------------------------------------- loading
+
+def available_profiles() -> list[str]:
+    return sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))
+
+
+def load_profile(name_or_path: str | os.PathLike) -> Profile:
+    """Load and validate a profile by name (``ur10``) or by path to its YAML file."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        path = p
+    else:
+        if not isinstance(name_or_path, str) or not name_or_path.replace("-", "").replace("_", "").isalnum():
+            raise ProfileError(f"unknown profile {name_or_path!r}; available: {', '.join(available_profiles())}")
+        path = PROFILES_DIR / f"{name_or_path}.yaml"
+    if not path.is_file():
+        raise ProfileError(f"unknown profile {str(name_or_path)!r}; available: {', '.join(available_profiles())}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{path.name}: not valid YAML: {exc}") from None
+    return _ProfileReader(path).read(data)
+
+
+class _ProfileReader:
+    """Validating reader; every error names ``file: key``."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, key: str, msg: str):
+        raise ProfileError(f"{self.path.name}: {key}: {msg}")
+
+    def get(self, d: dict, key: str, where: str, default: Any = ...) -> Any:
+        if not isinstance(d, dict):
+            self.fail(where or "(top level)", "must be a mapping")
+        if key not in d:
+            if default is ...:
+                self.fail(f"{where}.{key}" if where else key, "missing")
+            return default
+        return d[key]
+
+    def number(self, v: Any, key: str, positive: bool = False, nonneg: bool = False) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(key, f"must be a finite number, got {v!r}")
+        if positive and not v > 0:
+            self.fail(key, f"must be > 0, got {v!r}")
+        if nonneg and v < 0:
+            self.fail(key, f"must be >= 0, got {v!r}")
+        return float(v)
+
+    def integer(self, v: Any, key: str, lo: int | None = None, hi: int | None = None) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(key, f"must be an integer, got {v!r}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            self.fail(key, f"must be in [{lo}, {hi}], got {v}")
+        return int(v)
+
+    def vector(self, v: Any, key: str, n: int) -> np.ndarray:
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            self.fail(key, f"must be a list of {n} numbers, got {v!r}")
+        return np.array([self.number(x, f"{key}[{i}]") for i, x in enumerate(v)])
+
+    def read(self, data: Any) -> Profile:
+        if not isinstance(data, dict):
+            self.fail("(top level)", "must be a mapping")
+        known = {"name", "description", "urdf", "tool_frame", "servo_period", "home", "tool_orientation",
+                 "bus", "streaming", "joints"}
+        for k in data:
+            if k not in known:
+                self.fail(str(k), f"unknown key (known: {', '.join(sorted(known))})")
+        name = self.get(data, "name", "")
+        if not isinstance(name, str) or not name:
+            self.fail("name", "must be a non-empty string")
+        urdf = self.get(data, "urdf", "")
+        urdf_path = (self.path.parent / str(urdf)).resolve()
+        if not urdf_path.is_file():
+            self.fail("urdf", f"file not found: {urdf_path}")
+        tool_frame = self.get(data, "tool_frame", "")
+        if not isinstance(tool_frame, str):
+            self.fail("tool_frame", "must be a string")
+        servo_period = self.number(self.get(data, "servo_period", ""), "servo_period", positive=True)
+
+        joints = self.get(data, "joints", "")
+        if not isinstance(joints, list) or not joints:
+            self.fail("joints", "must be a non-empty list")
+        names, pos, vel, acc, tau, fc, fv, drives = [], [], [], [], [], [], [], []
+        node_ids: set[int] = set()
+        for i, j in enumerate(joints):
+            w = f"joints[{i}]"
+            jn = self.get(j, "name", w)
+            if not isinstance(jn, str) or not jn:
+                self.fail(f"{w}.name", "must be a non-empty string")
+            names.append(jn)
+            lim = self.vector(self.get(j, "position", w), f"{w}.position", 2)
+            if not lim[0] < lim[1]:
+                self.fail(f"{w}.position", f"lower {lim[0]} must be < upper {lim[1]}")
+            pos.append(lim)
+            vel.append(self.number(self.get(j, "velocity", w), f"{w}.velocity", positive=True))
+            acc.append(self.number(self.get(j, "acceleration", w), f"{w}.acceleration", positive=True))
+            tau.append(self.number(self.get(j, "torque", w), f"{w}.torque", positive=True))
+            fc.append(self.number(self.get(j, "coulomb_friction", w, 0.0), f"{w}.coulomb_friction", nonneg=True))
+            fv.append(self.number(self.get(j, "viscous_friction", w, 0.0), f"{w}.viscous_friction", nonneg=True))
+            d = self.get(j, "drive", w)
+            dw = f"{w}.drive"
+            node_id = self.integer(self.get(d, "node_id", dw), f"{dw}.node_id", 1, 127)
+            if node_id in node_ids:
+                self.fail(f"{dw}.node_id", f"node id {node_id} used twice")
+            node_ids.add(node_id)
+            direction = self.integer(self.get(d, "direction", dw, 1), f"{dw}.direction")
+            if direction not in (1, -1):
+                self.fail(f"{dw}.direction", f"must be 1 or -1, got {direction}")
+            drives.append(DriveMapping(
+                node_id=node_id,
+                counts_per_rev=self.integer(self.get(d, "counts_per_rev", dw), f"{dw}.counts_per_rev", 1),
+                gear_ratio=self.number(self.get(d, "gear_ratio", dw, 1.0), f"{dw}.gear_ratio", positive=True),
+                direction=direction,
+                zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset"),
+            ))
+        n = len(names)
+        if len(set(names)) != n:
+            self.fail("joints", "joint names must be unique")
+        position_limits = np.array(pos)
+        home = self.vector(self.get(data, "home", "", [0.0] * n), "home", n)
+        for i in range(n):
+            if not position_limits[i, 0] <= home[i] <= position_limits[i, 1]:
+                self.fail(f"home[{i}]", f"{home[i]} outside joint {names[i]} limits {position_limits[i].tolist()}")
+        quat = self.vector(self.get(data, "tool_orientation", "", [0.0, 0.0, 0.0, 1.0]), "tool_orientation", 4)
+        if abs(np.linalg.norm(quat) - 1.0) > 1e-6:
+            self.fail("tool_orientation", f"quaternion must have unit norm, got |q| = {np.linalg.norm(quat):.6g}")
+
+        bus_d = self.get(data, "bus", "", {})
+        bus = BusConfig(
+            interface=str(self.get(bus_d, "interface", "bus", "virtual")),
+            channel=str(self.get(bus_d, "channel", "bus", "vsgate")),
+            bitrate=self.integer(self.get(bus_d, "bitrate", "bus", 1_000_000), "bus.bitrate", 10_000, 1_000_000),
+        )
+        st_d = self.get(data, "streaming", "", {})
+        defaults = StreamingConfig()
+        st = {}
+        for key in ("start_tolerance", "following_error_window", "heartbeat_period", "heartbeat_timeout", "max_bus_load"):
+            st[key] = self.number(self.get(st_d, key, "streaming", getattr(defaults, key)), f"streaming.{key}", positive=True)
+        for key in st_d:
+            if key not in st:
+                self.fail(f"streaming.{key}", "unknown key")
+        if st["heartbeat_timeout"] <= st["heartbeat_period"]:
+            self.fail("streaming.heartbeat_timeout", "must exceed streaming.heartbeat_period")
+
+        return Profile(
+            name=name,
+            source=self.path,
+            urdf_path=urdf_path,
+            tool_frame=tool_frame,
+            joint_names=tuple(names),
+            position_limits=position_limits,
+            velocity_limits=np.array(vel),
+            acceleration_limits=np.array(acc),
+            torque_limits=np.array(tau),
+            coulomb_friction=np.array(fc),
+            viscous_friction=np.array(fv),
+            servo_period=servo_period,
+            home=home,
+            tool_orientation=quat,
+            drives=tuple(drives),
+            bus=bus,
+            streaming=StreamingConfig(**st),
+            description=str(data.get("description", "")),
+        )
