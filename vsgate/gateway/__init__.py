@@ -1,0 +1,1 @@
+"""The Zenoh side of vsgate: gateway service, client, configuration, test router."""

@@ -1,0 +1,70 @@
+"""What the gateway needs from the drive side, as one small interface.
+
+:class:`MotionController` is implemented by :class:`vsgate.gateway.streamer_motion.StreamerMotion`
+on top of ``drivers.cia402`` and ``vsgate.streamer``; the gateway itself never
+touches CANopen. All positions are joint angles in rad (URDF joint order).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+
+@dataclass
+class DriveStatus:
+    """One drive as last reported: CiA 402 state name (e.g. ``operation_enabled``, ``fault``)."""
+
+    node_id: int
+    state: str
+    fault_code: int | None = None
+
+
+@dataclass
+class ExecutionProgress:
+    """The running execution: elapsed and total trajectory time (s), cycles sent so far."""
+
+    execution_id: str
+    elapsed: float
+    duration: float
+    cycles: int = 0
+
+    @property
+    def fraction(self) -> float:
+        return 0.0 if self.duration <= 0 else min(1.0, max(0.0, self.elapsed / self.duration))
+
+
+@dataclass
+class MotionSnapshot:
+    """Drive feedback at one instant. q: joint positions from 0x6064 (rad); None before the first feedback."""
+
+    q: np.ndarray | None
+    drives: list[DriveStatus]
+    enabled: bool
+    fault: str | None = None
+    execution: ExecutionProgress | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+#: event callback: receives a JSON-ready dict with an ``"event"`` key
+#: (``started``, ``finished`` + ``statistics``, ``stopped``, ``fault`` + ``node``/``code``)
+EventSink = Callable[[dict[str, Any]], None]
+
+
+class MotionController(Protocol):
+    def snapshot(self) -> MotionSnapshot:
+        """Current feedback; must not block on the bus."""
+
+    def start(self, execution_id: str, samples: Any) -> None:
+        """Begin streaming ``samples`` (servo-rate t/q/qd/qdd/tau). Raises SafetyError/DriveError when refused;
+        on return the motion runs in the background and reports through the event sink."""
+
+    def stop(self, timeout: float) -> bool:
+        """Quick stop now; True once every drive reports it within ``timeout`` seconds."""
+
+    def set_event_sink(self, sink: EventSink) -> None:
+        ...
+
+    def close(self) -> None:
+        """Bring the arm to a safe stop and release the bus."""

@@ -1,0 +1,422 @@
+"""The gateway: plan / execute / stop queryables, state and events publishers, liveliness.
+
+Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
+
+- ``vsgate/ROBOT/plan`` (queryable): a ``vsgate plan`` request (``profile`` defaults to the
+  gateway's; naming another profile is refused) plus the gateway-only field
+  ``"return_samples": true``. Reply ``{"plan_id", "duration", "summary", "report"[, "samples"]}``.
+- ``vsgate/ROBOT/execute`` (queryable): ``{"plan_id": ...}`` or ``{"request": {...}}``, optional
+  ``"approach": true``. Reply ``{"accepted": true, "execution_id", "plan_id", "duration", "approach"}``
+  or an error: ``refused`` (drives not enabled, fault, another motion running, far from the path
+  start: the error carries ``"approach_available": true`` and the distance), ``unknown_plan``, ...
+- ``vsgate/ROBOT/stop`` (queryable): quick stop; the reply comes when every drive reports it.
+- ``vsgate/ROBOT/state`` (publisher, ~50 Hz, congestion control DROP): feedback ``q`` (rad), drive states,
+  running execution's progress.
+- ``vsgate/ROBOT/events`` (publisher, reliable, BLOCK): ``started``, ``finished`` (with ``statistics``),
+  ``stopped``, ``fault`` (``node``, ``code``).
+- liveliness token ``vsgate/ROBOT/alive``.
+
+Threading: Zenoh callbacks only size-check a query and hand it to a bounded
+:class:`~vsgate.gateway.workers.WorkerPool` (plan lane, execute lane, stop
+lane, so a queue of plans never delays a stop). A full lane is answered
+``busy`` at once. Every query is answered (reply or ``reply_err`` with
+``{code, message}``) and then dropped, so no client waits for a timeout.
+Planning runs in spawned processes (:mod:`vsgate.gateway.planner`) so it does
+not take the GIL from the servo thread. Motion events from the streamer go
+through a queue to a publisher thread: a congested Zenoh link never blocks the
+streamer. An execution belongs to the gateway, not to the client that asked
+for it: if that client disappears the trajectory (validated before it started)
+runs to its end, and its result is published on ``events``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+import zenoh
+
+from vsgate.errors import RequestError, SafetyError, VsgateError
+from vsgate.gateway.motion import MotionController, MotionSnapshot
+from vsgate.gateway.planner import Planner, PlanResult
+from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
+                                     pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
+from vsgate.gateway.store import LruStore, new_id
+from vsgate.profile import Profile
+
+log = logging.getLogger(__name__)
+
+
+class FarFromStart(SafetyError):
+    """The path starts away from where the arm is; an approach move is offered."""
+
+    def __init__(self, message: str, distance: float, joint: int):
+        super().__init__(message)
+        self.distance = distance
+        self.joint = joint
+
+    def to_dict(self) -> dict:
+        return {**super().to_dict(), "approach_available": True, "distance": self.distance, "joint": self.joint}
+
+
+@dataclass
+class GatewayOptions:
+    """Tuning of one gateway. Periods and timeouts in s, sizes in entries/bytes."""
+
+    robot: str
+    plan_workers: int = 2
+    plan_queue: int = 16
+    plan_processes: int = 1
+    plan_timeout: float = 60.0
+    control_queue: int = 4
+    max_payload: int = MAX_PAYLOAD_BYTES
+    plan_store: int = 64
+    state_period: float = 0.02
+    stop_timeout: float = 2.0
+
+
+@dataclass
+class PlanRecord:
+    plan_id: str
+    request: dict[str, Any]
+    result: PlanResult
+
+
+@dataclass
+class ExecutionRecord:
+    execution_id: str
+    plan_id: str | None
+    duration: float
+    approach_duration: float
+
+
+class Gateway:
+    """One arm's gateway. Use as a context manager, or :meth:`start` / :meth:`close`.
+
+    motion: the drive side (``None``: plan-only gateway; execute answers ``refused``).
+    clock / sleep: injectable for the state publisher loop (monotonic seconds).
+    """
+
+    def __init__(self, zenoh_config: zenoh.Config, profile: Profile, motion: MotionController | None,
+                 options: GatewayOptions, *, planner: Planner | None = None,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+        self.profile = profile
+        self.motion = motion
+        self.options = options
+        self.keys = Keys(options.robot)
+        self._zenoh_config = zenoh_config
+        self._planner = planner if planner is not None else Planner(options.plan_processes, options.plan_timeout)
+        self._clock = clock
+        self._sleep = sleep
+        self.plans: LruStore[PlanRecord] = LruStore(options.plan_store)
+        self._execution: ExecutionRecord | None = None
+        self._exec_lock = threading.Lock()
+        self._events: queue.Queue[dict | None] = queue.Queue(maxsize=10_000)
+        self._closing = threading.Event()
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._pools = {}
+        self.counters = {"queries": 0, "busy": 0, "errors": 0}
+        self._counter_lock = threading.Lock()
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Gateway":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def start(self) -> None:
+        from vsgate.gateway.workers import WorkerPool
+
+        o = self.options
+        self._pools = {
+            "plan": WorkerPool(f"{o.robot}-plan", o.plan_workers, o.plan_queue),
+            "execute": WorkerPool(f"{o.robot}-execute", 1, o.control_queue),
+            "stop": WorkerPool(f"{o.robot}-stop", 1, o.control_queue),
+        }
+        if self.motion is not None:
+            self.motion.set_event_sink(self._on_motion_event)
+        self._session = s = zenoh.open(self._zenoh_config)
+        self._state_pub = s.declare_publisher(self.keys.state, encoding=zenoh.Encoding.APPLICATION_JSON,
+                                              congestion_control=zenoh.CongestionControl.DROP,
+                                              reliability=zenoh.Reliability.BEST_EFFORT)
+        self._events_pub = s.declare_publisher(self.keys.events, encoding=zenoh.Encoding.APPLICATION_JSON,
+                                               congestion_control=zenoh.CongestionControl.BLOCK,
+                                               reliability=zenoh.Reliability.RELIABLE)
+        self._entities += [self._state_pub, self._events_pub]
+        for key, lane, handler in ((self.keys.plan, "plan", self._handle_plan),
+                                   (self.keys.execute, "execute", self._handle_execute),
+                                   (self.keys.stop, "stop", self._handle_stop)):
+            self._entities.append(s.declare_queryable(key, self._dispatcher(lane, key, handler)))
+        for name, target in (("state", self._state_loop), ("events", self._events_loop)):
+            t = threading.Thread(target=target, name=f"{o.robot}-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        self._token = s.liveliness().declare_token(self.keys.alive)
+        log.info("gateway %s serving on %s/*", o.robot, self.keys.prefix)
+
+    def close(self) -> None:
+        """Safe stop of any motion, then undeclare everything and close the Zenoh session."""
+        if self._closing.is_set():
+            return
+        self._closing.set()
+        if self.motion is not None:
+            try:
+                self.motion.close()
+            except Exception:  # noqa: BLE001 - keep closing the rest
+                log.exception("closing the drive side failed")
+        for pool in self._pools.values():
+            pool.close()
+        self._events.put(None)
+        for t in self._threads:
+            t.join(5.0)
+        if self._session is not None:
+            try:
+                self._token.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+            for e in reversed(self._entities):
+                try:
+                    e.undeclare()
+                except Exception:  # noqa: BLE001
+                    pass
+            self._session.close()
+            self._session = None
+        self._planner.close()
+
+    def wait_closed(self, timeout: float | None = None) -> bool:
+        return self._closing.wait(timeout)
+
+    # ------------------------------------------------------------------ query plumbing
+    def _count(self, key: str) -> None:
+        with self._counter_lock:
+            self.counters[key] += 1
+
+    def _dispatcher(self, lane: str, key: str, handler: Callable[[zenoh.Query], dict]):
+        """The Zenoh callback for one queryable: never blocks, always leads to exactly one answer + drop."""
+
+        def job(query: zenoh.Query) -> None:
+            try:
+                body = handler(query)
+                reply_ok(query, key, body)
+            except Exception as exc:  # noqa: BLE001 - every failure becomes a reply_err
+                if not isinstance(exc, VsgateError):
+                    log.exception("%s: unexpected error", key)
+                self._count("errors")
+                _safe(lambda: reply_error(query, exc))
+            finally:
+                _safe(query.drop)
+
+        def callback(query: zenoh.Query) -> None:
+            self._count("queries")
+            try:
+                if self._closing.is_set():
+                    raise GatewayClosing(f"gateway {self.options.robot} is shutting down")
+                check_payload_size(query, self.options.max_payload)
+                if not self._pools[lane].submit(lambda: job(query)):
+                    self._count("busy")
+                    raise Busy(f"gateway {self.options.robot} is busy ({lane} queue full); retry later")
+            except Exception as exc:  # noqa: BLE001
+                _safe(lambda: reply_error(query, exc))
+                _safe(query.drop)
+
+        return callback
+
+    # ------------------------------------------------------------------ plan
+    def _checked_request(self, request: Any) -> dict:
+        if not isinstance(request, dict):
+            raise RequestError(f"request must be a JSON object, got {type(request).__name__}")
+        request = dict(request)
+        profile = request.setdefault("profile", self.profile.name)
+        if profile != self.profile.name:
+            raise RequestError(f"profile: this gateway drives {self.profile.name!r}, the request names {profile!r}")
+        return request
+
+    def _plan(self, request: dict) -> PlanRecord:
+        result = self._planner.plan(request)
+        record = PlanRecord(new_id("plan"), request, result)
+        self.plans.put(record.plan_id, record)
+        return record
+
+    def _handle_plan(self, query: zenoh.Query) -> dict:
+        body = query_json(query, limit=self.options.max_payload)
+        return_samples = pop_bool(body, "return_samples")
+        record = self._plan(self._checked_request(body))
+        reply = {"plan_id": record.plan_id, "duration": record.result.duration,
+                 "summary": record.result.summary, "report": record.result.report}
+        if return_samples:
+            reply["samples"] = record.result.samples.to_dict()
+        return reply
+
+    # ------------------------------------------------------------------ execute
+    def _handle_execute(self, query: zenoh.Query) -> dict:
+        body = query_json(query, limit=self.options.max_payload)
+        approach = pop_bool(body, "approach")
+        unknown = set(body) - {"plan_id", "request"}
+        if unknown:
+            raise RequestError(f"execute: unknown field(s) {sorted(unknown)}; send plan_id or request")
+        if ("plan_id" in body) == ("request" in body):
+            raise RequestError("execute: send exactly one of plan_id or request")
+        record = None
+        if "plan_id" in body:
+            plan_id = body["plan_id"]
+            if not isinstance(plan_id, str):
+                raise RequestError(f"plan_id must be a string, got {plan_id!r}")
+            record = self.plans.get(plan_id)
+            if record is None:
+                raise UnknownPlan(f"unknown plan_id {plan_id!r} (never planned here, or evicted from the "
+                                  f"{self.options.plan_store} most recent plans)")
+        if self.motion is None:
+            raise SafetyError(f"gateway {self.options.robot} has no drives attached")
+        self._check_ready(self.motion.snapshot())  # refuse early, before spending time planning
+        if record is None:
+            record = self._plan(self._checked_request(body["request"]))
+        return self._start(record, approach)
+
+    def _check_ready(self, snap: MotionSnapshot) -> None:
+        if snap.fault:
+            raise SafetyError(f"drives in fault: {snap.fault}; reset the fault before executing")
+        with self._exec_lock:
+            running = self._execution
+        if running is not None or snap.execution is not None:
+            rid = running.execution_id if running else snap.execution.execution_id
+            raise SafetyError(f"another motion is running (execution {rid}); stop it or wait for it to finish")
+        if not snap.enabled:
+            states = ", ".join(f"node {d.node_id}: {d.state}" for d in snap.drives) or "no drive seen"
+            raise SafetyError(f"drives not enabled ({states})")
+        if snap.q is None:
+            raise SafetyError("no position feedback from the drives yet")
+
+    def _start(self, record: PlanRecord, approach: bool) -> dict:
+        snap = self.motion.snapshot()
+        self._check_ready(snap)
+        samples = record.result.samples
+        q_start = np.asarray(samples.q[0], dtype=float)
+        q_actual = np.asarray(snap.q, dtype=float)
+        diff = np.abs(q_start - q_actual)
+        joint = int(np.argmax(diff))
+        tol = self.profile.streaming.start_tolerance
+        approach_info = None
+        if diff[joint] > tol:
+            if not approach:
+                raise FarFromStart(
+                    f"first setpoint is {diff[joint]:.4g} rad from the actual position at joint {joint} "
+                    f"({self.profile.joint_names[joint]}), tolerance {tol:g} rad; resend with \"approach\": true "
+                    "for a time-optimal approach move", float(diff[joint]), joint)
+            approach_result = self._plan_approach(record.request, q_actual, q_start)
+            samples = concatenate_samples(approach_result.samples, samples)
+            approach_info = {"duration": approach_result.duration, "distance": float(diff[joint])}
+        execution = ExecutionRecord(new_id("exec"), record.plan_id, float(samples.t[-1] - samples.t[0]),
+                                    approach_info["duration"] if approach_info else 0.0)
+        with self._exec_lock:
+            if self._execution is not None:
+                raise SafetyError(f"another motion is running (execution {self._execution.execution_id})")
+            self._execution = execution
+        try:
+            self.motion.start(execution.execution_id, samples)
+        except BaseException:
+            with self._exec_lock:
+                self._execution = None
+            raise
+        return {"accepted": True, "execution_id": execution.execution_id, "plan_id": record.plan_id,
+                "duration": execution.duration, "approach": approach_info}
+
+    def _plan_approach(self, request: dict, q_actual: np.ndarray, q_start: np.ndarray) -> PlanResult:
+        approach_request = {"profile": self.profile.name,
+                            "path": {"kind": "joint", "waypoints": [q_actual.tolist(), q_start.tolist()]}}
+        for key in ("limits", "servo_period", "grid"):
+            if key in request:
+                approach_request[key] = request[key]
+        return self._planner.plan(approach_request)
+
+    # ------------------------------------------------------------------ stop
+    def _handle_stop(self, query: zenoh.Query) -> dict:
+        if self.motion is None:
+            raise SafetyError(f"gateway {self.options.robot} has no drives attached")
+        with self._exec_lock:
+            running = self._execution
+        ok = self.motion.stop(self.options.stop_timeout)
+        if not ok:
+            raise VsgateError(f"quick stop requested but not every drive reported it within "
+                              f"{self.options.stop_timeout:g} s")
+        return {"stopped": True, "was_running": running is not None,
+                "execution_id": running.execution_id if running else None}
+
+    # ------------------------------------------------------------------ events and state
+    def _on_motion_event(self, event: dict) -> None:
+        """Called by the drive side (any thread); never blocks."""
+        if event.get("event") in ("finished", "stopped", "fault"):
+            with self._exec_lock:
+                cur = self._execution
+                if cur is not None and event.get("execution_id") in (None, cur.execution_id):
+                    self._execution = None
+        try:
+            self._events.put_nowait({"robot": self.options.robot, **event})
+        except queue.Full:
+            log.error("events queue full; dropping %s", event.get("event"))
+
+    def _events_loop(self) -> None:
+        while True:
+            event = self._events.get()
+            if event is None:
+                return
+            try:
+                self._events_pub.put(to_json_bytes(event))
+            except Exception:  # noqa: BLE001
+                log.exception("publishing event failed")
+
+    def state_message(self) -> dict:
+        """The body published on ``state``: q (rad), drive states, execution progress."""
+        msg: dict[str, Any] = {"robot": self.options.robot, "t": self._clock()}
+        if self.motion is None:
+            return {**msg, "q": None, "drives": [], "enabled": False, "fault": None, "execution": None}
+        snap = self.motion.snapshot()
+        msg.update(q=None if snap.q is None else [float(x) for x in snap.q],
+                   drives=[dataclasses.asdict(d) for d in snap.drives],
+                   enabled=snap.enabled, fault=snap.fault, execution=None)
+        if snap.execution is not None:
+            e = snap.execution
+            msg["execution"] = {"execution_id": e.execution_id, "elapsed": e.elapsed, "duration": e.duration,
+                                "progress": e.fraction, "cycles": e.cycles}
+        return msg
+
+    def _state_loop(self) -> None:
+        period = self.options.state_period
+        next_t = self._clock()
+        while not self._closing.is_set():
+            try:
+                self._state_pub.put(to_json_bytes(self.state_message()))
+            except Exception:  # noqa: BLE001
+                log.exception("publishing state failed")
+            next_t += period
+            delay = next_t - self._clock()
+            if delay < -period:  # fell behind (machine stall): skip, don't burst
+                next_t = self._clock()
+                delay = 0.0
+            if delay > 0:
+                self._sleep(delay)
+
+
+def concatenate_samples(first: Any, second: Any) -> Any:
+    """``first`` then ``second`` as one trajectory; ``second``'s times shifted to follow ``first`` by one period."""
+    period = float(second.t[1] - second.t[0]) if len(second.t) > 1 else float(first.t[1] - first.t[0])
+    offset = float(first.t[-1]) + period - float(second.t[0])
+    fields = {"t": np.concatenate([first.t, np.asarray(second.t) + offset])}
+    for name in ("q", "qd", "qdd", "tau"):
+        fields[name] = np.concatenate([getattr(first, name), getattr(second, name)], axis=0)
+    return dataclasses.replace(second, **fields)
+
+
+def _safe(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except Exception:  # noqa: BLE001 - the query may already be finalized
+        log.debug("ignored error while answering a query", exc_info=True)
