@@ -72,6 +72,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
             config = zenoh.Config.from_file(str(path))
         except zenoh.ZError as exc:
             raise ZenohConfigError(f"zenoh config {path}: {exc}") from None
+        _resolve_relative_files(config, path.parent)
     else:
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
@@ -94,6 +95,29 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.loopback_only and problems:
         raise ZenohConfigError("loopback-only policy: " + "; ".join(problems))
     return config
+
+
+#: file-valued settings that vsgate resolves relative to the config file's directory
+RELATIVE_FILE_KEYS = ("transport/auth/usrpwd/dictionary_file",
+                      "transport/link/tls/root_ca_certificate",
+                      "transport/link/tls/listen_private_key",
+                      "transport/link/tls/listen_certificate",
+                      "transport/link/tls/connect_private_key",
+                      "transport/link/tls/connect_certificate")
+
+
+def _resolve_relative_files(config: zenoh.Config, base: Path) -> None:
+    """Make relative file paths in ``config`` relative to ``base`` (the config file's directory)."""
+    for key in RELATIVE_FILE_KEYS:
+        try:
+            value = json.loads(config.get_json(key))
+        except (zenoh.ZError, ValueError):
+            continue
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            resolved = (base / value).resolve()
+            if not resolved.is_file():
+                raise ZenohConfigError(f"{key}: file not found: {resolved}")
+            config.insert_json5(key, json.dumps(str(resolved)))
 
 
 def effective_mode(config: zenoh.Config) -> str:
