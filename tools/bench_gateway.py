@@ -1,0 +1,175 @@
+"""Gateway benchmark on loopback: every figure is reported beside a baseline measured in the same run.
+
+1. Plan-request latency over Zenoh (median, p99) vs. a bare Zenoh echo queryable, and vs. the same
+   request planned locally with ``vsgate.plan`` (so the gateway's own overhead is visible).
+2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
+3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
+   lateness with no clients. Measured by a servo-period probe thread (absolute-deadline sleep at the
+   profile's servo period, as the CSP streamer does) running inside the gateway's process.
+
+    .venv/bin/python tools/bench_gateway.py [--profile ur10] [--seconds 5]
+
+Figures are ratios against the baselines; absolute times depend on the machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from vsgate.gateway.client import Client
+from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
+from vsgate.gateway.service import Gateway, GatewayOptions
+from vsgate.profile import load_profile
+
+
+def joint_request(profile, k: int = 0) -> dict:
+    """A small joint-space request around the profile's home pose (varied by ``k``)."""
+    home = np.asarray(profile.home, dtype=float)
+    lo, hi = profile.position_limits[:, 0], profile.position_limits[:, 1]
+    offset = 0.3 + 0.01 * (k % 10)
+    wps = [np.clip(home + d, lo + 0.05, hi - 0.05).tolist() for d in (-offset / 2, 0.0, offset / 2)]
+    return {"profile": profile.name, "path": {"kind": "joint", "waypoints": wps}, "grid": 200}
+
+
+def percentiles(samples: list[float]) -> dict:
+    arr = np.asarray(samples)
+    return {"median_ms": float(np.median(arr) * 1e3), "p99_ms": float(np.percentile(arr, 99) * 1e3), "n": len(arr)}
+
+
+def time_calls(fn, n: int) -> list[float]:
+    out = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        fn(i)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+class ServoProbe:
+    """A thread waking at absolute deadlines every ``period`` s; records how late each wake-up is (s)."""
+
+    def __init__(self, period: float):
+        self.period = period
+        self.lateness: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        next_t = time.perf_counter() + self.period
+        while not self._stop.is_set():
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            self.lateness.append(max(0.0, time.perf_counter() - next_t))
+            next_t += self.period
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+    def summary(self) -> dict:
+        arr = np.asarray(self.lateness)
+        return {"cycles": len(arr), "median_ms": float(np.median(arr) * 1e3),
+                "p99_ms": float(np.percentile(arr, 99) * 1e3), "max_ms": float(arr.max() * 1e3),
+                "late_over_half_period": int(np.sum(arr > self.period / 2))}
+
+
+def run_clients(endpoint: str, robot: str, profile, n_clients: int, seconds: float) -> dict:
+    counts = [0] * n_clients
+    errors = [0] * n_clients
+    stop = threading.Event()
+
+    def worker(i: int) -> None:
+        with Client(robot, connect=[endpoint], timeout=60) as c:
+            k = 0
+            while not stop.is_set():
+                try:
+                    c.plan(joint_request(profile, k))
+                    counts[i] += 1
+                except Exception:  # noqa: BLE001 - busy etc. counted, not fatal
+                    errors[i] += 1
+                k += 1
+
+    threads = [threading.Thread(target=worker, args=(i,)) for i in range(n_clients)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    time.sleep(seconds)
+    stop.set()
+    for t in threads:
+        t.join()
+    elapsed = time.perf_counter() - t0
+    return {"clients": n_clients, "plans": sum(counts), "errors": sum(errors), "plans_per_s": sum(counts) / elapsed}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--profile", default="ur10")
+    parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput/lateness phase")
+    parser.add_argument("--n", type=int, default=50, help="plan requests for the latency figures")
+    parser.add_argument("--plan-processes", type=int, default=2)
+    args = parser.parse_args(argv)
+    import vsgate
+
+    profile = load_profile(args.profile)
+    port = free_port()
+    endpoint = loopback_endpoint(port)
+    results: dict = {"profile": profile.name}
+
+    # -- baseline: bare echo queryable in its own session
+    echo_port = free_port()
+    echo = zenoh.open(build_config(ZenohSettings(listen=(loopback_endpoint(echo_port),), loopback_only=True)))
+    echo_q = echo.declare_queryable("bench/echo", lambda q: (q.reply(q.key_expr, q.payload or b""), q.drop()))
+    payload = json.dumps(joint_request(profile)).encode()
+    with Client("bench", connect=[loopback_endpoint(echo_port)]) as c:
+        def echo_call(_i):
+            for r in c.session.get("bench/echo", payload=payload, timeout=10):
+                assert r.ok is not None
+        time_calls(echo_call, 20)
+        results["echo"] = percentiles(time_calls(echo_call, max(200, args.n)))
+    echo_q.undeclare()
+    echo.close()
+
+    # -- local planning cost of the same requests
+    local = time_calls(lambda i: vsgate.plan(joint_request(profile, i)), args.n)
+    results["local_plan"] = percentiles(local)
+
+    config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
+    with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
+                                                       plan_queue=64, plan_workers=8)) as gw:
+        with Client("bench", connect=[endpoint], timeout=60) as c:
+            c.wait_alive()
+            time_calls(lambda i: c.plan(joint_request(profile, i)), 5)  # warm the planner processes
+            results["gateway_plan"] = percentiles(time_calls(lambda i: c.plan(joint_request(profile, i)), args.n))
+        results["gateway_plan"]["ratio_median_vs_echo"] = (results["gateway_plan"]["median_ms"]
+                                                           / results["echo"]["median_ms"])
+        results["gateway_plan"]["overhead_median_ms_vs_local"] = (results["gateway_plan"]["median_ms"]
+                                                                  - results["local_plan"]["median_ms"])
+        results["throughput_1"] = run_clients(endpoint, "bench", profile, 1, args.seconds)
+        results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
+        results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
+                                                        / max(1e-9, results["throughput_1"]["plans_per_s"]))
+        with ServoProbe(profile.servo_period) as idle:
+            time.sleep(args.seconds)
+        with ServoProbe(profile.servo_period) as busy:
+            results["lateness_load"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
+        results["lateness_idle"] = idle.summary()
+        results["lateness_busy"] = busy.summary()
+        results["lateness_busy"]["ratio_p99_vs_idle"] = (results["lateness_busy"]["p99_ms"]
+                                                         / max(1e-6, results["lateness_idle"]["p99_ms"]))
+    print(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
