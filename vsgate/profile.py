@@ -40,6 +40,10 @@ import yaml
 
 from vsgate.errors import ProfileError
 
+#: CANopen node id of the gateway itself (heartbeat producer); drives must not use it
+GATEWAY_NODE_ID = 127
+INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
+
 PROFILES_DIR = Path(os.environ.get("VSGATE_PROFILES", Path(__file__).resolve().parent.parent / "profiles"))
 
 
@@ -130,7 +134,10 @@ class Profile:
         """Pinocchio model built from the URDF (joints reordered/checked against ``joint_names``)."""
         import pinocchio as pin
 
-        model = pin.buildModelFromUrdf(str(self.urdf_path))
+        try:
+            model = pin.buildModelFromUrdf(str(self.urdf_path))
+        except (RuntimeError, ValueError) as exc:
+            raise ProfileError(f"{self.source.name}: urdf: {self.urdf_path.name} is not a valid URDF: {exc}") from None
         names = [model.names[i] for i in range(1, model.njoints)]
         if tuple(names) != self.joint_names or model.nq != self.dof:
             raise ProfileError(
@@ -139,6 +146,14 @@ class Profile:
             )
         if not model.existFrame(self.tool_frame):
             raise ProfileError(f"{self.source.name}: tool_frame: frame {self.tool_frame!r} not in {self.urdf_path.name}")
+        for i, jn in enumerate(self.joint_names):
+            lo, hi = model.lowerPositionLimit[i], model.upperPositionLimit[i]
+            # URDF limits are the mechanical range; the YAML range may be narrower, never wider.
+            # (1e-6 rad slack for rounding of the numbers written into the URDF.)
+            if self.position_limits[i, 0] < lo - 1e-6 or self.position_limits[i, 1] > hi + 1e-6:
+                raise ProfileError(
+                    f"{self.source.name}: joints[{i}].position: {self.position_limits[i].tolist()} rad exceeds the "
+                    f"URDF limits [{lo:.6g}, {hi:.6g}] of {jn} in {self.urdf_path.name}")
         return model
 
 
@@ -163,7 +178,9 @@ def load_profile(name_or_path: str | os.PathLike) -> Profile:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise ProfileError(f"{path.name}: not valid YAML: {exc}") from None
-    return _ProfileReader(path).read(data)
+    profile = _ProfileReader(path).read(data)
+    profile.model  # noqa: B018 - builds the Pinocchio model now, so URDF/joint mismatches fail at load
+    return profile
 
 
 class _ProfileReader:
@@ -248,19 +265,29 @@ class _ProfileReader:
             d = self.get(j, "drive", w)
             dw = f"{w}.drive"
             node_id = self.integer(self.get(d, "node_id", dw), f"{dw}.node_id", 1, 127)
+            if node_id == GATEWAY_NODE_ID:
+                self.fail(f"{dw}.node_id", f"node id {GATEWAY_NODE_ID} is reserved for the gateway (its heartbeat "
+                                           f"producer); drives use 1..{GATEWAY_NODE_ID - 1}")
             if node_id in node_ids:
                 self.fail(f"{dw}.node_id", f"node id {node_id} used twice")
             node_ids.add(node_id)
             direction = self.integer(self.get(d, "direction", dw, 1), f"{dw}.direction")
             if direction not in (1, -1):
                 self.fail(f"{dw}.direction", f"must be 1 or -1, got {direction}")
-            drives.append(DriveMapping(
+            drive = DriveMapping(
                 node_id=node_id,
                 counts_per_rev=self.integer(self.get(d, "counts_per_rev", dw), f"{dw}.counts_per_rev", 1),
                 gear_ratio=self.number(self.get(d, "gear_ratio", dw, 1.0), f"{dw}.gear_ratio", positive=True),
                 direction=direction,
-                zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset"),
-            ))
+                zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset",
+                                         INT32_MIN, INT32_MAX),
+            )
+            ends = [int(c) for c in drive.to_counts(lim)]
+            if min(ends) < INT32_MIN or max(ends) > INT32_MAX:
+                self.fail(dw, f"position range {lim.tolist()} rad maps to counts {ends}, outside the int32 range "
+                              f"of 0x607A target position [{INT32_MIN}, {INT32_MAX}]; lower counts_per_rev or "
+                              f"gear_ratio, or move zero_offset")
+            drives.append(drive)
         n = len(names)
         if len(set(names)) != n:
             self.fail("joints", "joint names must be unique")
