@@ -196,7 +196,7 @@ class CartesianPath(Path):
         s_end = self.path_interval[1]
         if np.any(ss < -S_TOLERANCE) or np.any(ss > s_end + S_TOLERANCE):
             bad = ss[(ss < -S_TOLERANCE) | (ss > s_end + S_TOLERANCE)][0]
-            raise PathError(f"s = {bad!r} m is outside the path interval [0, {s_end:.6g}] m")
+            raise PathError(f"s = {float(bad)!r} m is outside the path interval [0, {s_end:.6g}] m")
         ss = np.clip(ss, 0.0, s_end)
         k = np.clip(np.searchsorted(self.samples_s, ss, side="right") - 1, 0, len(self._h) - 1)
         h = self._h[k][:, None]
