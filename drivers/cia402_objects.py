@@ -242,7 +242,8 @@ class InterpolationTimePeriod:
 
     @classmethod
     def from_seconds(cls, period_s: float) -> "InterpolationTimePeriod":
-        for exponent in range(0, -7, -1):
+        # milliseconds first (what drives support most widely), then finer, then coarser
+        for exponent in (-3, -4, -5, -6, -2, -1, 0):
             value = period_s / 10.0**exponent
             if abs(value - round(value)) < 1e-6 * max(1.0, value) and 1 <= round(value) <= 255:
                 return cls(int(round(value)), exponent)

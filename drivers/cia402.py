@@ -1,0 +1,295 @@
+"""Master-side CiA 402 drive: boot, SDO configuration for cyclic synchronous position, state machine.
+
+One :class:`Cia402Drive` wraps one ``canopen.RemoteNode``. Everything here is
+acyclic (SDO and NMT); the cyclic traffic (RPDO1 + SYNC out, TPDO1 in) belongs
+to :mod:`vsgate.streamer` and :mod:`drivers.cia402_monitor`.
+
+Units: the drive works in counts (0x607A, 0x6064, 0x607D, 0x6065); this class
+converts from the joint's SI values (rad) with the profile's
+:class:`vsgate.profile.DriveMapping` and nowhere else.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import canopen
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from drivers.cia402_monitor import HeartbeatConsumer
+from drivers.cia402_objects import (
+    GATEWAY_NODE_ID,
+    RPDO1_MAPPING,
+    TPDO1_MAPPING,
+    Cia402State,
+    ConsumerHeartbeatTime,
+    Controlword,
+    FollowingErrorWindow,
+    InterpolationTimePeriod,
+    ModesOfOperation,
+    ModesOfOperationDisplay,
+    NmtState,
+    PositionActualValue,
+    ProducerHeartbeatTime,
+    SoftwarePositionLimit,
+    Statusword,
+    TargetPosition,
+    TpdoCommunication,
+    rpdo1_cob_id,
+    tpdo1_cob_id,
+)
+from vsgate.errors import DriveError
+from vsgate.profile import DriveMapping
+
+Clock = Callable[[], float]
+Sleep = Callable[[float], None]
+
+#: the command that leads out of each state towards OPERATION ENABLED
+_ENABLE_STEP: dict[Cia402State, tuple[str, int]] = {
+    Cia402State.SWITCH_ON_DISABLED: ("shutdown", Controlword.SHUTDOWN),
+    Cia402State.READY_TO_SWITCH_ON: ("switch on", Controlword.SWITCH_ON),
+    Cia402State.SWITCHED_ON: ("enable operation", Controlword.ENABLE_OPERATION),
+    Cia402State.QUICK_STOP_ACTIVE: ("disable voltage", Controlword.DISABLE_VOLTAGE),
+}
+
+
+@dataclass(frozen=True)
+class DriveSettings:
+    """What vsgate writes to a drive at boot, in SI units (converted to counts per drive).
+
+    position_limits: (lower, upper) joint limits (rad) -> 0x607D.
+    following_error_window: rad -> 0x6065.
+    servo_period: s -> 0x60C2.
+    heartbeat_period: s -> 0x1017 (drive's producer heartbeat).
+    heartbeat_timeout: s -> 0x1016 sub 1 (drive watches the gateway, node 127).
+    """
+
+    position_limits: tuple[float, float]
+    following_error_window: float
+    servo_period: float
+    heartbeat_period: float
+    heartbeat_timeout: float
+
+
+class Cia402Drive:
+    """One CiA 402 drive on a canopen network, seen from the master.
+
+    ``timeout`` (s) bounds each state-machine transition and each wait; every
+    failure raises :class:`DriveError` naming the node, the joint, the state it
+    is stuck in and the statusword.
+    """
+
+    def __init__(self, node: canopen.RemoteNode, mapping: DriveMapping, joint_name: str,
+                 heartbeat: HeartbeatConsumer, timeout: float = 2.0,
+                 clock: Clock = time.monotonic, sleep: Sleep = time.sleep, poll_interval: float = 0.002):
+        if node.id != mapping.node_id:
+            raise ValueError(f"node id {node.id} does not match the mapping's {mapping.node_id}")
+        self.node = node
+        self.mapping = mapping
+        self.joint_name = joint_name
+        self.heartbeat = heartbeat
+        self.timeout = timeout
+        self._clock = clock
+        self._sleep = sleep
+        self._poll = poll_interval
+
+    @property
+    def node_id(self) -> int:
+        return self.node.id
+
+    def __repr__(self) -> str:
+        return f"Cia402Drive(node {self.node_id}, {self.joint_name})"
+
+    @property
+    def who(self) -> str:
+        return f"node {self.node_id} ({self.joint_name})"
+
+    # ------------------------------------------------------------------ SDO helpers
+
+    def _sdo_write(self, index: int, subindex: int | None, value: int, what: str) -> None:
+        try:
+            obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
+            obj.raw = value
+        except (SdoAbortedError, SdoCommunicationError, KeyError) as exc:
+            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+            raise DriveError(f"{self.who}: writing {what} ({where} = {value}) failed: {exc}") from None
+
+    def _sdo_read(self, index: int, subindex: int | None, what: str) -> int:
+        try:
+            obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
+            return int(obj.raw)
+        except (SdoAbortedError, SdoCommunicationError, KeyError) as exc:
+            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+            raise DriveError(f"{self.who}: reading {what} ({where}) failed: {exc}") from None
+
+    def statusword(self) -> int:
+        """0x6041 read by SDO."""
+        return self._sdo_read(Statusword.INDEX, None, "statusword")
+
+    def state(self) -> Cia402State | None:
+        return Statusword.state(self.statusword())
+
+    def write_controlword(self, value: int) -> None:
+        """0x6040 written by SDO (outside cyclic operation: during streaming RPDO1 carries it)."""
+        self._sdo_write(Controlword.INDEX, None, value, "controlword")
+
+    def position_actual(self) -> int:
+        """0x6064 position actual value (counts) by SDO."""
+        return self._sdo_read(PositionActualValue.INDEX, None, "position actual value")
+
+    def position_actual_rad(self) -> float:
+        return float(self.mapping.to_rad(self.position_actual()))
+
+    # ------------------------------------------------------------------ boot
+
+    def wait_for_presence(self, timeout: float, network: canopen.Network) -> None:
+        """Wait for a boot-up message or heartbeat of this node.
+
+        If none comes within half of ``timeout`` (a drive that booted before we
+        listened and has no producer heartbeat configured is silent), send it
+        NMT reset communication and wait for its boot-up for the rest.
+        """
+        first = timeout / 2.0
+        seen_before = self.heartbeat.count
+        if self.heartbeat.count > 0 or self.heartbeat.wait(lambda h: h.count > seen_before, first):
+            return
+        self.node.nmt.send_command(0x82)  # reset communication -> boot-up
+        if not self.heartbeat.wait(lambda h: h.bootups > 0, timeout - first):
+            raise DriveError(f"{self.who}: no boot-up or heartbeat within {timeout:g} s "
+                             f"(also not after NMT reset communication); check power, wiring, node id and bit rate")
+
+    def configure(self, settings: DriveSettings) -> None:
+        """NMT pre-operational, then the SDO configuration for CSP (see module docstring of
+        :mod:`drivers.master` for the list). Leaves the node in pre-operational."""
+        self.node.nmt.send_command(0x80)  # enter pre-operational
+        self._configure_pdos()
+        mode = ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION
+        self._sdo_write(ModesOfOperation.INDEX, None, mode, "modes of operation (CSP)")
+        self._wait_for(lambda: self._sdo_read(ModesOfOperationDisplay.INDEX, None, "modes of operation display") == mode,
+                       f"modes of operation display 0x6061 to show {mode} (cyclic synchronous position)")
+        itp = InterpolationTimePeriod.from_seconds(settings.servo_period)
+        self._sdo_write(InterpolationTimePeriod.INDEX, InterpolationTimePeriod.VALUE_SUB, itp.value,
+                        "interpolation time period value")
+        self._sdo_write(InterpolationTimePeriod.INDEX, InterpolationTimePeriod.EXPONENT_SUB, itp.exponent,
+                        "interpolation time index")
+        self._sdo_write(FollowingErrorWindow.INDEX, None,
+                        FollowingErrorWindow.encode(settings.following_error_window, self.mapping.counts_per_rad),
+                        "following error window")
+        lo, hi = self.software_limits_counts(settings.position_limits)
+        self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MIN_SUB, lo, "min position limit")
+        self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MAX_SUB, hi, "max position limit")
+        self._sdo_write(ProducerHeartbeatTime.INDEX, None, ProducerHeartbeatTime.encode(settings.heartbeat_period),
+                        "producer heartbeat time")
+        self._sdo_write(ConsumerHeartbeatTime.INDEX, 1,
+                        ConsumerHeartbeatTime.encode(GATEWAY_NODE_ID, settings.heartbeat_timeout),
+                        "consumer heartbeat time (watching the gateway, node 127)")
+
+    def software_limits_counts(self, position_limits: tuple[float, float]) -> tuple[int, int]:
+        """0x607D (min, max) in counts for joint limits (rad); with direction -1 the lower joint limit
+        is the upper count limit. Counts are rounded inwards so that the limit itself is admissible."""
+        a, b = (int(c) for c in self.mapping.to_counts(list(position_limits)))
+        lo, hi = min(a, b), max(a, b)
+        return max(lo, TargetPosition.MIN), min(hi, TargetPosition.MAX)
+
+    def _configure_pdos(self) -> None:
+        """RPDO1 = 0x6040 + 0x607A and TPDO1 = 0x6041 + 0x6064, both synchronous (type 1);
+        every other PDO disabled. Uses canopen's PDO maps (read from the node, then saved by SDO)."""
+        try:
+            self.node.rpdo.read()
+            self.node.tpdo.read()
+            for pdos, first, mapping, cob_id in ((self.node.rpdo, 1, RPDO1_MAPPING, rpdo1_cob_id(self.node_id)),
+                                                 (self.node.tpdo, 1, TPDO1_MAPPING, tpdo1_cob_id(self.node_id))):
+                for number, pdo in pdos.map.items():
+                    if number != first:
+                        pdo.enabled = False
+                        continue
+                    pdo.clear()
+                    for entry in mapping:
+                        pdo.add_variable(entry.index, entry.subindex, entry.bits)
+                    pdo.cob_id = cob_id
+                    pdo.trans_type = TpdoCommunication.SYNCHRONOUS_EVERY_SYNC
+                    pdo.enabled = True
+                pdos.save()
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise DriveError(f"{self.who}: PDO configuration by SDO failed: {exc}") from None
+
+    def start(self, timeout: float) -> None:
+        """NMT start remote node; wait for a heartbeat that shows OPERATIONAL."""
+        before = self.heartbeat.count
+        self.node.nmt.send_command(0x01)
+        ok = self.heartbeat.wait(lambda h: h.count > before and h.state == NmtState.OPERATIONAL, timeout)
+        if not ok:
+            raise DriveError(f"{self.who}: not NMT operational {timeout:g} s after start "
+                             f"(last heartbeat state {self.heartbeat.state!r})")
+
+    # ------------------------------------------------------------------ state machine
+
+    def _wait_for(self, predicate: Callable[[], bool], what: str, timeout: float | None = None) -> None:
+        timeout = self.timeout if timeout is None else timeout
+        deadline = self._clock() + timeout
+        while not predicate():
+            if self._clock() > deadline:
+                raise DriveError(f"{self.who}: timed out after {timeout:g} s waiting for {what}")
+            self._sleep(self._poll)
+
+    def _await_state(self, targets: tuple[Cia402State, ...], command: str) -> int:
+        deadline = self._clock() + self.timeout
+        while True:
+            sw = self.statusword()
+            if Statusword.state(sw) in targets:
+                return sw
+            if self._clock() > deadline:
+                want = " or ".join(t.label for t in targets)
+                raise DriveError(f"{self.who}: '{command}' did not reach {want} within {self.timeout:g} s; "
+                                 f"stuck in {Statusword.describe(sw)}")
+            self._sleep(self._poll)
+
+    def fault_reset(self) -> None:
+        """Fault reset: rising edge of controlword bit 7 (0x0000 then 0x0080); waits to leave FAULT."""
+        self.write_controlword(0x0000)
+        self.write_controlword(Controlword.FAULT_RESET)
+        self._await_state((Cia402State.SWITCH_ON_DISABLED, Cia402State.READY_TO_SWITCH_ON), "fault reset")
+        self.write_controlword(Controlword.DISABLE_VOLTAGE)
+
+    def hold_position(self) -> int:
+        """0x607A := 0x6064, so that enabling CSP holds the current position. Returns the counts."""
+        actual = self.position_actual()
+        self._sdo_write(TargetPosition.INDEX, None, actual, "target position (hold actual)")
+        return actual
+
+    def enable(self) -> None:
+        """Walk the state machine to OPERATION ENABLED from any state (fault reset if faulted),
+        after setting the target to the actual position. Each step is bounded by ``timeout``."""
+        self.hold_position()
+        for _ in range(8):
+            sw = self.statusword()
+            st = Statusword.state(sw)
+            if st is Cia402State.OPERATION_ENABLED:
+                return
+            if st is Cia402State.FAULT:
+                self.fault_reset()
+                continue
+            if st in (Cia402State.NOT_READY_TO_SWITCH_ON, Cia402State.FAULT_REACTION_ACTIVE, None):
+                self._await_state((Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT), "wait for self-test / fault reaction")
+                continue
+            command, cw = _ENABLE_STEP[st]
+            self.write_controlword(cw)
+            nxt = {
+                Cia402State.SWITCH_ON_DISABLED: (Cia402State.READY_TO_SWITCH_ON,),
+                Cia402State.READY_TO_SWITCH_ON: (Cia402State.SWITCHED_ON,),
+                Cia402State.SWITCHED_ON: (Cia402State.OPERATION_ENABLED,),
+                Cia402State.QUICK_STOP_ACTIVE: (Cia402State.SWITCH_ON_DISABLED,),
+            }[st]
+            self._await_state(nxt + (Cia402State.FAULT,), command)
+        sw = self.statusword()
+        raise DriveError(f"{self.who}: could not enable operation; stuck in {Statusword.describe(sw)}")
+
+    def disable(self) -> None:
+        """Disable voltage (controlword 0x0000) -> SWITCH ON DISABLED (or stays in FAULT)."""
+        self.write_controlword(Controlword.DISABLE_VOLTAGE)
+        self._await_state((Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT), "disable voltage")
+
+    def quick_stop(self) -> None:
+        """Quick stop by SDO (controlword 0x0002): for use outside cyclic operation."""
+        self.write_controlword(Controlword.QUICK_STOP)

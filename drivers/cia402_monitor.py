@@ -1,0 +1,245 @@
+"""Gateway-side consumers of the drives' cyclic and error traffic: heartbeat, EMCY, TPDO1.
+
+Each consumer is subscribed to the canopen ``Network`` and runs its callback
+in the python-can notifier thread. Callbacks only store values and set flags
+(no bus traffic, no locks held for long); the streamer's cycle calls
+:meth:`FaultMonitor.check` once per servo cycle, so a fault frame received at
+any time is acted on at the next cycle start, i.e. within one servo period.
+
+Times are from the injected ``clock`` (seconds, monotonic), stamped when the
+callback runs; frame timestamps from the bus are not used for supervision.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from drivers.cia402_objects import (
+    TPDO1_STRUCT,
+    Emergency,
+    Heartbeat,
+    NmtState,
+    Statusword,
+    tpdo1_cob_id,
+)
+
+Clock = Callable[[], float]
+
+
+@dataclass(frozen=True)
+class DriveFault:
+    """Why motion stopped. ``kind`` is one of :data:`FAULT_KINDS`; ``node_id`` is None for
+    causes not tied to one drive (bus send error on a broadcast, stop request)."""
+
+    kind: str
+    node_id: int | None
+    code: int | None
+    message: str
+    detected_at: float  # s, the monitor's clock
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "node_id": self.node_id, "code": self.code, "message": self.message}
+
+
+FAULT_KINDS = ("emcy", "heartbeat_lost", "nmt_state", "fault_bit", "following_error", "feedback_lost",
+               "bus_error", "stop_requested")
+
+
+class HeartbeatConsumer:
+    """Heartbeat consumer for one node (COB-ID 0x700 + node): last NMT state and when it was seen."""
+
+    def __init__(self, node_id: int, clock: Clock):
+        self.node_id = node_id
+        self.cob_id = Heartbeat.cob_id(node_id)
+        self._clock = clock
+        self.state: int | None = None
+        self.last_seen: float | None = None
+        self.count = 0
+        self.bootups = 0
+        self._cond = threading.Condition()
+
+    def on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if not data:
+            return
+        with self._cond:
+            self.state = data[0] & 0x7F
+            self.last_seen = self._clock()
+            self.count += 1
+            if self.state == NmtState.BOOT_UP:
+                self.bootups += 1
+            self._cond.notify_all()
+
+    def wait(self, predicate: Callable[["HeartbeatConsumer"], bool], timeout: float) -> bool:
+        """Block (real time, at most ``timeout`` s) until ``predicate(self)`` holds."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not predicate(self):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+            return True
+
+
+class EmcyWatch:
+    """Latches the first non-reset EMCY (COB-ID 0x080 + node) of one node since :meth:`clear`."""
+
+    def __init__(self, node_id: int, clock: Clock):
+        self.node_id = node_id
+        self.cob_id = Emergency.cob_id(node_id)
+        self._clock = clock
+        self.code: int | None = None
+        self.register: int | None = None
+        self.seen_at: float | None = None
+        self.count = 0
+
+    def on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 8:
+            return
+        code, register, _ = Emergency.STRUCT.unpack_from(data)
+        self.count += 1
+        if code == Emergency.ERROR_RESET or self.code is not None:
+            return
+        self.register = register
+        self.seen_at = self._clock()
+        self.code = code  # set last: the cycle reads ``code`` as the flag
+
+    def clear(self) -> None:
+        self.code = None
+        self.register = None
+        self.seen_at = None
+
+
+class Tpdo1Feedback:
+    """TPDO1 consumer of one node (COB-ID 0x180 + node): statusword and position actual value (counts).
+
+    ``count`` increases by one per TPDO1 received; the drive sends one per SYNC.
+    The fault bit (3) and following-error bit (13) of the statusword are latched
+    into ``fault_statusword`` / ``following_error_statusword`` until :meth:`clear`.
+    """
+
+    def __init__(self, node_id: int, clock: Clock):
+        self.node_id = node_id
+        self.cob_id = tpdo1_cob_id(node_id)
+        self._clock = clock
+        self.statusword = 0
+        self.position = 0
+        self.count = 0
+        self.last_seen: float | None = None
+        self.fault_statusword: int | None = None
+        self.following_error_statusword: int | None = None
+        self._cond = threading.Condition()
+
+    def on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < TPDO1_STRUCT.size:
+            return
+        statusword, position = TPDO1_STRUCT.unpack_from(data)
+        with self._cond:
+            self.statusword = statusword
+            self.position = position
+            self.last_seen = self._clock()
+            if statusword & Statusword.FAULT_BIT and self.fault_statusword is None:
+                self.fault_statusword = statusword
+            if statusword & Statusword.FOLLOWING_ERROR_BIT and self.following_error_statusword is None:
+                self.following_error_statusword = statusword
+            self.count += 1
+            self._cond.notify_all()
+
+    def clear(self) -> None:
+        self.fault_statusword = None
+        self.following_error_statusword = None
+
+    def wait_count(self, count: int, timeout: float) -> bool:
+        """Block (real time, at most ``timeout`` s) until ``count`` TPDO1 frames have been received in total."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while self.count < count:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+            return True
+
+
+class FaultMonitor:
+    """All consumers of all drives, and the per-cycle check that turns their flags into a :class:`DriveFault`.
+
+    ``heartbeat_timeout`` (s) is the consumer heartbeat time on the gateway side;
+    ``feedback_cycles`` is how many consecutive SYNCs may go without a TPDO1 from
+    a drive before that counts as lost feedback.
+    """
+
+    def __init__(self, node_ids: tuple[int, ...], heartbeat_timeout: float, clock: Clock,
+                 joint_names: tuple[str, ...] | None = None):
+        self.node_ids = node_ids
+        self.heartbeat_timeout = heartbeat_timeout
+        self._clock = clock
+        self.names = dict(zip(node_ids, joint_names or node_ids))
+        self.heartbeats = {n: HeartbeatConsumer(n, clock) for n in node_ids}
+        self.emcys = {n: EmcyWatch(n, clock) for n in node_ids}
+        self.feedback = {n: Tpdo1Feedback(n, clock) for n in node_ids}
+        self._armed_at: float | None = None
+
+    def subscribe(self, network) -> None:
+        """Register every consumer on a ``canopen.Network``."""
+        for n in self.node_ids:
+            network.subscribe(self.heartbeats[n].cob_id, self.heartbeats[n].on_heartbeat)
+            network.subscribe(self.emcys[n].cob_id, self.emcys[n].on_emcy)
+            network.subscribe(self.feedback[n].cob_id, self.feedback[n].on_tpdo)
+
+    def unsubscribe(self, network) -> None:
+        for n in self.node_ids:
+            for cob_id, cb in ((self.heartbeats[n].cob_id, self.heartbeats[n].on_heartbeat),
+                               (self.emcys[n].cob_id, self.emcys[n].on_emcy),
+                               (self.feedback[n].cob_id, self.feedback[n].on_tpdo)):
+                try:
+                    network.unsubscribe(cob_id, cb)
+                except (KeyError, ValueError):
+                    pass
+
+    def arm(self) -> None:
+        """Start supervising: forget latched EMCYs and statusword flags from before."""
+        for n in self.node_ids:
+            self.emcys[n].clear()
+            self.feedback[n].clear()
+        self._armed_at = self._clock()
+
+    def disarm(self) -> None:
+        self._armed_at = None
+
+    @property
+    def armed(self) -> bool:
+        return self._armed_at is not None
+
+    def _who(self, n: int) -> str:
+        name = self.names.get(n, n)
+        return f"node {n}" if name == n else f"node {n} ({name})"
+
+    def check(self, now: float) -> DriveFault | None:
+        """The first fault among all drives, in order EMCY, statusword fault, following error,
+        heartbeat (lost or NMT state not operational); None if all is well."""
+        for n in self.node_ids:
+            e = self.emcys[n]
+            if e.code is not None:
+                return DriveFault("emcy", n, e.code, f"{self._who(n)} sent EMCY 0x{e.code:04X} "
+                                  f"(error register 0x{e.register or 0:02X})", now)
+            f = self.feedback[n]
+            if f.fault_statusword is not None:
+                return DriveFault("fault_bit", n, f.fault_statusword,
+                                  f"{self._who(n)} reports a fault: {Statusword.describe(f.fault_statusword)}", now)
+            if f.following_error_statusword is not None:
+                sw = f.following_error_statusword
+                return DriveFault("following_error", n, sw,
+                                  f"{self._who(n)} reports a following error (statusword bit 13, 0x{sw:04X})", now)
+            h = self.heartbeats[n]
+            since = h.last_seen if h.last_seen is not None else self._armed_at
+            if since is not None and now - since > self.heartbeat_timeout:
+                return DriveFault("heartbeat_lost", n, None,
+                                  f"{self._who(n)}: no heartbeat for {now - since:.3f} s "
+                                  f"(consumer timeout {self.heartbeat_timeout:g} s)", now)
+            if h.state is not None and h.state != NmtState.OPERATIONAL:
+                return DriveFault("nmt_state", n, h.state,
+                                  f"{self._who(n)} left NMT operational: heartbeat state 0x{h.state:02X}", now)
+        return None

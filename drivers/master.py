@@ -1,0 +1,161 @@
+"""The CANopen master of one arm: a canopen ``Network`` on a python-can bus, the gateway heartbeat,
+one :class:`drivers.cia402.Cia402Drive` per joint and the :class:`drivers.cia402_monitor.FaultMonitor`.
+
+Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
+
+1. wait for its boot-up or heartbeat (NMT reset communication if it stays silent),
+2. NMT pre-operational,
+3. SDO configuration: RPDO1 = controlword 0x6040 + target position 0x607A,
+   TPDO1 = statusword 0x6041 + position actual 0x6064 (both transmission type 1,
+   synchronous), other PDOs disabled; 0x6060 = 8 (checked on 0x6061);
+   0x60C2 = servo period; 0x6065 following error window; 0x607D software
+   position limits (counts, ordered for the drive's direction); 0x1017 producer
+   heartbeat; 0x1016 sub 1 consumer heartbeat watching node 127 (the gateway),
+4. NMT operational (confirmed by a heartbeat that shows state 0x05).
+
+The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state
+OPERATIONAL, every ``profile.streaming.heartbeat_period`` via the bus's
+periodic-send task, from :meth:`connect` until :meth:`close`.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Callable
+
+import can
+import canopen
+import numpy as np
+
+from drivers.cia402 import Cia402Drive, DriveSettings
+from drivers.cia402_monitor import FaultMonitor
+from drivers.cia402_objects import GATEWAY_NODE_ID, Heartbeat, NmtState
+from vsgate.errors import DriveError
+from vsgate.profile import Profile
+
+#: EDS of vsgate's servo (the simulated drive); a real drive's EDS can be passed instead
+DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
+
+Clock = Callable[[], float]
+
+
+class Cia402Master:
+    """Master of ``profile``'s drives on ``bus`` (any python-can bus; see :mod:`drivers.bus`).
+
+    ``clock`` (monotonic seconds) stamps supervision events (heartbeat, EMCY,
+    TPDO1 arrival) and must be the streamer's clock; ``timeout`` (s) bounds
+    every boot wait and state-machine transition, measured in real time. The master does not
+    own the bus: :meth:`close` stops the notifier and heartbeat, not the bus.
+    """
+
+    def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
+                 clock: Clock = time.monotonic, timeout: float = 2.0):
+        self.bus = bus
+        self.profile = profile
+        self.eds = str(eds)
+        self.clock = clock
+        self.timeout = timeout
+        self.network = canopen.Network(bus)
+        node_ids = tuple(d.node_id for d in profile.drives)
+        self.monitor = FaultMonitor(node_ids, profile.streaming.heartbeat_timeout, clock, profile.joint_names)
+        self.monitor.subscribe(self.network)
+        drives = []
+        for mapping, name in zip(profile.drives, profile.joint_names):
+            node = canopen.RemoteNode(mapping.node_id, self.eds)
+            self.network.add_node(node)
+            drives.append(Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id],
+                                      timeout=timeout))
+        self.drives: tuple[Cia402Drive, ...] = tuple(drives)
+        self._heartbeat_task = None
+        self._connected = False
+
+    # ------------------------------------------------------------------ connection
+
+    def connect(self) -> "Cia402Master":
+        """Start receiving (canopen notifier on the bus) and producing the gateway heartbeat 0x77F."""
+        if self._connected:
+            return self
+        self.network.connect()
+        self._connected = True
+        self._heartbeat_task = self.network.send_periodic(
+            Heartbeat.cob_id(GATEWAY_NODE_ID), bytes([NmtState.OPERATIONAL]), self.profile.streaming.heartbeat_period)
+        return self
+
+    def add_listener(self, listener: can.Listener | Callable[[can.Message], None]) -> None:
+        """Also deliver every received frame to ``listener`` (e.g. a recorder); call after :meth:`connect`."""
+        self.network.notifier.add_listener(listener)
+
+    def remove_listener(self, listener) -> None:
+        try:
+            self.network.notifier.remove_listener(listener)
+        except ValueError:
+            pass
+
+    def close(self) -> None:
+        """Stop the gateway heartbeat and the notifier. Drives keep their state; their consumer heartbeat
+        (0x1016) will notice the gateway is gone."""
+        if self._heartbeat_task is not None:
+            self._heartbeat_task.stop()
+            self._heartbeat_task = None
+        if self._connected:
+            self.network.notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)
+            self._connected = False
+        self.monitor.unsubscribe(self.network)
+
+    def __enter__(self) -> "Cia402Master":
+        return self.connect()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ boot and state
+
+    def settings(self, joint: int) -> DriveSettings:
+        st = self.profile.streaming
+        lo, hi = self.profile.position_limits[joint]
+        return DriveSettings(position_limits=(float(lo), float(hi)), following_error_window=st.following_error_window,
+                             servo_period=self.profile.servo_period, heartbeat_period=st.heartbeat_period,
+                             heartbeat_timeout=st.heartbeat_timeout)
+
+    def boot(self, timeout: float | None = None) -> None:
+        """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""
+        self.connect()
+        timeout = self.timeout if timeout is None else timeout
+        for drive in self.drives:
+            drive.wait_for_presence(timeout, self.network)
+        for j, drive in enumerate(self.drives):
+            drive.configure(self.settings(j))
+        for drive in self.drives:
+            drive.start(timeout)
+
+    def enable(self) -> None:
+        """All drives to OPERATION ENABLED (fault reset where needed), holding their actual positions."""
+        for drive in self.drives:
+            drive.enable()
+
+    def disable(self) -> None:
+        for drive in self.drives:
+            drive.disable()
+
+    def quick_stop_sdo(self) -> list[DriveError]:
+        """Quick stop every drive by SDO (outside streaming). Returns the errors of drives that did not answer;
+        tries all drives regardless."""
+        errors = []
+        for drive in self.drives:
+            try:
+                drive.quick_stop()
+            except DriveError as exc:
+                errors.append(exc)
+        return errors
+
+    def states(self) -> dict[int, int]:
+        """Statusword of every drive by SDO, by node id."""
+        return {d.node_id: d.statusword() for d in self.drives}
+
+    def actual_positions_counts(self) -> np.ndarray:
+        """0x6064 of every drive (counts) by SDO, in joint order."""
+        return np.array([d.position_actual() for d in self.drives], dtype=np.int64)
+
+    def actual_positions(self) -> np.ndarray:
+        """Joint positions (rad) from 0x6064 by SDO, in joint order."""
+        return np.array([d.position_actual_rad() for d in self.drives])

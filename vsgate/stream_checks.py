@@ -1,0 +1,138 @@
+"""Checks a sampled trajectory must pass before its first frame is sent.
+
+All in SI units (rad, rad/s, s) on the setpoints as they will be sent: the
+trajectory is converted to drive counts first, and the checks look at those
+counts converted back (so rounding to counts cannot sneak a setpoint past a
+limit). Every refusal is a :class:`vsgate.errors.SafetyError` naming the
+sample index, its time, the joint, the value and the limit.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsgate.errors import RequestError, SafetyError
+from vsgate.profile import Profile
+
+#: relative slack on velocity limits for finite differences of rounded setpoints
+VELOCITY_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class SampledTrajectory:
+    """Joint positions ``q`` (n_samples, dof) in rad, one sample every ``period`` s, sample k at t = k·period.
+    ``qd`` (n_samples, dof) rad/s is optional and, when given, checked against the velocity limits too."""
+
+    q: np.ndarray
+    period: float
+    qd: np.ndarray | None = None
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def duration(self) -> float:
+        return (self.n_samples - 1) * self.period
+
+
+def as_trajectory(obj) -> SampledTrajectory:
+    """Accept a :class:`SampledTrajectory` or any object with ``q``, ``period`` (and optionally ``qd``)."""
+    if isinstance(obj, SampledTrajectory):
+        traj = obj
+    else:
+        try:
+            traj = SampledTrajectory(q=obj.q, period=obj.period, qd=getattr(obj, "qd", None))
+        except AttributeError:
+            raise RequestError(f"trajectory: expected an object with q (n, dof) and period, got {type(obj).__name__}") from None
+    q = np.asarray(traj.q, dtype=float)
+    qd = None if traj.qd is None else np.asarray(traj.qd, dtype=float)
+    return SampledTrajectory(q=q, period=float(traj.period), qd=qd)
+
+
+def _fail(traj: SampledTrajectory, profile: Profile, k: int, j: int, what: str) -> SafetyError:
+    return SafetyError(f"trajectory refused: sample {k} (t = {k * traj.period:.4f} s), joint {j} "
+                       f"({profile.joint_names[j]}): {what}")
+
+
+def check_shape(traj: SampledTrajectory, profile: Profile) -> None:
+    q = traj.q
+    if q.ndim != 2 or q.shape[1] != profile.dof or q.shape[0] < 1:
+        raise SafetyError(f"trajectory refused: q must have shape (n_samples >= 1, {profile.dof}), got {q.shape}")
+    if not np.isfinite(traj.period) or traj.period <= 0:
+        raise SafetyError(f"trajectory refused: period {traj.period!r} s must be a positive number")
+    if not np.isclose(traj.period, profile.servo_period, rtol=1e-9, atol=1e-12):
+        raise SafetyError(f"trajectory refused: sampled every {traj.period * 1e3:g} ms but the drives are configured "
+                          f"for the profile's servo period {profile.servo_period * 1e3:g} ms (0x60C2); resample it")
+    bad = np.argwhere(~np.isfinite(q))
+    if bad.size:
+        k, j = bad[0]
+        raise _fail(traj, profile, int(k), int(j), f"position {q[k, j]!r} is not a finite number")
+    if traj.qd is not None and traj.qd.shape != q.shape:
+        raise SafetyError(f"trajectory refused: qd has shape {traj.qd.shape}, q has {q.shape}")
+
+
+def to_counts(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Setpoints in drive counts, (n_samples, dof) int64, column j by ``profile.drives[j]``."""
+    return np.stack([d.to_counts(traj.q[:, j]) for j, d in enumerate(profile.drives)], axis=1)
+
+
+def counts_to_rad(counts: np.ndarray, profile: Profile) -> np.ndarray:
+    return np.stack([d.to_rad(counts[:, j]) for j, d in enumerate(profile.drives)], axis=1)
+
+
+def count_limits(profile: Profile) -> np.ndarray:
+    """(dof, 2) min/max counts per joint: the values written to 0x607D."""
+    out = np.empty((profile.dof, 2), dtype=np.int64)
+    for j, d in enumerate(profile.drives):
+        a, b = d.to_counts(profile.position_limits[j])
+        out[j] = min(a, b), max(a, b)
+    return out
+
+
+def check_limits(traj: SampledTrajectory, counts: np.ndarray, profile: Profile) -> None:
+    """Every setpoint within the position limits (in counts, as 0x607D) and every finite-difference velocity
+    between consecutive setpoints within the velocity limit × (1 + tolerance); ``qd`` too if given."""
+    lim = count_limits(profile)
+    low = counts < lim[:, 0]
+    high = counts > lim[:, 1]
+    if low.any() or high.any():
+        k, j = np.argwhere(low | high)[0]
+        lo, hi = profile.position_limits[j]
+        raise _fail(traj, profile, int(k), int(j),
+                    f"position {traj.q[k, j]:.6g} rad outside the limits [{lo:g}, {hi:g}] rad")
+    vmax = profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE)
+    if counts.shape[0] > 1:
+        q_sent = counts_to_rad(counts, profile)
+        v = np.diff(q_sent, axis=0) / traj.period
+        over = np.abs(v) > vmax
+        if over.any():
+            k, j = np.argwhere(over)[0]
+            raise _fail(traj, profile, int(k) + 1, int(j),
+                        f"velocity {v[k, j]:.6g} rad/s (from sample {k} to {k + 1}) exceeds the limit "
+                        f"{profile.velocity_limits[j]:g} rad/s")
+    if traj.qd is not None:
+        over = np.abs(traj.qd) > vmax
+        if over.any():
+            k, j = np.argwhere(over)[0]
+            raise _fail(traj, profile, int(k), int(j),
+                        f"velocity qd {traj.qd[k, j]:.6g} rad/s exceeds the limit {profile.velocity_limits[j]:g} rad/s")
+
+
+def check_start(traj: SampledTrajectory, counts: np.ndarray, actual_counts: np.ndarray, profile: Profile) -> None:
+    """The first setpoint close to the drives' actual positions: within ``streaming.start_tolerance`` and
+    no farther than one sample at the velocity limit (the first step is a step like any other)."""
+    q0 = counts_to_rad(counts[:1], profile)[0]
+    actual = np.array([d.to_rad(actual_counts[j]) for j, d in enumerate(profile.drives)])
+    dist = np.abs(q0 - actual)
+    tol = profile.streaming.start_tolerance
+    step = profile.velocity_limits * traj.period * (1.0 + VELOCITY_TOLERANCE)
+    for j in range(profile.dof):
+        if dist[j] > tol:
+            raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
+                        f"position {actual[j]:.6g} rad; limit streaming.start_tolerance = {tol:g} rad")
+        if dist[j] > step[j]:
+            raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
+                        f"position {actual[j]:.6g} rad, more than one cycle at the velocity limit "
+                        f"({profile.velocity_limits[j]:g} rad/s × {traj.period:g} s = {step[j]:.6g} rad)")
