@@ -153,6 +153,8 @@ def test_scalar_and_vector_evaluation(paths):
     np.testing.assert_allclose(path(path.path_interval[1]), path.samples_q[-1], atol=1e-12)
     with pytest.raises(PathError, match=r"s = 1\.0 m is outside the path interval"):
         path(1.0)
+    with pytest.raises(PathError, match=r"s must be finite"):
+        path([0.1, float("nan")])
 
 
 @pytest.mark.parametrize("name", PATH_NAMES)

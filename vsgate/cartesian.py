@@ -194,6 +194,8 @@ class CartesianPath(Path):
     # ------------------------------------------------------------------ evaluation
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
         s_end = self.path_interval[1]
+        if not np.all(np.isfinite(ss)):
+            raise PathError(f"s must be finite numbers (m), got {ss[~np.isfinite(ss)][0]!r}")
         if np.any(ss < -S_TOLERANCE) or np.any(ss > s_end + S_TOLERANCE):
             bad = ss[(ss < -S_TOLERANCE) | (ss > s_end + S_TOLERANCE)][0]
             raise PathError(f"s = {float(bad)!r} m is outside the path interval [0, {s_end:.6g}] m")
