@@ -26,6 +26,8 @@
 #   value ~0.40 (threshold 0.02), smallest margin to a joint limit 0.24 rad (joint 3, upper limit).
 #   The line ends 0.155 m below the base frame origin (the mounting face): the arm is assumed on a riser.
 #
+# Friction: not modelled (coulomb_friction / viscous_friction omitted = 0): no published values.
+#
 # Drives: 17-bit (131072 counts/rev) motor encoders; main axes 121:1, wrist 81:1 and 51:1 gears; the largest
 #   range, ±400° on joint 4, is ±11.8e6 counts, well inside int32.
 name: paper-arm

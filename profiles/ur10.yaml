@@ -22,6 +22,8 @@
 #   and the planner enforces torques separately. The wrists' link inertias are too small for a meaningful
 #   torque bound; 25 rad/s² brings a 180°/s wrist to full speed in 0.13 s, a typical servo tuning.
 #
+# Friction: not modelled (coulomb_friction / viscous_friction omitted = 0): no published values.
+#
 # Drives: 19-bit (524288 counts/rev) motor encoders behind 101:1 strain-wave gears; ±2π at the joint is
 #   ±52.96e6 counts, well inside int32. Directions/offsets are those of this (simulated) installation.
 name: ur10
