@@ -1,0 +1,105 @@
+"""``vsgate sim-drives``: run a profile's simulated CiA 402 drives until SIGINT/SIGTERM.
+
+    vsgate sim-drives --profile ur10 --can remote:ws://127.0.0.1:54701
+    vsgate sim-drives --profile ur10 --serve-bus 54701      # also serves that bus on 127.0.0.1
+    vsgate sim-drives --profile ur10 --can virtual:arm --initial 0,-1.9,1.9,-1.57,-1.57,0
+
+Prints one line ``vsgate sim-drives: ready ...`` on stdout once every drive
+has sent its boot-up message. A ``virtual:`` bus is only visible inside this
+process, so to reach the drives from another process use ``remote:`` (and
+``--serve-bus`` if no python-can-remote server runs yet).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import threading
+
+from vsgate.errors import RequestError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--profile", required=True, help="profile name (e.g. ur10) or path to its YAML")
+    parser.add_argument("--can", metavar="INTERFACE:CHANNEL",
+                        help="CAN bus: virtual:NAME, remote:ws://127.0.0.1:PORT or socketcan:can0 "
+                             "(default: the profile's bus; with --serve-bus: the served bus)")
+    parser.add_argument("--initial", metavar="Q1,...,QN",
+                        help="initial joint positions in rad, comma separated (default: the profile's home)")
+    parser.add_argument("--serve-bus", type=int, metavar="PORT",
+                        help="start a python-can-remote server on 127.0.0.1:PORT (child process, virtual backend) "
+                             "and put the drives on it")
+    parser.add_argument("--serve-channel", default="vsgate", metavar="NAME",
+                        help="virtual channel the --serve-bus server serves (default: vsgate)")
+    parser.add_argument("--heartbeat-ms", type=int, metavar="MS",
+                        help="preset producer heartbeat 0x1017 (ms) before the master writes it (default: EDS, 0)")
+    parser.add_argument("--tick", type=float, default=0.005, metavar="S",
+                        help="period of the heartbeat/timer thread in s (default 0.005)")
+
+
+def parse_initial(text: str, dof: int) -> list[float]:
+    """``"0,-1.9,..."`` -> list of ``dof`` finite floats (rad); errors name the bad entry."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != dof:
+        raise RequestError(f"--initial: expected {dof} comma-separated joint positions (rad), got {len(parts)}")
+    values = []
+    for i, p in enumerate(parts):
+        try:
+            v = float(p)
+        except ValueError:
+            raise RequestError(f"--initial[{i}]: {p!r} is not a number") from None
+        if not math.isfinite(v):
+            raise RequestError(f"--initial[{i}]: {p!r} is not a finite number")
+        values.append(v)
+    return values
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.bus import RemoteBusServer, format_can_spec, open_bus, parse_can_spec
+    from drivers.sim_drive import SimArm
+    from vsgate.profile import load_profile
+
+    profile = load_profile(args.profile)
+    initial = parse_initial(args.initial, profile.dof) if args.initial is not None else None
+    if args.tick is None or not 0 < args.tick <= 0.05:
+        raise RequestError(f"--tick: {args.tick} must be in (0, 0.05] s")
+    if args.heartbeat_ms is not None and not 0 <= args.heartbeat_ms <= 0xFFFF:
+        raise RequestError(f"--heartbeat-ms: {args.heartbeat_ms} must be in [0, 65535]")
+
+    server = None
+    if args.serve_bus is not None:
+        if not 1 <= args.serve_bus <= 65535:
+            raise RequestError(f"--serve-bus: port {args.serve_bus} must be in [1, 65535]")
+        server = RemoteBusServer(channel=args.serve_channel, port=args.serve_bus)
+        if args.can is not None and parse_can_spec(args.can) != parse_can_spec(server.spec):
+            raise RequestError(f"--can {args.can} contradicts --serve-bus {args.serve_bus} (drives go on {server.spec})")
+        config = parse_can_spec(server.spec)
+    else:
+        config = parse_can_spec(args.can) if args.can is not None else profile.bus
+
+    stop = threading.Event()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    arm = None
+    try:
+        if server is not None:
+            server.start()
+        arm = SimArm(profile, open_bus(config), initial_positions=initial, producer_heartbeat_ms=args.heartbeat_ms)
+        arm.start()
+        arm.start_realtime(args.tick)
+        nodes = ",".join(str(d.node_id) for d in arm.drives)
+        print(f"vsgate sim-drives: ready: {profile.name} drives {nodes} on {format_can_spec(config)}", flush=True)
+        while not stop.wait(0.5):
+            pass
+        print("vsgate sim-drives: stopping", flush=True)
+    finally:
+        if arm is not None:
+            arm.close()
+        if server is not None:
+            server.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
