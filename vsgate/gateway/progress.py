@@ -40,15 +40,24 @@ def format_result(event: dict[str, Any]) -> str:
     if kind == "fault":
         lines.append(f"  fault: node {event.get('node')} code {event.get('code')} {event.get('message', '')}".rstrip())
     stats = event.get("statistics") or {}
-    for key, label, unit in (("duration", "duration", "s"), ("peak_following_error", "peak following error", "rad"),
-                             ("cycles", "cycles", ""), ("overruns", "overruns", ""),
-                             ("max_lateness", "max lateness", "s")):
-        if key in stats and stats[key] is not None:
-            value = stats[key]
-            text = f"{value:.6g}" if isinstance(value, float) else str(value)
-            lines.append(f"  {label}: {text} {unit}".rstrip())
-    for key, value in stats.items():
-        if key not in ("duration", "peak_following_error", "cycles", "overruns", "max_lateness") \
-                and not isinstance(value, (list, dict)):
-            lines.append(f"  {key.replace('_', ' ')}: {value}")
+    if "duration" in event:
+        lines.append(f"  duration: {float(event['duration']):.4f} s")
+    peak = stats.get("peak_following_error")
+    if isinstance(peak, (list, tuple)) and peak:
+        finite = [float(x) for x in peak if x is not None]
+        if finite:
+            worst = max(range(len(finite)), key=lambda j: finite[j])
+            lines.append(f"  peak following error: {finite[worst]:.3e} rad (joint {worst})")
+    for key, label, unit, scale in (("cycles", "cycles", "", None), ("samples_sent", "samples sent", "", None),
+                                    ("overruns", "overruns", "", None),
+                                    ("lateness_p99", "cycle lateness p99", "ms", 1e3),
+                                    ("lateness_max", "cycle lateness max", "ms", 1e3),
+                                    ("send_errors", "send errors", "", None)):
+        value = stats.get(key)
+        if value is None:
+            continue
+        text = f"{float(value) * scale:.3f}" if scale else str(value)
+        lines.append(f"  {label}: {text} {unit}".rstrip())
+    if stats.get("realtime") is False and stats.get("realtime_note"):
+        lines.append(f"  note: {stats['realtime_note']}")
     return "\n".join(lines)
