@@ -30,6 +30,8 @@ if _lib is not None:
         getattr(_lib, _name).restype = _i
     _lib.vs_sink.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _i, _d, _i, _pi, _pi, _pi, _pi]
     _lib.vs_sink.restype = _i
+    _lib.vs_avc_atc.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _d, _d, _d]
+    _lib.vs_avc_atc.restype = _i
 
 
 def use(backend: str) -> bool:
@@ -74,3 +76,12 @@ def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int,
     if status == 3:
         raise MemoryError("velocity sinking kernel: out of memory")
     return x, it.value, sunk.value
+
+
+def avc_atc(rows) -> tuple[np.ndarray, np.ndarray]:
+    n, m = rows.a.shape
+    arrs = [np.ascontiguousarray(x, dtype=np.float64) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+    is_vel = np.array([lim == "velocity" for lim in rows.limit], dtype=np.uint8)
+    avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
+    _lib.vs_avc_atc(n, m, *arrs, is_vel, avc, atc, work)
+    return avc, atc

@@ -148,6 +148,46 @@ done:
     return status;
 }
 
+/* AVC^2 and ATC^2 per grid point from two-sided rows lo <= a*sdd + b*x + e*sd <= hi, (n x m).
+ * Rows with a ~ 0 bound x alone; is_vel marks the velocity rows (they make the AVC).
+ * work: 4*m doubles. The C twin of avc_atc_exact in vsgate/vs.py. */
+int vs_avc_atc(int n, int m, const double *a, const double *b, const double *e, const double *lo,
+               const double *hi, const unsigned char *is_vel, double *avc, double *atc, double *work) {
+    double *L = work, *H = work + m, *beta = work + 2 * m, *eps = work + 3 * m;
+    for (int i = 0; i < n; i++) {
+        double v_best = INFINITY, t_best = INFINITY;
+        int nr = 0;
+        size_t o = (size_t)i * m;
+        for (int r = 0; r < m; r++) {
+            double A = a[o + r], B = b[o + r], E = e[o + r], lo_ = lo[o + r], hi_ = hi[o + r];
+            if (fabs(A) <= 1e-12 * (1.0 + fabs(B) + fabs(E))) {
+                double up = isfinite(hi_) ? max_x(hi_ > 0 ? hi_ : 0.0, B, E) : INFINITY;
+                double dn = isfinite(lo_) ? max_x(-lo_ > 0 ? -lo_ : 0.0, -B, -E) : INFINITY;
+                double bound = up < dn ? up : dn;
+                if (is_vel[r]) { if (bound < v_best) v_best = bound; }
+                else if (bound < t_best) t_best = bound;
+            } else if (!is_vel[r]) {
+                beta[nr] = B / A; eps[nr] = E / A;
+                if (A > 0) { L[nr] = lo_ / A; H[nr] = hi_ / A; } else { L[nr] = hi_ / A; H[nr] = lo_ / A; }
+                nr++;
+            }
+        }
+        for (int j = 0; j < nr; j++) {
+            for (int k = 0; k < nr; k++) {
+                double rho, bound;
+                if (j == k) continue;
+                rho = H[j] - L[k];
+                if (!isfinite(rho)) continue;
+                bound = max_x(rho > 0 ? rho : 0.0, beta[j] - beta[k], eps[j] - eps[k]);
+                if (bound < t_best) t_best = bound;
+            }
+        }
+        avc[i] = v_best;
+        atc[i] = t_best;
+    }
+    return 0;
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_vskernel",
                                     "C kernels of the velocity sinking planner (called through ctypes).", -1, NULL};
 

@@ -33,6 +33,16 @@ class Path:
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    # toppra's older accessors (its torque constraint calls them)
+    def eval(self, ss):
+        return self(ss, 0)
+
+    def evald(self, ss):
+        return self(ss, 1)
+
+    def evaldd(self, ss):
+        return self(ss, 2)
+
     @property
     def duration(self) -> float:
         """toppra calls the path length ``duration``; this is s_end - s_start."""

@@ -146,8 +146,10 @@ def static_feasibility(rows: Rows, s: np.ndarray) -> None:
             f"of joint {rows.joint[r] + 1} (margin {side:.4g}); e.g. gravity alone exceeds the torque limit there")
 
 
-def avc_atc_exact(rows: Rows) -> tuple[np.ndarray, np.ndarray]:
+def avc_atc_exact(rows: Rows, backend: str = "auto") -> tuple[np.ndarray, np.ndarray]:
     """(AVC², ATC²) per grid point from the rows, in closed form; +inf where unbounded."""
+    if _kernel.use(backend):
+        return _kernel.avc_atc(rows)
     x_only = _is_x_only(rows)
     n, m = rows.a.shape
     # x-only rows: hi − e·y − b·y² ≥ 0 and −lo + e·y + b·y² ≥ 0
@@ -233,6 +235,7 @@ class SegmentRows:
     upper: np.ndarray  # (K,) bool
     row: np.ndarray  # (K,) index into the point rows, for messages
     viscous: bool
+    caps: np.ndarray  # (N+1,) caps on x that replace the coupled rows (see ``decouple``)
 
     @classmethod
     def build(cls, rows: Rows, s: np.ndarray, discretization: str) -> "SegmentRows":
@@ -262,8 +265,34 @@ class SegmentRows:
             rix += [idx, idx]
         elif discretization != "collocation":
             raise ValueError(f"unknown discretization {discretization!r}")
-        return cls(np.hstack(p2), np.hstack(p1), np.hstack(q2), np.hstack(q1), np.hstack(W),
-                   np.concatenate(upper), np.concatenate(rix), bool(np.any(e != 0)))
+        out = cls(np.hstack(p2), np.hstack(p1), np.hstack(q2), np.hstack(q1), np.hstack(W),
+                  np.concatenate(upper), np.concatenate(rix), bool(np.any(e != 0)), np.full(len(s), np.inf))
+        out.decouple()
+        return out
+
+    def decouple(self) -> None:
+        """Make every inequality monotone so that the feasible profiles form a lattice.
+
+        An inequality with p2 > 0 and q2 > 0 (raising either end tightens it) appears where a
+        row is dominated by its ṡ² term, |b| > |a| / 2Δ, e.g. where q'_j crosses zero and the
+        joint's acceleration is ≈ q''_j ṡ². Such a row couples the two ends the wrong way: a
+        forward pass would zig-zag and the sinking would have no greatest solution to reach.
+        It is replaced by the cap x_i, x_{i+1} ≤ X with (p2 + q2)·X + (p1 + q1)·√X = W, which
+        implies it (the loss is of order a / (2Δ·b), small exactly where this applies).
+        An inequality with p2 ≤ 0 and q2 ≤ 0 (and p1, q1 ≤ 0) holds for all x ≥ 0 given W ≥ 0
+        (rest is admissible) and is dropped.
+        """
+        coupled = (self.p2 > 0) & (self.q2 > 0)
+        slack = (self.p2 <= 0) & (self.q2 <= 0) & (self.p1 <= 0) & (self.q1 <= 0) & (self.W >= 0)
+        if coupled.any():
+            X = max_x(np.maximum(self.W, 0.0), self.p2 + self.q2, self.p1 + self.q1)
+            X = np.where(coupled, X, np.inf).min(axis=1)
+            np.minimum.at(self.caps, np.arange(len(X)), X)
+            np.minimum.at(self.caps, np.arange(len(X)) + 1, X)
+        neutral = coupled | slack
+        for arr in (self.p2, self.p1, self.q2, self.q1):
+            arr[neutral] = 0.0
+        self.W[neutral] = 1.0
 
     # --- evaluation on a subset of segments
     def lhs(self, seg: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -355,32 +384,31 @@ def sink(seg_rows: SegmentRows, x: np.ndarray, options: VsOptions, history: list
         segs = active[bad_seg]
         v = viol[bad_seg]
         new = x.copy()
-        if options.sinking == "exact":
-            rho_b = seg_rows.rho_backward(segs, x)
-            rho_f = seg_rows.rho_forward(segs, x)
-            p2, q2 = seg_rows.p2[segs], seg_rows.q2[segs]
-            # which end to lower for each violated inequality (paper steps 4 and 5)
-            can_b = (p2 > 0) & (rho_b >= 0)
-            can_f = q2 > 0
-            prefer_end = seg_rows.upper[None, :]  # s̈ too large -> lower the ending point
-            use_f = v & can_f & (prefer_end | ~can_b)
-            use_b = v & ~use_f & can_b
-            stuck = v & ~use_f & ~use_b
-            if stuck.any():
-                r = np.argwhere(stuck)[0]
-                raise InfeasibleError(
-                    f"velocity sinking cannot satisfy segment {segs[r[0]]} (row {seg_rows.row[r[1]]}); "
-                    f"the grid may be too coarse")
-            bf = np.where(use_f, np.where(rho_f >= 0, max_x(np.maximum(rho_f, 0.0), q2, seg_rows.q1[segs]), 0.0), np.inf).min(axis=1)
+        rho_b = seg_rows.rho_backward(segs, x)
+        rho_f = seg_rows.rho_forward(segs, x)
+        p2, q2 = seg_rows.p2[segs], seg_rows.q2[segs]
+        # which end to lower for each violated inequality (paper steps 4 and 5): s̈ too large ->
+        # the ending point; s̈ too small -> the starting point; the other end where that cannot help
+        can_b = (p2 > 0) & (rho_b >= 0)
+        can_f = q2 > 0
+        use_f = v & can_f & (seg_rows.upper[None, :] | ~can_b)
+        use_b = v & ~use_f & can_b
+        stuck = v & ~use_f & ~use_b
+        if stuck.any():
+            r = np.argwhere(stuck)[0]
+            raise InfeasibleError(
+                f"velocity sinking cannot satisfy segment {segs[r[0]]} (row {seg_rows.row[r[1]]}); "
+                f"the grid may be too coarse")
+        if options.sinking == "exact":  # lower to exactly the largest admissible value
+            bf = np.where(use_f, np.where(rho_f >= 0, max_x(np.maximum(rho_f, 0.0), q2, seg_rows.q1[segs]), 0.0),
+                          np.inf).min(axis=1)
             bb = np.where(use_b, max_x(np.maximum(rho_b, 0.0), p2, seg_rows.p1[segs]), np.inf).min(axis=1)
-            np.minimum.at(new, segs + 1, bf)
-            np.minimum.at(new, segs, bb)
-        else:  # the paper's "slightly down"
-            f = 1.0 - options.sink_step
-            lower_end = (v & seg_rows.upper[None, :]).any(axis=1)
-            lower_start = (v & ~seg_rows.upper[None, :]).any(axis=1)
-            new[segs[lower_end] + 1] = x[segs[lower_end] + 1] * f * f
-            new[segs[lower_start]] = np.minimum(new[segs[lower_start]], x[segs[lower_start]] * f * f)
+        else:  # the paper's "slightly down": ṡ × (1 − sink_step)
+            f2 = (1.0 - options.sink_step) ** 2
+            bf = np.where(use_f.any(axis=1), x[segs + 1] * f2, np.inf)
+            bb = np.where(use_b.any(axis=1), x[segs] * f2, np.inf)
+        np.minimum.at(new, segs + 1, bf)
+        np.minimum.at(new, segs, bb)
         changed = np.nonzero(new < x)[0]
         lowered[changed] = True
         x = new
@@ -392,29 +420,48 @@ def sink(seg_rows: SegmentRows, x: np.ndarray, options: VsOptions, history: list
     return x, iterations, int(lowered.sum())
 
 
+class VelocitySinking:
+    """The algorithm object (toppra style): rows on a grid + options; ``run(cap)`` solves.
+
+    AVC, ATC and the segment inequalities are computed once; ``run`` can be called again
+    with a lower cap (the planner's repair of between-grid-point excess) at the cost of the
+    passes and the sinking only.
+    """
+
+    def __init__(self, rows: Rows, s: np.ndarray, options: VsOptions, x_start: float = 0.0, x_end: float = 0.0):
+        self.rows, self.s, self.options = rows, s, options
+        self.x_start, self.x_end = x_start, x_end
+        static_feasibility(rows, s)
+        avc, atc_exact = avc_atc_exact(rows, options.backend)
+        if options.atc == "scan":
+            finite = np.isfinite(avc)
+            sd_max = np.sqrt(np.where(finite, avc, np.max(avc[finite]) if finite.any() else 1.0))
+            atc = atc_scan(rows, sd_max, options.scan_levels)
+        elif options.atc == "exact":
+            atc = atc_exact
+        else:
+            raise ValueError(f"unknown atc method {options.atc!r}")
+        self.avc, self.atc = avc, atc
+        self.mmv = np.minimum(avc, atc)
+        if not np.all(np.isfinite(self.mmv)):
+            i = int(np.argmin(np.isfinite(self.mmv)))
+            raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
+        self.seg_rows = SegmentRows.build(rows, s, options.discretization)
+        if options.sinking == "exact":
+            self.mmv = np.minimum(self.mmv, self.seg_rows.caps)
+
+    def run(self, cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
+        mmv = self.mmv if cap is None else np.minimum(self.mmv, cap)
+        v1 = forward_pass(self.seg_rows, mmv, self.x_start, self.options.backend)
+        v2 = backward_pass(self.seg_rows, mmv, self.x_end, self.options.backend)
+        pmv = np.minimum(mmv, np.minimum(v1, v2))
+        history: list[np.ndarray] | None = [pmv.copy()] if keep_history else None
+        x, iterations, sunk = sink(self.seg_rows, pmv, self.options, history)
+        return GridProfile(s=self.s, x=x, avc=np.sqrt(self.avc), atc=np.sqrt(self.atc), mmv=np.sqrt(mmv),
+                           pmv=np.sqrt(pmv), iterations=iterations, sunk_points=sunk, history=history or [])
+
+
 def solve(rows: Rows, s: np.ndarray, options: VsOptions, x_start: float = 0.0, x_end: float = 0.0,
           cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
     """Run all VS stages on point rows over grid s. ``cap`` optionally lowers the MMV further."""
-    static_feasibility(rows, s)
-    avc, atc_exact = avc_atc_exact(rows)
-    if options.atc == "scan":
-        sd_max = np.sqrt(np.where(np.isfinite(avc), avc, np.nanmax(np.where(np.isfinite(avc), avc, 1.0))))
-        atc = atc_scan(rows, sd_max, options.scan_levels)
-    elif options.atc == "exact":
-        atc = atc_exact
-    else:
-        raise ValueError(f"unknown atc method {options.atc!r}")
-    mmv = np.minimum(avc, atc)
-    if cap is not None:
-        mmv = np.minimum(mmv, cap)
-    if not np.all(np.isfinite(mmv)):
-        i = int(np.argmin(np.isfinite(mmv)))
-        raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
-    seg_rows = SegmentRows.build(rows, s, options.discretization)
-    v1 = forward_pass(seg_rows, mmv, x_start, options.backend)
-    v2 = backward_pass(seg_rows, mmv, x_end, options.backend)
-    pmv = np.minimum(mmv, np.minimum(v1, v2))
-    history: list[np.ndarray] = [pmv.copy()] if keep_history else None
-    x, iterations, sunk = sink(seg_rows, pmv, options, history)
-    return GridProfile(s=s, x=x, avc=np.sqrt(avc), atc=np.sqrt(atc), mmv=np.sqrt(mmv), pmv=np.sqrt(pmv),
-                       iterations=iterations, sunk_points=sunk, history=history or [])
+    return VelocitySinking(rows, s, options, x_start, x_end).run(cap, keep_history)

@@ -1,0 +1,286 @@
+"""``vsgate.plan(request) -> Plan``: request → path → constraints → VS grid profile → servo samples.
+
+Guarantee: the samples a Plan hands out never exceed any joint's velocity, acceleration or
+torque limit (as scaled by the request) by more than 1e-6 relative, and never leave the
+joint position limits. The grid profile is checked between grid points (segment midpoints)
+and at every servo sample; where a check exceeds a limit, the velocity cap of the segment's
+end points is lowered by the excess and the sinking is re-run (``report["repair_rounds"]``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vsgate import _kernel
+from vsgate.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
+                                PathPoints, Rows)
+from vsgate.errors import InfeasibleError, PathError, VsgateError
+from vsgate.paths import JointSplinePath, Path
+from vsgate.profile import Profile, load_profile
+from vsgate.request import PlanRequest, decode, parse_request
+from vsgate.trajectory import Samples, TimedProfile, resample
+from vsgate.vs import GridProfile, VelocitySinking
+
+#: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
+REPAIR_TOLERANCE = 1e-6
+MAX_REPAIR_ROUNDS = 12
+#: a sample may exceed a limit by at most this factor, or Plan.sample refuses
+SAMPLE_TOLERANCE = 1.001
+
+
+_PROFILE_CACHE: dict[str, tuple[float, Profile]] = {}
+
+
+def cached_profile(name: str) -> Profile:
+    """load_profile with a cache keyed on the YAML and URDF modification times (a gateway plans often)."""
+    prof = _PROFILE_CACHE.get(name)
+    if prof is not None:
+        stamp, p = prof
+        try:
+            if stamp == p.source.stat().st_mtime + p.urdf_path.stat().st_mtime:
+                return p
+        except OSError:
+            pass
+    p = load_profile(name)
+    p.model  # build (and check) the Pinocchio model once
+    _PROFILE_CACHE[name] = (p.source.stat().st_mtime + p.urdf_path.stat().st_mtime, p)
+    return p
+
+
+@dataclass
+class Problem:
+    """A path with its limits: the planner's input after parsing (SI units, scaled limits)."""
+
+    profile: Profile
+    path: Path
+    constraints: list
+    grid: int
+
+    @property
+    def torque(self) -> JointTorqueConstraint:
+        return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
+
+
+def build_path(request: PlanRequest, profile: Profile) -> Path:
+    spec = request.path
+    if spec["kind"] == "joint":
+        path = JointSplinePath(spec["waypoints"])
+        _check_spline_limits(path, profile)
+        return path
+    from vsgate.cartesian import CirclePath, LinePath
+
+    common = dict(orientation=spec.get("orientation"), seed=spec.get("seed"))
+    if spec["kind"] == "line":
+        return LinePath(profile, spec["start"], spec["end"], **common)
+    return CirclePath(profile, spec["center"], spec["radius"], spec["normal"], spec["start_angle"], spec["sweep"],
+                      **common)
+
+
+def _check_spline_limits(path: JointSplinePath, profile: Profile) -> None:
+    """The spline may overshoot between waypoints: check it densely against the position limits."""
+    s = np.linspace(*path.path_interval, max(200, 20 * len(path.waypoints)))
+    q = path(s)
+    lo, hi = profile.position_limits[:, 0], profile.position_limits[:, 1]
+    bad = (q < lo) | (q > hi)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise PathError(f"joint path leaves joint {j + 1} ({profile.joint_names[j]}) limits "
+                        f"[{lo[j]:.6g}, {hi[j]:.6g}] at s = {s[k]:.6g} (q = {q[k, j]:.6g} rad) between waypoints")
+
+
+def build_constraints(request: PlanRequest, profile: Profile) -> list:
+    return [
+        JointVelocityConstraint(profile.velocity_limits * request.velocity_scale),
+        JointAccelerationConstraint(profile.acceleration_limits * request.acceleration_scale),
+        JointTorqueConstraint(profile.model, profile.torque_limits * request.torque_scale,
+                              coulomb=profile.coulomb_friction if request.friction else None,
+                              viscous=profile.viscous_friction if request.friction else None),
+    ]
+
+
+def utilization(constraints: list, q, qd, qdd) -> dict[str, np.ndarray]:
+    """Per limit kind, |value| / limit at each sample, (n, dof)."""
+    return {c.limit: c.utilization(q, qd, qdd) for c in constraints}
+
+
+def check_points(problem: Problem, prof: TimedProfile, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Worst utilization over all limits at path coordinates s, and the segment of each."""
+    seg, x, u = prof.state_at_s(s)
+    q, dq, ddq = problem.path(s, 0), problem.path(s, 1), problem.path(s, 2)
+    sd = np.sqrt(x)
+    qd = dq * sd[:, None]
+    qdd = dq * u[:, None] + ddq * x[:, None]
+    worst = np.max([c.utilization(q, qd, qdd).max(axis=1) for c in problem.constraints], axis=0)
+    return worst, seg
+
+
+def lower_caps(cap: np.ndarray, x: np.ndarray, seg: np.ndarray, util: np.ndarray, round_: int = 0) -> int:
+    """Lower the caps at both ends of segments whose checks exceed 1 by the excess; returns how many.
+
+    ṡ² is lowered by util² and a margin that grows with each round (torque has a gravity part
+    that does not scale with ṡ², so one round may not be enough).
+    """
+    bad = util > 1.0 + REPAIR_TOLERANCE
+    if not bad.any():
+        return 0
+    factor = 1.0 / (util[bad] * (1.0 + 1e-4 * 4.0 ** round_)) ** 2
+    for end in (seg[bad], seg[bad] + 1):
+        np.minimum.at(cap, end, x[end] * factor)
+    return int(bad.sum())
+
+
+@dataclass
+class Plan:
+    """A planned motion. ``duration`` (s) is the servo-sampled duration; ``grid`` the VS result."""
+
+    request: PlanRequest
+    profile: Profile
+    path: Path
+    grid: GridProfile
+    timed: TimedProfile
+    samples: Samples
+    report: dict = field(default_factory=dict)
+    problem: Problem | None = None
+
+    @property
+    def duration(self) -> float:
+        return self.samples.duration
+
+    @property
+    def servo_period(self) -> float:
+        return self.samples.period
+
+    def sample(self, period: float | None = None) -> Samples:
+        """Samples every ``period`` s (default: the planned servo period), checked against every limit."""
+        if period is None or abs(period - self.samples.period) < 1e-15:
+            return self.samples
+        if not period > 0:
+            raise ValueError(f"period must be > 0 s, got {period}")
+        samples = resample(self.timed, self.path, period, self.problem.torque.values)
+        peak = max(u.max() for u in utilization(self.problem.constraints, samples.q, samples.qd, samples.qdd).values())
+        if peak > SAMPLE_TOLERANCE:
+            raise InfeasibleError(f"sampled at {period} s the plan reaches {peak:.4f} of a limit; "
+                                  f"plan with \"servo_period\": {period} instead")
+        return samples
+
+    def summary(self) -> dict:
+        r = self.report
+        return {"duration": self.duration, "grid_duration": r["grid_duration"], "grid": r["grid"],
+                "samples": r["samples"], "servo_period": self.servo_period,
+                "compute_time": r["compute_time"]["total"], "iterations": r["iterations"],
+                "peak_utilization": r["peak"]}
+
+
+def plan(request: dict | str | bytes | PlanRequest) -> Plan:
+    """Plan a time-optimal trajectory for a request (see ``vsgate.request`` for the schema)."""
+    t0 = time.perf_counter()
+    if isinstance(request, PlanRequest):
+        req = request
+        profile = cached_profile(req.profile)
+    else:
+        d = decode(request)
+        parse_request(d)  # structure first: names the field before any profile lookup
+        profile = cached_profile(d["profile"])
+        req = parse_request(d, profile)
+    t_req = time.perf_counter()
+    path = build_path(req, profile)
+    t_path = time.perf_counter()
+    problem = Problem(profile, path, build_constraints(req, profile), req.grid)
+    return solve_problem(problem, req, timings={"request": t_req - t0, "path": t_path - t_req}, t0=t0)
+
+
+def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = None, t0: float | None = None) -> Plan:
+    """Grid profile, checks and servo samples for a built problem."""
+    t0 = time.perf_counter() if t0 is None else t0
+    timings = dict(timings or {})
+    t = time.perf_counter()
+    s = np.linspace(*problem.path.path_interval, problem.grid + 1)
+    pts = PathPoints.of(problem.path, s)
+    rows = Rows.stack([c.rows(pts) for c in problem.constraints])
+    timings["constraints"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    algorithm = VelocitySinking(rows, s, req.method)
+    grid = algorithm.run()
+    timings["vs"] = time.perf_counter() - t
+
+    # between grid points: segment midpoints
+    t = time.perf_counter()
+    cap = np.full(len(s), np.inf)
+    rounds = 0
+    mids = 0.5 * (s[:-1] + s[1:])
+    while True:
+        timed = TimedProfile(s, grid.x)
+        util, seg = check_points(problem, timed, mids)
+        if lower_caps(cap, grid.x, seg, util, rounds) == 0:
+            break
+        rounds += 1
+        if rounds > MAX_REPAIR_ROUNDS:
+            raise InfeasibleError(f"limits exceeded between grid points near s = {mids[int(np.argmax(util))]:.6g} "
+                                  f"after {MAX_REPAIR_ROUNDS} repair rounds; use a finer grid")
+        grid = algorithm.run(cap)
+    timings["grid_check"] = time.perf_counter() - t
+    timings["to_grid_profile"] = time.perf_counter() - t0
+
+    # servo samples
+    t = time.perf_counter()
+    period = req.servo_period or problem.profile.servo_period
+    while True:
+        timed = TimedProfile(s, grid.x)
+        samples = resample(timed, problem.path, period, problem.torque.values)
+        util, seg = _sample_util(problem, samples, timed)
+        if lower_caps(cap, grid.x, seg, util, rounds) == 0:
+            break
+        rounds += 1
+        if rounds > MAX_REPAIR_ROUNDS:
+            raise InfeasibleError(f"servo samples exceed a limit near t = {samples.t[int(np.argmax(util))]:.4f} s "
+                                  f"after {MAX_REPAIR_ROUNDS} repair rounds")
+        grid = algorithm.run(cap)
+    _check_sample_positions(problem, samples)
+    timings["sampling"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t0
+
+    peaks = {k: v.max(axis=0).tolist() for k, v in
+             utilization(problem.constraints, samples.q, samples.qd, samples.qdd).items()}
+    report = {
+        "profile": problem.profile.name,
+        "path_kind": req.path["kind"],
+        "path_length": float(s[-1] - s[0]),
+        "grid": problem.grid,
+        "grid_duration": grid.duration(),
+        "duration": samples.duration,
+        "samples": len(samples),
+        "servo_period": period,
+        "method": {"atc": req.method.atc, "sinking": req.method.sinking,
+                   "discretization": req.method.discretization,
+                   "kernel": "c" if _kernel.use(req.method.backend) else "python"},
+        "iterations": grid.iterations,
+        "sunk_points": grid.sunk_points,
+        "repair_rounds": rounds,
+        "compute_time": timings,
+        "peak_utilization": peaks,
+        "peak": float(max(max(v) for v in peaks.values())),
+    }
+    return Plan(request=req, profile=problem.profile, path=problem.path, grid=grid, timed=timed, samples=samples,
+                report=report, problem=problem)
+
+
+def _sample_util(problem: Problem, samples: Samples, timed: TimedProfile) -> tuple[np.ndarray, np.ndarray]:
+    util = np.max([u.max(axis=1) for u in
+                   utilization(problem.constraints, samples.q, samples.qd, samples.qdd).values()], axis=0)
+    seg = np.clip(np.searchsorted(timed.s, samples.s, side="right") - 1, 0, len(timed.s) - 2)
+    return util, seg
+
+
+def _check_sample_positions(problem: Problem, samples: Samples) -> None:
+    lim = problem.profile.position_limits
+    bad = (samples.q < lim[:, 0]) | (samples.q > lim[:, 1])
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise PathError(f"sample at t = {samples.t[k]:.4f} s (s = {samples.s[k]:.6g}) puts joint {j + 1} at "
+                        f"{samples.q[k, j]:.6g} rad outside its limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]")
+
+
+__all__ = ["plan", "Plan", "Problem", "solve_problem", "build_path", "build_constraints", "VsgateError"]

@@ -1,0 +1,261 @@
+"""The plan request: one JSON schema for the Python API, the CLI and Zenoh.
+
+Every error is a :class:`~vsgate.errors.RequestError` (or PathError/ProfileError) whose
+message names the field, e.g. ``path.waypoints[2][4]: 3.9 rad outside joint 5 limits``.
+Units: rad, m, s; scales are fractions of the profile's limits in (0, 1].
+
+Schema (see README.md for examples)::
+
+    {
+      "profile": "ur10",                             # required
+      "path": {"kind": "joint", "waypoints": [[6 × rad], ...]}          # ≥ 2 waypoints
+            | {"kind": "line", "start": [x, y, z], "end": [x, y, z]}    # m, base frame
+            | {"kind": "circle", "center": [x, y, z], "radius": r, "normal": [0, 0, 1],
+               "start_angle": 0.0, "sweep": 6.283}                     # rad
+            # line/circle also take "orientation": [x, y, z, w] and "seed": [6 × rad]
+      "grid": 1000,                                  # segments, 2 … 100000
+      "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0},
+      "servo_period": 0.004,                         # s, default from the profile
+      "friction": true,                              # use the profile's friction model
+      "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
+                 "sinking": "exact" | "step", "sink_step": 0.005,
+                 "discretization": "interpolation" | "collocation"}
+    }
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from vsgate.errors import RequestError
+from vsgate.vs import VsOptions
+
+MAX_GRID = 100_000
+TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples"}
+PATH_FIELDS = {
+    "joint": {"kind", "waypoints"},
+    "line": {"kind", "start", "end", "orientation", "seed"},
+    "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
+}
+LIMIT_FIELDS = ("velocity_scale", "acceleration_scale", "torque_scale")
+METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization"}
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A validated request. ``path`` keeps the validated path dict (numbers as floats)."""
+
+    profile: str
+    path: dict
+    grid: int = 1000
+    velocity_scale: float = 1.0
+    acceleration_scale: float = 1.0
+    torque_scale: float = 1.0
+    servo_period: float | None = None
+    friction: bool = True
+    method: VsOptions = field(default_factory=VsOptions)
+    label: str = ""
+    return_samples: bool = False
+
+    def to_dict(self) -> dict:
+        m = self.method
+        return {
+            "profile": self.profile, "path": self.path, "grid": self.grid,
+            "limits": {"velocity_scale": self.velocity_scale, "acceleration_scale": self.acceleration_scale,
+                       "torque_scale": self.torque_scale},
+            "servo_period": self.servo_period, "friction": self.friction,
+            "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
+                       "discretization": m.discretization},
+            "label": self.label,
+        }
+
+
+def _fail(where: str, msg: str):
+    raise RequestError(f"{where}: {msg}")
+
+
+def _number(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        _fail(where, f"must be a number, got {json.dumps(v) if _jsonable(v) else repr(v)}")
+    if not math.isfinite(v):
+        _fail(where, f"must be finite, got {v}")
+    return float(v)
+
+
+def _jsonable(v) -> bool:
+    try:
+        json.dumps(v)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def _vector(v: Any, n: int | None, where: str) -> list[float]:
+    if not isinstance(v, (list, tuple)):
+        _fail(where, f"must be a list of {n if n else 'some'} numbers")
+    if n is not None and len(v) != n:
+        _fail(where, f"must have {n} numbers, got {len(v)}")
+    return [_number(x, f"{where}[{i}]") for i, x in enumerate(v)]
+
+
+def _check_fields(d: dict, allowed: set, where: str):
+    for k in d:
+        if k not in allowed:
+            _fail(f"{where}{k}", f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def decode(payload: str | bytes | dict) -> dict:
+    """JSON text/bytes -> dict; NaN/Infinity literals are refused."""
+    if isinstance(payload, dict):
+        return payload
+    if isinstance(payload, (bytes, bytearray, memoryview)):
+        try:
+            payload = bytes(payload).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise RequestError(f"request: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+    def no_constants(name):
+        raise RequestError(f"request: {name} is not a number JSON allows")
+
+    try:
+        obj = json.loads(payload, parse_constant=no_constants)
+    except json.JSONDecodeError as exc:
+        raise RequestError(f"request: malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    if not isinstance(obj, dict):
+        raise RequestError("request: must be a JSON object")
+    return obj
+
+
+def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
+    """Validate a request. With ``profile`` (a loaded Profile) the joint-space checks run too."""
+    d = decode(payload)
+    _check_fields(d, TOP_FIELDS, "")
+    if "profile" not in d:
+        _fail("profile", "missing (e.g. \"ur10\")")
+    if not isinstance(d["profile"], str) or not d["profile"]:
+        _fail("profile", "must be a profile name")
+    if "path" not in d:
+        _fail("path", "missing")
+    path = _parse_path(d["path"], profile)
+
+    grid = d.get("grid", 1000)
+    if isinstance(grid, bool) or not isinstance(grid, int):
+        _fail("grid", f"must be an integer number of segments, got {grid!r}")
+    if not 2 <= grid <= MAX_GRID:
+        _fail("grid", f"must be in [2, {MAX_GRID}], got {grid}")
+
+    limits = d.get("limits", {})
+    if not isinstance(limits, dict):
+        _fail("limits", "must be an object")
+    _check_fields(limits, set(LIMIT_FIELDS), "limits.")
+    scales = {}
+    for k in LIMIT_FIELDS:
+        v = _number(limits.get(k, 1.0), f"limits.{k}")
+        if not 0 < v <= 1:
+            _fail(f"limits.{k}", f"must be in (0, 1] (a fraction of the profile's limit), got {v}")
+        scales[k] = v
+
+    period = d.get("servo_period")
+    if period is not None:
+        period = _number(period, "servo_period")
+        if not 1e-4 <= period <= 0.1:
+            _fail("servo_period", f"must be in [0.0001, 0.1] s, got {period}")
+
+    friction = d.get("friction", True)
+    if not isinstance(friction, bool):
+        _fail("friction", "must be true or false")
+    return_samples = d.get("return_samples", False)
+    if not isinstance(return_samples, bool):
+        _fail("return_samples", "must be true or false")
+    label = d.get("label", "")
+    if not isinstance(label, str) or len(label) > 200:
+        _fail("label", "must be a string of at most 200 characters")
+
+    return PlanRequest(profile=d["profile"], path=path, grid=grid, servo_period=period, friction=friction,
+                       method=_parse_method(d.get("method", {})), label=label, return_samples=return_samples,
+                       **scales)
+
+
+def _parse_method(m: Any) -> VsOptions:
+    if not isinstance(m, dict):
+        _fail("method", "must be an object")
+    _check_fields(m, METHOD_FIELDS, "method.")
+    variant = m.get("variant", "exact")
+    if variant not in ("exact", "paper"):
+        _fail("method.variant", f"must be \"exact\" or \"paper\", got {variant!r}")
+    opts = VsOptions.paper() if variant == "paper" else VsOptions()
+    for key, allowed in (("atc", ("exact", "scan")), ("sinking", ("exact", "step")),
+                         ("discretization", ("interpolation", "collocation"))):
+        if key in m:
+            if m[key] not in allowed:
+                _fail(f"method.{key}", f"must be one of {', '.join(allowed)}, got {m[key]!r}")
+            setattr(opts, key, m[key])
+    if "scan_levels" in m:
+        v = m["scan_levels"]
+        if isinstance(v, bool) or not isinstance(v, int) or not 2 <= v <= 100_000:
+            _fail("method.scan_levels", f"must be an integer in [2, 100000], got {v!r}")
+        opts.scan_levels = v
+    if "sink_step" in m:
+        v = _number(m["sink_step"], "method.sink_step")
+        if not 0 < v < 0.5:
+            _fail("method.sink_step", f"must be in (0, 0.5), got {v}")
+        opts.sink_step = v
+    return opts
+
+
+def _parse_path(p: Any, profile) -> dict:
+    if not isinstance(p, dict):
+        _fail("path", "must be an object with a \"kind\"")
+    kind = p.get("kind")
+    if kind not in PATH_FIELDS:
+        _fail("path.kind", f"must be one of {', '.join(PATH_FIELDS)}, got {kind!r}")
+    _check_fields(p, PATH_FIELDS[kind], "path.")
+    dof = profile.dof if profile is not None else None
+    out: dict = {"kind": kind}
+    if kind == "joint":
+        wps = p.get("waypoints")
+        if not isinstance(wps, list) or len(wps) < 2:
+            _fail("path.waypoints", "must be a list of at least 2 joint configurations")
+        n = dof if dof is not None else (len(wps[0]) if isinstance(wps[0], list) else None)
+        out["waypoints"] = [_vector(w, n, f"path.waypoints[{k}]") for k, w in enumerate(wps)]
+        if profile is not None:
+            lim = profile.position_limits
+            for k, w in enumerate(out["waypoints"]):
+                for j, v in enumerate(w):
+                    if not lim[j, 0] <= v <= lim[j, 1]:
+                        _fail(f"path.waypoints[{k}][{j}]", f"{v:.6g} rad outside joint {j + 1} "
+                              f"({profile.joint_names[j]}) limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]")
+        for k in range(1, len(out["waypoints"])):
+            if max(abs(a - b) for a, b in zip(out["waypoints"][k], out["waypoints"][k - 1])) < 1e-9:
+                _fail(f"path.waypoints[{k}]", f"duplicates waypoints[{k - 1}] (consecutive waypoints must differ)")
+        return out
+    vec_fields = {"line": ("start", "end"), "circle": ("center",)}[kind]
+    for f in vec_fields:
+        if f not in p:
+            _fail(f"path.{f}", "missing")
+        out[f] = _vector(p[f], 3, f"path.{f}")
+    if kind == "line":
+        if math.dist(out["start"], out["end"]) < 1e-9:
+            _fail("path.end", "equals path.start (a line needs two distinct points)")
+    else:
+        if "radius" not in p:
+            _fail("path.radius", "missing")
+        out["radius"] = _number(p["radius"], "path.radius")
+        if out["radius"] <= 0:
+            _fail("path.radius", f"must be > 0 m, got {out['radius']}")
+        out["normal"] = _vector(p.get("normal", [0.0, 0.0, 1.0]), 3, "path.normal")
+        if math.hypot(*out["normal"]) < 1e-9:
+            _fail("path.normal", "must be a non-zero vector")
+        out["start_angle"] = _number(p.get("start_angle", 0.0), "path.start_angle")
+        out["sweep"] = _number(p.get("sweep", 2 * math.pi), "path.sweep")
+        if abs(out["sweep"]) < 1e-9:
+            _fail("path.sweep", "must be non-zero (rad)")
+    if "orientation" in p:
+        out["orientation"] = _vector(p["orientation"], 4, "path.orientation")
+        if abs(math.hypot(*out["orientation"]) - 1.0) > 1e-6:
+            _fail("path.orientation", "quaternion (x, y, z, w) must have unit norm")
+    if "seed" in p:
+        out["seed"] = _vector(p["seed"], dof, "path.seed")
+    return out
