@@ -34,15 +34,31 @@ class PlanResult:
     report: dict[str, Any]
     samples: Any
     profile: str
+    servo_samples: Any = None
+    servo_error: dict[str, Any] | None = None
 
 
 def plan_request(request: dict) -> PlanResult:
-    """Plan ``request`` (the ``vsgate plan`` schema) here and now. Raises the planner's ``VsgateError``s."""
+    """Plan ``request`` (the ``vsgate plan`` schema) here and now. Raises the planner's ``VsgateError``s.
+
+    ``samples`` are at the request's servo period; ``servo_samples`` at the profile's servo period, the
+    cycle the drives are configured for (the same object when the periods agree). When resampling at the
+    profile's period breaks a limit, ``servo_samples`` is None and ``servo_error`` says why (the plan can
+    still be returned, but not executed).
+    """
     import vsgate
 
     plan = vsgate.plan(request)
+    samples = plan.sample()
+    servo_samples, servo_error = samples, None
+    if abs(plan.profile.servo_period - samples.period) > 1e-12:
+        try:
+            servo_samples = plan.sample(plan.profile.servo_period)
+        except VsgateError as exc:
+            servo_samples, servo_error = None, exc.to_dict()
     return PlanResult(duration=float(plan.duration), summary=plan.summary(), report=plan.report,
-                      samples=plan.sample(), profile=plan.profile.name)
+                      samples=samples, profile=plan.profile.name, servo_samples=servo_samples,
+                      servo_error=servo_error)
 
 
 def _warm_up() -> bool:

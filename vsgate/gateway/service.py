@@ -298,7 +298,11 @@ class Gateway:
     def _start(self, record: PlanRecord, approach: bool) -> dict:
         snap = self.motion.snapshot()
         self._check_ready(snap)
-        samples = record.result.samples
+        samples = record.result.servo_samples
+        if samples is None:
+            err = record.result.servo_error or {}
+            raise SafetyError(f"plan {record.plan_id} cannot run at the drives' servo period "
+                              f"{self.profile.servo_period:g} s: {err.get('message', 'resampling failed')}")
         q_start = np.asarray(samples.q[0], dtype=float)
         q_actual = np.asarray(snap.q, dtype=float)
         diff = np.abs(q_start - q_actual)
@@ -312,7 +316,9 @@ class Gateway:
                     f"({self.profile.joint_names[joint]}), tolerance {tol:g} rad; resend with \"approach\": true "
                     "for a time-optimal approach move", float(diff[joint]), joint)
             approach_result = self._plan_approach(record.request, q_actual, q_start)
-            samples = concatenate_samples(approach_result.samples, samples)
+            if approach_result.servo_samples is None:
+                raise SafetyError(f"approach move cannot run at the servo period: {approach_result.servo_error}")
+            samples = concatenate_samples(approach_result.servo_samples, samples)
             approach_info = {"duration": approach_result.duration, "distance": float(diff[joint])}
         execution = ExecutionRecord(new_id("exec"), record.plan_id, float(samples.t[-1] - samples.t[0]),
                                     approach_info["duration"] if approach_info else 0.0)
@@ -406,12 +412,22 @@ class Gateway:
 
 
 def concatenate_samples(first: Any, second: Any) -> Any:
-    """``first`` then ``second`` as one trajectory; ``second``'s times shifted to follow ``first`` by one period."""
-    period = float(second.t[1] - second.t[0]) if len(second.t) > 1 else float(first.t[1] - first.t[0])
-    offset = float(first.t[-1]) + period - float(second.t[0])
-    fields = {"t": np.concatenate([first.t, np.asarray(second.t) + offset])}
-    for name in ("q", "qd", "qdd", "tau"):
-        fields[name] = np.concatenate([getattr(first, name), getattr(second, name)], axis=0)
+    """``first`` then ``second`` as one trajectory sampled every ``period`` s (both must share it).
+
+    ``second``'s times are shifted to follow ``first``'s last sample by one period; every other per-sample
+    array (q, qd, qdd, tau, s, ...) is stacked. Both are rest-to-rest, so the join holds still for one cycle.
+    """
+    period = float(second.period)
+    if abs(float(first.period) - period) > 1e-12:
+        raise SafetyError(f"cannot join trajectories sampled at {first.period} s and {period} s")
+    n1, n2 = len(first.t), len(second.t)
+    fields = {"t": np.concatenate([np.asarray(first.t, dtype=float),
+                                   np.asarray(second.t, dtype=float) - float(second.t[0])
+                                   + float(first.t[-1]) + period])}
+    for f in dataclasses.fields(second):
+        a, b = getattr(first, f.name), getattr(second, f.name)
+        if f.name != "t" and isinstance(b, np.ndarray) and b.ndim >= 1 and len(b) == n2 and len(a) == n1:
+            fields[f.name] = np.concatenate([a, b], axis=0)
     return dataclasses.replace(second, **fields)
 
 
