@@ -4,6 +4,7 @@
     vsgate client execute --plan-id plan-... [--approach]
     vsgate client execute --request request.json [--approach] [--no-wait]
     vsgate client stop
+    vsgate client enable
     vsgate client state [--follow]
 
 Without ``--zenoh-config`` the client connects (client mode) to tcp/127.0.0.1:7447.
@@ -34,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--approach", action="store_true", help="move to the path start first if the arm is elsewhere")
     e.add_argument("--no-wait", action="store_true", help="return once accepted")
     sub.add_parser("stop", help="quick stop now")
+    sub.add_parser("enable", help="fault reset + enable the drives (after a stop or a fault)")
     s = sub.add_parser("state", help="print the gateway's state")
     s.add_argument("--follow", action="store_true", help="keep printing state messages")
 
@@ -80,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
             return 0 if event.get("event") == "finished" else 1
         elif args.action == "stop":
             print(json.dumps(client.stop()))
+        elif args.action == "enable":
+            print(json.dumps(client.enable()))
         elif args.action == "state":
             with client.subscribe("state") as sub:
                 while True:

@@ -107,6 +107,10 @@ class Client:
     def stop(self) -> dict:
         return self.query(self.keys.stop, {})
 
+    def enable(self) -> dict:
+        """Fault reset + enable the drives (after a stop or a fault)."""
+        return self.query(self.keys.enable, {})
+
     def alive(self, timeout: float = 2.0) -> bool:
         """True when the gateway's liveliness token is visible."""
         for reply in self.session.liveliness().get(self.keys.alive, timeout=timeout):

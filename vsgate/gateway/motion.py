@@ -63,6 +63,9 @@ class MotionController(Protocol):
     def stop(self, timeout: float) -> bool:
         """Quick stop now; True once every drive reports it within ``timeout`` seconds."""
 
+    def enable(self) -> None:
+        """Fault reset where needed, then enable every drive holding its actual position (idle only)."""
+
     def set_event_sink(self, sink: EventSink) -> None:
         ...
 

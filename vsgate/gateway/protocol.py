@@ -51,6 +51,10 @@ class Keys:
         return f"{self.prefix}/stop"
 
     @property
+    def enable(self) -> str:
+        return f"{self.prefix}/enable"
+
+    @property
     def state(self) -> str:
         return f"{self.prefix}/state"
 

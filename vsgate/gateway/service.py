@@ -9,7 +9,10 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
   ``"approach": true``. Reply ``{"accepted": true, "execution_id", "plan_id", "duration", "approach"}``
   or an error: ``refused`` (drives not enabled, fault, another motion running, far from the path
   start: the error carries ``"approach_available": true`` and the distance), ``unknown_plan``, ...
-- ``vsgate/ROBOT/stop`` (queryable): quick stop; the reply comes when every drive reports it.
+- ``vsgate/ROBOT/stop`` (queryable): quick stop; the reply comes when every drive reports it
+  (``{"stopped": true, "was_running": ...}``). Stop while idle is a no-op that says so.
+- ``vsgate/ROBOT/enable`` (queryable): after a stop or a fault, fault reset + enable every drive,
+  holding its actual position (refused while a motion runs).
 - ``vsgate/ROBOT/state`` (publisher, ~50 Hz, congestion control DROP): feedback ``q`` (rad), drive states,
   running execution's progress.
 - ``vsgate/ROBOT/events`` (publisher, reliable, BLOCK): ``started``, ``finished`` (with ``statistics``),
@@ -154,7 +157,8 @@ class Gateway:
         self._entities += [self._state_pub, self._events_pub]
         for key, lane, handler in ((self.keys.plan, "plan", self._handle_plan),
                                    (self.keys.execute, "execute", self._handle_execute),
-                                   (self.keys.stop, "stop", self._handle_stop)):
+                                   (self.keys.stop, "stop", self._handle_stop),
+                                   (self.keys.enable, "execute", self._handle_enable)):
             self._entities.append(s.declare_queryable(key, self._dispatcher(lane, key, handler)))
         for name, target in (("state", self._state_loop), ("events", self._events_loop)):
             t = threading.Thread(target=target, name=f"{o.robot}-{name}", daemon=True)
@@ -355,6 +359,16 @@ class Gateway:
                               f"{self.options.stop_timeout:g} s")
         return {"stopped": True, "was_running": running is not None,
                 "execution_id": running.execution_id if running else None}
+
+    def _handle_enable(self, query: zenoh.Query) -> dict:
+        if self.motion is None:
+            raise SafetyError(f"gateway {self.options.robot} has no drives attached")
+        with self._exec_lock:
+            if self._execution is not None:
+                raise SafetyError(f"cannot enable while execution {self._execution.execution_id} runs")
+        self.motion.enable()
+        snap = self.motion.snapshot()
+        return {"enabled": snap.enabled, "drives": [dataclasses.asdict(d) for d in snap.drives]}
 
     # ------------------------------------------------------------------ events and state
     def _on_motion_event(self, event: dict) -> None:

@@ -1,0 +1,183 @@
+"""Execute / stop / state / events through the gateway, on the profile's simulated CiA 402 drives
+(python-can virtual bus, real canopen stack) and real Zenoh sessions on loopback."""
+from __future__ import annotations
+
+import secrets
+import time
+
+import numpy as np
+import pytest
+
+from vsgate.gateway.client import Client, GatewayError
+from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
+from vsgate.gateway.drive_side import open_drive_side
+from vsgate.gateway.service import Gateway, GatewayOptions
+from vsgate.profile import load_profile
+
+END_KINDS = ("finished", "stopped", "fault")
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("ur10")
+
+
+@pytest.fixture
+def rig(profile):
+    """(gateway, client, motion) with simulated drives on a fresh virtual bus; everything closed afterwards."""
+    motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True)
+    port = free_port()
+    gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
+                 profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
+    gw.start()
+    client = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
+    try:
+        client.wait_alive()
+        yield gw, client, motion
+    finally:
+        client.close()
+        gw.close()
+
+
+def actual_q(client) -> np.ndarray:
+    return np.asarray(client.next_state(5.0)["q"])
+
+
+def request_from(q0, q1, **extra) -> dict:
+    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
+            **extra}
+
+
+def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        event = events.poll(0.1)
+        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
+            return event
+    raise AssertionError(f"no end event for {execution_id}")
+
+
+def test_execute_reaches_the_final_waypoint_and_publishes_statistics(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    target = q0 + np.array([0.4, 0.2, -0.3, 0.3, -0.2, 0.5])
+    plan = client.plan(request_from(q0, target))
+    seen: list[dict] = []
+    with client.subscribe("events") as events:
+        end = client.execute_and_wait(plan_id=plan["plan_id"], on_progress=seen.append)
+        started = [e for e in events.drain() if e["event"] == "started"]
+    assert end["event"] == "finished"
+    assert end["execution_id"] == end["accepted"]["execution_id"]
+    stats = end["statistics"]
+    samples = gw.plans.get(plan["plan_id"]).result.servo_samples
+    assert stats["samples_sent"] == stats["n_samples"] == len(samples.t)
+    assert stats["send_errors"] == 0
+    assert max(stats["peak_following_error"]) < profile.streaming.following_error_window
+    assert len(started) == 1 and started[0]["execution_id"] == end["execution_id"]
+    # every drive at the final waypoint: in the streamer's final feedback and in the simulated drives
+    tol = 2e-3  # rad; the simulated servo loop converges exponentially during the settle cycles
+    np.testing.assert_allclose(stats["final_positions"], target, atol=tol)
+    np.testing.assert_allclose(motion.sim_arm.positions(), target, atol=tol)
+    np.testing.assert_allclose(actual_q(client), target, atol=tol)
+    progress = [s["execution"]["progress"] for s in seen if s.get("execution")]
+    assert progress and progress == sorted(progress)
+
+
+def test_far_start_is_refused_with_an_offer_then_approached(rig):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    a = q0 + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    b = a + np.array([0.0, 0.2, -0.2, 0.0, 0.0, 0.0])
+    plan = client.plan(request_from(a, b))
+    syncs_before = motion.streamer.syncs_sent
+    with pytest.raises(GatewayError) as info:
+        client.execute(plan_id=plan["plan_id"])
+    assert info.value.code == "refused"
+    assert info.value.body["approach_available"] is True
+    assert info.value.body["distance"] == pytest.approx(0.3, abs=1e-3)
+    assert motion.streamer.syncs_sent == syncs_before  # nothing was sent
+    end = client.execute_and_wait(plan_id=plan["plan_id"], approach=True)
+    assert end["event"] == "finished"
+    approach = end["accepted"]["approach"]
+    assert approach["distance"] == pytest.approx(0.3, abs=1e-3) and approach["duration"] > 0
+    np.testing.assert_allclose(actual_q(client), b, atol=2e-3)
+
+
+def test_execute_while_executing_is_refused_and_stop_ends_it(rig):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    far = q0 + np.array([1.5, -0.4, 0.4, 1.0, 1.0, 1.5])
+    slow = request_from(q0, far, limits={"velocity_scale": 0.1, "acceleration_scale": 0.1})
+    plan = client.plan(slow)
+    assert plan["duration"] > 5.0
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        with pytest.raises(GatewayError, match="another motion is running") as info:
+            client.execute(plan_id=plan["plan_id"])
+        assert info.value.code == "refused"
+        with pytest.raises(GatewayError, match="another motion is running"):
+            client.execute(request=slow)
+        reply = client.stop()
+        assert reply["stopped"] is True and reply["was_running"] is True
+        assert reply["execution_id"] == accepted["execution_id"]
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "stopped"
+    assert end["unconfirmed_nodes"] == []
+    assert sorted(end["stopped_nodes"]) == sorted(d.node_id for d in gw.profile.drives)
+    assert end["statistics"]["samples_sent"] < end["statistics"]["n_samples"]
+    states = {d["state"] for d in client.next_state(5.0)["drives"]}
+    assert states <= {"quick_stop_active", "switch_on_disabled"}
+    # not enabled any more: refused, nothing sent
+    with pytest.raises(GatewayError, match="not enabled"):
+        client.execute(request=request_from(actual_q(client), q0))
+    enabled = client.enable()
+    assert enabled["enabled"] is True
+    end = client.execute_and_wait(request=request_from(actual_q(client), q0))
+    assert end["event"] == "finished"
+
+
+def test_stop_while_idle_is_a_defined_no_op(rig):
+    gw, client, motion = rig
+    q_before = actual_q(client)
+    reply = client.stop()
+    assert reply == {"stopped": True, "was_running": False, "execution_id": None}
+    state = client.next_state(5.0)
+    assert state["enabled"] is True and state["execution"] is None
+    np.testing.assert_allclose(state["q"], q_before, atol=1e-6)
+
+
+def test_a_client_that_disappears_mid_execution_does_not_stop_the_gateway(rig, profile):
+    gw, watcher, motion = rig
+    q0 = actual_q(watcher)
+    target = q0 + np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0])
+    port = int(str(gw._zenoh_config.get_json("listen/endpoints")).rsplit(":", 1)[1].rstrip('"]'))
+    with watcher.subscribe("events") as events:
+        leaver = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
+        accepted = leaver.execute(request=request_from(q0, target, limits={"velocity_scale": 0.3}))
+        leaver.close()  # gone, mid-execution
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(end["statistics"]["final_positions"], target, atol=2e-3)
+    assert watcher.plan(request_from(target, q0))["duration"] > 0  # still serving
+
+
+def test_a_drive_fault_mid_execution_is_reported_and_blocks_execution(rig):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    far = q0 + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    plan = client.plan(request_from(q0, far, limits={"velocity_scale": 0.1, "acceleration_scale": 0.1}))
+    faulty = motion.sim_arm.drives[2]
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        deadline = time.monotonic() + 10
+        while client.next_state(5.0)["execution"] is None and time.monotonic() < deadline:
+            pass
+        faulty.inject_fault(0x5000)
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "fault"
+    assert end["node"] == faulty.node_id
+    assert end["code"] == 0x5000
+    assert "statistics" in end
+    with pytest.raises(GatewayError, match="fault|not enabled"):
+        client.execute(request=request_from(actual_q(client), q0))
+    assert client.enable()["enabled"] is True

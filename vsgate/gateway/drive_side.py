@@ -1,0 +1,298 @@
+"""The gateway's drive side: ``drivers.master.Cia402Master`` + ``vsgate.streamer.Streamer`` behind
+:class:`vsgate.gateway.motion.MotionController`.
+
+Feedback without blocking: while a trajectory streams, positions and statuswords come from the
+drives' TPDO1 answers to SYNC (``FaultMonitor.feedback``); while idle, a supervisor thread reads
+0x6064 and 0x6041 by SDO every ``idle_poll`` s (never during a run, never concurrently with the
+execute path: one lock orders all SDO users here). :meth:`StreamerMotion.snapshot` only reads
+those cached values.
+
+Events (JSON dicts to the gateway's sink), one end event per execution:
+``started``; then exactly one of ``finished`` (all samples sent, no fault; ``statistics`` =
+the streamer's RunStats), ``stopped`` (stop requested) or ``fault`` (``node``, ``code``, ``kind``,
+``message``, plus ``statistics``). A fault seen while idle (statusword fault, EMCY) is reported
+as a ``fault`` event without ``execution_id``, once per fault.
+
+Stop while idle is a no-op (nothing is moving; the drives keep holding position).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from drivers.cia402_objects import Cia402State, NmtState, Statusword
+from vsgate.errors import DriveError, SafetyError
+from vsgate.gateway.motion import DriveStatus, EventSink, ExecutionProgress, MotionSnapshot
+from vsgate.profile import Profile
+from vsgate.stream_checks import SampledTrajectory
+
+log = logging.getLogger(__name__)
+
+
+def state_name(statusword: int | None) -> str:
+    if statusword is None:
+        return "unknown"
+    st = Statusword.state(statusword)
+    return "undefined" if st is None else st.name.lower()
+
+
+class StreamerMotion:
+    """MotionController over a booted, enabled master. Owns ``master``, ``streamer`` and ``closers``
+    (called in order by :meth:`close`, e.g. the simulated arm and the buses)."""
+
+    def __init__(self, profile: Profile, master, streamer, *, closers: list[Callable[[], Any]] | None = None,
+                 idle_poll: float = 0.2, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], Any] | None = None):
+        self.profile = profile
+        self.master = master
+        self.streamer = streamer
+        streamer.on_event = self._on_stream_event
+        self._closers = closers or []
+        self._idle_poll = idle_poll
+        self._clock = clock
+        self._stop_event = threading.Event()
+        self._wake = threading.Event()  # set to poll now (end of a run, close)
+        self._sleep = sleep or self._wake.wait
+        self._sdo_lock = threading.Lock()
+        self._sink: EventSink = lambda event: None
+        self._run = None
+        self._execution_id: str | None = None
+        self._run_lock = threading.Lock()
+        self._counts = np.zeros(profile.dof, dtype=np.int64)
+        self._have_q = False
+        self._statuswords: dict[int, int | None] = {d.node_id: None for d in profile.drives}
+        self._idle_fault_reported: set[int] = set()
+        self._last_fault: str | None = None
+        self._closed = False
+        #: the simulated arm when the drives are simulated in-process (``open_drive_side(sim_drives=True)``)
+        self.sim_arm = None
+        self._poll_once()
+        self._thread = threading.Thread(target=self._supervise, name="vsgate-drive-supervisor", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ feedback
+    def _poll_once(self) -> None:
+        """Read positions and statuswords by SDO (idle only)."""
+        with self._sdo_lock:
+            if self.streamer.busy:
+                return
+            try:
+                counts = self.master.actual_positions_counts()
+                states = self.master.states()
+            except DriveError as exc:
+                log.warning("drive poll failed: %s", exc)
+                return
+        self._counts = np.asarray(counts, dtype=np.int64)
+        self._have_q = True
+        self._statuswords.update(states)
+        self._check_idle_faults(states)
+
+    def _check_idle_faults(self, states: dict[int, int]) -> None:
+        for node, sw in states.items():
+            if Statusword.state(sw) is Cia402State.FAULT:
+                if node not in self._idle_fault_reported:
+                    self._idle_fault_reported.add(node)
+                    emcy = self.master.monitor.emcys[node].code
+                    self._last_fault = f"node {node}: {Statusword.describe(sw)}"
+                    self._sink({"event": "fault", "node": node, "code": emcy, "kind": "fault_bit",
+                                "message": self._last_fault})
+            else:
+                self._idle_fault_reported.discard(node)
+
+    def _supervise(self) -> None:
+        while not self._stop_event.is_set():
+            woken = self._wake.is_set()
+            if not woken:
+                self._sleep(self._idle_poll)
+            if self._stop_event.is_set():
+                return
+            if not self.streamer.busy:
+                self._wake.clear()
+                self._poll_once()
+            elif woken:  # a run is just ending: look again shortly
+                self._sleep(self.profile.servo_period)
+
+    def _live_feedback(self) -> None:
+        fb = self.master.monitor.feedback
+        for j, d in enumerate(self.profile.drives):
+            f = fb[d.node_id]
+            if f.count:
+                self._counts[j] = f.position
+                self._statuswords[d.node_id] = f.statusword
+
+    def snapshot(self) -> MotionSnapshot:
+        running = self.streamer.busy
+        if running:
+            self._live_feedback()
+        q = None
+        if self._have_q:
+            q = np.array([float(m.to_rad(c)) for m, c in zip(self.profile.drives, self._counts)])
+        hb = self.master.monitor.heartbeats
+        drives, enabled, faults = [], bool(self._statuswords), []
+        for d in self.profile.drives:
+            sw = self._statuswords.get(d.node_id)
+            name = state_name(sw)
+            drives.append(DriveStatus(node_id=d.node_id, state=name))
+            if name != "operation_enabled" or hb[d.node_id].state != NmtState.OPERATIONAL:
+                enabled = False
+            if name in ("fault", "fault_reaction_active"):
+                faults.append(f"node {d.node_id}: {name}")
+        execution = None
+        with self._run_lock:
+            exec_id = self._execution_id
+        if exec_id is not None:
+            p = self.streamer.progress
+            period = self.profile.servo_period
+            execution = ExecutionProgress(exec_id, elapsed=p.cycle * period, duration=p.total * period,
+                                          cycles=p.cycle)
+        return MotionSnapshot(q=q, drives=drives, enabled=enabled,
+                              fault="; ".join(faults) if faults else None, execution=execution)
+
+    # ------------------------------------------------------------------ motion
+    def set_event_sink(self, sink: EventSink) -> None:
+        self._sink = sink
+
+    def start(self, execution_id: str, samples: Any) -> None:
+        traj = SampledTrajectory(q=np.asarray(samples.q, dtype=float), period=float(samples.period),
+                                 qd=np.asarray(samples.qd, dtype=float))
+        with self._run_lock:
+            if self._execution_id is not None:
+                raise SafetyError(f"another motion is running (execution {self._execution_id})")
+            self._execution_id = execution_id
+        try:
+            with self._sdo_lock:
+                for f in self.master.monitor.feedback.values():
+                    f.clear()
+                self._run = self.streamer.start(traj)
+        except BaseException:
+            with self._run_lock:
+                self._execution_id = None
+            raise
+
+    def _on_stream_event(self, event) -> None:
+        """Streamer thread: translate to the gateway's events (never blocks: the sink only queues)."""
+        with self._run_lock:
+            exec_id = self._execution_id
+        if event.kind == "started":
+            self._sink({"event": "started", "execution_id": exec_id, "message": event.message,
+                        "duration": self.streamer.progress.total * self.profile.servo_period})
+            return
+        if event.kind != "finished" or event.result is None:
+            return  # fault/stopped are reported once, with the result, below
+        result = event.result
+        body: dict[str, Any] = {"execution_id": exec_id, "statistics": result.stats.to_dict(),
+                                "stopped_nodes": list(result.stopped_nodes),
+                                "unconfirmed_nodes": list(result.unconfirmed_nodes)}
+        stats = result.stats
+        body["duration"] = stats.samples_sent * stats.period
+        cause = result.cause
+        if result.completed:
+            body["event"] = "finished"
+        elif cause is not None and cause.kind != "stop_requested":
+            body.update(event="fault", node=cause.node_id, code=cause.code, kind=cause.kind, message=cause.message)
+            self._last_fault = cause.message
+        else:
+            body.update(event="stopped", message=cause.message if cause else "stopped")
+        final = np.asarray(stats.final_positions, dtype=float)
+        if final.shape == (self.profile.dof,) and np.all(np.isfinite(final)):
+            self._counts = np.array([int(m.to_counts(x)) for m, x in zip(self.profile.drives, final)])
+        with self._run_lock:
+            self._execution_id = None
+        self._wake.set()  # fresh statuswords by SDO as soon as the streamer lets go
+        self._sink(body)
+
+    def stop(self, timeout: float) -> bool:
+        run = self._run
+        if run is None or run.done:
+            return True  # idle: nothing moves, the drives keep holding position
+        self.streamer.stop("stop requested over Zenoh")
+        result = run.wait(timeout)
+        if result is None:
+            return False
+        self._poll_once()  # the run has released the bus: report the drives' states as they are now
+        return not result.unconfirmed_nodes
+
+    def enable(self) -> None:
+        """Fault reset where needed and enable every drive, holding its actual position (idle only)."""
+        with self._sdo_lock:
+            if self.streamer.busy:
+                raise SafetyError("cannot re-enable the drives while a trajectory is streaming")
+            self.master.enable()
+        self._idle_fault_reported.clear()
+        self._last_fault = None
+        self._poll_once()
+
+    def close(self) -> None:
+        """Stop any motion (quick stop), disable the drives, then release the master, simulation and bus."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.stop(2.0)
+        except Exception:  # noqa: BLE001
+            log.exception("stop on close failed")
+        self._stop_event.set()
+        self._wake.set()
+        self._thread.join(2.0)
+        try:
+            with self._sdo_lock:
+                self.master.disable()
+        except Exception as exc:  # noqa: BLE001 - a silent drive must not prevent releasing the rest
+            log.warning("disabling the drives on close failed: %s", exc)
+        try:
+            self.master.close()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the master failed")
+        for closer in self._closers:
+            try:
+                closer()
+            except Exception:  # noqa: BLE001
+                log.exception("closing %s failed", closer)
+
+
+def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False,
+                    boot_timeout: float = 5.0, sim_tick: float = 0.005) -> StreamerMotion:
+    """Open the bus ``can_spec``, optionally start the profile's simulated drives on it, boot and enable
+    every drive, and return the gateway's MotionController. Raises DriveError/RequestError naming the problem
+    (everything opened so far is closed again)."""
+    from drivers.bus import open_bus
+    from drivers.master import Cia402Master
+    from vsgate.streamer import Streamer
+
+    closers: list[Callable[[], Any]] = []
+
+    def unwind():
+        for c in reversed(closers):
+            try:
+                c()
+            except Exception:  # noqa: BLE001
+                log.exception("cleanup failed")
+
+    try:
+        bus = open_bus(can_spec)
+        closers.append(bus.shutdown)
+        master = Cia402Master(bus, profile, timeout=boot_timeout)
+        closers.append(master.close)
+        master.connect()  # listen first, so the simulated drives' boot-up messages are seen
+        if sim_drives:
+            from drivers.sim_drive import SimArm
+
+            arm = SimArm(profile, open_bus(can_spec))
+            closers.insert(0, arm.close)  # closed last
+            arm.start()
+            arm.start_realtime(sim_tick)
+        master.boot()
+        master.enable()
+        streamer = Streamer(master)
+        closers.remove(master.close)  # StreamerMotion.close closes the master itself
+    except BaseException:
+        unwind()
+        raise
+    # close order: master (inside StreamerMotion.close), then our bus, then the simulation
+    motion = StreamerMotion(profile, master, streamer, closers=list(reversed(closers)))
+    motion.sim_arm = arm if sim_drives else None
+    return motion
