@@ -1,0 +1,401 @@
+"""Planner benchmark: velocity sinking (vsgate) against TOPP-RA on the same path objects and limits.
+
+Cases: several random UR10 joint-space splines (seeded, 3–5 waypoints inside the position limits) and
+the paper's line and circle on ``paper-arm``. Every case is solved at each grid size N (segments) by
+
+* **VS**: ``vsgate.planning.solve_problem`` on a prebuilt :class:`~vsgate.planning.Problem` (path object
+  + limits). Compute time = the report's ``constraints + vs + grid_check`` (problem → grid profile,
+  including the between-grid-point repair rounds).
+* **TOPP-RA**: ``toppra.algorithm.TOPPRA`` with ``JointVelocityConstraint``, ``JointAccelerationConstraint``
+  and ``JointTorqueConstraint`` (inverse dynamics = Pinocchio ``pin.rnea``), all with
+  ``DiscretizationType.Interpolation``, solver ``seidel``, ``parametrizer="ParametrizeConstAccel"``, the
+  same velocity/acceleration/torque limits as the profile (no friction: toppra has no viscous term, and
+  the shipped profiles model none). Compute time = constructing the TOPPRA instance through
+  ``compute_parameterization(0, 0)``.
+
+Compute times are the minimum over ``--repeats`` runs (wall clock, ``time.perf_counter``); they are
+reported beside each other and as the ratio VS / TOPP-RA measured in the same run, because absolute
+times depend on the machine. Durations are the continuous-time durations of the grid profiles
+(constant s̈ per segment, Δt = 2Δs / (ṡ_i + ṡ_{i+1})); the gap is to a reference optimum, TOPP-RA at
+N = 5000 on the same path. The VS servo duration (rounded up to whole 4 ms periods) is printed too.
+Peak sampled utilization is max |value| / limit over joints and limit kinds (vsgate's constraint objects'
+``utilization``) at the servo period: for VS the plan's servo samples (what the drives would get), for
+TOPP-RA its ``compute_trajectory()`` output sampled every period plus at its end.
+
+    .venv/bin/python tools/bench_planner.py [--repeats 5] [--quick] [--json out.json] [--variant exact]
+
+The targets (printed as PASS/MISS, never tuned): at N = 1000 VS within 0.1 % of the reference; VS compute
+time ≤ 0.7 × TOPP-RA's at every N; VS sampled utilization ≤ 1.001 everywhere.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path as FsPath
+
+import numpy as np
+
+if __package__ in (None, ""):  # run as a script: make the repo importable
+    sys.path.insert(0, str(FsPath(__file__).resolve().parents[1]))
+
+from vsgate.errors import VsgateError  # noqa: E402
+from vsgate.planning import Plan, Problem, build_constraints, build_path, cached_profile, solve_problem  # noqa: E402
+from vsgate.profile import Profile  # noqa: E402
+from vsgate.request import PlanRequest, parse_request  # noqa: E402
+from vsgate.vs import segment_durations  # noqa: E402
+
+#: the paper's line (m, paper-arm base frame)
+PAPER_LINE = {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]}
+#: the paper's circle: centre (m), radius (m), horizontal
+PAPER_CIRCLE = {"kind": "circle", "center": [0.80, 0.10, 0.36], "radius": 0.08}
+#: targets of the summary
+TARGET_GAP = 1e-3            # VS duration within 0.1 % of the reference at N = 1000
+TARGET_TIME_RATIO = 0.7      # VS compute time ≤ 0.7 × TOPP-RA's
+TARGET_UTILIZATION = 1.001   # VS sampled utilization
+GAP_N = 1000
+
+
+@dataclass
+class Case:
+    """One benchmark path: a request without grid/method (those vary per run)."""
+
+    name: str
+    request: dict
+
+
+@dataclass
+class Built:
+    """A case's path object and limits, built once and shared by VS and TOPP-RA."""
+
+    case: Case
+    profile: Profile
+    path: object
+    constraints: list
+
+
+@dataclass
+class Result:
+    """One solver on one case at one N. Times in s; durations in s; utilization as a fraction of the limit."""
+
+    solver: str
+    n: int
+    ok: bool
+    error: str = ""
+    duration: float = float("nan")          # continuous-time duration of the grid profile (s)
+    servo_duration: float = float("nan")    # VS only: the servo-sampled duration (s)
+    compute_time: float = float("nan")      # min over repeats (s)
+    compute_times: list = field(default_factory=list)
+    peak_utilization: float = float("nan")
+    peak_by_limit: dict = field(default_factory=dict)
+    iterations: int = -1                    # VS only: sinking iterations of the final run
+    repair_rounds: int = -1                 # VS only
+    samples: int = 0
+
+
+# ----------------------------------------------------------------------------------------------
+# cases
+
+def paper_cases() -> list[Case]:
+    return [Case("paper line", {"profile": "paper-arm", "path": dict(PAPER_LINE)}),
+            Case("paper circle", {"profile": "paper-arm", "path": dict(PAPER_CIRCLE)})]
+
+
+def random_joint_cases(count: int, seed: int = 2026, profile_name: str = "ur10") -> list[Case]:
+    """``count`` random joint splines with 3–5 waypoints, uniformly inside the position limits shrunk by
+    10 % of each range; a draw whose spline leaves the limits between waypoints is redrawn (seeded, so
+    the cases are the same on every run)."""
+    profile = cached_profile(profile_name)
+    lo, hi = profile.position_limits[:, 0], profile.position_limits[:, 1]
+    margin = 0.1 * (hi - lo)
+    rng = np.random.default_rng(seed)
+    cases = []
+    while len(cases) < count:
+        n_wp = int(rng.integers(3, 6))
+        wps = rng.uniform(lo + margin, hi - margin, size=(n_wp, profile.dof))
+        req = {"profile": profile_name, "path": {"kind": "joint", "waypoints": wps.tolist()}}
+        try:
+            build_path(parse_request(dict(req, grid=10), profile), profile)
+        except VsgateError:
+            continue
+        cases.append(Case(f"ur10 random {len(cases) + 1} ({n_wp} wp)", req))
+    return cases
+
+
+def build_case(case: Case) -> Built:
+    """Profile, path object and vsgate constraint objects of a case (no friction: toppra has none)."""
+    profile = cached_profile(case.request["profile"])
+    req = plan_request(case, 10)
+    return Built(case, profile, build_path(req, profile), build_constraints(req, profile))
+
+
+def plan_request(case: Case, n: int, variant: str = "exact") -> PlanRequest:
+    d = dict(case.request, grid=n, friction=False, method={"variant": variant})
+    return parse_request(d, cached_profile(case.request["profile"]))
+
+
+# ----------------------------------------------------------------------------------------------
+# utilization
+
+def peak_utilization(constraints: list, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> dict[str, float]:
+    """max |value| / limit per limit kind over all samples and joints."""
+    return {c.limit: float(c.utilization(q, qd, qdd).max()) for c in constraints}
+
+
+# ----------------------------------------------------------------------------------------------
+# VS
+
+def vs_compute_time(plan: Plan) -> float:
+    """Problem → grid profile: constraint rows + VS + between-grid-point checks/repair (s)."""
+    ct = plan.report["compute_time"]
+    return ct["constraints"] + ct["vs"] + ct["grid_check"]
+
+
+def run_vs(built: Built, n: int, repeats: int, variant: str = "exact") -> tuple[Result, Plan | None]:
+    req = plan_request(built.case, n, variant)
+    problem = Problem(built.profile, built.path, built.constraints, n)
+    times, plan = [], None
+    try:
+        for _ in range(repeats):
+            plan = solve_problem(problem, req)
+            times.append(vs_compute_time(plan))
+    except VsgateError as exc:
+        return Result("VS", n, False, error=f"{type(exc).__name__}: {exc}"), None
+    s = plan.samples
+    peaks = peak_utilization(built.constraints, s.q, s.qd, s.qdd)
+    return Result("VS", n, True, duration=plan.report["grid_duration"], servo_duration=plan.duration,
+                  compute_time=min(times), compute_times=times, peak_utilization=max(peaks.values()),
+                  peak_by_limit=peaks, iterations=plan.report["iterations"],
+                  repair_rounds=plan.report["repair_rounds"], samples=len(s)), plan
+
+
+# ----------------------------------------------------------------------------------------------
+# TOPP-RA
+
+class PinocchioInverseDynamics:
+    """τ = RNEA(q, q̇, q̈) (N·m) for one configuration, the inverse dynamics toppra's torque constraint calls."""
+
+    def __init__(self, model):
+        import pinocchio as pin
+
+        self._pin, self.model, self.data = pin, model, model.createData()
+
+    def __call__(self, q, qd, qdd) -> np.ndarray:
+        return np.array(self._pin.rnea(self.model, self.data, q, qd, qdd))
+
+
+def toppra_constraints(profile: Profile) -> list:
+    """toppra constraint objects with the profile's limits (velocity rad/s, acceleration rad/s², torque N·m)."""
+    import toppra.constraint as tc
+
+    interp = tc.DiscretizationType.Interpolation
+    tau = profile.torque_limits
+    return [tc.JointVelocityConstraint(profile.velocity_limits),
+            tc.JointAccelerationConstraint(profile.acceleration_limits, discretization_scheme=interp),
+            tc.JointTorqueConstraint(PinocchioInverseDynamics(profile.model), np.column_stack([-tau, tau]),
+                                     np.zeros(profile.dof), discretization_scheme=interp)]
+
+
+def toppra_solve(built: Built, n: int, constraints: list | None = None):
+    """One TOPP-RA solve on N segments. Returns (instance, gridpoints, ṡ at the gridpoints, seconds)."""
+    import toppra.algorithm as ta
+
+    constraints = constraints if constraints is not None else toppra_constraints(built.profile)
+    grid = np.linspace(*built.path.path_interval, n + 1)
+    t0 = time.perf_counter()
+    instance = ta.TOPPRA(constraints, built.path, gridpoints=grid, solver_wrapper="seidel",
+                         parametrizer="ParametrizeConstAccel")
+    sd = instance.compute_parameterization(0.0, 0.0)[1]  # (sdd, sd, v)
+    elapsed = time.perf_counter() - t0
+    if sd is None or instance.problem_data.return_code.name != "Ok":
+        raise RuntimeError(f"TOPP-RA failed: {instance.problem_data.return_code}")
+    return instance, grid, np.maximum(np.asarray(sd, dtype=float), 0.0), elapsed
+
+
+def toppra_trajectory(instance):
+    """The ParametrizeConstAccel trajectory of a solved instance (``compute_trajectory`` output)."""
+    return instance.compute_trajectory(0.0, 0.0)
+
+
+def sample_trajectory(traj, period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(t, q, q̇, q̈) of a toppra trajectory every ``period`` s from 0, plus its end time."""
+    T = float(traj.duration)
+    t = np.arange(0.0, T, period)
+    t = np.append(t, T) if T - t[-1] > 1e-12 else t
+    return t, traj(t, 0), traj(t, 1), traj(t, 2)
+
+
+def run_toppra(built: Built, n: int, repeats: int, period: float) -> tuple[Result, tuple | None]:
+    cons = toppra_constraints(built.profile)
+    times = []
+    try:
+        for _ in range(repeats):
+            instance, grid, sd, elapsed = toppra_solve(built, n, cons)
+            times.append(elapsed)
+    except Exception as exc:  # toppra raises its own and numpy errors: report, don't hide
+        return Result("TOPP-RA", n, False, error=f"{type(exc).__name__}: {exc}"), None
+    traj = toppra_trajectory(instance)
+    _, q, qd, qdd = sample_trajectory(traj, period)
+    peaks = peak_utilization(built.constraints, q, qd, qdd)
+    duration = float(segment_durations(grid, sd * sd).sum())
+    return Result("TOPP-RA", n, True, duration=duration, compute_time=min(times), compute_times=times,
+                  peak_utilization=max(peaks.values()), peak_by_limit=peaks, samples=len(q)), (grid, sd, traj)
+
+
+def reference_duration(built: Built, n: int) -> float:
+    _, grid, sd, _ = toppra_solve(built, n)
+    return float(segment_durations(grid, sd * sd).sum())
+
+
+# ----------------------------------------------------------------------------------------------
+# the run
+
+def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n: int,
+                  variant: str = "exact", log=print) -> dict:
+    """Every case at every N with both solvers; returns a JSON-able dict (``cases``, ``summary``)."""
+    out = {"sizes": sizes, "repeats": repeats, "reference_n": reference_n, "variant": variant,
+           "machine": machine_description(), "cases": []}
+    for case in cases:
+        built = build_case(case)
+        period = built.profile.servo_period
+        try:
+            ref = reference_duration(built, reference_n)
+        except Exception as exc:
+            ref, ref_err = float("nan"), f"{type(exc).__name__}: {exc}"
+        else:
+            ref_err = ""
+        entry = {"name": case.name, "profile": built.profile.name, "path_kind": case.request["path"]["kind"],
+                 "path_length": float(np.diff(built.path.path_interval)[0]), "reference_duration": ref,
+                 "reference_error": ref_err, "servo_period": period, "runs": []}
+        for n in sizes:
+            vs, _ = run_vs(built, n, repeats, variant)
+            tp, _ = run_toppra(built, n, repeats, period)
+            run = {"n": n, "vs": asdict(vs), "toppra": asdict(tp)}
+            for key, r in (("vs", vs), ("toppra", tp)):
+                run[key]["gap"] = (r.duration - ref) / ref if r.ok and np.isfinite(ref) else float("nan")
+            run["time_ratio"] = vs.compute_time / tp.compute_time if vs.ok and tp.ok else float("nan")
+            entry["runs"].append(run)
+            log(format_run(case.name, run))
+        out["cases"].append(entry)
+    out["summary"] = summarize(out)
+    return out
+
+
+def summarize(out: dict) -> dict:
+    """PASS/MISS per target over all cases (a failed solve counts as a miss)."""
+    gap_n = GAP_N if GAP_N in out["sizes"] else max(out["sizes"])
+    gaps, ratios, utils, failures = [], [], [], []
+    for case in out["cases"]:
+        for run in case["runs"]:
+            vs = run["vs"]
+            if not vs["ok"]:
+                failures.append(f"{case['name']} N={run['n']}: {vs['error']}")
+                continue
+            utils.append((vs["peak_utilization"], case["name"], run["n"]))
+            ratios.append((run["time_ratio"], case["name"], run["n"]))
+            if run["n"] == gap_n:
+                gaps.append((vs["gap"], case["name"], run["n"]))
+
+    def target(values, bound, label):
+        finite = [v for v in values if np.isfinite(v[0])]
+        worst = max(finite, default=(float("nan"), "", 0))
+        passed = bool(finite) and len(finite) == len(values) and not failures and worst[0] <= bound
+        return {"target": label, "bound": bound, "worst": worst[0], "worst_case": f"{worst[1]} N={worst[2]}",
+                "count": len(values), "result": "PASS" if passed else "MISS"}
+
+    return {
+        "gap": target(gaps, TARGET_GAP, f"VS duration within {TARGET_GAP:.1%} of TOPP-RA(N={out['reference_n']}) "
+                                        f"at N={gap_n}"),
+        "time_ratio": target(ratios, TARGET_TIME_RATIO, f"VS compute time <= {TARGET_TIME_RATIO} x TOPP-RA's, "
+                                                        f"every N"),
+        "utilization": target(utils, TARGET_UTILIZATION, f"VS sampled utilization <= {TARGET_UTILIZATION}"),
+        "failures": failures,
+    }
+
+
+def machine_description() -> dict:
+    cpu = platform.processor() or ""
+    try:
+        for line in open("/proc/cpuinfo", encoding="utf-8"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+    from importlib.metadata import version
+
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "toppra": version("toppra"), "numpy": np.__version__}
+
+
+# ----------------------------------------------------------------------------------------------
+# printing
+
+def _ms(v: float) -> str:
+    return f"{v * 1e3:8.2f}" if np.isfinite(v) else "     n/a"
+
+
+def _pct(v: float) -> str:
+    return f"{v * 100:+8.3f}%" if np.isfinite(v) else "      n/a"
+
+
+def format_run(name: str, run: dict) -> str:
+    vs, tp = run["vs"], run["toppra"]
+    lines = [f"{name}  N={run['n']}"]
+    for label, r in (("VS", vs), ("TOPP-RA", tp)):
+        if not r["ok"]:
+            lines.append(f"  {label:8s} FAILED: {r['error']}")
+            continue
+        extra = (f"  servo {r['servo_duration']:.4f} s  iterations {r['iterations']}  repair rounds {r['repair_rounds']}"
+                 if label == "VS" else "")
+        lines.append(f"  {label:8s} duration {r['duration']:.6f} s  gap {_pct(r['gap'])}  compute {_ms(r['compute_time'])} ms"
+                     f"  peak util {r['peak_utilization']:.5f} "
+                     f"({', '.join(f'{k[:3]} {v:.4f}' for k, v in r['peak_by_limit'].items())}){extra}")
+    lines.append(f"  compute time ratio VS/TOPP-RA {run['time_ratio']:.3f}")
+    return "\n".join(lines)
+
+
+def format_summary(out: dict) -> str:
+    s = out["summary"]
+    lines = ["", f"Summary ({len(out['cases'])} cases, N = {out['sizes']}, reference TOPP-RA N = {out['reference_n']}, "
+                 f"compute times min of {out['repeats']}, VS variant {out['variant']})"]
+    for key, fmt in (("gap", lambda v: f"{v * 100:+.4f} %"), ("time_ratio", lambda v: f"{v:.3f}"),
+                     ("utilization", lambda v: f"{v:.5f}")):
+        t = s[key]
+        worst = fmt(t["worst"]) if np.isfinite(t["worst"]) else "n/a"
+        lines.append(f"  {t['result']:4s}  {t['target']}: worst {worst} ({t['worst_case']}, {t['count']} runs)")
+    for f in s["failures"]:
+        lines.append(f"  FAILED  {f}")
+    m = out["machine"]
+    lines.append(f"  machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, toppra {m['toppra']}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="compute-time repeats per solve (min is reported)")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes for a smoke run (N=20, reference N=200, "
+                                                          "2 random paths)")
+    ap.add_argument("--random", type=int, default=None, help="number of random UR10 joint paths (default 5)")
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--variant", choices=("exact", "paper"), default="exact", help="VS method variant")
+    ap.add_argument("--json", type=FsPath, default=None, help="also write the results as JSON here")
+    args = ap.parse_args(argv)
+    if args.repeats < 1:
+        ap.error("--repeats must be >= 1")
+    sizes, ref_n = ([20], 200) if args.quick else ([100, 1000], 5000)
+    n_random = args.random if args.random is not None else (2 if args.quick else 5)
+    cases = random_joint_cases(n_random, args.seed) + paper_cases()
+    out = run_benchmark(cases, sizes, args.repeats, ref_n, args.variant)
+    print(format_summary(out))
+    if args.json is not None:
+        args.json.write_text(json.dumps(out, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
