@@ -89,11 +89,11 @@ def test_acl_example_lets_only_the_operator_reach_execute(gateways, clients):
     assert time.monotonic() - t0 < 30  # sanity bound only; the queries resolve without a matching queryable
 
     # no credentials, or a wrong password: no session at all
-    with pytest.raises(zenoh.ZError):
+    with pytest.raises(GatewayUnavailable, match="cannot open a Zenoh session"):
         clients("ur10", port=port)
     bad = client_config("client-operator.json5", port)
     bad.insert_json5("transport/auth/usrpwd/password", '"wrong"')
-    with pytest.raises(zenoh.ZError):
+    with pytest.raises(GatewayUnavailable, match="cannot open a Zenoh session"):
         clients("ur10", config=bad)
     assert gw.counters["queries"] == 2  # only the operator's two queries ever reached the gateway
 

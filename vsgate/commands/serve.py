@@ -48,6 +48,7 @@ def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
 
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.drive_side import open_drive_side
+    from vsgate.gateway.protocol import Keys
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
 
@@ -66,8 +67,14 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        Keys(robot)  # a bad --name fails here, before any drive is touched
         motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives)
-        gateway = Gateway(config, profile, motion, GatewayOptions(robot=robot, plan_processes=args.plan_processes))
+        try:
+            gateway = Gateway(config, profile, motion,
+                              GatewayOptions(robot=robot, plan_processes=args.plan_processes))
+        except BaseException:
+            motion.close()
+            raise
         try:
             gateway.start()
             print(f"vsgate serve: {robot} ready on vsgate/{robot}/* (CAN {args.can}"

@@ -55,7 +55,12 @@ class Client:
         self.timeout = timeout
         if config is None:
             config = build_config(ZenohSettings(mode="client", connect=tuple(connect or [DEFAULT_ENDPOINT])))
-        self.session = zenoh.open(config)
+        try:
+            self.session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise GatewayUnavailable(f"cannot open a Zenoh session to reach gateway {robot!r}: {exc} "
+                                     "(is the gateway or router running there, and are your credentials "
+                                     "right?)") from None
 
     def __enter__(self) -> "Client":
         return self

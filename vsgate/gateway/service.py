@@ -45,6 +45,7 @@ import numpy as np
 import zenoh
 
 from vsgate.errors import RequestError, SafetyError, VsgateError
+from vsgate.gateway.config import ZenohConfigError
 from vsgate.gateway.motion import MotionController, MotionSnapshot
 from vsgate.gateway.planner import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
@@ -147,7 +148,13 @@ class Gateway:
         }
         if self.motion is not None:
             self.motion.set_event_sink(self._on_motion_event)
-        self._session = s = zenoh.open(self._zenoh_config)
+        try:
+            self._session = s = zenoh.open(self._zenoh_config)
+        except zenoh.ZError as exc:
+            for pool in self._pools.values():
+                pool.close()
+            raise ZenohConfigError(f"gateway {o.robot}: cannot open the Zenoh session: {exc} "
+                                   "(is the listen port already in use?)") from None
         self._state_pub = s.declare_publisher(self.keys.state, encoding=zenoh.Encoding.APPLICATION_JSON,
                                               congestion_control=zenoh.CongestionControl.DROP,
                                               reliability=zenoh.Reliability.BEST_EFFORT)

@@ -1,0 +1,98 @@
+"""`vsgate serve` and `vsgate client` as processes: ready line, client subcommands, SIGTERM shutdown."""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from vsgate.gateway.config import LOOPBACK_ENV, free_port, loopback_endpoint
+
+ENV = {**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"}
+
+
+def vsgate(*args: str, timeout: float = 60.0, stdin: str | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vsgate.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=ENV, input=stdin)
+
+
+def read_line(proc: subprocess.Popen, timeout: float) -> str:
+    out: list[str] = []
+    t = threading.Thread(target=lambda: out.append(proc.stdout.readline()), daemon=True)
+    t.start()
+    t.join(timeout)
+    return out[0] if out else ""
+
+
+@pytest.fixture
+def server():
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "serve", "--profile", "ur10",
+                             "--can", f"virtual:cli-{secrets.token_hex(4)}", "--sim-drives",
+                             "--listen", loopback_endpoint(port), "--plan-processes", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    try:
+        line = read_line(proc, 60)
+        assert "ready on vsgate/ur10/*" in line, (line, proc.poll())
+        yield proc, port
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+def test_serve_client_round_trip_and_sigterm(server, tmp_path):
+    proc, port = server
+    conn = ["--name", "ur10", "--connect", loopback_endpoint(port)]
+    state = vsgate("client", *conn, "state")
+    assert state.returncode == 0, state.stderr
+    q0 = json.loads(state.stdout)["q"]
+    assert len(q0) == 6
+
+    request = tmp_path / "move.json"
+    q1 = [q0[0] + 0.3] + q0[1:]
+    request.write_text(json.dumps({"profile": "ur10", "path": {"kind": "joint", "waypoints": [q0, q1]},
+                                   "grid": 200}))
+    planned = vsgate("client", *conn, "plan", str(request))
+    assert planned.returncode == 0, planned.stderr
+    plan_id = json.loads(planned.stdout)["plan_id"]
+
+    executed = vsgate("client", *conn, "execute", "--plan-id", plan_id)
+    assert executed.returncode == 0, executed.stderr
+    assert f"execution exec-" in executed.stdout and ": finished" in executed.stdout
+    assert "peak following error" in executed.stdout and "cycles:" in executed.stdout
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"profile": "ur10", "path": {"kind": "joint", "waypoints": [q0, q0]}}))
+    refused = vsgate("client", *conn, "plan", str(bad))
+    assert refused.returncode != 0
+    assert "waypoints[1]" in refused.stderr and "Traceback" not in refused.stderr
+
+    again = vsgate("client", *conn, "execute", "--plan-id", plan_id)  # now far from the start
+    assert again.returncode != 0 and "approach" in again.stderr
+
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(30) == 0
+    rest = proc.stdout.read()
+    assert "stopped" in rest
+
+
+def test_serve_refuses_a_non_loopback_listen_under_the_test_policy():
+    result = vsgate("serve", "--profile", "ur10", "--can", "virtual:never", "--sim-drives",
+                    "--listen", "tcp/0.0.0.0:7447")
+    assert result.returncode == 8
+    assert "not on 127.0.0.1" in result.stderr
+
+
+def test_client_without_a_gateway_says_so():
+    result = vsgate("client", "--name", "nobody", "--connect", loopback_endpoint(free_port()), "stop",
+                    timeout=60)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
