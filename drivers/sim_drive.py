@@ -983,6 +983,8 @@ class SimArm:
                 raise RequestError(f"initial position of joint {profile.joint_names[i]} ({q} rad) outside its "
                                    f"limits [{lo}, {hi}]")
         self.network = canopen.Network(bus)
+        # notifier read timeout: bounds how long close() waits for the reader thread
+        self.network.NOTIFIER_CYCLE = 0.05
         self.drives: list[SimDrive] = []
         period_value, period_index = interpolation_period_encoding(profile.servo_period)
         for i, mapping in enumerate(profile.drives):
