@@ -158,20 +158,15 @@ def test_bad_inputs_each_get_a_named_error_and_the_gateway_keeps_serving(gateway
 
 
 def test_full_queue_answers_busy_at_once_and_every_query_is_answered(gateways, clients):
-    """8 clients hammer a gateway whose plan lane holds 1 job: each query gets an answer, many are 'busy'."""
+    """8 clients x 3 queries while the plan lane (1 worker, 1 slot) is full: every query gets an answer
+    at once ('busy'); once the lane drains the gateway serves normally again."""
     gw, port = gateways(plan_workers=1, plan_queue=1)
+    lane = gw.lanes["plan"]
     hold = threading.Event()
-    original = gw._handle_plan
-
-    def slow_plan(query):  # keep the single worker occupied so the queue fills
-        hold.wait(10)
-        return original(query)
-
-    gw._handle_plan = slow_plan  # the dispatcher looks the handler up at declaration: rebuild it
-    for e in gw._entities:
-        if isinstance(e, zenoh.Queryable) and str(e.key_expr) == gw.keys.plan:
-            e.undeclare()
-    gw._entities.append(gw._session.declare_queryable(gw.keys.plan, gw._dispatcher("plan", gw.keys.plan, slow_plan)))
+    running = threading.Event()
+    assert lane.submit(lambda: (running.set(), hold.wait(30)))  # occupy the only worker ...
+    assert running.wait(10)
+    assert lane.submit(lambda: None)  # ... and the only queue slot
     cs = [clients("ur10", port=port, timeout=20) for _ in range(8)]
     cs[0].wait_alive()
     codes: list[str] = []
@@ -188,19 +183,24 @@ def test_full_queue_answers_busy_at_once_and_every_query_is_answered(gateways, c
         with lock:
             codes.append(code)
 
-    threads = [threading.Thread(target=ask, args=(c,)) for c in cs for _ in range(3)]
-    for t in threads:
-        t.start()
+    try:
+        threads = [threading.Thread(target=ask, args=(c,)) for c in cs for _ in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+        assert codes == ["busy"] * 24  # answered while the lane was still blocked
+        assert gw.counters["busy"] == 24
+    finally:
+        hold.set()
     deadline = time.monotonic() + 10
-    while codes.count("busy") < len(threads) - 2 and time.monotonic() < deadline:
+    while True:  # drained (the worker takes a moment to finish the two held jobs): a real answer again
+        with pytest.raises(GatewayError) as info:
+            cs[0].query(cs[0].keys.plan, payload=b"{bad")
+        if info.value.code != "busy" or time.monotonic() > deadline:
+            break
         time.sleep(0.01)
-    hold.set()
-    for t in threads:
-        t.join()
-    assert len(codes) == 24 and "unanswered" not in codes
-    assert codes.count("busy") >= 22  # at most one running + one queued
-    assert codes.count("bad_request") == 24 - codes.count("busy")
-    assert gw.counters["busy"] == codes.count("busy")
+    assert info.value.code == "bad_request"
 
 
 def test_loopback_policy_refuses_an_all_address_gateway(profile):

@@ -203,6 +203,11 @@ class Gateway:
             self._session = None
         self._planner.close()
 
+    @property
+    def lanes(self) -> dict:
+        """The worker lanes by name (``plan``, ``execute``, ``stop``), for diagnostics."""
+        return dict(self._pools)
+
     def wait_closed(self, timeout: float | None = None) -> bool:
         return self._closing.wait(timeout)
 
