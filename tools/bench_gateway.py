@@ -5,7 +5,7 @@
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
    lateness with no clients. Measured by a servo-period probe thread (absolute-deadline sleep at the
-   profile's servo period, as the CSP streamer does) running inside the gateway's process.
+   profile's servo period, SCHED_FIFO when allowed, as the CSP streamer does) inside the gateway's process.
 
     .venv/bin/python tools/bench_gateway.py [--profile ur10] [--seconds 5]
 
@@ -57,10 +57,18 @@ class ServoProbe:
     def __init__(self, period: float):
         self.period = period
         self.lateness: list[float] = []
+        self.realtime = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
+        import os
+
+        try:  # what the CSP streamer asks for during a run
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+            self.realtime = True
+        except (AttributeError, PermissionError, OSError):
+            self.realtime = False
         next_t = time.perf_counter() + self.period
         while not self._stop.is_set():
             delay = next_t - time.perf_counter()
@@ -81,7 +89,7 @@ class ServoProbe:
         arr = np.asarray(self.lateness)
         return {"cycles": len(arr), "median_ms": float(np.median(arr) * 1e3),
                 "p99_ms": float(np.percentile(arr, 99) * 1e3), "max_ms": float(arr.max() * 1e3),
-                "late_over_half_period": int(np.sum(arr > self.period / 2))}
+                "late_over_half_period": int(np.sum(arr > self.period / 2)), "sched_fifo": self.realtime}
 
 
 def run_clients(endpoint: str, robot: str, profile, n_clients: int, seconds: float) -> dict:
@@ -141,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     echo.close()
 
     # -- local planning cost of the same requests
+    time_calls(lambda i: vsgate.plan(joint_request(profile, i)), 5)  # warm-up: profile load, imports
     local = time_calls(lambda i: vsgate.plan(joint_request(profile, i)), args.n)
     results["local_plan"] = percentiles(local)
 
@@ -159,10 +168,22 @@ def main(argv: list[str] | None = None) -> int:
         results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
         results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
                                                         / max(1e-9, results["throughput_1"]["plans_per_s"]))
-        with ServoProbe(profile.servo_period) as idle:
-            time.sleep(args.seconds)
-        with ServoProbe(profile.servo_period) as busy:
-            results["lateness_load"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
+        # alternate idle and loaded phases (twice) so drift in the machine's background load hits both
+        idle, busy = ServoProbe(profile.servo_period), ServoProbe(profile.servo_period)
+        loads = []
+        for _ in range(2):
+            probe = ServoProbe(profile.servo_period)
+            with probe:
+                time.sleep(args.seconds / 2)
+            idle.lateness += probe.lateness
+            idle.realtime = probe.realtime
+            probe = ServoProbe(profile.servo_period)
+            with probe:
+                loads.append(run_clients(endpoint, "bench", profile, 8, args.seconds / 2))
+            busy.lateness += probe.lateness
+            busy.realtime = probe.realtime
+        results["lateness_load"] = {"clients": 8, "plans": sum(x["plans"] for x in loads),
+                                    "plans_per_s": sum(x["plans_per_s"] for x in loads) / len(loads)}
         results["lateness_idle"] = idle.summary()
         results["lateness_busy"] = busy.summary()
         results["lateness_busy"]["ratio_p99_vs_idle"] = (results["lateness_busy"]["p99_ms"]

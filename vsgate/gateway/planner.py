@@ -4,7 +4,8 @@ The CSP streamer is a Python thread; a planner running in the same interpreter
 competes with it for the GIL and shows up as servo-cycle lateness. The gateway
 therefore plans in a small pool of *spawned* processes (never forked: the
 parent holds Zenoh and CAN threads). ``processes=0`` plans in the calling
-thread instead (handy for debugging; not for a gateway streaming to drives).
+thread instead (handy for debugging; not for a gateway streaming to drives). Worker processes run
+at niceness +10, so on a loaded machine the scheduler prefers the servo thread.
 """
 from __future__ import annotations
 
@@ -61,6 +62,19 @@ def plan_request(request: dict) -> PlanResult:
                       servo_error=servo_error)
 
 
+#: niceness added to planner worker processes: planning is background work next to the servo thread
+PLANNER_NICENESS = 10
+
+
+def _init_worker() -> None:
+    import os
+
+    try:
+        os.nice(PLANNER_NICENESS)
+    except OSError:  # pragma: no cover - lowering one's own priority is always allowed on Linux
+        pass
+
+
 def _warm_up() -> bool:
     import vsgate  # noqa: F401 - import the planner (numpy, scipy, pinocchio) once per worker process
     from vsgate import planning  # noqa: F401
@@ -80,7 +94,8 @@ class Planner:
             self._pool = self._new_pool()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        pool = cf.ProcessPoolExecutor(max_workers=self.processes, mp_context=multiprocessing.get_context("spawn"))
+        pool = cf.ProcessPoolExecutor(max_workers=self.processes, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=_init_worker)
         pool.submit(_warm_up)  # start loading the planner now, not on the first request
         return pool
 
