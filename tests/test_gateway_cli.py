@@ -8,9 +8,11 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
+from vsgate.gateway.client import Client
 from vsgate.gateway.config import LOOPBACK_ENV, free_port, loopback_endpoint
 
 ENV = {**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"}
@@ -78,7 +80,27 @@ def test_serve_client_round_trip_and_sigterm(server, tmp_path):
     again = vsgate("client", *conn, "execute", "--plan-id", plan_id)  # now far from the start
     assert again.returncode != 0 and "approach" in again.stderr
 
-    proc.send_signal(signal.SIGTERM)
+    # a long motion is running when SIGTERM arrives: the arm is stopped, the stop is reported, exit 0
+    slow = tmp_path / "slow.json"
+    q_now = json.loads(vsgate("client", *conn, "state").stdout)["q"]
+    q_far = [q_now[0] - 1.2, q_now[1], q_now[2], q_now[3] + 1.0, q_now[4], q_now[5] + 1.5]
+    slow.write_text(json.dumps({"path": {"kind": "joint", "waypoints": [q_now, q_far]}, "grid": 200,
+                                "limits": {"velocity_scale": 0.1, "acceleration_scale": 0.1}}))
+    with Client("ur10", connect=[loopback_endpoint(port)], timeout=30) as watcher, \
+            watcher.subscribe("events") as events:
+        started = vsgate("client", *conn, "execute", "--request", str(slow), "--no-wait")
+        assert started.returncode == 0, started.stderr
+        exec_id = json.loads(started.stdout)["execution_id"]
+        proc.send_signal(signal.SIGTERM)
+        end = None
+        deadline = time.monotonic() + 30
+        while end is None and time.monotonic() < deadline:
+            event = events.poll(0.1)
+            if event and event.get("execution_id") == exec_id and event["event"] in ("finished", "stopped", "fault"):
+                end = event
+    assert end is not None and end["event"] == "stopped"
+    assert end["unconfirmed_nodes"] == []
+    assert end["statistics"]["samples_sent"] < end["statistics"]["n_samples"]
     assert proc.wait(30) == 0
     rest = proc.stdout.read()
     assert "stopped" in rest

@@ -87,3 +87,45 @@ def test_unknown_request_fields_are_refused_by_name(client):
     with pytest.raises(GatewayError, match="bogus") as info:
         client.plan({**joint_request(UR10_A, UR10_B), "bogus": 1})
     assert info.value.code == "bad_request"
+
+
+def test_many_clients_plan_at_once_and_each_gets_its_own_plan(gateway_and_port):
+    import threading
+
+    _, port = gateway_and_port
+    targets = [[0.1 * (k + 1), -1.3, 1.3, 0.2, 0.1, 0.0] for k in range(8)]
+    replies: dict[int, dict] = {}
+    errors: list[BaseException] = []
+
+    def one(k):
+        try:
+            with Client("ur10", connect=[loopback_endpoint(port)], timeout=60) as c:
+                replies[k] = c.plan(joint_request(UR10_A, targets[k], grid=200))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=one, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors
+    assert len({r["plan_id"] for r in replies.values()}) == 8
+    for k, reply in replies.items():
+        assert reply["duration"] == pytest.approx(vsgate.plan(joint_request(UR10_A, targets[k], grid=200)).duration,
+                                                  abs=1e-12)
+
+
+def test_plans_are_kept_in_a_bounded_lru_store():
+    port = free_port()
+    with Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
+                 load_profile("ur10"), None, GatewayOptions(robot="ur10", plan_processes=0, plan_store=2)) as gw, \
+            Client("ur10", connect=[loopback_endpoint(port)], timeout=60) as c:
+        c.wait_alive()
+        ids = [c.plan(joint_request(UR10_A, t, grid=100))["plan_id"] for t in (UR10_B, UR10_C)]
+        assert gw.plans.get(ids[0]) is not None  # touch the first: the second becomes least recent
+        ids.append(c.plan(joint_request(UR10_B, UR10_C, grid=100))["plan_id"])
+        assert len(gw.plans) == 2 and ids[1] not in gw.plans and ids[0] in gw.plans
+        with pytest.raises(GatewayError, match="evicted") as info:
+            c.execute(plan_id=ids[1])
+        assert info.value.code == "unknown_plan"

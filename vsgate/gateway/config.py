@@ -27,6 +27,8 @@ import zenoh
 from vsgate.errors import VsgateError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+#: largest Zenoh message accepted by configurations vsgate builds (bytes)
+MAX_ZENOH_MESSAGE_BYTES = 64 << 20
 LOOPBACK_ENV = "VSGATE_ZENOH_LOOPBACK_ONLY"
 _LOOPBACK_HOSTS = {"127.0.0.1", "localhost", "::1", "[::1]"}
 _ZENOH_DEFAULT_LISTEN = {"router": ["tcp/[::]:7447"], "peer": ["tcp/[::]:0"], "client": []}
@@ -76,6 +78,9 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     else:
         config = zenoh.Config()
         config.insert_json5("scouting/multicast/enabled", "false")
+        # zenoh's default accepts 1 GiB messages into memory; the gateway answers anything above its own
+        # request limit (1 MiB) with ``too_large``, and zenoh drops what exceeds this outright
+        config.insert_json5("transport/link/rx/max_message_size", str(MAX_ZENOH_MESSAGE_BYTES))
         if settings.mode != "client" and settings.listen is None:
             config.insert_json5("listen/endpoints", json.dumps([DEFAULT_ENDPOINT]))
         if settings.mode == "client" and settings.listen is None:
