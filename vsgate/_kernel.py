@@ -26,7 +26,7 @@ if _lib is not None:
     _i = ctypes.c_int
     _pi = ctypes.POINTER(ctypes.c_int)
     for _name in ("vs_forward_pass", "vs_backward_pass"):
-        getattr(_lib, _name).argtypes = [_i, _i, _d, _d, _d, _d, _d, _i, _d]
+        getattr(_lib, _name).argtypes = [_i, _i, _d, _d, _d, _d, _d, _i, _d, _i]
         getattr(_lib, _name).restype = _i
     _lib.vs_sink.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _i, _d, _i, _pi, _pi, _pi, _pi]
     _lib.vs_sink.restype = _i
@@ -47,17 +47,17 @@ def _arrays(seg_rows):
             (seg_rows.p2, seg_rows.p1, seg_rows.q2, seg_rows.q1, seg_rows.W)]
 
 
-def forward_pass(seg_rows, x: np.ndarray) -> np.ndarray:
+def forward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
     x = np.ascontiguousarray(x, dtype=np.float64)
     N, K = seg_rows.W.shape
-    _lib.vs_forward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x)
+    _lib.vs_forward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x, int(stop_at_cap))
     return x
 
 
-def backward_pass(seg_rows, x: np.ndarray) -> np.ndarray:
+def backward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
     x = np.ascontiguousarray(x, dtype=np.float64)
     N, K = seg_rows.W.shape
-    _lib.vs_backward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x)
+    _lib.vs_backward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x, int(stop_at_cap))
     return x
 
 

@@ -60,23 +60,26 @@ static double backward_bound(int K, const double *p2, const double *p1, const do
     return best;
 }
 
-/* x (N+1) holds the cap on entry; x[0] = x0 is set by the caller. */
+/* x (N+1) holds the cap on entry; x[0] = x0 is set by the caller. With stop_at_cap the
+ * integration ends where it first meets the cap (the paper's V1), else it runs to the end. */
 int vs_forward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                    const double *W, int viscous, double *x) {
+                    const double *W, int viscous, double *x, int stop_at_cap) {
     for (int i = 0; i < N; i++) {
         size_t o = (size_t)i * K;
         double b = forward_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i], viscous);
         if (b < x[i + 1]) x[i + 1] = b;
+        else if (stop_at_cap) break;
     }
     return 0;
 }
 
 int vs_backward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                     const double *W, int viscous, double *x) {
+                     const double *W, int viscous, double *x, int stop_at_cap) {
     for (int i = N - 1; i >= 0; i--) {
         size_t o = (size_t)i * K;
         double b = backward_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i + 1], viscous);
         if (b < x[i]) x[i] = b;
+        else if (stop_at_cap) break;
     }
     return 0;
 }

@@ -2,9 +2,11 @@
 
 Guarantee: the samples a Plan hands out never exceed any joint's velocity, acceleration or
 torque limit (as scaled by the request) by more than 1e-6 relative, and never leave the
-joint position limits. The grid profile is checked between grid points (segment midpoints)
-and at every servo sample; where a check exceeds a limit, the velocity cap of the segment's
-end points is lowered by the excess and the sinking is re-run (``report["repair_rounds"]``).
+joint position limits. The limit rows are imposed at grid points and at segment midpoints
+(``vsgate.vs.SegmentRows``), so the grid profile is admissible between grid points too;
+every servo sample is then checked, and where one exceeds a limit the velocity cap of its
+segment's end points is lowered by the excess and the sinking re-run
+(``report["repair_rounds"]``).
 """
 from __future__ import annotations
 
@@ -105,17 +107,6 @@ def utilization(constraints: list, q, qd, qdd) -> dict[str, np.ndarray]:
     return {c.limit: c.utilization(q, qd, qdd) for c in constraints}
 
 
-def check_points(problem: Problem, prof: TimedProfile, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Worst utilization over all limits at path coordinates s, and the segment of each."""
-    seg, x, u = prof.state_at_s(s)
-    q, dq, ddq = problem.path(s, 0), problem.path(s, 1), problem.path(s, 2)
-    sd = np.sqrt(x)
-    qd = dq * sd[:, None]
-    qdd = dq * u[:, None] + ddq * x[:, None]
-    worst = np.max([c.utilization(q, qd, qdd).max(axis=1) for c in problem.constraints], axis=0)
-    return worst, seg
-
-
 def lower_caps(cap: np.ndarray, x: np.ndarray, seg: np.ndarray, util: np.ndarray, round_: int = 0) -> int:
     """Lower the caps at both ends of segments whose checks exceed 1 by the excess; returns how many.
 
@@ -197,31 +188,22 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     timings = dict(timings or {})
     t = time.perf_counter()
     s = np.linspace(*problem.path.path_interval, problem.grid + 1)
-    pts = PathPoints.of(problem.path, s)
-    rows = Rows.stack([c.rows(pts) for c in problem.constraints])
+    # grid points and segment midpoints in one batch: even rows are grid points, odd rows midpoints
+    s2 = np.linspace(s[0], s[-1], 2 * problem.grid + 1)
+    s2[::2] = s
+    both = Rows.stack([c.rows(PathPoints.of(problem.path, s2)) for c in problem.constraints])
+    rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
+    mid_rows = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
     timings["constraints"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    algorithm = VelocitySinking(rows, s, req.method)
+    algorithm = VelocitySinking(rows, s, req.method, mid_rows=mid_rows)
     grid = algorithm.run()
     timings["vs"] = time.perf_counter() - t
 
-    # between grid points: segment midpoints
-    t = time.perf_counter()
+    # between grid points the midpoint rows hold by construction; the servo samples are checked below
     cap = np.full(len(s), np.inf)
     rounds = 0
-    mids = 0.5 * (s[:-1] + s[1:])
-    while True:
-        timed = TimedProfile(s, grid.x)
-        util, seg = check_points(problem, timed, mids)
-        if lower_caps(cap, grid.x, seg, util, rounds) == 0:
-            break
-        rounds += 1
-        if rounds > MAX_REPAIR_ROUNDS:
-            raise InfeasibleError(f"limits exceeded between grid points near s = {mids[int(np.argmax(util))]:.6g} "
-                                  f"after {MAX_REPAIR_ROUNDS} repair rounds; use a finer grid")
-        grid = algorithm.run(cap)
-    timings["grid_check"] = time.perf_counter() - t
     timings["to_grid_profile"] = time.perf_counter() - t0
 
     # servo samples
@@ -254,7 +236,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "samples": len(samples),
         "servo_period": period,
         "method": {"atc": req.method.atc, "sinking": req.method.sinking,
-                   "discretization": req.method.discretization,
+                   "discretization": req.method.discretization, "pmv": req.method.pmv,
                    "kernel": "c" if _kernel.use(req.method.backend) else "python"},
         "iterations": grid.iterations,
         "sunk_points": grid.sunk_points,

@@ -19,7 +19,7 @@ Schema (see README.md for examples)::
       "friction": true,                              # use the profile's friction model
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
                  "sinking": "exact" | "step", "sink_step": 0.005,
-                 "discretization": "interpolation" | "collocation"}
+                 "discretization": "interpolation" | "collocation", "pmv": "full" | "paper"}
     }
 """
 from __future__ import annotations
@@ -40,7 +40,7 @@ PATH_FIELDS = {
     "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
 }
 LIMIT_FIELDS = ("velocity_scale", "acceleration_scale", "torque_scale")
-METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization"}
+METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv"}
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ class PlanRequest:
                        "torque_scale": self.torque_scale},
             "servo_period": self.servo_period, "friction": self.friction,
             "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
-                       "discretization": m.discretization},
+                       "discretization": m.discretization, "pmv": m.pmv},
             "label": self.label,
         }
 
@@ -187,7 +187,7 @@ def _parse_method(m: Any) -> VsOptions:
         _fail("method.variant", f"must be \"exact\" or \"paper\", got {variant!r}")
     opts = VsOptions.paper() if variant == "paper" else VsOptions()
     for key, allowed in (("atc", ("exact", "scan")), ("sinking", ("exact", "step")),
-                         ("discretization", ("interpolation", "collocation"))):
+                         ("discretization", ("interpolation", "collocation")), ("pmv", ("full", "paper"))):
         if key in m:
             if m[key] not in allowed:
                 _fail(f"method.{key}", f"must be one of {', '.join(allowed)}, got {m[key]!r}")

@@ -12,7 +12,10 @@ u_i = (x_{i+1} − x_i) / (2Δ_i), so x is linear in s on each segment (the pape
    [0, AVC].
 3. **MMV** = min(AVC, ATC) (eq. 17).
 4. **PMV** = min(MMV, V1, V2): V1 forward from rest at s_0 with the largest admissible
-   s̈, V2 backward from rest at s_N with the smallest, each clipped by MMV.
+   s̈, V2 backward from rest at s_N with the smallest, each clipped by MMV. ``pmv="paper"``
+   integrates each only until it meets the MMV and concatenates (the paper's Figure 4),
+   leaving the MMV's own inadmissible slopes to the sinking; ``pmv="full"`` (default)
+   integrates over the whole path, which leaves the sinking only the junctions.
 5. **Sinking**: every segment whose s̈ leaves [A_min, A_max] gets its ending point lowered
    (s̈ too large, the paper's A_pm, step 5) or its starting point lowered (s̈ too small,
    A_pl, step 4), repeated until no segment violates. ``sinking="exact"`` lowers each
@@ -55,12 +58,13 @@ class VsOptions:
     discretization: str = "interpolation"  # "interpolation" | "collocation"
     scan_levels: int = 1000
     sink_step: float = 0.005
+    pmv: str = "full"  # "full": V1, V2 over the whole path | "paper": each until it meets the MMV
     max_iterations: int = 100_000
     backend: str = "auto"  # "auto" (C kernel when built) | "c" | "python" (the reference)
 
     @classmethod
     def paper(cls) -> "VsOptions":
-        return cls(atc="scan", sinking="step", discretization="collocation")
+        return cls(atc="scan", sinking="step", discretization="collocation", pmv="paper")
 
 
 @dataclass
@@ -238,7 +242,20 @@ class SegmentRows:
     caps: np.ndarray  # (N+1,) caps on x that replace the coupled rows (see ``decouple``)
 
     @classmethod
-    def build(cls, rows: Rows, s: np.ndarray, discretization: str) -> "SegmentRows":
+    def build(cls, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None = None,
+              mmv: np.ndarray | None = None) -> "SegmentRows":
+        """Inequalities of every segment from the point rows (and the midpoint rows, if given).
+
+        ``mid_rows`` (N, m) are the rows at the segment midpoints, where ṡ² is
+        (x_i + x_{i+1}) / 2 and s̈ the segment's u_i: with them the profile is admissible
+        between grid points too, not only at them (velocity rows included).
+        """
+        out = cls._build(rows, s, discretization, mid_rows)
+        out.decouple(mmv, rows)
+        return out
+
+    @classmethod
+    def _build(cls, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None) -> "SegmentRows":
         keep = np.array([lim != "velocity" for lim in rows.limit])
         idx = np.nonzero(keep)[0]
         a, b, e, lo, hi = (arr[:, keep] for arr in (rows.a, rows.b, rows.e, rows.lo, rows.hi))
@@ -265,30 +282,66 @@ class SegmentRows:
             rix += [idx, idx]
         elif discretization != "collocation":
             raise ValueError(f"unknown discretization {discretization!r}")
-        out = cls(np.hstack(p2), np.hstack(p1), np.hstack(q2), np.hstack(q1), np.hstack(W),
-                  np.concatenate(upper), np.concatenate(rix), bool(np.any(e != 0)), np.full(len(s), np.inf))
-        out.decouple()
-        return out
+        viscous = bool(np.any(e != 0))
+        if mid_rows is not None:
+            # a·(x_{i+1} − x_i) + Δ·b·(x_i + x_{i+1}) + Δ·e·(y_i + y_{i+1}) ≤ 2Δ·hi, and mirrored
+            aM, bM, eM, loM, hiM = mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi
+            half = 0.5 * two_d
+            up_ok, lo_ok = np.isfinite(hiM), np.isfinite(loM)
+            p2 += [np.where(up_ok, half * bM - aM, 0.0), np.where(lo_ok, aM - half * bM, 0.0)]
+            q2 += [np.where(up_ok, aM + half * bM, 0.0), np.where(lo_ok, -aM - half * bM, 0.0)]
+            p1 += [np.where(up_ok, half * eM, 0.0), np.where(lo_ok, -half * eM, 0.0)]
+            q1 += [np.where(up_ok, half * eM, 0.0), np.where(lo_ok, -half * eM, 0.0)]
+            W += [np.where(up_ok, two_d * hiM, 1.0), np.where(lo_ok, -two_d * loM, 1.0)]
+            m = aM.shape[1]
+            upper += [np.ones(m, bool), np.zeros(m, bool)]
+            rix += [np.arange(m), np.arange(m)]
+            viscous = viscous or bool(np.any(eM != 0))
+        return cls(np.hstack(p2), np.hstack(p1), np.hstack(q2), np.hstack(q1), np.hstack(W),
+                   np.concatenate(upper), np.concatenate(rix), viscous, np.full(len(s), np.inf))
 
-    def decouple(self) -> None:
+    @staticmethod
+    def _own_bound(rows: Rows, pt: np.ndarray, r: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """ṡ²-only bound of point row r at grid point pt on the given side (+inf if none)."""
+        b, e, lo, hi = rows.b[pt, r], rows.e[pt, r], rows.lo[pt, r], rows.hi[pt, r]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            up = np.where(b > 0, max_x(np.maximum(np.nan_to_num(hi, posinf=0.0), 0.0), b, e), np.inf)
+            dn = np.where(b < 0, max_x(np.maximum(np.nan_to_num(-lo, posinf=0.0), 0.0), -b, -e), np.inf)
+        return np.where(upper, up, dn)
+
+    def decouple(self, mmv: np.ndarray | None = None, rows: Rows | None = None) -> None:
         """Make every inequality monotone so that the feasible profiles form a lattice.
 
         An inequality with p2 > 0 and q2 > 0 (raising either end tightens it) appears where a
         row is dominated by its ṡ² term, |b| > |a| / 2Δ, e.g. where q'_j crosses zero and the
         joint's acceleration is ≈ q''_j ṡ². Such a row couples the two ends the wrong way: a
         forward pass would zig-zag and the sinking would have no greatest solution to reach.
-        It is replaced by the cap x_i, x_{i+1} ≤ X with (p2 + q2)·X + (p1 + q1)·√X = W, which
-        implies it (the loss is of order a / (2Δ·b), small exactly where this applies).
+        It is replaced by caps (x_i, x_{i+1}) ≤ λ·(M_i, M_{i+1}) that imply it, λ the largest
+        factor for which the inequality holds at the caps. M is the row's own ṡ²-only bound
+        at the two grid points (hi/b: what the row becomes as its s̈ coefficient vanishes), so
+        the caps follow the curve the row really draws and the loss is of second order in Δ;
+        where that bound does not exist, M is the pointwise MMV (without either: equal caps).
         An inequality with p2 ≤ 0 and q2 ≤ 0 (and p1, q1 ≤ 0) holds for all x ≥ 0 given W ≥ 0
         (rest is admissible) and is dropped.
         """
         coupled = (self.p2 > 0) & (self.q2 > 0)
         slack = (self.p2 <= 0) & (self.q2 <= 0) & (self.p1 <= 0) & (self.q1 <= 0) & (self.W >= 0)
-        if coupled.any():
-            X = max_x(np.maximum(self.W, 0.0), self.p2 + self.q2, self.p1 + self.q1)
-            X = np.where(coupled, X, np.inf).min(axis=1)
-            np.minimum.at(self.caps, np.arange(len(X)), X)
-            np.minimum.at(self.caps, np.arange(len(X)) + 1, X)
+        seg, k = np.nonzero(coupled)
+        if seg.size:
+            W = np.maximum(self.W[seg, k], 0.0)
+            p2, q2, p1, q1 = self.p2[seg, k], self.q2[seg, k], self.p1[seg, k], self.q1[seg, k]
+            Mi = np.ones(seg.size) if mmv is None else mmv[seg]
+            Mj = np.ones(seg.size) if mmv is None else mmv[seg + 1]
+            ok = np.isfinite(Mi) & np.isfinite(Mj) & (Mi > 0) & (Mj > 0)
+            Mi, Mj = np.where(ok, Mi, 1.0), np.where(ok, Mj, 1.0)
+            if rows is not None:
+                r, up = self.row[k], self.upper[k]
+                Xi, Xj = self._own_bound(rows, seg, r, up), self._own_bound(rows, seg + 1, r, up)
+                good = np.isfinite(Xi) & np.isfinite(Xj) & (Xi > 0) & (Xj > 0)
+                Mi, Mj = np.where(good, Xi, Mi), np.where(good, Xj, Mj)
+            lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
+            np.minimum.at(self.caps, seg, lam * Mi)
+            np.minimum.at(self.caps, seg + 1, lam * Mj)
         neutral = coupled | slack
         for arr in (self.p2, self.p1, self.q2, self.q1):
             arr[neutral] = 0.0
@@ -337,27 +390,39 @@ class SegmentRows:
 # ----------------------------------------------------------------------------------------------
 # PMV and sinking
 
-def forward_pass(seg_rows: SegmentRows, cap: np.ndarray, x0: float, backend: str = "auto") -> np.ndarray:
-    """V1: from x_0 = x0, each x_{i+1} as large as segment i and the cap allow."""
+def forward_pass(seg_rows: SegmentRows, cap: np.ndarray, x0: float, backend: str = "auto",
+                 stop_at_cap: bool = False) -> np.ndarray:
+    """V1: from x_0 = x0, each x_{i+1} as large as segment i and the cap allow.
+
+    With ``stop_at_cap`` the integration ends where it first meets the cap (the paper's V1,
+    concatenated with the MMV); otherwise it runs over the whole path.
+    """
     x = cap.copy()
     x[0] = min(x0, cap[0])
     if _kernel.use(backend):
-        return _kernel.forward_pass(seg_rows, x)
+        return _kernel.forward_pass(seg_rows, x, stop_at_cap)
     for i in range(len(x) - 1):
-        sl = np.array([i])
-        x[i + 1] = min(cap[i + 1], seg_rows.forward_bound(sl, x)[0])
+        b = seg_rows.forward_bound(np.array([i]), x)[0]
+        if b < x[i + 1]:
+            x[i + 1] = b
+        elif stop_at_cap:
+            break
     return x
 
 
-def backward_pass(seg_rows: SegmentRows, cap: np.ndarray, xN: float, backend: str = "auto") -> np.ndarray:
+def backward_pass(seg_rows: SegmentRows, cap: np.ndarray, xN: float, backend: str = "auto",
+                  stop_at_cap: bool = False) -> np.ndarray:
     """V2: from x_N = xN backwards, each x_i as large as segment i and the cap allow."""
     x = cap.copy()
     x[-1] = min(xN, cap[-1])
     if _kernel.use(backend):
-        return _kernel.backward_pass(seg_rows, x)
+        return _kernel.backward_pass(seg_rows, x, stop_at_cap)
     for i in range(len(x) - 2, -1, -1):
-        sl = np.array([i])
-        x[i] = min(cap[i], seg_rows.backward_bound(sl, x)[0])
+        b = seg_rows.backward_bound(np.array([i]), x)[0]
+        if b < x[i]:
+            x[i] = b
+        elif stop_at_cap:
+            break
     return x
 
 
@@ -428,7 +493,8 @@ class VelocitySinking:
     passes and the sinking only.
     """
 
-    def __init__(self, rows: Rows, s: np.ndarray, options: VsOptions, x_start: float = 0.0, x_end: float = 0.0):
+    def __init__(self, rows: Rows, s: np.ndarray, options: VsOptions, x_start: float = 0.0, x_end: float = 0.0,
+                 mid_rows: Rows | None = None):
         self.rows, self.s, self.options = rows, s, options
         self.x_start, self.x_end = x_start, x_end
         static_feasibility(rows, s)
@@ -446,14 +512,14 @@ class VelocitySinking:
         if not np.all(np.isfinite(self.mmv)):
             i = int(np.argmin(np.isfinite(self.mmv)))
             raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
-        self.seg_rows = SegmentRows.build(rows, s, options.discretization)
-        if options.sinking == "exact":
-            self.mmv = np.minimum(self.mmv, self.seg_rows.caps)
+        self.seg_rows = SegmentRows.build(rows, s, options.discretization, mid_rows, self.mmv)
+        self.mmv = np.minimum(self.mmv, self.seg_rows.caps)
 
     def run(self, cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
         mmv = self.mmv if cap is None else np.minimum(self.mmv, cap)
-        v1 = forward_pass(self.seg_rows, mmv, self.x_start, self.options.backend)
-        v2 = backward_pass(self.seg_rows, mmv, self.x_end, self.options.backend)
+        stop = self.options.pmv == "paper"
+        v1 = forward_pass(self.seg_rows, mmv, self.x_start, self.options.backend, stop)
+        v2 = backward_pass(self.seg_rows, mmv, self.x_end, self.options.backend, stop)
         pmv = np.minimum(mmv, np.minimum(v1, v2))
         history: list[np.ndarray] | None = [pmv.copy()] if keep_history else None
         x, iterations, sunk = sink(self.seg_rows, pmv, self.options, history)
