@@ -211,3 +211,38 @@ def test_cli_errors_are_one_line_without_traceback(tmp_path, text, code):
     assert r.returncode == code
     assert "Traceback" not in r.stderr
     assert r.stderr.startswith("vsgate plan: error:")
+
+
+# ------------------------------------------------------------------ friction (toppra cannot express viscous)
+def friction_profile(tmp_path, coulomb, viscous):
+    import yaml
+
+    src = vsgate.load_profile("ur10").source
+    data = yaml.safe_load(src.read_text())
+    data["urdf"] = str(src.parent / data["urdf"])
+    data["name"] = "ur10-friction"
+    for j in data["joints"][:3]:
+        j["coulomb_friction"] = coulomb
+        j["viscous_friction"] = viscous
+        j["torque"] = j["torque"] * 0.5
+    path = tmp_path / "ur10-friction.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def test_viscous_and_coulomb_friction_are_respected(tmp_path):
+    prof = friction_profile(tmp_path, coulomb=15.0, viscous=60.0)
+    req = {"profile": prof, "path": {"kind": "joint", "waypoints": UR10_WP}, "grid": 400}
+    with_f = vsgate.plan(req)
+    without = vsgate.plan({**req, "friction": False})
+    smp = with_f.samples
+    torque = with_f.problem.torque
+    assert torque.has_viscous
+    tau = torque.values(smp.q, smp.qd, smp.qdd)  # includes F_c sign(q̇) + F_v q̇
+    assert np.all(np.abs(tau) <= with_f.profile.torque_limits * 1.001)
+    assert max(with_f.report["peak_utilization"]["torque"][:3]) > 0.97  # a friction-loaded joint binds
+    assert with_f.duration > without.duration
+    # the frictionless plan would overload the joints once friction is counted
+    smp0 = without.samples
+    tau0 = torque.values(smp0.q, smp0.qd, smp0.qdd)
+    assert np.max(np.abs(tau0) / with_f.profile.torque_limits) > 1.001
