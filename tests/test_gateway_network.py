@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -206,3 +207,55 @@ def test_full_queue_answers_busy_at_once_and_every_query_is_answered(gateways, c
 def test_loopback_policy_refuses_an_all_address_gateway(profile):
     with pytest.raises(ZenohConfigError, match="not on 127.0.0.1"):
         build_config(ZenohSettings(listen=("tcp/0.0.0.0:0",), loopback_only=True))
+
+
+def test_state_publisher_keeps_its_period_and_does_not_burst_after_a_stall(profile, clients):
+    """Injected clock and sleep: every wait is one period; after a 0.5 s stall the loop re-anchors
+    (one immediate publish) instead of publishing 25 late messages in a burst."""
+    import threading as _threading
+
+    now = [100.0]
+    delays: list[float] = []
+    go = _threading.Event()
+    done = _threading.Event()
+
+    def clock() -> float:
+        return now[0]
+
+    def sleep(dt: float) -> None:
+        go.wait(20)  # hold the loop until the test's subscriber is matched
+        delays.append(dt)
+        if len(delays) == 10:
+            now[0] += 0.5  # the machine stalls for 0.5 s inside this sleep
+        now[0] += dt
+        if len(delays) >= 20:
+            done.wait(5)  # park the loop until the gateway closes
+        else:
+            time.sleep(0.002)
+
+    port = free_port()
+    gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)), profile, None,
+                 GatewayOptions(robot="ur10", plan_processes=0, state_period=0.02), clock=clock, sleep=sleep)
+    gw.start()
+    try:
+        c = clients("ur10", port=port)
+        with c.subscribe("state") as sub:
+            deadline = time.monotonic() + 20
+            while not gw._state_pub.matching_status and time.monotonic() < deadline:
+                time.sleep(0.01)
+            sub.drain()
+            go.set()
+            while len(delays) < 20 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(0.1)  # let the last published messages arrive (not a timing assertion)
+            ts = [m["t"] for m in sub.drain()]
+    finally:
+        done.set()
+        gw.close()
+    assert len(delays) >= 20
+    assert delays == pytest.approx([0.02] * len(delays), abs=1e-9)
+    # published stamps: one period apart except one re-anchoring gap after the stall; no burst
+    steps = np.diff(ts)
+    assert len(ts) >= 15
+    assert np.all(steps > 0.02 - 1e-9), steps
+    assert np.sum(steps > 0.02 + 1e-9) == 1

@@ -429,12 +429,10 @@ class Gateway:
             except Exception:  # noqa: BLE001
                 log.exception("publishing state failed")
             next_t += period
-            delay = next_t - self._clock()
-            if delay < -period:  # fell behind (machine stall): skip, don't burst
-                next_t = self._clock()
-                delay = 0.0
-            if delay > 0:
-                self._sleep(delay)
+            now = self._clock()
+            if next_t <= now:  # late (machine stall): re-anchor, never catch up in a burst
+                next_t = now + period
+            self._sleep(next_t - now)
 
 
 def concatenate_samples(first: Any, second: Any) -> Any:
