@@ -107,6 +107,17 @@ def utilization(constraints: list, q, qd, qdd) -> dict[str, np.ndarray]:
     return {c.limit: c.utilization(q, qd, qdd) for c in constraints}
 
 
+def sample_utilization(problem: Problem, samples: Samples) -> dict[str, np.ndarray]:
+    """Like :func:`utilization`, reusing the samples' torques (τ incl. friction) instead of recomputing them."""
+    out = {}
+    for c in problem.constraints:
+        if isinstance(c, JointTorqueConstraint):
+            out[c.limit] = np.abs(samples.tau) / c.bounds()
+        else:
+            out[c.limit] = c.utilization(samples.q, samples.qd, samples.qdd)
+    return out
+
+
 def lower_caps(cap: np.ndarray, x: np.ndarray, seg: np.ndarray, util: np.ndarray, round_: int = 0) -> int:
     """Lower the caps at both ends of segments whose checks exceed 1 by the excess; returns how many.
 
@@ -150,7 +161,7 @@ class Plan:
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period}")
         samples = resample(self.timed, self.path, period, self.problem.torque.values)
-        peak = max(u.max() for u in utilization(self.problem.constraints, samples.q, samples.qd, samples.qdd).values())
+        peak = max(u.max() for u in sample_utilization(self.problem, samples).values())
         if peak > SAMPLE_TOLERANCE:
             raise InfeasibleError(f"sampled at {period} s the plan reaches {peak:.4f} of a limit; "
                                   f"plan with \"servo_period\": {period} instead")
@@ -212,7 +223,9 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     while True:
         timed = TimedProfile(s, grid.x)
         samples = resample(timed, problem.path, period, problem.torque.values)
-        util, seg = _sample_util(problem, samples, timed)
+        util_by_limit = sample_utilization(problem, samples)
+        util = np.max([u.max(axis=1) for u in util_by_limit.values()], axis=0)
+        seg = np.clip(np.searchsorted(timed.s, samples.s, side="right") - 1, 0, len(timed.s) - 2)
         if lower_caps(cap, grid.x, seg, util, rounds) == 0:
             break
         rounds += 1
@@ -224,8 +237,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     timings["sampling"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0
 
-    peaks = {k: v.max(axis=0).tolist() for k, v in
-             utilization(problem.constraints, samples.q, samples.qd, samples.qdd).items()}
+    peaks = {k: v.max(axis=0).tolist() for k, v in util_by_limit.items()}
     report = {
         "profile": problem.profile.name,
         "path_kind": req.path["kind"],
@@ -247,13 +259,6 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     }
     return Plan(request=req, profile=problem.profile, path=problem.path, grid=grid, timed=timed, samples=samples,
                 report=report, problem=problem)
-
-
-def _sample_util(problem: Problem, samples: Samples, timed: TimedProfile) -> tuple[np.ndarray, np.ndarray]:
-    util = np.max([u.max(axis=1) for u in
-                   utilization(problem.constraints, samples.q, samples.qd, samples.qdd).values()], axis=0)
-    seg = np.clip(np.searchsorted(timed.s, samples.s, side="right") - 1, 0, len(timed.s) - 2)
-    return util, seg
 
 
 def _check_sample_positions(problem: Problem, samples: Samples) -> None:
