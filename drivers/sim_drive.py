@@ -73,6 +73,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -265,6 +266,8 @@ class SimDrive:
         if not 1 <= node_id <= 127:
             raise RequestError(f"node id {node_id} must be in [1, 127]")
         self._lock = threading.RLock()
+        self._vars: dict[tuple[int, int], objectdictionary.ODVariable] = {}
+        self._handling = False  # inside a frame handler: it publishes once at the end
         self._changed = threading.Condition(self._lock)
         self.node_id = node_id
         self.name = name or f"drive {node_id}"
@@ -308,6 +311,7 @@ class SimDrive:
         self._sync_cob = 0x80
         self._rpdos: dict[int, PdoConfig] = {}
         self._tpdos: list[PdoConfig] = []
+        self._event_tpdos: list[PdoConfig] = []
         self._rpdo_pending: dict[int, bytes] = {}
         self._tpdo_sync_counter: dict[int, int] = {}
         self._tpdo_last: dict[int, tuple[bytes, float]] = {}
@@ -509,11 +513,21 @@ class SimDrive:
 
     # ================================================================== object dictionary
     def _var(self, index: int, subindex: int):
-        obj = self.node.object_dictionary[index]
-        return obj if isinstance(obj, objectdictionary.ODVariable) else obj[subindex]
+        key = (index, subindex)
+        var = self._vars.get(key)
+        if var is None:
+            obj = self.node.object_dictionary[index]
+            var = obj if isinstance(obj, objectdictionary.ODVariable) else obj[subindex]
+            self._vars[key] = var
+        return var
 
     def _read(self, index: int, subindex: int = 0):
-        return self._var(index, subindex).decode_raw(LocalNode.get_data(self.node, index, subindex))
+        """Stored value, else the EDS default (what an SDO upload would return), decoded."""
+        var = self._var(index, subindex)
+        raw = self.node.data_store.get(index, {}).get(subindex)
+        if raw is None:
+            raw = LocalNode.get_data(self.node, index, subindex)
+        return var.decode_raw(raw)
 
     def _store(self, index: int, subindex: int, value) -> None:
         """Write a process value straight into the data store (no write hooks)."""
@@ -565,7 +579,8 @@ class SimDrive:
             self._configure_heartbeat_consumer()
         elif index in (0x1005, 0x1014) or pdo_of(index) is not None:
             self._configure_communication()
-        self._publish()
+        if not self._handling:
+            self._publish()
 
     # ================================================================== communication objects
     def _reset_communication(self) -> None:
@@ -605,6 +620,7 @@ class SimDrive:
         configs = self.pdo.read_all()
         self._rpdos = {c.cob_id: c for c in configs["rpdo"] if c.active}
         self._tpdos = [c for c in configs["tpdo"] if c.active]
+        self._event_tpdos = [c for c in self._tpdos if c.trans_type >= 254]
         for cob in self._rpdos:
             self._subscribe(cob, self._on_rpdo)
         self._rpdo_pending = {}
@@ -661,8 +677,13 @@ class SimDrive:
                 with self._lock:
                     if self._rx_dropped(can_id, data):
                         return
-                    fn(self, can_id, bytes(data), timestamp)
-                    self._publish()
+                    self._handling = True
+                    try:
+                        publish = fn(self, can_id, bytes(data), timestamp)
+                    finally:
+                        self._handling = False
+                    if publish is not False:
+                        self._publish(update=publish is not _VALUES_CURRENT)
             except Exception:  # never let one bad frame kill the notifier silently
                 logger.exception("%s: error handling frame 0x%03X %s", self.name, can_id, bytes(data).hex())
         wrapped.__name__ = fn.__name__
@@ -714,8 +735,8 @@ class SimDrive:
             return
         if cfg.synchronous:
             self._rpdo_pending[cfg.number] = data
-        else:
-            self._apply_rpdo(cfg, data)
+            return False  # nothing changes before the SYNC
+        self._apply_rpdo(cfg, data)
 
     @_handler
     def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
@@ -743,6 +764,7 @@ class SimDrive:
                         n = 0
                         self._send_tpdo(cfg, now)
                     self._tpdo_sync_counter[cfg.number] = n
+        return _VALUES_CURRENT
 
     del _handler
 
@@ -761,10 +783,11 @@ class SimDrive:
         self._transmit(cfg.cob_id, payload)
 
     def _send_event_tpdos(self, now: float) -> None:
+        """Event-driven TPDOs (type 254/255): sent whenever their mapped data changed."""
         if self._nmt != NMT_OPERATIONAL:
             return
-        for cfg in self._tpdos:
-            if cfg.trans_type >= 254 and self._tpdo_last.get(cfg.number, (None,))[0] != self.pdo.encode(cfg):
+        for cfg in self._event_tpdos:
+            if self._tpdo_last.get(cfg.number, (None,))[0] != self.pdo.encode(cfg):
                 self._send_tpdo(cfg, now)
 
     # ================================================================== CiA 402 behaviour
@@ -930,22 +953,30 @@ class SimDrive:
             following_error=self._following_error,
         )
 
-    def _publish(self) -> None:
+    def _publish(self, update: bool = True) -> None:
         """Update the process values, send changed event-driven TPDOs, wake waiters."""
-        self._update_process_values()
-        self._send_event_tpdos(self.clock())
+        if update:
+            self._update_process_values()
+        if self._event_tpdos:
+            self._send_event_tpdos(self.clock())
         self._changed.notify_all()
 
     def _update_process_values(self) -> None:
         """Write statusword, positions, velocity, torque into the object dictionary."""
         s = self.axis.state
-        self._store(0x6041, 0, self._statusword())
-        self._store(0x6064, 0, _clamp_i32(s.position))
-        self._store(0x6062, 0, _clamp_i32(self._demand))
-        self._store(0x60F4, 0, _clamp_i32(self._demand - s.position))
-        self._store(0x606C, 0, _clamp_i32(s.velocity))
+        ds = self.node.data_store
+        ds.setdefault(0x6041, {})[0] = _U16.pack(self._statusword())
+        ds.setdefault(0x6064, {})[0] = _I32.pack(_clamp_i32(s.position))
+        ds.setdefault(0x6062, {})[0] = _I32.pack(_clamp_i32(self._demand))
+        ds.setdefault(0x60F4, {})[0] = _I32.pack(_clamp_i32(self._demand - s.position))
+        ds.setdefault(0x606C, {})[0] = _I32.pack(_clamp_i32(s.velocity))
         torque = 1000.0 * s.acceleration / self._rated_acceleration if self._rated_acceleration else 0.0
-        self._store(0x6077, 0, int(max(-32768, min(32767, round(torque)))))
+        ds.setdefault(0x6077, {})[0] = _I16.pack(int(max(-32768, min(32767, round(torque)))))
+
+
+_U16, _I16, _I32 = struct.Struct("<H"), struct.Struct("<h"), struct.Struct("<i")
+#: a frame handler's return value: process values already updated, only notify
+_VALUES_CURRENT = object()
 
 
 def _clamp_i32(x: float) -> int:
