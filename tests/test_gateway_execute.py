@@ -129,10 +129,11 @@ def test_execute_while_executing_is_refused_and_stop_ends_it(rig):
     assert states <= {"quick_stop_active", "switch_on_disabled"}
     # not enabled any more: refused, nothing sent
     with pytest.raises(GatewayError, match="not enabled"):
-        client.execute(request=request_from(actual_q(client), q0))
+        client.execute(request=request_from(actual_q(client), q0 - 0.1))
     enabled = client.enable()
     assert enabled["enabled"] is True
-    end = client.execute_and_wait(request=request_from(actual_q(client), q0))
+    here = actual_q(client)
+    end = client.execute_and_wait(request=request_from(here, here + np.array([-0.2, 0.1, 0.0, 0.0, 0.0, 0.0])))
     assert end["event"] == "finished"
 
 
@@ -179,5 +180,5 @@ def test_a_drive_fault_mid_execution_is_reported_and_blocks_execution(rig):
     assert end["code"] == 0x5000
     assert "statistics" in end
     with pytest.raises(GatewayError, match="fault|not enabled"):
-        client.execute(request=request_from(actual_q(client), q0))
+        client.execute(request=request_from(actual_q(client), q0 - 0.1))
     assert client.enable()["enabled"] is True

@@ -8,16 +8,21 @@ from typing import Any, TextIO
 class ProgressBar:
     """A one-line progress bar redrawn in place (``\\r``) on ``stream`` from gateway state messages."""
 
-    def __init__(self, stream: TextIO = sys.stderr, width: int = 30):
+    def __init__(self, stream: TextIO = sys.stderr, width: int = 30, step: float = 0.02):
         self.stream = stream
         self.width = width
+        self.step = step
         self.drawn = False
+        self._last = 0.0
 
     def update(self, state: dict[str, Any]) -> None:
         execution = state.get("execution")
         if not execution:
             return
         fraction = min(1.0, max(0.0, float(execution.get("progress") or 0.0)))
+        if self.drawn and fraction < 1.0 and fraction - self._last < self.step:
+            return  # redraw only every ``step`` of progress
+        self._last = fraction
         filled = int(round(fraction * self.width))
         bar = "#" * filled + "." * (self.width - filled)
         self.stream.write(f"\r[{bar}] {fraction * 100:5.1f}%  {float(execution.get('elapsed', 0.0)):6.2f} / "
@@ -30,6 +35,7 @@ class ProgressBar:
             self.stream.write("\n")
             self.stream.flush()
             self.drawn = False
+            self._last = 0.0
 
 
 def format_result(event: dict[str, Any]) -> str:

@@ -299,7 +299,8 @@ class Gateway:
 
     def _check_ready(self, snap: MotionSnapshot) -> None:
         if snap.fault:
-            raise SafetyError(f"drives in fault: {snap.fault}; reset the fault before executing")
+            raise SafetyError(f"drives in fault: {snap.fault}; clear the cause, then send enable "
+                              f"({self.keys.enable}) to reset the fault")
         with self._exec_lock:
             running = self._execution
         if running is not None or snap.execution is not None:
@@ -307,7 +308,7 @@ class Gateway:
             raise SafetyError(f"another motion is running (execution {rid}); stop it or wait for it to finish")
         if not snap.enabled:
             states = ", ".join(f"node {d.node_id}: {d.state}" for d in snap.drives) or "no drive seen"
-            raise SafetyError(f"drives not enabled ({states})")
+            raise SafetyError(f"drives not enabled ({states}); send enable ({self.keys.enable}) first")
         if snap.q is None:
             raise SafetyError("no position feedback from the drives yet")
 
