@@ -4,8 +4,9 @@ Cases: several random UR10 joint-space splines (seeded, 3–5 waypoints inside t
 the paper's line and circle on ``paper-arm``. Every case is solved at each grid size N (segments) by
 
 * **VS**: ``vsgate.planning.solve_problem`` on a prebuilt :class:`~vsgate.planning.Problem` (path object
-  + limits). Compute time = the report's ``constraints + vs + grid_check`` (problem → grid profile,
-  including the between-grid-point repair rounds).
+  + limits). Compute time = the report's ``constraints + vs + grid_check`` stages (problem → grid profile;
+  ``grid_check`` only where the planner reports it as a stage). Repair rounds triggered by the servo
+  samples run in the ``sampling`` stage and are not in this time.
 * **TOPP-RA**: ``toppra.algorithm.TOPPRA`` with ``JointVelocityConstraint``, ``JointAccelerationConstraint``
   and ``JointTorqueConstraint`` (inverse dynamics = Pinocchio ``pin.rnea``), all with
   ``DiscretizationType.Interpolation``, solver ``seidel``, ``parametrizer="ParametrizeConstAccel"``, the
@@ -13,7 +14,8 @@ the paper's line and circle on ``paper-arm``. Every case is solved at each grid 
   the shipped profiles model none). Compute time = constructing the TOPPRA instance through
   ``compute_parameterization(0, 0)``.
 
-Compute times are the minimum over ``--repeats`` runs (wall clock, ``time.perf_counter``); they are
+Compute times are the minimum over ``--repeats`` runs (wall clock, ``time.perf_counter``; VS and TOPP-RA
+alternate, so load from other processes hits both); they are
 reported beside each other and as the ratio VS / TOPP-RA measured in the same run, because absolute
 times depend on the machine. Durations are the continuous-time durations of the grid profiles
 (constant s̈ per segment, Δt = 2Δs / (ṡ_i + ṡ_{i+1})); the gap is to a reference optimum, TOPP-RA at
@@ -148,10 +150,15 @@ def peak_utilization(constraints: list, q: np.ndarray, qd: np.ndarray, qdd: np.n
 # ----------------------------------------------------------------------------------------------
 # VS
 
+#: the report's compute-time stages from the problem to the grid profile (``grid_check`` only where the
+#: planner has a separate between-grid-point check stage)
+VS_PROFILE_STAGES = ("constraints", "vs", "grid_check")
+
+
 def vs_compute_time(plan: Plan) -> float:
-    """Problem → grid profile: constraint rows + VS + between-grid-point checks/repair (s)."""
+    """Problem → grid profile: constraint rows + VS (+ between-grid-point checks/repair if a separate stage), s."""
     ct = plan.report["compute_time"]
-    return ct["constraints"] + ct["vs"] + ct["grid_check"]
+    return sum(ct[k] for k in VS_PROFILE_STAGES if k in ct)
 
 
 def run_vs(built: Built, n: int, repeats: int, variant: str = "exact") -> tuple[Result, Plan | None]:
@@ -245,6 +252,23 @@ def run_toppra(built: Built, n: int, repeats: int, period: float) -> tuple[Resul
                   peak_utilization=max(peaks.values()), peak_by_limit=peaks, samples=len(q)), (grid, sd, traj)
 
 
+def run_both(built: Built, n: int, repeats: int, variant: str, period: float) -> tuple[Result, Result]:
+    """VS and TOPP-RA alternately, ``repeats`` times each, so a load burst on the shared machine hits both;
+    the compute time of each is the minimum over its repeats."""
+    vs_times, tp_times = [], []
+    for _ in range(repeats):
+        vs, _ = run_vs(built, n, 1, variant)
+        tp, _ = run_toppra(built, n, 1, period)
+        vs_times += vs.compute_times
+        tp_times += tp.compute_times
+        if not (vs.ok and tp.ok):
+            break
+    for r, times in ((vs, vs_times), (tp, tp_times)):
+        if r.ok:
+            r.compute_times, r.compute_time = times, min(times)
+    return vs, tp
+
+
 def reference_duration(built: Built, n: int) -> float:
     _, grid, sd, _ = toppra_solve(built, n)
     return float(segment_durations(grid, sd * sd).sum())
@@ -271,8 +295,7 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
                  "path_length": float(np.diff(built.path.path_interval)[0]), "reference_duration": ref,
                  "reference_error": ref_err, "servo_period": period, "runs": []}
         for n in sizes:
-            vs, _ = run_vs(built, n, repeats, variant)
-            tp, _ = run_toppra(built, n, repeats, period)
+            vs, tp = run_both(built, n, repeats, variant, period)
             run = {"n": n, "vs": asdict(vs), "toppra": asdict(tp)}
             for key, r in (("vs", vs), ("toppra", tp)):
                 run[key]["gap"] = (r.duration - ref) / ref if r.ok and np.isfinite(ref) else float("nan")
