@@ -182,3 +182,27 @@ def test_a_drive_fault_mid_execution_is_reported_and_blocks_execution(rig):
     with pytest.raises(GatewayError, match="fault|not enabled"):
         client.execute(request=request_from(actual_q(client), q0 - 0.1))
     assert client.enable()["enabled"] is True
+
+
+def test_a_fault_while_idle_is_reported_once_and_cleared_by_enable(rig):
+    gw, client, motion = rig
+    drive = motion.sim_arm.drives[4]
+    with client.subscribe("events") as events:
+        drive.inject_fault(0x7300)
+        deadline = time.monotonic() + 10
+        faults = []
+        while not faults and time.monotonic() < deadline:
+            faults = [e for e in events.drain() if e["event"] == "fault"]
+            time.sleep(0.05)
+        time.sleep(0.5)  # a few more supervisor polls: still only one report (not a timing assertion)
+        faults += [e for e in events.drain() if e["event"] == "fault"]
+    assert len(faults) == 1
+    assert faults[0]["node"] == drive.node_id and faults[0]["code"] == 0x7300
+    assert "execution_id" not in faults[0]
+    state = client.next_state(5.0)
+    assert state["enabled"] is False and str(drive.node_id) in state["fault"]
+    q = actual_q(client)
+    with pytest.raises(GatewayError, match="drives in fault"):
+        client.execute(request=request_from(q, q + 0.1))
+    assert client.enable()["enabled"] is True
+    assert client.execute_and_wait(request=request_from(q, q + 0.1))["event"] == "finished"

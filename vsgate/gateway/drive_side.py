@@ -222,6 +222,8 @@ class StreamerMotion:
             if self.streamer.busy:
                 raise SafetyError("cannot re-enable the drives while a trajectory is streaming")
             self.master.enable()
+            for watch in self.master.monitor.emcys.values():
+                watch.clear()  # faults before the reset are history; the next EMCY is news
         self._idle_fault_reported.clear()
         self._last_fault = None
         self._poll_once()
