@@ -441,12 +441,13 @@ class DriveSide:
         if self.sim_drives:
             self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock,
                               initial_positions=None if self.sim_initial is None else list(self.sim_initial))
-            self.arm.start()
-            tb.attach_arm(self.arm)
         self.bus = open_bus(self.config)
         self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep, heartbeat=tb.heartbeat)
         tb.attach_master(self.master)
-        self.master.connect()
+        self.master.connect()  # listening before the simulated drives send their boot-up messages
+        if self.arm is not None:
+            self.arm.start()
+            tb.attach_arm(self.arm)
         self.master.boot()
         self.master.enable()
         self.streamer = Streamer(self.master, clock=tb.clock, sleep=tb.sleep, realtime=tb.realtime)

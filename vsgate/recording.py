@@ -51,6 +51,7 @@ import os
 import re
 import threading
 import time
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
@@ -585,7 +586,7 @@ def read_plan_file(path: str | os.PathLike, profile: Profile) -> Setpoints:
         try:
             with np.load(p, allow_pickle=False) as data:
                 arrays = {k: np.asarray(data[k]) for k in data.files}
-        except (OSError, ValueError, EOFError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
             raise RequestError(f"{p.name}: not a readable NPZ file: {exc}") from None
         if "q" not in arrays:
             raise RequestError(f"{p.name}: no array 'q' (joint positions, rad) in the NPZ (has {sorted(arrays)})")
