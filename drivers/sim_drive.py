@@ -41,6 +41,10 @@ Faults (EMCY via canopen's ``EmcyProducer``, 0x603F and 0x1001 set)
       statusword bit 13. 0x6065 = 0xFFFFFFFF switches the check off.
     * target outside 0x607D → EMCY 0x8612 (reference limit), statusword bit 11,
       the target is not latched and the axis does not move towards it.
+    * step between two consecutive latched targets faster than 0x607F max
+      profile velocity (counts/s, + 1 count for rounding; the first target
+      after enabling is exempt) → EMCY 0x8400 (velocity), bit 11, not latched;
+      listed in :attr:`SimDrive.speed_violations`.
     * consumer heartbeat lost (0x1016 sub 1: producer node id << 16 | ms;
       monitoring starts with the first heartbeat received, checked on every
       SYNC and every :meth:`tick`) → EMCY 0x8130, then the 0x6007 abort
@@ -109,6 +113,7 @@ EMCY_COMMUNICATION = 0x8100
 EMCY_HEARTBEAT = 0x8130
 EMCY_PDO_LENGTH = 0x8210
 EMCY_PDO_LENGTH_EXCEEDED = 0x8220
+EMCY_VELOCITY = 0x8400
 EMCY_FOLLOWING_ERROR = 0x8611
 EMCY_REFERENCE_LIMIT = 0x8612
 
@@ -296,6 +301,8 @@ class SimDrive:
         self._last_motion_time = clock()
         self._latched: list[LatchedTarget] = []
         self._refused_targets: list[int] = []
+        self._previous_target: int | None = None
+        self._speed_violations: list[tuple[int, int]] = []
         self._emcy_log: list[tuple[int, int]] = []
         self._rejected_pdo_writes: list[tuple[int, int, int]] = []
         self._transitions: list[Transition] = []
@@ -470,6 +477,12 @@ class SimDrive:
         """Targets (counts) refused because they were outside 0x607D."""
         with self._lock:
             return list(self._refused_targets)
+
+    @property
+    def speed_violations(self) -> list[tuple[int, int]]:
+        """(previous, refused) target pairs whose step exceeded 0x607F; the refused one was not latched."""
+        with self._lock:
+            return list(self._speed_violations)
 
     @property
     def emcy_log(self) -> list[tuple[int, int]]:
@@ -809,6 +822,7 @@ class SimDrive:
             self._demand = float(actual)
             self._store(0x607A, 0, actual)
             self._target_fresh = False
+            self._previous_target = None
             self._following_error_time = 0.0
         elif state is DriveState.QUICK_STOP_ACTIVE:
             if self._read(0x605A) == 0:
@@ -891,10 +905,18 @@ class SimDrive:
                 logger.warning("%s: target %d outside software limits [%d, %d]", self.name, target, lo, hi)
                 self._fault(EMCY_REFERENCE_LIMIT)
                 self._stopping_step(period)
+            elif self._too_fast(target, period):
+                self._internal_limit = True
+                self._speed_violations.append((self._previous_target, target))
+                logger.warning("%s: target step %d -> %d exceeds 0x607F max profile velocity %d counts/s",
+                               self.name, self._previous_target, target, self._read(0x607F))
+                self._fault(EMCY_VELOCITY)
+                self._stopping_step(period)
             else:
                 if not fresh:
                     self.missed_setpoints += 1
                 self._latched.append(LatchedTarget(self._sync_count, target, fresh))
+                self._previous_target = target
                 self._demand = float(target)
                 self.axis.track(self._demand, period)
                 self._check_following_error(period)
@@ -904,6 +926,14 @@ class SimDrive:
             self.axis.hold()
             self._demand = self.axis.state.position
         self._last_motion_time = now
+
+    def _too_fast(self, target: int, period: float) -> bool:
+        """Step from the previous latched target faster than 0x607F (one count of rounding allowed).
+        The first target after enabling is not checked (it may differ from the actual position by the
+        master's start tolerance); the following error window bounds it."""
+        if self._previous_target is None:
+            return False
+        return abs(target - self._previous_target) > self._read(0x607F) * period + 1.0
 
     def _check_following_error(self, period: float) -> None:
         window = self._read(0x6065)
@@ -991,7 +1021,8 @@ class SimArm:
     Each joint's drive gets the node id, counts mapping and limits of the
     profile: 0x607D from the joint position limits, 0x6065 from
     ``streaming.following_error_window``, 0x6085 from the joint acceleration
-    limit, 0x60C2 from ``servo_period`` (all converted to counts), applied as
+    limit, 0x607F from the joint velocity limit, 0x60C2 from ``servo_period``
+    (all converted to counts), applied as
     stored parameters. 0x1017 stays at the EDS default 0 unless
     ``producer_heartbeat_ms`` is given; the master writes it anyway.
 
@@ -1026,6 +1057,7 @@ class SimArm:
                 (0x607D, 2): min(INT32_MAX, limits[1]),
                 (0x6065, 0): int(min(0xFFFFFFFE, round(profile.streaming.following_error_window * scale))),
                 (0x6085, 0): int(min(0xFFFFFFFF, round(profile.acceleration_limits[i] * scale))),
+                (0x607F, 0): int(min(0xFFFFFFFF, math.ceil(profile.velocity_limits[i] * scale))),
                 (0x60C2, 1): period_value,
                 (0x60C2, 2): period_index,
             }

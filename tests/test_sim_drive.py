@@ -27,6 +27,7 @@ from drivers.sim_drive import (
     EMCY_HEARTBEAT,
     EMCY_PDO_LENGTH,
     EMCY_REFERENCE_LIMIT,
+    EMCY_VELOCITY,
     GATEWAY_NODE_ID,
     ManualClock,
     SimArm,
@@ -420,6 +421,27 @@ def test_target_outside_software_limits_faults_and_does_not_move(rig):
     assert drive.position_counts >= p1
 
 
+def test_target_step_faster_than_max_profile_velocity_faults(rig, profile):
+    n = rig.enable_csp(1)
+    drive = rig.arm.drive(1)
+    vmax = n.sdo[0x607F].raw  # counts/s, from the profile's joint velocity limit
+    assert vmax == pytest.approx(profile.velocity_limits[0] * abs(profile.drives[0].counts_per_rad), abs=1)
+    step = int(vmax * 0.004)  # the most one 4 ms period may move
+    n.sdo[0x6065].raw = 0xFFFFFFFF  # following error check off: only the speed check acts
+    p0 = drive.position_counts
+    targets = [p0 + 50000, p0 + 50000 + step, p0 + 50000 + 2 * step]  # first step from actual is exempt
+    for t in targets:
+        rig.send_target(1, t)
+        rig.sync()
+    assert drive.latched_targets == targets and drive.state is DriveState.OPERATION_ENABLED
+    rig.send_target(1, targets[-1] + step + 2)  # 2 counts too far
+    word, _ = tpdo1(rig.sync())
+    assert word & Statusword.INTERNAL_LIMIT_ACTIVE
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_VELOCITY
+    assert drive.speed_violations == [(targets[-1], targets[-1] + step + 2)]
+    assert drive.latched_targets == targets
+
+
 def test_heartbeat_loss_quick_stops_then_faults(rig):
     n = rig.enable_csp(1)
     drive = rig.arm.drive(1)
@@ -611,6 +633,45 @@ def test_pdo_mapping_rules_are_enforced(rig):
     assert exc.value.code == 0x06090030
 
 
+def test_event_driven_tpdo_and_immediate_rpdo(rig):
+    n, drive = rig.nodes[1], rig.arm.drive(1)
+    n.tpdo.read()
+    n.rpdo.read()
+    n.tpdo[2].clear()
+    n.tpdo[2].add_variable(0x6041)
+    n.tpdo[2].trans_type = 255  # event driven: on change of the statusword
+    n.tpdo[2].enabled = True
+    n.tpdo[2].save()
+    n.rpdo[1].trans_type = 255  # applied on reception, no SYNC needed
+    n.rpdo[1].save()
+    rig.start_nmt(1)
+    assert rig.log.wait_count(0x281, 1)[0] == b"\x50\x02"  # current value on entering OPERATIONAL
+    rig.send_target(1, drive.position_counts, controlword=0x06)
+    frames = rig.log.wait_count(0x281, 2)
+    assert int.from_bytes(frames[-1], "little") == 0x0231  # ready to switch on, no SYNC sent
+    rig.send_target(1, drive.position_counts, controlword=0x07)
+    assert int.from_bytes(rig.log.wait_count(0x281, 3)[-1], "little") == 0x0233
+    rig.send_target(1, drive.position_counts, controlword=0x07)  # no change: no TPDO
+    rig.barrier()
+    assert len(rig.log.of(0x281)) == 3 and drive.sync_count == 0
+
+
+def test_sync_and_emcy_cob_ids_follow_their_objects(rig):
+    rig.enable_csp(1)
+    n, drive = rig.nodes[1], rig.arm.drive(1)
+    n.sdo[0x1005].raw = 0x90
+    rig.master.sync.transmit()  # old SYNC COB-ID: ignored
+    rig.master.send_message(0x90, b"")
+    rig.log.wait_count(0x181, 1)
+    rig.barrier()
+    assert drive.sync_count == 1 and len(rig.log.of(0x181)) == 1
+    n.sdo[0x1014].raw = 0x80000081  # EMCY disabled
+    drive.inject_fault(0x5000)
+    rig.barrier()
+    assert rig.log.of(0x81) == [] and drive.emcy_log == [(0x5000, 0x01)]
+    assert n.sdo[0x603F].raw == 0x5000  # the fault is still visible by SDO
+
+
 # ============================================================================ NMT
 
 def test_nmt_stop_silences_sdo_but_not_heartbeat(rig):
@@ -649,6 +710,48 @@ def test_leaving_operational_while_enabled_faults(rig):
     n.nmt.state = "PRE-OPERATIONAL"
     assert drive.wait_until(lambda d: d.state is DriveState.FAULT)
     assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == 0x8100
+
+
+# ============================================================================ command line
+
+@pytest.mark.parametrize("argv,named", [
+    (["--initial", "0,1"], "--initial: expected 6"),
+    (["--initial", "0,1,2,x,4,5"], "--initial[3]"),
+    (["--initial", "9,0,0,0,0,0"], "outside its limits"),
+    (["--can", "remote:ws://10.1.2.3:5000"], "not loopback"),
+    (["--can", "virtual"], "INTERFACE:CHANNEL"),
+    (["--serve-bus", "70000"], "--serve-bus"),
+])
+def test_sim_drives_command_rejects_bad_arguments(argv, named, capsys):
+    from vsgate.cli import main
+
+    assert main(["sim-drives", "--profile", "ur10", *argv]) == 2
+    assert named in capsys.readouterr().err
+
+
+def test_sim_drives_command_serves_its_own_loopback_bus(profile):
+    from drivers.bus import free_loopback_port
+
+    port = free_loopback_port()
+    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", "ur10",
+                             "--serve-bus", str(port), "--heartbeat-ms", "50"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == f"vsgate sim-drives: ready: ur10 drives 1,2,3,4,5,6 on remote:ws://127.0.0.1:{port}", \
+            (line, proc.stderr.read() if proc.poll() is not None else "")
+        master = canopen.Network(open_bus(f"remote:ws://127.0.0.1:{port}"))
+        master.NOTIFIER_CYCLE = 0.05
+        master.connect()
+        try:
+            n = master.add_node(6, str(DEFAULT_EDS))
+            assert n.nmt.wait_for_heartbeat(WAIT) == "PRE-OPERATIONAL"  # 0x1017 preset to 50 ms
+            assert n.sdo[0x6064].raw == int(profile.drives[5].to_counts(profile.home[5]))
+        finally:
+            master.disconnect()
+    finally:
+        proc.terminate()
+        assert proc.wait(10) == 0
 
 
 # ============================================================================ across processes
