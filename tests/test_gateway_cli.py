@@ -118,3 +118,44 @@ def test_client_without_a_gateway_says_so():
                     timeout=60)
     assert result.returncode != 0
     assert "Traceback" not in result.stderr
+
+
+def test_serve_drives_whatever_is_on_a_cross_process_bus(tmp_path):
+    """`vsgate sim-drives` serves its drives on a loopback python-can-remote bus in one process;
+    `vsgate serve` (no --sim-drives) boots and drives them from another; the client executes."""
+    bus_port, zenoh_port = free_port(), free_port()
+    procs = []
+    try:
+        sim = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", "ur10",
+                                "--serve-bus", str(bus_port), "--heartbeat-ms", "100"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        procs.append(sim)
+        assert "ready" in read_line(sim, 60)
+        srv = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "serve", "--profile", "ur10",
+                                "--can", f"remote:ws://127.0.0.1:{bus_port}", "--listen", loopback_endpoint(zenoh_port)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+        procs.append(srv)
+        line = read_line(srv, 60)
+        assert "ready" in line and "simulated" not in line, line
+        conn = ["--name", "ur10", "--connect", loopback_endpoint(zenoh_port)]
+        q0 = json.loads(vsgate("client", *conn, "state").stdout)["q"]
+        request = tmp_path / "r.json"
+        request.write_text(json.dumps({"path": {"kind": "joint", "waypoints": [q0, [q0[0] + 0.3] + q0[1:]]},
+                                       "grid": 200}))
+        result = vsgate("client", *conn, "execute", "--request", str(request))
+        assert result.returncode == 0 and ": finished" in result.stdout, (result.stdout, result.stderr)
+        q1 = json.loads(vsgate("client", *conn, "state").stdout)["q"]
+        assert abs(q1[0] - (q0[0] + 0.3)) < 2e-3
+        srv.send_signal(signal.SIGTERM)
+        assert srv.wait(30) == 0
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(10)
+            p.stdout.close()
+            p.stderr.close()
