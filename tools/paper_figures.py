@@ -52,6 +52,10 @@ VARIANTS = ("exact", "paper")
 REFERENCE_N = 5000
 COLORS = {"exact": "tab:red", "paper": "tab:purple", "toppra": "tab:blue", "reference": "0.4"}
 LABELS = {"exact": "VS exact", "paper": "VS paper variant", "toppra": "TOPP-RA"}
+#: the paper's figure showing the same quantity for the same path ("" = none)
+PAPER_FIGURE = {("line", "velocity"): "paper Fig. 9", ("line", "acc"): "paper Fig. 10",
+                ("line", "torque"): "paper Fig. 11", ("circle", "velocity"): "paper Figs. 13–14",
+                ("circle", "acc"): "", ("circle", "torque"): "paper Fig. 15"}
 
 
 @dataclass
@@ -111,25 +115,20 @@ def sinking_stages(problem: Problem, req) -> VelocitySinking:
     return VelocitySinking(rows, s, req.method, mid_rows=mid)
 
 
-def run_variant(case: Case, built: Built, grid: int, variant: str, repeats: int) -> VariantResult:
+def run_variant(case: Case, built: Built, grid: int, variant: str) -> VariantResult:
+    """Plan once (the figures' data) and collect the VS stages; timings are filled in by ``measure_times``."""
     d = request_for(case, grid, variant)
-    whole, p = [], None
     try:
-        for _ in range(repeats):
-            p = plan(d)
-            whole.append(p.report["compute_time"]["total"])
+        p = plan(d)
     except VsgateError as exc:
         return VariantResult(variant, None, error=f"{type(exc).__name__}: {exc}")
-    req = parse_request(d, built.profile)
-    problem = Problem(built.profile, built.path, built.constraints, grid)
-    prof_times = []
-    for _ in range(repeats):
-        prof_times.append(vs_compute_time(solve_problem(problem, req)))
-    res = VariantResult(variant, p, profile_time=min(prof_times), whole_time=min(whole))
+    res = VariantResult(variant, p)
     if p.grid.history:
         res.stages, res.history_note = p.grid, "the plan's own sinking history"
     else:
-        stages = sinking_stages(problem, req).run(keep_history=True)
+        req = parse_request(d, built.profile)
+        stages = sinking_stages(Problem(built.profile, built.path, built.constraints, grid), req).run(
+            keep_history=True)
         same = np.allclose(stages.x, p.grid.x, rtol=1e-9, atol=0)
         res.stages = stages
         res.history_note = ("VelocitySinking(...).run(keep_history=True) on the planner's rows; its MVC equals the "
@@ -140,25 +139,45 @@ def run_variant(case: Case, built: Built, grid: int, variant: str, repeats: int)
     return res
 
 
-def run_toppra(built: Built, grid: int, repeats: int) -> ToppraResult:
-    cons = toppra_constraints(built.profile)
-    prof_times, whole_times = [], []
-    period = built.profile.servo_period
-    req = parse_request(dict(built.case.request, grid=grid), built.profile)
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        path = build_path(req, built.profile)
-        instance, gp, sd, elapsed = toppra_solve(Built(built.case, built.profile, path, built.constraints), grid,
-                                                 cons)
-        traj = toppra_trajectory(instance)
-        samples = sample_trajectory(traj, period)
-        whole_times.append(time.perf_counter() - t0)
-        prof_times.append(elapsed)
-    # the figures use the shared path object (identical to the one just built)
-    instance, gp, sd, _ = toppra_solve(built, grid, cons)
+def run_toppra(built: Built, grid: int) -> ToppraResult:
+    """TOPP-RA on the shared path object (the figures' data); timings are filled in by ``measure_times``."""
+    instance, gp, sd, _ = toppra_solve(built, grid)
     traj = toppra_trajectory(instance)
-    return ToppraResult(gp, sd, traj, float(segment_durations(gp, sd * sd).sum()), min(prof_times),
-                        min(whole_times), sample_trajectory(traj, period))
+    return ToppraResult(gp, sd, traj, float(segment_durations(gp, sd * sd).sum()), float("nan"), float("nan"),
+                        sample_trajectory(traj, built.profile.servo_period))
+
+
+def toppra_whole_once(built: Built, grid: int, cons: list) -> tuple[float, float]:
+    """(path + limits → profile, whole) seconds of one TOPP-RA run that also builds the path and samples it."""
+    req = parse_request(dict(built.case.request, grid=grid), built.profile)
+    t0 = time.perf_counter()
+    path = build_path(req, built.profile)
+    instance, _, _, elapsed = toppra_solve(Built(built.case, built.profile, path, built.constraints), grid, cons)
+    sample_trajectory(toppra_trajectory(instance), built.profile.servo_period)
+    return elapsed, time.perf_counter() - t0
+
+
+def measure_times(case: Case, built: Built, grid: int, variants: dict, tp: ToppraResult, repeats: int) -> None:
+    """Minimum times over ``repeats`` rounds; each round runs every method once, so load from other
+    processes on the machine hits all of them alike."""
+    cons = toppra_constraints(built.profile)
+    problems = {v: (Problem(built.profile, built.path, built.constraints, grid),
+                    parse_request(request_for(case, grid, v), built.profile)) for v in variants}
+    times: dict = {key: [] for key in [*((v, k) for v in variants for k in ("whole", "profile")),
+                                       ("toppra", "whole"), ("toppra", "profile")]}
+    for _ in range(repeats):
+        for v, r in variants.items():
+            if r.plan is None:
+                continue
+            times[(v, "whole")].append(plan(request_for(case, grid, v)).report["compute_time"]["total"])
+            times[(v, "profile")].append(vs_compute_time(solve_problem(*problems[v])))
+        prof, whole = toppra_whole_once(built, grid, cons)
+        times[("toppra", "profile")].append(prof)
+        times[("toppra", "whole")].append(whole)
+    for v, r in variants.items():
+        if r.plan is not None:
+            r.whole_time, r.profile_time = min(times[(v, "whole")]), min(times[(v, "profile")])
+    tp.whole_time, tp.profile_time = min(times[("toppra", "whole")]), min(times[("toppra", "profile")])
 
 
 def compute(grid: int, repeats: int, reference_n: int, log=print) -> list[PathResult]:
@@ -166,8 +185,9 @@ def compute(grid: int, repeats: int, reference_n: int, log=print) -> list[PathRe
     for case in paper_cases():
         name = case.request["path"]["kind"]
         built = build_case(case)
-        variants = {v: run_variant(case, built, grid, v, repeats) for v in VARIANTS}
-        tp = run_toppra(built, grid, repeats)
+        variants = {v: run_variant(case, built, grid, v) for v in VARIANTS}
+        tp = run_toppra(built, grid)
+        measure_times(case, built, grid, variants, tp, repeats)
         _, rg, rsd, _ = toppra_solve(built, reference_n)
         ref_t = _t_of_s(rg, rsd)
         ref = float(ref_t[-1])
@@ -184,6 +204,11 @@ def compute(grid: int, repeats: int, reference_n: int, log=print) -> list[PathRe
 
 # ----------------------------------------------------------------------------------------------
 # figures
+
+def _cf(path_name: str, kind: str) -> str:
+    fig = PAPER_FIGURE[(path_name, kind)]
+    return f"(cf. {fig})" if fig else "(no counterpart in the paper)"
+
 
 def _finite_top(*curves) -> float:
     vals = np.concatenate([np.asarray(c)[np.isfinite(c)] for c in curves])
@@ -225,7 +250,8 @@ def figure_velocity(res: PathResult, path: FsPath) -> None:
         ax.set_ylim(0, top)
         ax.legend(fontsize=8, loc="lower center")
     axes[0].set_ylabel("ṡ (m/s)")
-    fig.suptitle(f"Path velocity, {res.name}, {len(res.toppra.grid) - 1} grid segments (cf. paper Fig. 9)")
+    fig.suptitle(f"Path velocity, {res.name}, {len(res.toppra.grid) - 1} grid segments "
+                 f"{_cf(res.name, 'velocity')}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -274,7 +300,7 @@ def figure_joints(res: PathResult, kind: str, path: FsPath) -> None:
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9)
     what = "Joint accelerations" if kind == "acc" else "Joint torques"
     fig.suptitle(f"{what}, {res.name}, at the {prof.servo_period * 1e3:.0f} ms servo samples "
-                 f"(cf. paper Fig. {'10' if kind == 'acc' else '11'})")
+                 f"{_cf(res.name, kind)}")
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -492,7 +518,7 @@ def write_markdown(results: list[PathResult], grid: int, repeats: int, figures: 
         "line_joint_acceleration.png": "Fig. 10 (line): joint accelerations against their limits",
         "line_joint_torque.png": "Fig. 11 (line): joint torques against 400 N·m",
         "durations.png": "Fig. 12: time along the path and total durations",
-        "circle_velocity.png": "Circle: path velocity with AVC, ATC, MMV, PMV and MVC",
+        "circle_velocity.png": "Figs. 13–14 (circle): path velocity with AVC, ATC, MMV, PMV and MVC",
         "circle_sinking_iterations.png": "Fig. 13 (circle): sinking iteration sequence PMV → MVC",
         "circle_joint_acceleration.png": "Circle: joint accelerations against their limits",
         "circle_joint_torque.png": "Fig. 15 (circle): joint torques against 400 N·m",
@@ -518,7 +544,7 @@ def write_markdown(results: list[PathResult], grid: int, repeats: int, figures: 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--grid", type=int, default=PAPER_POINTS, help="grid segments (the paper: 50)")
-    ap.add_argument("--repeats", type=int, default=5, help="timing repeats (min is reported)")
+    ap.add_argument("--repeats", type=int, default=10, help="timing rounds (the minimum is reported)")
     ap.add_argument("--reference-n", type=int, default=REFERENCE_N, help="TOPP-RA grid of the reference duration")
     ap.add_argument("--out", type=FsPath, default=FsPath(__file__).resolve().parents[1] / "docs",
                     help="directory for paper-comparison.md and figures/")
