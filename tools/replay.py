@@ -222,7 +222,7 @@ def check_acceleration(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
                           f"({profile.joint_names[j]}): acceleration {a[k, j]:.6g} rad/s² at {where} exceeds the "
                           f"limit {profile.acceleration_limits[j]:g} rad/s²"
                           + ("; the window or the recording does not start/end at rest" if k in (0, traj.n_samples - 1)
-                             else "; use a lower --rate"))
+                             else ""))
     return np.abs(a).max(axis=0)
 
 
@@ -294,7 +294,12 @@ def prepare(options: ReplayOptions, profile: Profile) -> ReplayPlan:
     setpoints = load_setpoints(options.file, profile)
     traj, k0 = crop(setpoints.trajectory, options.t_from, options.t_to)
     traj, eff = retime(traj, options.rate)
-    load, peak_v, peak_a = check_replayable(traj, profile)
+    try:
+        load, peak_v, peak_a = check_replayable(traj, profile)
+    except SafetyError as exc:
+        if options.rate == 1.0:
+            raise
+        raise SafetyError(f"{exc} (re-timed at --rate {options.rate:g}; use a lower --rate)") from None
     gap = loop_gap(traj, profile)
     back = None
     repeats = options.loops is None or options.loops > 1
