@@ -96,6 +96,7 @@ class Result:
     iterations: int = -1                    # VS only: sinking iterations of the final run
     repair_rounds: int = -1                 # VS only
     samples: int = 0
+    stage_times: dict = field(default_factory=dict)  # VS only: per report stage, the time of every repeat (s)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -164,11 +165,14 @@ def vs_compute_time(plan: Plan) -> float:
 def run_vs(built: Built, n: int, repeats: int, variant: str = "exact") -> tuple[Result, Plan | None]:
     req = plan_request(built.case, n, variant)
     problem = Problem(built.profile, built.path, built.constraints, n)
-    times, plan = [], None
+    times, stages, plan = [], {}, None
     try:
         for _ in range(repeats):
             plan = solve_problem(problem, req)
             times.append(vs_compute_time(plan))
+            for k in VS_PROFILE_STAGES:
+                if k in plan.report["compute_time"]:
+                    stages.setdefault(k, []).append(plan.report["compute_time"][k])
     except VsgateError as exc:
         return Result("VS", n, False, error=f"{type(exc).__name__}: {exc}"), None
     s = plan.samples
@@ -176,7 +180,7 @@ def run_vs(built: Built, n: int, repeats: int, variant: str = "exact") -> tuple[
     return Result("VS", n, True, duration=plan.report["grid_duration"], servo_duration=plan.duration,
                   compute_time=min(times), compute_times=times, peak_utilization=max(peaks.values()),
                   peak_by_limit=peaks, iterations=plan.report["iterations"],
-                  repair_rounds=plan.report["repair_rounds"], samples=len(s)), plan
+                  repair_rounds=plan.report["repair_rounds"], samples=len(s), stage_times=stages), plan
 
 
 # ----------------------------------------------------------------------------------------------
@@ -255,17 +259,20 @@ def run_toppra(built: Built, n: int, repeats: int, period: float) -> tuple[Resul
 def run_both(built: Built, n: int, repeats: int, variant: str, period: float) -> tuple[Result, Result]:
     """VS and TOPP-RA alternately, ``repeats`` times each, so a load burst on the shared machine hits both;
     the compute time of each is the minimum over its repeats."""
-    vs_times, tp_times = [], []
+    vs_times, tp_times, stage_acc = [], [], {}
     for _ in range(repeats):
         vs, _ = run_vs(built, n, 1, variant)
         tp, _ = run_toppra(built, n, 1, period)
         vs_times += vs.compute_times
         tp_times += tp.compute_times
+        for k, v in vs.stage_times.items():
+            stage_acc.setdefault(k, []).extend(v)
         if not (vs.ok and tp.ok):
             break
     for r, times in ((vs, vs_times), (tp, tp_times)):
         if r.ok:
             r.compute_times, r.compute_time = times, min(times)
+    vs.stage_times = stage_acc
     return vs, tp
 
 
@@ -374,7 +381,9 @@ def format_run(name: str, run: dict) -> str:
             lines.append(f"  {label:8s} FAILED: {r['error']}")
             continue
         extra = (f"  servo {r['servo_duration']:.4f} s  iterations {r['iterations']}  repair rounds {r['repair_rounds']}"
-                 if label == "VS" else "")
+                 f"  (min per stage: " + ", ".join(f"{k} {min(v) * 1e3:.2f} ms" for k, v in r["stage_times"].items())
+                 + f"; median of the sum {np.median(r['compute_times']) * 1e3:.2f} ms)"
+                 if label == "VS" else f"  (median {np.median(r['compute_times']) * 1e3:.2f} ms)")
         lines.append(f"  {label:8s} duration {r['duration']:.6f} s  gap {_pct(r['gap'])}  compute {_ms(r['compute_time'])} ms"
                      f"  peak util {r['peak_utilization']:.5f} "
                      f"({', '.join(f'{k[:3]} {v:.4f}' for k, v in r['peak_by_limit'].items())}){extra}")
