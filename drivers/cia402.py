@@ -42,7 +42,6 @@ from drivers.cia402_objects import (
 from vsgate.errors import DriveError
 from vsgate.profile import DriveMapping
 
-Clock = Callable[[], float]
 Sleep = Callable[[float], None]
 
 #: the command that leads out of each state towards OPERATION ENABLED
@@ -75,14 +74,15 @@ class DriveSettings:
 class Cia402Drive:
     """One CiA 402 drive on a canopen network, seen from the master.
 
-    ``timeout`` (s) bounds each state-machine transition and each wait; every
-    failure raises :class:`DriveError` naming the node, the joint, the state it
-    is stuck in and the statusword.
+    ``timeout`` (s, real time) bounds each state-machine transition and each
+    wait; every failure raises :class:`DriveError` naming the node, the joint,
+    the state it is stuck in and the statusword. ``sleep`` is called between
+    polls (inject one to drive a manual clock in tests).
     """
 
     def __init__(self, node: canopen.RemoteNode, mapping: DriveMapping, joint_name: str,
                  heartbeat: HeartbeatConsumer, timeout: float = 2.0,
-                 clock: Clock = time.monotonic, sleep: Sleep = time.sleep, poll_interval: float = 0.002):
+                 sleep: Sleep = time.sleep, poll_interval: float = 0.002):
         if node.id != mapping.node_id:
             raise ValueError(f"node id {node.id} does not match the mapping's {mapping.node_id}")
         self.node = node
@@ -90,9 +90,10 @@ class Cia402Drive:
         self.joint_name = joint_name
         self.heartbeat = heartbeat
         self.timeout = timeout
-        self._clock = clock
         self._sleep = sleep
         self._poll = poll_interval
+        # heartbeat waits block on a condition unless a sleep was injected (which may drive a manual clock)
+        self._hb_sleep = None if sleep is time.sleep else sleep
 
     @property
     def node_id(self) -> int:
@@ -152,10 +153,10 @@ class Cia402Drive:
         """
         first = timeout / 2.0
         seen_before = self.heartbeat.count
-        if self.heartbeat.count > 0 or self.heartbeat.wait(lambda h: h.count > seen_before, first):
+        if self.heartbeat.count > 0 or self.heartbeat.wait(lambda h: h.count > seen_before, first, self._hb_sleep):
             return
         self.node.nmt.send_command(0x82)  # reset communication -> boot-up
-        if not self.heartbeat.wait(lambda h: h.bootups > 0, timeout - first):
+        if not self.heartbeat.wait(lambda h: h.bootups > 0, timeout - first, self._hb_sleep):
             raise DriveError(f"{self.who}: no boot-up or heartbeat within {timeout:g} s "
                              f"(also not after NMT reset communication); check power, wiring, node id and bit rate")
 
@@ -218,7 +219,8 @@ class Cia402Drive:
         """NMT start remote node; wait for a heartbeat that shows OPERATIONAL."""
         before = self.heartbeat.count
         self.node.nmt.send_command(0x01)
-        ok = self.heartbeat.wait(lambda h: h.count > before and h.state == NmtState.OPERATIONAL, timeout)
+        ok = self.heartbeat.wait(lambda h: h.count > before and h.state == NmtState.OPERATIONAL, timeout,
+                                 self._hb_sleep)
         if not ok:
             raise DriveError(f"{self.who}: not NMT operational {timeout:g} s after start "
                              f"(last heartbeat state {self.heartbeat.state!r})")
@@ -227,19 +229,19 @@ class Cia402Drive:
 
     def _wait_for(self, predicate: Callable[[], bool], what: str, timeout: float | None = None) -> None:
         timeout = self.timeout if timeout is None else timeout
-        deadline = self._clock() + timeout
+        deadline = time.monotonic() + timeout
         while not predicate():
-            if self._clock() > deadline:
+            if time.monotonic() > deadline:
                 raise DriveError(f"{self.who}: timed out after {timeout:g} s waiting for {what}")
             self._sleep(self._poll)
 
     def _await_state(self, targets: tuple[Cia402State, ...], command: str) -> int:
-        deadline = self._clock() + self.timeout
+        deadline = time.monotonic() + self.timeout
         while True:
             sw = self.statusword()
             if Statusword.state(sw) in targets:
                 return sw
-            if self._clock() > deadline:
+            if time.monotonic() > deadline:
                 want = " or ".join(t.label for t in targets)
                 raise DriveError(f"{self.who}: '{command}' did not reach {want} within {self.timeout:g} s; "
                                  f"stuck in {Statusword.describe(sw)}")

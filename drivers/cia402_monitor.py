@@ -71,9 +71,17 @@ class HeartbeatConsumer:
                 self.bootups += 1
             self._cond.notify_all()
 
-    def wait(self, predicate: Callable[["HeartbeatConsumer"], bool], timeout: float) -> bool:
-        """Block (real time, at most ``timeout`` s) until ``predicate(self)`` holds."""
+    def wait(self, predicate: Callable[["HeartbeatConsumer"], bool], timeout: float,
+             sleep: Callable[[float], None] | None = None, poll: float = 0.005) -> bool:
+        """Block (real time, at most ``timeout`` s) until ``predicate(self)`` holds. With ``sleep``
+        given, poll by calling ``sleep(poll)`` (an injected sleep may drive a manual clock)."""
         deadline = time.monotonic() + timeout
+        if sleep is not None:
+            while not predicate(self):
+                if time.monotonic() > deadline:
+                    return False
+                sleep(poll)
+            return True
         with self._cond:
             while not predicate(self):
                 remaining = deadline - time.monotonic()
@@ -218,7 +226,7 @@ class FaultMonitor:
         return f"node {n}" if name == n else f"node {n} ({name})"
 
     def check(self, now: float) -> DriveFault | None:
-        """The first fault among all drives, in order EMCY, statusword fault, following error,
+        """The first fault among all drives, in order EMCY, following error (bit 13), statusword fault,
         heartbeat (lost or NMT state not operational); None if all is well."""
         for n in self.node_ids:
             e = self.emcys[n]
@@ -226,13 +234,13 @@ class FaultMonitor:
                 return DriveFault("emcy", n, e.code, f"{self._who(n)} sent EMCY 0x{e.code:04X} "
                                   f"(error register 0x{e.register or 0:02X})", now)
             f = self.feedback[n]
-            if f.fault_statusword is not None:
-                return DriveFault("fault_bit", n, f.fault_statusword,
-                                  f"{self._who(n)} reports a fault: {Statusword.describe(f.fault_statusword)}", now)
             if f.following_error_statusword is not None:
                 sw = f.following_error_statusword
                 return DriveFault("following_error", n, sw,
                                   f"{self._who(n)} reports a following error (statusword bit 13, 0x{sw:04X})", now)
+            if f.fault_statusword is not None:
+                return DriveFault("fault_bit", n, f.fault_statusword,
+                                  f"{self._who(n)} reports a fault: {Statusword.describe(f.fault_statusword)}", now)
             h = self.heartbeats[n]
             since = h.last_seen if h.last_seen is not None else self._armed_at
             if since is not None and now - since > self.heartbeat_timeout:

@@ -14,11 +14,15 @@ Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
 4. NMT operational (confirmed by a heartbeat that shows state 0x05).
 
 The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state
-OPERATIONAL, every ``profile.streaming.heartbeat_period`` via the bus's
-periodic-send task, from :meth:`connect` until :meth:`close`.
+OPERATIONAL, every ``profile.streaming.heartbeat_period`` from :meth:`connect`
+until :meth:`close`: by default with the bus's periodic-send task (real time);
+with ``heartbeat="tick"`` only when :meth:`Cia402Master.tick` is called and the
+injected clock says one is due (for tests on a manual clock shared with the
+simulated drives, whose consumer heartbeat runs on that clock).
 """
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Callable
@@ -37,6 +41,54 @@ from vsgate.profile import Profile
 DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
 
 Clock = Callable[[], float]
+Sleep = Callable[[float], None]
+log = logging.getLogger(__name__)
+
+
+class GatewayHeartbeat:
+    """Producer heartbeat of the gateway (COB-ID 0x700 + 127, one byte: NMT state OPERATIONAL).
+
+    mode "periodic": python-can periodic-send task at ``period`` s (real time).
+    mode "tick": :meth:`tick` sends one whenever ``clock`` has advanced a period since the last.
+    """
+
+    def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "periodic"):
+        if mode not in ("periodic", "tick"):
+            raise ValueError(f"heartbeat mode {mode!r} must be 'periodic' or 'tick'")
+        self.network = network
+        self.period = period
+        self.clock = clock
+        self.mode = mode
+        self.cob_id = Heartbeat.cob_id(GATEWAY_NODE_ID)
+        self.data = bytes([NmtState.OPERATIONAL])
+        self._task = None
+        self._last: float | None = None
+        self.errors = 0
+
+    def start(self) -> None:
+        if self.mode == "periodic" and self._task is None:
+            self._task = self.network.send_periodic(self.cob_id, self.data, self.period)
+        elif self.mode == "tick":
+            self._last = None
+            self.tick()
+
+    def tick(self) -> None:
+        if self.mode != "tick":
+            return
+        now = self.clock()
+        if self._last is not None and now - self._last < self.period:
+            return
+        self._last = now if self._last is None or now - self._last >= 2 * self.period else self._last + self.period
+        try:
+            self.network.send_message(self.cob_id, self.data)
+        except can.CanError as exc:
+            self.errors += 1
+            log.error("gateway heartbeat not sent: %s", exc)
+
+    def stop(self) -> None:
+        if self._task is not None:
+            self._task.stop()
+            self._task = None
 
 
 class Cia402Master:
@@ -44,18 +96,23 @@ class Cia402Master:
 
     ``clock`` (monotonic seconds) stamps supervision events (heartbeat, EMCY,
     TPDO1 arrival) and must be the streamer's clock; ``timeout`` (s) bounds
-    every boot wait and state-machine transition, measured in real time. The master does not
+    every boot wait and state-machine transition, measured in real time;
+    ``sleep`` is called between polls during those waits (inject one that
+    advances a manual clock and ticks simulated drives in tests). The master does not
     own the bus: :meth:`close` stops the notifier and heartbeat, not the bus.
     """
 
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
-                 clock: Clock = time.monotonic, timeout: float = 2.0):
+                 clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
+                 heartbeat: str = "periodic"):
         self.bus = bus
         self.profile = profile
         self.eds = str(eds)
         self.clock = clock
         self.timeout = timeout
         self.network = canopen.Network(bus)
+        # the notifier thread polls the bus with this timeout; short, so that close() returns promptly
+        self.network.NOTIFIER_CYCLE = 0.1
         node_ids = tuple(d.node_id for d in profile.drives)
         self.monitor = FaultMonitor(node_ids, profile.streaming.heartbeat_timeout, clock, profile.joint_names)
         self.monitor.subscribe(self.network)
@@ -64,9 +121,9 @@ class Cia402Master:
             node = canopen.RemoteNode(mapping.node_id, self.eds)
             self.network.add_node(node)
             drives.append(Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id],
-                                      timeout=timeout))
+                                      timeout=timeout, sleep=sleep))
         self.drives: tuple[Cia402Drive, ...] = tuple(drives)
-        self._heartbeat_task = None
+        self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat)
         self._connected = False
 
     # ------------------------------------------------------------------ connection
@@ -77,9 +134,12 @@ class Cia402Master:
             return self
         self.network.connect()
         self._connected = True
-        self._heartbeat_task = self.network.send_periodic(
-            Heartbeat.cob_id(GATEWAY_NODE_ID), bytes([NmtState.OPERATIONAL]), self.profile.streaming.heartbeat_period)
+        self.heartbeat.start()
         return self
+
+    def tick(self) -> None:
+        """Clock-driven services (the gateway heartbeat in "tick" mode); cheap, call as often as you like."""
+        self.heartbeat.tick()
 
     def add_listener(self, listener: can.Listener | Callable[[can.Message], None]) -> None:
         """Also deliver every received frame to ``listener`` (e.g. a recorder); call after :meth:`connect`."""
@@ -94,9 +154,7 @@ class Cia402Master:
     def close(self) -> None:
         """Stop the gateway heartbeat and the notifier. Drives keep their state; their consumer heartbeat
         (0x1016) will notice the gateway is gone."""
-        if self._heartbeat_task is not None:
-            self._heartbeat_task.stop()
-            self._heartbeat_task = None
+        self.heartbeat.stop()
         if self._connected:
             self.network.notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)
             self._connected = False

@@ -1,0 +1,470 @@
+"""CSP streamer end to end: the master (drivers.master) and streamer (vsgate.streamer) against six simulated
+CiA 402 drives (drivers.sim_drive.SimArm) on a python-can virtual bus, real canopen stack on both sides.
+
+Determinism: master, streamer and simulated drives share one ManualClock. The streamer's injected sleep
+(:class:`Lockstep`) waits until every drive has answered the last SYNC with its TPDO1, then advances the
+clock by the requested time and ticks the clock-driven services (drive heartbeats, gateway heartbeat).
+No assertion depends on wall-clock time.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statusword
+from drivers.master import Cia402Master
+from drivers.sim_cia402 import DriveState
+from drivers.sim_drive import ManualClock, SimArm
+from vsgate.errors import DriveError, SafetyError
+from vsgate.profile import load_profile
+from vsgate.stream_checks import SampledTrajectory
+from vsgate.streamer import Streamer
+
+_channels = itertools.count()
+STOPPED_SIM_STATES = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED,
+                      DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+
+
+class Lockstep:
+    """Injected sleep for master and streamer (see module docstring). ``at(k, fn)`` runs ``fn`` once the
+    streamer has sent k SYNCs in total, before the cycle that would send the (k+1)-th."""
+
+    def __init__(self, clock: ManualClock):
+        self.clock = clock
+        self.arm: SimArm | None = None
+        self.master: Cia402Master | None = None
+        self.streamer: Streamer | None = None
+        self.skip: set[int] = set()
+        self.hooks: dict[int, list] = {}
+        self._base: dict[int, int] = {}
+        self._sync_base = 0
+
+    def attach(self, streamer: Streamer) -> None:
+        self.streamer = streamer
+        self._sync_base = streamer.syncs_sent
+        self._base = {n: f.count for n, f in self.master.monitor.feedback.items()}
+
+    def at(self, syncs: int, fn) -> None:
+        self.hooks.setdefault(syncs, []).append(fn)
+
+    def __call__(self, dt: float) -> None:
+        if self.streamer is not None and self.streamer.progress.running:
+            sent = self.streamer.syncs_sent - self._sync_base
+            for n, f in self.master.monitor.feedback.items():
+                if n not in self.skip:
+                    f.wait_count(self._base[n] + sent, timeout=2.0)
+            for fn in self.hooks.pop(sent, []):
+                fn()
+        else:
+            time.sleep(0.0002)  # boot / enable: let the SDO answers through
+        self.clock.advance(dt)
+        if self.arm is not None:
+            self.arm.tick()
+        if self.master is not None:
+            self.master.tick()
+
+
+@dataclasses.dataclass
+class Rig:
+    profile: object
+    clock: ManualClock
+    lockstep: Lockstep
+    arm: SimArm
+    master: Cia402Master
+    streamer: Streamer
+    sent: list
+
+    def drive(self, node_id: int):
+        return self.arm.drive(node_id)
+
+    def quintic(self, delta, duration: float = 0.4, start=None) -> SampledTrajectory:
+        """Rest-to-rest quintic from the actual positions (or ``start``) by ``delta`` (rad per joint)."""
+        q0 = self.master.actual_positions() if start is None else np.asarray(start, dtype=float)
+        period = self.profile.servo_period
+        n = int(round(duration / period)) + 1
+        s = np.linspace(0.0, 1.0, n)
+        s = 10 * s**3 - 15 * s**4 + 6 * s**5
+        return SampledTrajectory(q0 + np.outer(s, np.broadcast_to(delta, (self.profile.dof,))), period)
+
+    def expected_counts(self, traj: SampledTrajectory) -> np.ndarray:
+        return np.stack([d.to_counts(traj.q[:, j]) for j, d in enumerate(self.profile.drives)], axis=1)
+
+    def latched(self, node_id: int) -> list[int]:
+        return list(self.drive(node_id).latched_targets)
+
+    def sent_frames(self) -> list[can.Message]:
+        return [m for m in self.sent if not m.is_rx]
+
+
+def make_rig(profile=None, **streamer_kwargs) -> Rig:
+    profile = profile or load_profile("ur10")
+    channel = f"test-streamer-{next(_channels)}"
+    clock = ManualClock(1000.0)
+    lockstep = Lockstep(clock)
+    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock)
+    arm.network.NOTIFIER_CYCLE = 0.1  # canopen's notifier poll: short, so that teardown is quick
+    master_bus = can.Bus(interface="virtual", channel=channel)
+    master = Cia402Master(master_bus, profile, clock=clock, sleep=lockstep, heartbeat="tick", timeout=5.0)
+    lockstep.master = master
+    master.connect()
+    arm.start()
+    lockstep.arm = arm
+    master.boot()
+    master.enable()
+    sent: list = []
+    kwargs = dict(sleep=lockstep, realtime=False, recorder=sent.append)
+    kwargs.update(streamer_kwargs)
+    streamer = Streamer(master, **kwargs)
+    lockstep.attach(streamer)
+    return Rig(profile, clock, lockstep, arm, master, streamer, sent)
+
+
+def close_rig(rig: Rig) -> None:
+    rig.master.close()
+    rig.arm.close()
+    rig.master.bus.shutdown()
+
+
+@pytest.fixture
+def rig():
+    r = make_rig()
+    yield r
+    close_rig(r)
+
+
+def assert_all_stopped(rig: Rig, result) -> None:
+    for d in rig.arm:
+        assert d.state in STOPPED_SIM_STATES, f"node {d.node_id} still {d.state}"
+    assert set(result.stopped_nodes) | set(result.unconfirmed_nodes) == set(rig.streamer.node_ids)
+
+
+def assert_quick_stop_follows(rig: Rig, setpoint_cycles: int) -> None:
+    """After exactly ``setpoint_cycles`` cycles of setpoints (6 RPDO1 + SYNC each), the next frames are a quick stop
+    (controlword 0x0002) to every drive, then SYNC; no setpoint with controlword 0x000F follows."""
+    sent = rig.sent_frames()
+    dof = rig.profile.dof
+    head, tail = sent[: setpoint_cycles * (dof + 1)], sent[setpoint_cycles * (dof + 1):]
+    assert sum(m.arbitration_id == 0x80 for m in head) == setpoint_cycles
+    assert all(RPDO1_STRUCT.unpack(bytes(m.data))[0] == Controlword.ENABLE_OPERATION for m in head if m.arbitration_id != 0x80)
+    first = tail[: dof + 1]
+    assert [m.arbitration_id for m in first] == [0x200 + n for n in rig.streamer.node_ids] + [0x80]
+    assert all(RPDO1_STRUCT.unpack(bytes(m.data))[0] == Controlword.QUICK_STOP for m in first[:dof])
+    assert not any(m.arbitration_id != 0x80 and RPDO1_STRUCT.unpack(bytes(m.data))[0] != Controlword.QUICK_STOP
+                   for m in tail)
+
+
+# --------------------------------------------------------------------------- streaming
+
+def test_every_drive_latches_every_setpoint_in_order_one_per_sync(rig):
+    traj = rig.quintic([0.2, -0.15, 0.1, 0.3, -0.3, 0.25])
+    expected = rig.expected_counts(traj)
+    result = rig.streamer.run(traj)
+    assert result.completed and result.cause is None
+    n, settle = traj.n_samples, rig.streamer.settle_cycles
+    st = result.stats
+    assert st.cycles == n + settle and st.samples_sent == n and st.overruns == 0
+    assert st.frames_sent == (n + settle) * 7
+    assert st.frames_received >= (n + settle) * 6  # one TPDO1 per drive per SYNC (+ heartbeats)
+    for j, node in enumerate(rig.streamer.node_ids):
+        log = rig.drive(node).latch_log
+        assert [e.counts for e in log] == expected[:, j].tolist() + [expected[-1, j]] * settle
+        assert [e.sync_count for e in log] == list(range(log[0].sync_count, log[0].sync_count + n + settle))
+        assert all(e.fresh for e in log)
+        assert rig.drive(node).refused_targets == []
+    # following error: the sim lags (25 Hz loop) but stays far inside the 0.1 rad window
+    assert all(0.0 < e < 0.05 for e in st.peak_following_error)
+    np.testing.assert_allclose(st.final_positions, traj.q[-1], atol=2e-3)
+    # frame order within every cycle: six RPDO1 (joint order) then the SYNC that latches them
+    ids = [m.arbitration_id for m in rig.sent_frames()]
+    assert ids == ([0x200 + n for n in rig.streamer.node_ids] + [0x80]) * (n + settle)
+
+
+def test_streamer_is_reusable_and_drives_stay_enabled(rig):
+    r1 = rig.streamer.run(rig.quintic([0.1] * 6, duration=0.2))
+    r2 = rig.streamer.run(rig.quintic([-0.1] * 6, duration=0.2))
+    assert r1.completed and r2.completed
+    assert all(d.state is DriveState.OPERATION_ENABLED for d in rig.arm)
+
+
+def test_overrun_counts_and_never_skips_a_sample(rig):
+    traj = rig.quintic([0.2] * 6)
+    period = traj.period
+    rig.lockstep.at(30, lambda: rig.clock.advance(3 * period))  # the machine stalls for 3 cycles
+    result = rig.streamer.run(traj)
+    assert result.completed
+    assert result.stats.overruns == 1  # re-anchored: no catch-up cycles that are late too
+    assert result.stats.lateness_max == pytest.approx(3 * period)
+    expected = rig.expected_counts(traj)
+    for j, node in enumerate(rig.streamer.node_ids):
+        assert rig.latched(node)[: traj.n_samples] == expected[:, j].tolist()
+
+
+def test_background_run_reports_progress_and_events(rig):
+    traj = rig.quintic([0.1] * 6, duration=0.2)
+    seen = []
+    progress_mid = []
+    rig.lockstep.at(25, lambda: progress_mid.append(rig.streamer.progress))
+    handle = rig.streamer.start(traj)
+    result = handle.wait(30.0)
+    assert result is not None and result.completed
+    while not handle.events.empty():
+        seen.append(handle.events.get_nowait().kind)
+    assert seen == ["started", "finished"]
+    assert progress_mid[0].cycle == 25 and progress_mid[0].running
+    assert 0.0 < progress_mid[0].fraction < 1.0
+    assert not rig.streamer.busy
+
+
+def test_second_run_while_streaming_is_refused(rig):
+    traj = rig.quintic([0.1] * 6, duration=0.2)
+    errors = []
+
+    def try_second():
+        try:
+            rig.streamer.run(traj)
+        except DriveError as exc:
+            errors.append(str(exc))
+
+    rig.lockstep.at(5, try_second)
+    assert rig.streamer.run(traj).completed
+    assert errors and "already being streamed" in errors[0]
+
+
+# --------------------------------------------------------------------------- faults during motion
+
+def test_emcy_quick_stops_all_drives_within_one_cycle_and_reset_recovers(rig):
+    def fault():
+        rig.drive(3).inject_fault(0x2310)
+        assert rig.master.monitor.emcys[3].count or _wait(lambda: rig.master.monitor.emcys[3].count > 0)
+
+    rig.lockstep.at(20, fault)
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert not result.completed
+    assert (result.cause.kind, result.cause.node_id, result.cause.code) == ("emcy", 3, 0x2310)
+    assert "node 3" in result.cause.message and "0x2310" in result.cause.message
+    assert result.stats.samples_sent == 20
+    assert_quick_stop_follows(rig, 20)
+    assert_all_stopped(rig, result)
+    for node in rig.streamer.node_ids:
+        assert len(rig.latched(node)) == 20  # nothing latched after the fault
+    assert rig.drive(3).state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+    # recovery: fault reset + re-enable, then a new trajectory runs
+    rig.master.enable()
+    assert all(d.state is DriveState.OPERATION_ENABLED for d in rig.arm)
+    assert rig.streamer.run(rig.quintic([-0.1] * 6, duration=0.2)).completed
+
+
+def test_statusword_fault_bit_without_emcy_stops_the_arm(rig):
+    rig.drive(2).drop_frames(lambda cid, data: cid == 0x82)  # its EMCY never reaches the gateway
+    rig.lockstep.at(15, lambda: rig.drive(2).inject_fault(0x4310))
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "fault_bit" and result.cause.node_id == 2
+    assert Statusword.state(result.cause.code) in (Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
+    # the TPDO1 showing the fault answers SYNC 16: seen at the start of cycle 16
+    assert result.stats.samples_sent == 16
+    assert_quick_stop_follows(rig, 16)
+    assert_all_stopped(rig, result)
+    rig.drive(2).clear_drops()
+    rig.master.enable()
+    assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+
+
+def test_following_error_bit_stops_the_arm():
+    base = load_profile("ur10")
+    profile = dataclasses.replace(base, streaming=dataclasses.replace(base.streaming, following_error_window=0.002))
+    rig = make_rig(profile)
+    try:
+        rig.drive(3).drop_frames(lambda cid, data: cid == 0x83)  # keep the EMCY 0x8611 away: bit 13 must do it
+        delta = np.zeros(6)
+        delta[2] = 0.3  # only the elbow (node 3) moves
+        result = rig.streamer.run(rig.quintic(delta))
+        assert result.cause.kind == "following_error" and result.cause.node_id == 3
+        assert result.cause.code & Statusword.FOLLOWING_ERROR_BIT
+        assert 0 < result.stats.samples_sent < 101
+        assert_quick_stop_follows(rig, result.stats.samples_sent)
+        assert_all_stopped(rig, result)
+    finally:
+        close_rig(rig)
+
+
+def test_heartbeat_loss_stops_the_arm(rig):
+    rig.lockstep.at(10, lambda: rig.drive(4).drop_frames(lambda cid, data: cid == 0x704))
+    traj = rig.quintic([0.3] * 6, duration=1.0)
+    result = rig.streamer.run(traj)
+    assert result.cause.kind == "heartbeat_lost" and result.cause.node_id == 4
+    timeout_cycles = rig.profile.streaming.heartbeat_timeout / traj.period
+    hb_cycles = rig.profile.streaming.heartbeat_period / traj.period
+    # the last heartbeat came at most one heartbeat period before the drop (cycle 10); detected once the
+    # consumer time since then is over
+    assert 10 - hb_cycles + timeout_cycles <= result.stats.samples_sent <= 10 + timeout_cycles + 1
+    assert_quick_stop_follows(rig, result.stats.samples_sent)
+    assert_all_stopped(rig, result)
+
+
+def test_silent_drive_is_detected_by_missing_feedback(rig):
+    def silence():
+        rig.drive(5).go_silent()
+        rig.lockstep.skip.add(5)
+
+    rig.lockstep.at(10, silence)
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "feedback_lost" and result.cause.node_id == 5
+    limit = int(np.ceil(rig.streamer.feedback_timeout / rig.profile.servo_period))
+    assert result.stats.samples_sent == 10 + limit
+    assert_quick_stop_follows(rig, 10 + limit)
+    # the silent drive still receives: it quick-stops too, it just cannot confirm
+    assert_all_stopped(rig, result)
+    assert 5 in result.unconfirmed_nodes
+    rig.drive(5).go_silent(False)
+    rig.lockstep.skip.clear()
+    rig.lockstep.attach(rig.streamer)  # drive 5 answered fewer SYNCs than the others: count from here
+    rig.master.enable()
+    assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+
+
+def test_bus_send_error_stops_the_arm(rig):
+    """A receiver on the bus stalls (its queue is full): python-can's send times out with CanOperationError."""
+    stall = {}
+
+    def stall_bus():
+        stall["bus"] = can.Bus(interface="virtual", channel=rig.master.bus.channel_id, rx_queue_size=1)
+
+    def release():  # the stalled receiver goes away (drained, then shut down) during the quick stop
+        bus = stall.pop("bus", None)
+        if bus is not None:
+            while bus.recv(0) is not None:
+                pass
+            bus.shutdown()
+
+    rig.lockstep.at(12, stall_bus)
+    rig.lockstep.skip.update(rig.streamer.node_ids)  # answers are stuck behind the stalled receiver
+    rig.lockstep.at(13, release)
+    rig.lockstep.at(14, release)
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    release()
+    assert result.cause.kind == "bus_error" and "CanOperationError" in result.cause.message
+    assert result.stats.samples_sent == 12
+    assert result.stats.send_errors >= 1
+    for node in rig.streamer.node_ids:  # the quick stop reached every drive anyway
+        assert len(rig.latched(node)) == 12
+    rig.lockstep.skip.clear()
+    assert rig.arm.drives[0].wait_until(lambda d: d.state in STOPPED_SIM_STATES, 5.0)
+    for d in rig.arm:
+        assert d.state in STOPPED_SIM_STATES
+
+
+def test_stop_request_quick_stops_every_drive(rig):
+    rig.lockstep.at(7, lambda: rig.streamer.stop("operator pressed stop"))
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "stop_requested" and result.cause.message == "operator pressed stop"
+    assert result.stats.samples_sent == 7
+    assert_quick_stop_follows(rig, 7)
+    assert_all_stopped(rig, result)
+    assert result.unconfirmed_nodes == ()
+    rig.master.enable()
+    assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+
+
+def test_stop_from_another_thread_in_a_background_run(rig):
+    rig.lockstep.at(9, lambda: threading.Thread(target=rig.streamer.stop).start() or time.sleep(0.05))
+    handle = rig.streamer.start(rig.quintic([0.2] * 6))
+    result = handle.wait(30.0)
+    assert result.cause.kind == "stop_requested"
+    kinds = []
+    while not handle.events.empty():
+        kinds.append(handle.events.get_nowait().kind)
+    assert kinds == ["started", "stopped", "finished"]
+    assert_all_stopped(rig, result)
+
+
+# --------------------------------------------------------------------------- refused before the first frame
+
+def _assert_nothing_sent(rig: Rig) -> None:
+    assert rig.sent_frames() == []
+    for d in rig.arm:
+        assert d.latched_targets == [] and d.sync_count == 0
+
+
+def test_position_limit_violation_is_refused_before_any_frame(rig):
+    traj = rig.quintic([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    q = traj.q.copy()
+    q[40:, 2] = rig.profile.position_limits[2, 1] + 0.01  # also a velocity jump, but the limit comes first
+    with pytest.raises(SafetyError) as exc:
+        rig.streamer.run(SampledTrajectory(q, traj.period))
+    msg = str(exc.value)
+    assert "sample 40" in msg and "t = 0.1600 s" in msg and "joint 2" in msg and "elbow" in msg
+    assert "outside the limits" in msg
+    _assert_nothing_sent(rig)
+
+
+def test_velocity_violation_is_refused_before_any_frame(rig):
+    vmax = rig.profile.velocity_limits[0]
+    traj = rig.quintic([vmax * 0.6 / 1.875 * 1.02 * 2, 0, 0, 0, 0, 0], duration=0.6)  # peak 1.02·2 × 0.6 = 1.22 vmax
+    with pytest.raises(SafetyError) as exc:
+        rig.streamer.run(traj)
+    msg = str(exc.value)
+    assert "joint 0" in msg and "velocity" in msg and f"limit {vmax:g} rad/s" in msg
+    _assert_nothing_sent(rig)
+
+
+def test_velocity_just_inside_the_limit_is_accepted(rig):
+    vmax = rig.profile.velocity_limits[0]
+    duration = 0.6
+    delta = 0.99 * vmax * duration / 1.875  # quintic peak velocity = 1.875 Δ / T
+    assert rig.streamer.run(rig.quintic([delta, 0, 0, 0, 0, 0], duration=duration)).completed
+
+
+def test_start_far_from_actual_is_refused_before_any_frame(rig):
+    start = rig.master.actual_positions() + np.array([0, 0, 0, 0.05, 0, 0])
+    with pytest.raises(SafetyError) as exc:
+        rig.streamer.run(rig.quintic([0.1] * 6, start=start))
+    msg = str(exc.value)
+    assert "sample 0" in msg and "joint 3" in msg and "start_tolerance" in msg
+    _assert_nothing_sent(rig)
+
+
+def test_wrong_period_and_nan_are_refused(rig):
+    traj = rig.quintic([0.1] * 6)
+    with pytest.raises(SafetyError, match="servo period 4 ms"):
+        rig.streamer.run(SampledTrajectory(traj.q, 0.002))
+    q = traj.q.copy()
+    q[3, 1] = np.nan
+    with pytest.raises(SafetyError, match="sample 3 .*joint 1.*not a finite number"):
+        rig.streamer.run(SampledTrajectory(q, traj.period))
+    _assert_nothing_sent(rig)
+
+
+def test_disabled_drive_is_refused(rig):
+    rig.master.drives[1].disable()
+    with pytest.raises(DriveError, match="node 2 .* not enabled: switch on disabled"):
+        rig.streamer.run(rig.quintic([0.1] * 6))
+    _assert_nothing_sent(rig)
+
+
+def test_too_fast_servo_period_is_refused_by_the_bus_load_check():
+    base = load_profile("ur10")
+    rig = make_rig(dataclasses.replace(base, servo_period=0.001))
+    try:
+        with pytest.raises(SafetyError) as exc:
+            rig.streamer.run(rig.quintic([0.01] * 6, duration=0.05))
+        msg = str(exc.value)
+        hand = 1435 / 1000 + 7 * 65 / (rig.profile.streaming.heartbeat_period * 1e6)  # bit per cycle / bit per ms
+        assert f"bus load {hand:.1%}" in msg and "70%" in msg
+        _assert_nothing_sent(rig)
+    finally:
+        close_rig(rig)
+
+
+def _wait(predicate, timeout: float = 2.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
