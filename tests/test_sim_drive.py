@@ -20,7 +20,7 @@ import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.bus import RemoteBusServer, open_bus
-from drivers.sim_cia402 import Controlword, DriveState, Statusword
+from drivers.sim_cia402 import DriveState, Statusword
 from drivers.sim_drive import (
     DEFAULT_EDS,
     EMCY_FOLLOWING_ERROR,
@@ -793,3 +793,40 @@ def test_remote_bus_sim_drives_subprocess_boots_and_follows(profile):
             proc.terminate()
             assert proc.wait(10) == 0
             master.disconnect()
+
+
+# ============================================================================ motor model
+
+def test_tracking_axis_matches_fine_integration_and_trails_without_overshoot():
+    from drivers.sim_motor import TrackingAxis
+
+    omega, dt = 2 * 3.141592653589793 * 25, 0.004
+    exact = TrackingAxis(0.0, omega)
+    x, v, h = 0.0, 0.0, dt / 4000
+    for k in range(50):
+        demand = 1000.0 * min(k + 1, 30)  # ramp, then hold
+        exact.track(demand, dt)
+        for _ in range(4000):  # semi-implicit Euler on x'' = w^2 (r - x) - 2 w x'
+            v += h * (omega * omega * (demand - x) - 2 * omega * v)
+            x += h * v
+        assert exact.state.position == pytest.approx(x, rel=1e-3, abs=1.0)
+        assert exact.state.position <= demand + 1e-9  # never ahead of the demand
+    v = 1000.0 / dt
+    steady_lag = 2 * v / omega - v * dt / 2  # 2 v / w behind the ramp; the held demand leads it by v dt / 2
+    probe = TrackingAxis(0.0, omega)
+    for k in range(30):
+        probe.track(1000.0 * (k + 1), dt)
+    assert 30000.0 - probe.state.position == pytest.approx(steady_lag, rel=0.1)
+
+
+def test_decelerate_stops_in_v_squared_over_2a():
+    from drivers.sim_motor import TrackingAxis
+
+    axis = TrackingAxis(0.0, 100.0)
+    axis.state.velocity = 1000.0
+    steps = 0
+    while not axis.decelerate(5000.0, 0.004):
+        steps += 1
+        assert axis.state.velocity > 0
+    assert axis.state.position == pytest.approx(1000.0 ** 2 / (2 * 5000.0))
+    assert steps == 49 and axis.state.velocity == 0.0
