@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -289,6 +290,7 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
     """Every case at every N with both solvers; returns a JSON-able dict (``cases``, ``summary``)."""
     out = {"sizes": sizes, "repeats": repeats, "reference_n": reference_n, "variant": variant,
            "machine": machine_description(), "cases": []}
+    load_start = out["machine"]["load_average_1min"]
     for case in cases:
         built = build_case(case)
         period = built.profile.servo_period
@@ -311,6 +313,7 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
             log(format_run(case.name, run))
         out["cases"].append(entry)
     out["summary"] = summarize(out)
+    out["machine"]["load_average_1min"] = max(load_start, os.getloadavg()[0])
     return out
 
 
@@ -355,11 +358,11 @@ def machine_description() -> dict:
                 break
     except OSError:
         pass
-    import os
     from importlib.metadata import version
 
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "toppra": version("toppra"), "numpy": np.__version__}
+            "toppra": version("toppra"), "numpy": np.__version__,
+            "load_average_1min": os.getloadavg()[0]}  # other processes' load while measuring
 
 
 # ----------------------------------------------------------------------------------------------
@@ -403,7 +406,9 @@ def format_summary(out: dict) -> str:
     for f in s["failures"]:
         lines.append(f"  FAILED  {f}")
     m = out["machine"]
-    lines.append(f"  machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, toppra {m['toppra']}")
+    lines.append(f"  machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, toppra {m['toppra']}; "
+                 f"1-min load average up to {m['load_average_1min']:.2f} during the run (compute times are "
+                 f"wall clock: a load above {m['cores']} inflates them unevenly)")
     return "\n".join(lines)
 
 

@@ -21,6 +21,7 @@ Units: s in m (arc length of the tool point), ṡ in m/s, t in s, q̈ in rad/s²
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -421,8 +422,9 @@ def _ms(v: float) -> str:
 
 
 def write_markdown(results: list[PathResult], grid: int, repeats: int, figures: list[str], out: FsPath,
-                   fig_rel: str = "figures") -> None:
+                   fig_rel: str = "figures", load: float = float("nan")) -> None:
     m = machine_description()
+    load = max(load, m["load_average_1min"]) if np.isfinite(load) else m["load_average_1min"]
     by = {r.name: r for r in results}
     L = []
     L.append("# vsgate against the velocity-sinking paper (Table 2, Figures 9–13)")
@@ -438,7 +440,8 @@ def write_markdown(results: list[PathResult], grid: int, repeats: int, figures: 
     L.append("")
     L.append("**The comparison is across machines and languages.** The paper's numbers are MATLAB on a 2.59 GHz "
              f"industrial PC with its own dynamic model; ours are Python 3 + NumPy + a C kernel + Pinocchio on "
-             f"{m['cpu']} ({m['cores']} cores, shared with other work while measured), wall-clock minimum of "
+             f"{m['cpu']} ({m['cores']} cores, shared with other work while measured: 1-min load average up to "
+             f"{load:.1f}), wall-clock minimum of "
              f"{repeats} runs. Our three columns are comparable with each other (same machine, same run, same path "
              "objects and limits) and the paper's three with each other; across the two groups only orders of "
              "magnitude mean anything.")
@@ -551,9 +554,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.grid < 2:
         ap.error("--repeats must be >= 1 and --grid >= 2")
+    load = os.getloadavg()[0]
     results = compute(args.grid, args.repeats, args.reference_n)
     figures = write_figures(results, args.out / "figures")
-    write_markdown(results, args.grid, args.repeats, figures, args.out / "paper-comparison.md")
+    write_markdown(results, args.grid, args.repeats, figures, args.out / "paper-comparison.md", load=load)
     print(f"wrote {args.out / 'paper-comparison.md'} and {len(figures)} figures in {args.out / 'figures'}")
     return 0
 
