@@ -240,10 +240,10 @@ def figure_velocity(res: PathResult, path: FsPath) -> None:
         ax.plot(g.s, np.minimum(g.atc, 10 * top), color="tab:green", ls="--", lw=1.2,
                 label=atc_label + (off if np.min(g.atc) > top else ""))
         ax.plot(g.s, mmv, "o", mfc="none", color="k", ms=5, label="MMV = min(AVC, ATC)")
-        capped = g.mmv < mmv * (1 - 1e-9)
+        capped = g.mmv < mmv * (1 - 1e-3)  # visibly lowered
         if capped.any():
             ax.plot(g.s[capped], g.mmv[capped], "x", color="tab:brown", ms=5,
-                    label="MMV lowered by vsgate's caps (decoupled rows)")
+                    label="MMV lowered > 0.1 % by vsgate's caps (decoupled rows)")
         ax.plot(g.s, g.pmv, color="0.5", lw=2.5, alpha=0.6, label="PMV (V1, V2, MMV)")
         ax.plot(mvc.s, mvc.sd, color=COLORS[v], lw=1.8, marker=".", label=f"MVC, {LABELS[v]} "
                 f"({r.plan.report['grid_duration']:.4f} s)")
