@@ -146,6 +146,52 @@ def emcy_code(data: bytes) -> int:
     return int.from_bytes(data[:2], "little")
 
 
+# ============================================================================ EDS
+
+U8, I8, U16, I16, U32, I32 = 0x05, 0x02, 0x06, 0x03, 0x07, 0x04
+EDS_OBJECTS = [  # index, sub, data type, access, PDO-mappable, default (None: not checked)
+    (0x1000, 0, U32, "ro", False, 0x00020192), (0x1001, 0, U8, "ro", True, 0),
+    (0x1005, 0, U32, "rw", False, 0x80), (0x1014, 0, U32, "rw", False, 0x80 + 3),
+    (0x1016, 1, U32, "rw", False, 0), (0x1017, 0, U16, "rw", False, 0),
+    (0x1400, 1, U32, "rw", False, 0x200 + 3), (0x1400, 2, U8, "rw", False, 1),
+    (0x1600, 0, U8, "rw", False, 2), (0x1600, 1, U32, "rw", False, 0x60400010), (0x1600, 2, U32, "rw", False, 0x607A0020),
+    (0x1401, 1, U32, "rw", False, 0x80000000 | (0x300 + 3)),
+    (0x1800, 1, U32, "rw", False, 0x180 + 3), (0x1800, 2, U8, "rw", False, 1),
+    (0x1A00, 0, U8, "rw", False, 2), (0x1A00, 1, U32, "rw", False, 0x60410010), (0x1A00, 2, U32, "rw", False, 0x60640020),
+    (0x1801, 1, U32, "rw", False, 0x80000000 | (0x280 + 3)),
+    (0x603F, 0, U16, "ro", True, 0), (0x6040, 0, U16, "rww", True, 0), (0x6041, 0, U16, "ro", True, None),
+    (0x605A, 0, I16, "rw", False, 2), (0x6060, 0, I8, "rww", True, 0), (0x6061, 0, I8, "ro", True, None),
+    (0x6062, 0, I32, "ro", True, None), (0x6064, 0, I32, "ro", True, None), (0x6065, 0, U32, "rw", False, None),
+    (0x6066, 0, U16, "rw", False, None), (0x606C, 0, I32, "ro", True, None), (0x6077, 0, I16, "ro", True, None),
+    (0x607A, 0, I32, "rww", True, None), (0x607D, 1, I32, "rw", False, None), (0x607D, 2, I32, "rw", False, None),
+    (0x60C2, 1, U8, "rw", False, 4), (0x60C2, 2, I8, "rw", False, -3), (0x60F4, 0, I32, "ro", True, None),
+]
+
+
+def test_eds_declares_the_cia402_objects_right():
+    od = canopen.import_od(str(DEFAULT_EDS), 3)
+    for index, sub, dtype, access, mappable, default in EDS_OBJECTS:
+        obj = od[index]
+        var = obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[sub]
+        where = f"0x{index:04X}:{sub}"
+        assert (var.data_type, var.access_type, var.pdo_mappable) == (dtype, access, mappable), where
+        if default is not None:
+            assert var.default == default, where
+
+
+def test_every_object_reads_back_by_sdo(rig):
+    n, drive = rig.nodes[2], rig.arm.drive(2)
+    count = 0
+    for obj in n.object_dictionary.values():
+        variables = [obj] if isinstance(obj, canopen.objectdictionary.ODVariable) else list(obj.values())
+        for var in variables:
+            sdo = n.sdo[var.index] if var.subindex == 0 and var is obj else n.sdo[var.index][var.subindex]
+            assert sdo.raw == drive.read_object(var.index, var.subindex), f"0x{var.index:04X}:{var.subindex}"
+            count += 1
+    assert count >= 95
+    assert n.sdo[0x1008].raw == "vsgate sim servo"  # segmented upload
+
+
 # ============================================================================ boot, SDO
 
 def test_every_drive_boots_pre_operational_at_home(rig, profile):
