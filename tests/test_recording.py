@@ -350,16 +350,21 @@ def test_frames_after_finish_are_counted_not_silently_dropped(ur10, tmp_path):
 
 # --------------------------------------------------------------------------- plan files
 
-def test_plan_npz_and_csv_round_trip(ur10, tmp_path):
-    traj = out_and_back(ur10.home, ur10.servo_period)
-    npz = write_plan_npz(tmp_path / "plan.npz", traj.q, traj.period)
-    sp = read_plan_file(npz, ur10)
-    assert sp.kind == "plan" and np.array_equal(sp.trajectory.q, traj.q)
-    csv = tmp_path / "plan.csv"
-    header = "t," + ",".join(f"q{j}" for j in range(6)) + "," + ",".join(f"qd{j}" for j in range(6))
-    rows = [",".join(repr(float(x)) for x in [k * traj.period, *traj.q[k], *np.zeros(6)]) for k in range(traj.n_samples)]
-    csv.write_text(header + "\n" + "\n".join(rows) + "\n")
-    assert np.allclose(load_setpoints(csv, ur10).trajectory.q, traj.q, atol=1e-15)
+def test_plan_files_of_vsgate_plan_out_are_read(ur10, tmp_path):
+    """Both files ``vsgate plan --out`` writes (vsgate.trajectory_io), from a real plan."""
+    import vsgate
+    from vsgate.trajectory_io import write_samples
+
+    goal = ur10.home + np.array([0.4, -0.3, 0.2, 0.1, -0.2, 0.3])
+    plan = vsgate.plan({"profile": "ur10", "grid": 200,
+                        "path": {"kind": "joint", "waypoints": [ur10.home.tolist(), goal.tolist()]}})
+    npz, csv = write_samples(plan.samples, tmp_path / "plan", "ur10", ur10.joint_names)
+    for f in (npz, csv):
+        sp = load_setpoints(f, ur10)
+        assert sp.kind == "plan" and sp.notes == []
+        assert np.allclose(sp.trajectory.q, plan.samples.q, rtol=0, atol=1e-10)
+    sp = read_plan_file(npz, dataclasses.replace(ur10, name="ur10-copy"))
+    assert sp.notes == ["planned for profile 'ur10'; checked against ur10-copy's limits"]
 
 
 def test_bad_plan_files_are_refused(ur10, tmp_path):
@@ -370,16 +375,18 @@ def test_bad_plan_files_are_refused(ur10, tmp_path):
         read_plan_file(write_plan_npz(tmp_path / "five.npz", traj.q[:, :5], traj.period), ur10)
     bad = tmp_path / "broken.npz"
     bad.write_bytes(write_plan_npz(tmp_path / "ok.npz", traj.q, traj.period).read_bytes()[:300])
-    with pytest.raises(RequestError, match="broken.npz: not a readable NPZ"):
+    with pytest.raises(RequestError, match="broken.npz: cannot read trajectory"):
         read_plan_file(bad, ur10)
     q = traj.q.copy()
     q[7, 2] = np.nan
-    with pytest.raises(RequestError, match=r"q\[7\]\[2\] is not a finite number"):
+    with pytest.raises(RequestError, match="non-finite"):
         read_plan_file(write_plan_npz(tmp_path / "nan.npz", q, traj.period), ur10)
-    csv = tmp_path / "short.csv"
-    csv.write_text("t,q0,q1,q2,q3,q4,q5\n0,0,0,0,0,0,0\n0.004,0,0,0\n")
-    with pytest.raises(RequestError, match="short.csv: line 3: 4 fields, the header has 7"):
-        read_plan_file(csv, ur10)
+    csv = tmp_path / "ok.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    short = tmp_path / "short.csv"
+    short.write_text("".join(lines[:30]) + lines[30][: len(lines[30]) // 2] + "\n")
+    with pytest.raises(RequestError, match="short.csv: cannot read trajectory"):
+        read_plan_file(short, ur10)
     (tmp_path / "x.txt").write_text("x")
     with pytest.raises(RequestError, match=r"unknown file type '\.txt'"):
         load_setpoints(tmp_path / "x.txt", ur10)

@@ -292,20 +292,22 @@ def test_window_must_start_and_end_at_rest(files):
 
 # --------------------------------------------------------------------------- stopping
 
-def test_ctrl_c_quick_stops_the_drives(files, ur10):
+def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
+    per_loop = len(files["loop_q"]) + SETTLE
     tb = Lockstep()
-    tb.at(40, lambda: os.kill(os.getpid(), signal.SIGINT))
-    code, tb, out, err, frames = run([str(files["loop_npz"]), "--profile", "ur10", "--loop", "3"], tb=tb,
+    tb.at(2 * per_loop + 40, lambda: os.kill(os.getpid(), signal.SIGINT))  # in the third loop
+    code, tb, out, err, frames = run([str(files["loop_npz"]), "--profile", "ur10", "--forever"], tb=tb,
                                      listen=True)
     assert code == 130
-    assert "stopped in loop 1/3" in err and "quick stop sent to every drive (Ctrl-C)" in err
+    assert "loop 2: completed" in out
+    assert "stopped in loop 3" in err and "quick stop sent to every drive (Ctrl-C)" in err
     for d in tb.arm:
         assert d.state in STOPPED, f"node {d.node_id} still {d.state}"
     # after the first quick-stop frame no setpoint with 'enable operation' follows
     rpdos = [m for m in frames if 0x201 <= m.arbitration_id <= 0x27F]
     cws = [RPDO1_STRUCT.unpack(bytes(m.data))[0] for m in rpdos]
     first_stop = cws.index(0x0002)
-    assert 40 * ur10.dof <= first_stop < len(files["loop_q"]) * ur10.dof
+    assert (2 * per_loop + 40) * ur10.dof <= first_stop < 3 * per_loop * ur10.dof
     assert all(cw == 0x0002 for cw in cws[first_stop:])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 

@@ -630,7 +630,7 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
                       f"overruns {result.stats.overruns}, peak following error "
                       f"{max(result.stats.peak_following_error, default=0.0):.3e} rad", file=out)
             if interrupted.is_set():
-                print(f"{PROG}: interrupted between runs; the drives hold their position", file=err)
+                print(f"{PROG}: interrupted between runs (no motion was running); disabling the drives", file=err)
                 return EXIT_INTERRUPTED
             loop += 1
         if verification is not None:
@@ -663,6 +663,8 @@ def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: R
     result = None
     try:
         handle = streamer.start(traj)
+        if interrupted.is_set():  # Ctrl-C while the run was being prepared (start() clears earlier stop requests)
+            handle.stop("Ctrl-C")
         while True:
             result = handle.wait(0.1)
             progress = handle.progress

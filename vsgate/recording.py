@@ -36,12 +36,11 @@ a count of cycles or a checksum different from the sidecar's) is a
 :class:`vsgate.errors.RequestError` naming the file, line and node.
 
 Plan files written by ``vsgate plan --out`` are setpoints too
-(:func:`read_plan_file`): NPZ with ``q`` (n, dof) rad and ``period`` s (or
-``t``), or CSV with a header ``t`` and one column per joint.
+(:func:`read_plan_file`, through :mod:`vsgate.trajectory_io`): NPZ or CSV of
+joint positions (rad) at the servo period.
 """
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 import hashlib
 import json
@@ -564,85 +563,34 @@ def read_recording(log_path: str | os.PathLike, profile: Profile) -> Setpoints:
 
 # --------------------------------------------------------------------------- plan files
 
-def _uniform_period(t: np.ndarray, name: str) -> float:
-    if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
-        raise RequestError(f"{name}: t must be at least 2 finite times (s)")
-    dt = np.diff(t)
-    period = float(dt.mean())
-    if period <= 0 or np.max(np.abs(dt - period)) > 1e-6 * period:
-        k = int(np.argmax(np.abs(dt - period)))
-        raise RequestError(f"{name}: samples are not uniformly spaced in time (t[{k}] -> t[{k + 1}] is "
-                           f"{dt[k]:.9g} s, mean {period:.9g} s)")
-    return period
-
-
 def read_plan_file(path: str | os.PathLike, profile: Profile) -> Setpoints:
-    """A ``vsgate plan --out`` file: ``.npz`` (q (n, dof) rad, period or t) or ``.csv`` (header with t and
-    one column per joint: q0..q{n-1}, q1..qn or the joint names; qd/qdd/tau columns are ignored)."""
+    """A ``vsgate plan --out`` file (``.npz`` or ``.csv``, read by :func:`vsgate.trajectory_io.read_samples`)
+    as setpoints for ``profile``: joint count and servo period must match."""
+    from vsgate.trajectory_io import read_samples
+
     p = Path(path)
     if not p.is_file():
         raise RequestError(f"{p}: file not found")
-    if p.suffix == ".npz":
-        try:
-            with np.load(p, allow_pickle=False) as data:
-                arrays = {k: np.asarray(data[k]) for k in data.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
-            raise RequestError(f"{p.name}: not a readable NPZ file: {exc}") from None
-        if "q" not in arrays:
-            raise RequestError(f"{p.name}: no array 'q' (joint positions, rad) in the NPZ (has {sorted(arrays)})")
-        q = arrays["q"].astype(float)
-        if "period" in arrays:
-            period = float(arrays["period"])
-        elif "t" in arrays:
-            period = _uniform_period(arrays["t"].astype(float), p.name)
-        else:
-            raise RequestError(f"{p.name}: neither 'period' nor 't' in the NPZ")
-    elif p.suffix == ".csv":
-        q, period = _read_csv(p, profile)
-    else:
+    if p.suffix not in (".npz", ".csv"):
         raise RequestError(f"{p.name}: unknown file type {p.suffix!r}: replay reads a recording (.log with its .json "
                            f"sidecar) or a plan file (.npz, .csv)")
+    try:
+        samples, planned_for = read_samples(p)
+    except (zipfile.BadZipFile, EOFError) as exc:
+        raise RequestError(f"{p.name}: cannot read trajectory: {exc}") from None
+    q = np.asarray(samples.q, dtype=float)
+    period = float(samples.period)
     if q.ndim != 2 or q.shape[1] != profile.dof or q.shape[0] < 1:
         raise RequestError(f"{p.name}: q has shape {q.shape}, profile {profile.name} needs (n, {profile.dof})")
-    if not np.all(np.isfinite(q)):
-        k, j = np.argwhere(~np.isfinite(q))[0]
-        raise RequestError(f"{p.name}: q[{k}][{j}] is not a finite number")
-    if not (math.isfinite(period) and period > 0):
-        raise RequestError(f"{p.name}: period {period!r} s must be a positive number")
+    if not np.all(np.isfinite(q)):  # pragma: no cover - read_samples refuses these already
+        raise RequestError(f"{p.name}: q contains non-finite values")
     if not math.isclose(period, profile.servo_period, rel_tol=1e-6):
         raise RequestError(f"{p.name}: sampled every {period * 1e3:g} ms, profile {profile.name} streams at "
                            f"{profile.servo_period * 1e3:g} ms; plan it with \"servo_period\": {profile.servo_period}")
-    return Setpoints(SampledTrajectory(q=q, period=profile.servo_period), p, "plan")
-
-
-def _read_csv(p: Path, profile: Profile) -> tuple[np.ndarray, float]:
-    try:
-        with open(p, newline="") as f:
-            rows = list(csv.reader(line for line in f if not line.startswith("#")))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise RequestError(f"{p.name}: not a readable CSV file: {exc}") from None
-    if len(rows) < 3:
-        raise RequestError(f"{p.name}: needs a header and at least 2 rows")
-    header = [h.strip() for h in rows[0]]
-    if "t" not in header:
-        raise RequestError(f"{p.name}: no column 't' (time, s) in the header {header}")
-    n = profile.dof
-    candidates = ([f"q{i}" for i in range(n)], [f"q{i + 1}" for i in range(n)], [f"q_{i}" for i in range(n)],
-                  [f"q[{i}]" for i in range(n)], list(profile.joint_names))
-    cols = next((c for c in candidates if all(name in header for name in c)), None)
-    if cols is None:
-        raise RequestError(f"{p.name}: header {header} has no {n} joint position columns (q0..q{n - 1} or the joint "
-                           f"names of profile {profile.name})")
-    idx = [header.index("t")] + [header.index(c) for c in cols]
-    data = np.empty((len(rows) - 1, n + 1))
-    for r, row in enumerate(rows[1:], start=2):
-        if len(row) != len(header):
-            raise RequestError(f"{p.name}: line {r}: {len(row)} fields, the header has {len(header)} (truncated?)")
-        try:
-            data[r - 2] = [float(row[i]) for i in idx]
-        except ValueError as exc:
-            raise RequestError(f"{p.name}: line {r}: {exc}") from None
-    return data[:, 1:], _uniform_period(data[:, 0], p.name)
+    notes = []
+    if planned_for is not None and planned_for != profile.name:
+        notes.append(f"planned for profile {planned_for!r}; checked against {profile.name}'s limits")
+    return Setpoints(SampledTrajectory(q=q, period=profile.servo_period), p, "plan", notes=notes)
 
 
 def load_setpoints(path: str | os.PathLike, profile: Profile) -> Setpoints:
@@ -655,11 +603,19 @@ def load_setpoints(path: str | os.PathLike, profile: Profile) -> Setpoints:
     return read_plan_file(p, profile)
 
 
-def write_plan_npz(path: str | os.PathLike, q: np.ndarray, period: float, qd: np.ndarray | None = None) -> Path:
-    """Write setpoints as a plan NPZ (keys t, q, qd, period), the format :func:`read_plan_file` reads."""
+def write_plan_npz(path: str | os.PathLike, q: np.ndarray, period: float, profile_name: str = "") -> Path:
+    """Write joint positions (rad) sampled every ``period`` s as a plan NPZ in the ``vsgate plan --out``
+    layout (:mod:`vsgate.trajectory_io`; qd by finite differences, qdd and tau zero)."""
+    from vsgate.trajectory import Samples
+    from vsgate.trajectory_io import write_samples
+
     q = np.asarray(q, dtype=float)
-    t = np.arange(q.shape[0]) * period
-    qd = np.gradient(q, period, axis=0) if qd is None else np.asarray(qd, dtype=float)
-    p = Path(path)
-    np.savez(p, t=t, q=q, qd=qd, period=np.float64(period))
-    return p
+    n = q.shape[0]
+    t = np.arange(n) * period
+    zeros = np.zeros(n)
+    qd = np.gradient(q, period, axis=0) if n > 1 else np.zeros_like(q)
+    samples = Samples(period=period, t=t, s=zeros, sd=zeros, sdd=zeros, q=q, qd=qd, qdd=np.zeros_like(q),
+                      tau=np.zeros_like(q))
+    names = [f"joint{j + 1}" for j in range(q.shape[1] if q.ndim == 2 else 0)]
+    files = write_samples(samples, path, profile_name, names)
+    return next(f for f in files if f.suffix == ".npz")
