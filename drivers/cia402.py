@@ -27,6 +27,7 @@ from drivers.cia402_objects import (
     Controlword,
     FollowingErrorWindow,
     InterpolationTimePeriod,
+    MaxProfileVelocity,
     ModesOfOperation,
     ModesOfOperationDisplay,
     NmtState,
@@ -62,6 +63,7 @@ class DriveSettings:
     servo_period: s -> 0x60C2.
     heartbeat_period: s -> 0x1017 (drive's producer heartbeat).
     heartbeat_timeout: s -> 0x1016 sub 1 (drive watches the gateway, node 127).
+    max_velocity_counts: counts/s -> 0x607F max profile velocity (None: leave the drive's value).
     """
 
     position_limits: tuple[float, float]
@@ -69,6 +71,7 @@ class DriveSettings:
     servo_period: float
     heartbeat_period: float
     heartbeat_timeout: float
+    max_velocity_counts: int | None = None
 
 
 class Cia402Drive:
@@ -180,6 +183,9 @@ class Cia402Drive:
         lo, hi = self.software_limits_counts(settings.position_limits)
         self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MIN_SUB, lo, "min position limit")
         self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MAX_SUB, hi, "max position limit")
+        if settings.max_velocity_counts is not None:
+            self._sdo_write(MaxProfileVelocity.INDEX, None, min(int(settings.max_velocity_counts), MaxProfileVelocity.MAX),
+                            "max profile velocity")
         self._sdo_write(ProducerHeartbeatTime.INDEX, None, ProducerHeartbeatTime.encode(settings.heartbeat_period),
                         "producer heartbeat time")
         self._sdo_write(ConsumerHeartbeatTime.INDEX, 1,

@@ -218,6 +218,14 @@ class TargetPosition:
     MAX = 2**31 - 1
 
 
+class MaxProfileVelocity:
+    """0x607F max profile velocity (UNSIGNED32, velocity units; counts/s on vsgate's servo). In CSP the
+    drive refuses a target step faster than this: the drive-side guard behind vsgate's own check."""
+
+    INDEX = 0x607F
+    MAX = 0xFFFFFFFF
+
+
 class SoftwarePositionLimit:
     """0x607D software position limit: sub 1 min, sub 2 max (INTEGER32, counts)."""
 

@@ -9,7 +9,8 @@ Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
    TPDO1 = statusword 0x6041 + position actual 0x6064 (both transmission type 1,
    synchronous), other PDOs disabled; 0x6060 = 8 (checked on 0x6061);
    0x60C2 = servo period; 0x6065 following error window; 0x607D software
-   position limits (counts, ordered for the drive's direction); 0x1017 producer
+   position limits (counts, ordered for the drive's direction); 0x607F max
+   profile velocity (the joint velocity limit × (1 + 1e-3), counts/s); 0x1017 producer
    heartbeat; 0x1016 sub 1 consumer heartbeat watching node 127 (the gateway),
 4. NMT operational (confirmed by a heartbeat that shows state 0x05).
 
@@ -36,6 +37,7 @@ from drivers.cia402_monitor import FaultMonitor
 from drivers.cia402_objects import GATEWAY_NODE_ID, Heartbeat, NmtState
 from vsgate.errors import DriveError
 from vsgate.profile import Profile
+from vsgate.stream_checks import max_velocity_counts
 
 #: EDS of vsgate's servo (the simulated drive); a real drive's EDS can be passed instead
 DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
@@ -173,7 +175,8 @@ class Cia402Master:
         lo, hi = self.profile.position_limits[joint]
         return DriveSettings(position_limits=(float(lo), float(hi)), following_error_window=st.following_error_window,
                              servo_period=self.profile.servo_period, heartbeat_period=st.heartbeat_period,
-                             heartbeat_timeout=st.heartbeat_timeout)
+                             heartbeat_timeout=st.heartbeat_timeout,
+                             max_velocity_counts=int(max_velocity_counts(self.profile)[joint]))
 
     def boot(self, timeout: float | None = None) -> None:
         """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""

@@ -6,6 +6,7 @@ import pytest
 
 from drivers.cia402_objects import (
     GATEWAY_NODE_ID,
+    RPDO1_STRUCT,
     RPDO1_MAPPING,
     TPDO1_MAPPING,
     Cia402State,
@@ -69,3 +70,215 @@ def test_pdo_layout_is_6_bytes_each():
     assert [e.mapping_value for e in RPDO1_MAPPING] == [0x60400010, 0x607A0020]
     assert [e.mapping_value for e in TPDO1_MAPPING] == [0x60410010, 0x60640020]
     assert pdo_bytes(RPDO1_MAPPING) == pdo_bytes(TPDO1_MAPPING) == 6
+
+
+# --------------------------------------------------------------------------- against the simulated drives
+
+import dataclasses  # noqa: E402
+import itertools  # noqa: E402
+import time  # noqa: E402
+
+import can  # noqa: E402
+import numpy as np  # noqa: E402
+
+from drivers.cia402 import Cia402Drive  # noqa: E402
+from drivers.master import Cia402Master  # noqa: E402
+from drivers.sim_cia402 import DriveState  # noqa: E402
+from drivers.sim_drive import ManualClock, SimArm  # noqa: E402
+from vsgate.profile import load_profile  # noqa: E402
+from vsgate.stream_checks import max_velocity_counts  # noqa: E402
+
+_channels = itertools.count()
+
+
+class Ticker:
+    """Injected sleep for the master: advances the shared manual clock and ticks drives and gateway."""
+
+    def __init__(self, clock):
+        self.clock, self.arm, self.master = clock, None, None
+
+    def __call__(self, dt):
+        time.sleep(0.0002)
+        self.clock.advance(dt)
+        if self.arm is not None:
+            self.arm.tick()
+        if self.master is not None:
+            self.master.tick()
+
+
+def open_pair(master_profile, sim_profile=None, *, start_arm=True, connect_first=True, timeout=5.0):
+    channel = f"test-cia402-{next(_channels)}"
+    clock = ManualClock(50.0)
+    ticker = Ticker(clock)
+    arm = SimArm(sim_profile or master_profile, can.Bus(interface="virtual", channel=channel), clock=clock)
+    arm.network.NOTIFIER_CYCLE = 0.1
+    master = Cia402Master(can.Bus(interface="virtual", channel=channel), master_profile, clock=clock, sleep=ticker,
+                          heartbeat="tick", timeout=timeout)
+    ticker.master = master
+    if connect_first:
+        master.connect()
+    if start_arm:
+        arm.start()
+        ticker.arm = arm
+    master.connect()
+    return clock, ticker, arm, master
+
+
+def close_pair(arm, master):
+    master.close()
+    arm.close()
+    master.bus.shutdown()
+
+
+def narrowed(profile):
+    """ur10 with other limits and window than the simulated drives are commissioned with."""
+    limits = profile.position_limits.copy()
+    limits[:, 0] += 0.5
+    limits[:, 1] -= 0.25
+    st = dataclasses.replace(profile.streaming, following_error_window=0.05, heartbeat_period=0.05,
+                             heartbeat_timeout=0.3)
+    return dataclasses.replace(profile, position_limits=limits, velocity_limits=profile.velocity_limits * 0.5,
+                               streaming=st)
+
+
+def test_boot_writes_the_csp_configuration_by_sdo():
+    base = load_profile("ur10")
+    profile = narrowed(base)
+    clock, ticker, arm, master = open_pair(profile, base)
+    try:
+        master.boot()
+        vmax = max_velocity_counts(profile)
+        for j, (d, m) in enumerate(zip(arm.drives, profile.drives)):
+            r = d.read_object
+            assert (r(0x1400, 1) & 0x7FF, r(0x1400, 2)) == (0x200 + m.node_id, 1)
+            assert [r(0x1600, 0), r(0x1600, 1), r(0x1600, 2)] == [2, 0x60400010, 0x607A0020]
+            assert (r(0x1800, 1) & 0x7FF, r(0x1800, 2)) == (0x180 + m.node_id, 1)
+            assert [r(0x1A00, 0), r(0x1A00, 1), r(0x1A00, 2)] == [2, 0x60410010, 0x60640020]
+            assert r(0x1401, 1) & (1 << 31) and r(0x1801, 1) & (1 << 31)  # the second PDOs are disabled
+            assert r(0x6060) == 8 and r(0x6061) == 8
+            assert (r(0x60C2, 1), r(0x60C2, 2)) == (4, -3)
+            assert r(0x6065) == round(0.05 * abs(m.counts_per_rad))
+            lo, hi = sorted(int(c) for c in m.to_counts(profile.position_limits[j]))
+            assert (r(0x607D, 1), r(0x607D, 2)) == (lo, hi)
+            if m.direction < 0:  # the lower joint limit is the upper count limit
+                assert hi == int(m.to_counts(profile.position_limits[j, 0]))
+            assert r(0x607F) == vmax[j]
+            assert r(0x1017) == 50
+            assert r(0x1016, 1) == (127 << 16) | 300
+            assert d.nmt_state == "OPERATIONAL"
+    finally:
+        close_pair(arm, master)
+
+
+def test_boot_of_drives_that_booted_before_the_master_listened():
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile, connect_first=False)
+    try:
+        # the drives' boot-up messages went unheard and 0x1017 = 0: the master resets communication
+        master.boot()
+        assert all(d.nmt_state == "OPERATIONAL" for d in arm.drives)
+    finally:
+        close_pair(arm, master)
+
+
+def test_boot_timeout_names_the_missing_node():
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile, start_arm=False, timeout=0.3)
+    try:
+        with pytest.raises(DriveError, match=r"node 1 \(shoulder_pan_joint\): no boot-up or heartbeat within 0.3 s"):
+            master.boot()
+    finally:
+        close_pair(arm, master)
+
+
+def test_gateway_heartbeat_in_tick_mode_follows_the_clock():
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile, start_arm=False)
+    observer = can.Bus(interface="virtual", channel=master.bus.channel_id)
+    try:
+        def heartbeats():
+            out = []
+            while (m := observer.recv(0.05)) is not None:
+                if m.arbitration_id == 0x77F:
+                    out.append(bytes(m.data))
+            return out
+
+        heartbeats()
+        master.tick()
+        assert heartbeats() == []  # no time has passed since connect() sent the first one
+        clock.advance(profile.streaming.heartbeat_period)
+        master.tick()
+        master.tick()
+        assert heartbeats() == [b"\x05"]  # one, state OPERATIONAL
+    finally:
+        observer.shutdown()
+        close_pair(arm, master)
+
+
+def test_gateway_heartbeat_periodic_mode_is_sent_by_the_bus_task():
+    profile = load_profile("ur10")
+    channel = f"test-cia402-{next(_channels)}"
+    observer = can.Bus(interface="virtual", channel=channel)
+    master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile)
+    master.connect()
+    try:
+        deadline = time.monotonic() + 5.0
+        got = None
+        while got is None and time.monotonic() < deadline:
+            m = observer.recv(0.5)
+            if m is not None and m.arbitration_id == 0x77F:
+                got = m
+        assert got is not None and bytes(got.data) == b"\x05"
+    finally:
+        master.close()
+        master.bus.shutdown()
+        observer.shutdown()
+
+
+def test_enable_walks_the_state_machine_and_resets_a_fault():
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile)
+    try:
+        master.boot()
+        master.enable()
+        d = arm.drive(2)
+        assert [t.number for t in d.transitions][-3:] == [2, 3, 4]
+        assert all(x.state is DriveState.OPERATION_ENABLED for x in arm.drives)
+        d.inject_fault(0x5530)
+        assert d.state is DriveState.FAULT
+        before = len(d.transitions)
+        master.enable()
+        # fault reset (15), shutdown (2), switch on (3), enable operation (4)
+        assert [t.number for t in d.transitions][before:] == [15, 2, 3, 4]
+        assert d.state is DriveState.OPERATION_ENABLED and d.fault_code == 0
+        master.disable()
+        assert all(x.state is DriveState.SWITCH_ON_DISABLED for x in arm.drives)
+    finally:
+        close_pair(arm, master)
+
+
+def test_stuck_transition_names_node_state_and_statusword():
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile)
+    try:
+        master.boot()
+        master.enable()
+        sim = arm.drive(4)
+        # make the axis move, then fault it: it stays in FAULT REACTION ACTIVE while the (manual) clock stands
+        mapping = profile.drives[3]
+        pos = sim.position_counts
+        for k in range(1, 6):
+            master.network.send_message(0x204, RPDO1_STRUCT.pack(0x0F, pos + 20000 * k))
+            master.network.send_message(0x80, b"")
+        assert sim.wait_until(lambda s: s.sync_count >= 5, 2.0)
+        sim.inject_fault(0x2310)
+        assert sim.state is DriveState.FAULT_REACTION_ACTIVE
+        drive = Cia402Drive(master.drives[3].node, mapping, "wrist_1_joint", master.monitor.heartbeats[4], timeout=0.2)
+        with pytest.raises(DriveError) as exc:
+            drive.enable()
+        msg = str(exc.value)
+        assert "node 4 (wrist_1_joint)" in msg and "stuck in fault reaction active" in msg
+        assert f"statusword 0x{sim.statusword:04X}" in msg
+    finally:
+        close_pair(arm, master)
+

@@ -15,8 +15,24 @@ import numpy as np
 from vsgate.errors import RequestError, SafetyError
 from vsgate.profile import Profile
 
-#: relative slack on velocity limits for finite differences of rounded setpoints
+#: relative slack on velocity limits for finite differences of setpoints; the master writes the drives'
+#: 0x607F max profile velocity with the same slack, so a step we accept is one the drive accepts
 VELOCITY_TOLERANCE = 1e-3
+#: counts of rounding allowed on top of a step at the velocity limit (rad -> counts rounds to nearest)
+ROUNDING_COUNTS = 1
+
+
+def max_step_counts(profile: Profile, period: float) -> np.ndarray:
+    """Largest admissible setpoint change per cycle, per joint, in counts:
+    velocity limit × (1 + VELOCITY_TOLERANCE) × |counts/rad| × period + ROUNDING_COUNTS."""
+    scale = np.array([abs(d.counts_per_rad) for d in profile.drives])
+    return profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * scale * period + ROUNDING_COUNTS
+
+
+def max_velocity_counts(profile: Profile) -> np.ndarray:
+    """0x607F max profile velocity per joint (counts/s, rounded up): velocity limit × (1 + VELOCITY_TOLERANCE)."""
+    scale = np.array([abs(d.counts_per_rad) for d in profile.drives])
+    return np.ceil(profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * scale).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -92,8 +108,9 @@ def count_limits(profile: Profile) -> np.ndarray:
 
 
 def check_limits(traj: SampledTrajectory, counts: np.ndarray, profile: Profile) -> None:
-    """Every setpoint within the position limits (in counts, as 0x607D) and every finite-difference velocity
-    between consecutive setpoints within the velocity limit × (1 + tolerance); ``qd`` too if given."""
+    """Every setpoint within the position limits (in counts, as 0x607D) and every step between consecutive
+    setpoints within :func:`max_step_counts` (the velocity limit × (1 + tolerance) over one period, plus one count
+    of rounding); ``qd`` too if given (against the limit × (1 + tolerance))."""
     lim = count_limits(profile)
     low = counts < lim[:, 0]
     high = counts > lim[:, 1]
@@ -104,10 +121,9 @@ def check_limits(traj: SampledTrajectory, counts: np.ndarray, profile: Profile) 
                     f"position {traj.q[k, j]:.6g} rad outside the limits [{lo:g}, {hi:g}] rad")
     vmax = profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE)
     if counts.shape[0] > 1:
-        q_sent = counts_to_rad(counts, profile)
-        v = np.diff(q_sent, axis=0) / traj.period
-        over = np.abs(v) > vmax
+        over = np.abs(np.diff(counts, axis=0)) > max_step_counts(profile, traj.period)
         if over.any():
+            v = np.diff(counts_to_rad(counts, profile), axis=0) / traj.period
             k, j = np.argwhere(over)[0]
             raise _fail(traj, profile, int(k) + 1, int(j),
                         f"velocity {v[k, j]:.6g} rad/s (from sample {k} to {k + 1}) exceeds the limit "
@@ -128,11 +144,12 @@ def check_start(traj: SampledTrajectory, counts: np.ndarray, actual_counts: np.n
     dist = np.abs(q0 - actual)
     tol = profile.streaming.start_tolerance
     step = profile.velocity_limits * traj.period * (1.0 + VELOCITY_TOLERANCE)
+    step_counts = max_step_counts(profile, traj.period)
     for j in range(profile.dof):
         if dist[j] > tol:
             raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
                         f"position {actual[j]:.6g} rad; limit streaming.start_tolerance = {tol:g} rad")
-        if dist[j] > step[j]:
+        if abs(int(counts[0, j]) - int(actual_counts[j])) > step_counts[j]:
             raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
                         f"position {actual[j]:.6g} rad, more than one cycle at the velocity limit "
                         f"({profile.velocity_limits[j]:g} rad/s × {traj.period:g} s = {step[j]:.6g} rad)")
