@@ -323,6 +323,12 @@ def test_retention_keeps_the_newest_n_and_leaves_other_files_alone(ur10, tmp_pat
     for side in kept:
         assert side.with_suffix(".log").exists()
     assert (tmp_path / "notes.txt").exists() and (tmp_path / "other.log").exists()
+    # a protected recording (the one being replayed) survives retention
+    guarded = RecordingStore(tmp_path, keep=2, wall_clock=lambda: next(clock), protect=[kept[0].with_suffix(".log")])
+    for _ in range(3):
+        guarded.new(ur10, n_samples=1, settle_cycles=0).finish()
+    assert kept[0].exists() and kept[0].with_suffix(".log").exists()
+    assert len(guarded.recordings()) == 3  # the protected one + the newest 2
 
 
 def test_default_directory_and_keep_from_the_environment(monkeypatch, tmp_path):

@@ -260,6 +260,18 @@ def test_open_loop_is_refused_without_return_move(files):
     assert "--return-move" in err and frames == []
 
 
+def test_a_jump_within_the_start_tolerance_still_needs_a_return_move(ur10, tmp_path):
+    """0.005 rad passes the streamer's start tolerance (0.01 rad), but from rest in one 4 ms cycle it is
+    300 rad/s²: the loop seam is held to the acceleration limit."""
+    q = quintic(ur10.home, np.array([0.005, 0, 0, 0, 0, 0]), ur10.servo_period)
+    npz = write_plan_npz(tmp_path / "tiny.npz", q, ur10.servo_period)
+    code, tb, out, err = run([str(npz), "--profile", "ur10", "--loop", "2", "--dry-run"])
+    assert code == 7 and "ends 0.005 rad from its start at joint 0" in err and "acceleration limit" in err
+    code, tb, out, err = run([str(npz), "--profile", "ur10", "--loop", "2", "--dry-run", "--return-move"])
+    assert code == 0, err
+    assert "return move between loops" in out
+
+
 def test_return_move_brings_the_arm_back_between_loops(files, ur10):
     q = files["oneway_q"]
     n = len(q)
@@ -312,15 +324,21 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
-def test_a_drive_fault_stops_the_replay_and_is_reported(files, ur10):
+def test_a_drive_fault_stops_the_replay_and_is_reported(files, ur10, tmp_path):
     tb = Lockstep()
     tb.at(30, lambda: tb.arm.drive(3).inject_fault(0x2310))
-    code, tb, out, err = run([str(files["loop_npz"]), "--profile", "ur10", "--loop", "2"], tb=tb)
+    code, tb, out, err = run([str(files["loop_npz"]), "--profile", "ur10", "--loop", "2",
+                              "--record-dir", str(tmp_path)], tb=tb)
     assert code == 6
     assert "loop 1/2 stopped by a fault" in err and "node 3" in err
     assert "loop 2/2" not in out
     for d in tb.arm:
         assert d.state in STOPPED
+    # the stopped run was recorded; replaying it is refused: it ends in motion
+    (side,) = RecordingStore(tmp_path).recordings()
+    assert json.loads(side.read_text())["result"]["completed"] is False
+    code, tb, out, err = run([str(side.with_suffix(".log")), "--profile", "ur10", "--dry-run"])
+    assert code == 7 and "at the last sample, stopping there exceeds the limit" in err
 
 
 def test_bad_options_are_named(files):

@@ -244,10 +244,18 @@ def loop_gap(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
     return np.abs(q[1] - q[0])
 
 
+def seam_limit(profile: Profile, period: float) -> np.ndarray:
+    """Largest per-joint jump (rad) between the end of one loop and the start of the next that stays within
+    the acceleration limit: from rest, one step d and back to rest is a finite-difference acceleration of
+    d / period² (plus count rounding). Tighter than the streamer's start tolerance, which bounds a jump
+    by the velocity limit only."""
+    rounding = np.array([2.0 / abs(d.counts_per_rad) for d in profile.drives])
+    return profile.acceleration_limits * period ** 2 * (1.0 + ACCELERATION_TOLERANCE) + rounding
+
+
 def loop_closes(gap: np.ndarray, profile: Profile, period: float) -> bool:
-    """The streamer's start check applied to the next loop: within the start tolerance and one step."""
-    step = profile.velocity_limits * period * (1.0 + VELOCITY_TOLERANCE)
-    return bool(np.all(gap <= profile.streaming.start_tolerance) and np.all(gap <= step))
+    """Loops can follow each other directly: every joint's end-to-start jump is within :func:`seam_limit`."""
+    return bool(np.all(gap <= seam_limit(profile, period)))
 
 
 def plan_return_move(profile_arg: str, profile: Profile, end: np.ndarray, start: np.ndarray) -> SampledTrajectory:
@@ -307,10 +315,12 @@ def prepare(options: ReplayOptions, profile: Profile) -> ReplayPlan:
         worst = int(np.argmax(gap))
         if not options.return_move:
             per_joint = ", ".join(f"{n} {g:.4g}" for n, g in zip(profile.joint_names, gap))
+            limit = seam_limit(profile, traj.period)
             raise SafetyError(f"loop refused: the motion ends {gap[worst]:.4g} rad from its start at joint {worst} "
-                              f"({profile.joint_names[worst]}) (limit streaming.start_tolerance = "
-                              f"{profile.streaming.start_tolerance:g} rad; per joint, rad: {per_joint}); "
-                              f"add --return-move for a time-optimal return move between loops")
+                              f"({profile.joint_names[worst]}); jumping back would exceed its acceleration limit "
+                              f"(at most {limit[worst]:.3g} rad in one {traj.period * 1e3:g} ms cycle from rest; "
+                              f"per joint, rad: {per_joint}); add --return-move for a time-optimal return move "
+                              f"between loops")
         q_sent = sent_positions(SampledTrajectory(q=traj.q[[0, -1]], period=traj.period), profile)
         back = plan_return_move(options.profile, profile, q_sent[1], q_sent[0])
         check_replayable(back, profile)
@@ -498,7 +508,7 @@ def check_first_setpoint(master, traj: SampledTrajectory, profile: Profile) -> N
 
 # --------------------------------------------------------------------------- execution
 
-class Progress:
+class ProgressBar:
     """Progress bar on ``stream``: in place (``\\r``) on a terminal, else one line per 10 %."""
 
     def __init__(self, stream: TextIO, width: int = 30):
@@ -582,7 +592,11 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
         else:
             sim_initial = sent_positions(SampledTrajectory(q=plan.trajectory.q[:1], period=plan.trajectory.period),
                                          prof)[0]
-    store = RecordingStore(options.record_dir, options.keep) if options.record else None
+    store = None
+    if options.record:
+        source = plan.setpoints.source
+        store = RecordingStore(options.record_dir, options.keep,
+                               protect=(source, source.with_suffix(".json")))  # never delete what we replay
     side = DriveSide(prof, options.can, timebase, sim_drives=options.sim_drives, sim_initial=sim_initial)
     interrupted = threading.Event()
 
@@ -594,7 +608,7 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGINT, on_sigint)
-    bar = Progress(err)
+    bar = ProgressBar(err)
     verification = Verification() if options.verify else None
     code = 0
     disable = True
@@ -648,7 +662,7 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
 
 
 def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
-             traj: SampledTrajectory, kind: str, label: str, loop: int, bar: Progress,
+             traj: SampledTrajectory, kind: str, label: str, loop: int, bar: ProgressBar,
              verification: Verification | None, interrupted: threading.Event):
     """One streamer run of ``traj``, recorded, with progress; returns the ExecutionResult."""
     streamer = side.streamer

@@ -250,11 +250,14 @@ class RecordingStore:
 
     directory: default :func:`default_directory`; keep: default :func:`default_keep` (20).
     ``wall_clock`` (Unix time, s) names and stamps recordings; inject it for reproducible names.
+    ``protect``: files never deleted by retention (the replay tool protects the recording it replays).
     """
 
     def __init__(self, directory: str | os.PathLike | None = None, keep: int | None = None,
-                 wall_clock: Callable[[], float] = time.time):
+                 wall_clock: Callable[[], float] = time.time, protect: Iterable[str | os.PathLike] = ()):
         self.directory = Path(directory) if directory is not None else default_directory()
+        #: files retention never deletes (e.g. the recording being replayed); they still count towards keep
+        self.protected = {Path(p).resolve() for p in protect}
         self.keep = default_keep() if keep is None else int(keep)
         if self.keep < 1:
             raise RequestError(f"recordings to keep: {self.keep} must be >= 1")
@@ -294,7 +297,8 @@ class RecordingStore:
     def apply_retention(self) -> list[Path]:
         """Delete the oldest recordings beyond ``keep``; returns the deleted sidecars."""
         items = self.recordings()
-        doomed = items[: max(0, len(items) - self.keep)]
+        doomed = [side for side in items[: max(0, len(items) - self.keep)]
+                  if not ({side.resolve(), side.with_suffix(LOG_SUFFIX).resolve()} & self.protected)]
         for side in doomed:
             for p in (side, side.with_suffix(LOG_SUFFIX)):
                 try:
