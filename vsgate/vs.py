@@ -317,10 +317,10 @@ class SegmentRows:
         joint's acceleration is ≈ q''_j ṡ². Such a row couples the two ends the wrong way: a
         forward pass would zig-zag and the sinking would have no greatest solution to reach.
         It is replaced by caps (x_i, x_{i+1}) ≤ λ·(M_i, M_{i+1}) that imply it, λ the largest
-        factor for which the inequality holds at the caps. M is the row's own ṡ²-only bound
-        at the two grid points (hi/b: what the row becomes as its s̈ coefficient vanishes), so
-        the caps follow the curve the row really draws and the loss is of second order in Δ;
-        where that bound does not exist, M is the pointwise MMV (without either: equal caps).
+        factor for which the inequality holds at the caps. M estimates where x will be at the
+        two grid points: the smaller of the pointwise MMV and the row's own ṡ²-only bound
+        (hi/b, what the row becomes as its s̈ coefficient vanishes), so the caps follow the
+        curve that really binds and the loss is of second order in Δ (without either: equal caps).
         An inequality with p2 ≤ 0 and q2 ≤ 0 (and p1, q1 ≤ 0) holds for all x ≥ 0 given W ≥ 0
         (rest is admissible) and is dropped.
         """
@@ -338,7 +338,9 @@ class SegmentRows:
                 r, up = self.row[k], self.upper[k]
                 Xi, Xj = self._own_bound(rows, seg, r, up), self._own_bound(rows, seg + 1, r, up)
                 good = np.isfinite(Xi) & np.isfinite(Xj) & (Xi > 0) & (Xj > 0)
-                Mi, Mj = np.where(good, Xi, Mi), np.where(good, Xj, Mj)
+                # x never exceeds the MMV: the smaller of the two is the better estimate of x
+                Mi = np.where(good, np.where(ok, np.minimum(Xi, Mi), Xi), Mi)
+                Mj = np.where(good, np.where(ok, np.minimum(Xj, Mj), Xj), Mj)
             lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
             np.minimum.at(self.caps, seg, lam * Mi)
             np.minimum.at(self.caps, seg + 1, lam * Mj)
