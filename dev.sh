@@ -11,8 +11,13 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 stamp="$VENV/.installed-$(cat pyproject.toml setup.py vsgate/_vskernel.c | sha1sum | cut -c1-12)"
 if [ ! -f "$stamp" ]; then
-  "$VENV/bin/python" -m pip install -q --upgrade pip
-  "$VENV/bin/python" -m pip install -q -e ".[test,bench]"
+  echo "dev.sh: installing vsgate and its dependencies into $VENV (log: $VENV/install.log)" >&2
+  if ! { "$VENV/bin/python" -m pip install --upgrade pip && "$VENV/bin/python" -m pip install -e ".[test,bench]"; } \
+      >"$VENV/install.log" 2>&1; then
+    tail -n 40 "$VENV/install.log" >&2
+    echo "dev.sh: install failed (full log: $VENV/install.log)" >&2
+    exit 1
+  fi
   touch "$stamp"
 fi
 job=${1:-help}
