@@ -1,0 +1,195 @@
+"""Benchmark of the CSP streamer with six simulated drives on the in-process virtual bus.
+
+Three measurements, all in one run so that they share the machine's state:
+
+1. throughput: the streamer paced only by the drives' answers (manual clock; after each SYNC it waits for
+   the six TPDO1, then goes on): cycles/s and CAN frames/s (sent + received) it sustains, and the streamer
+   thread's CPU time per cycle (``time.thread_time``);
+2. baseline: a bare absolute-deadline timing loop (``time.monotonic`` + ``time.sleep``) at the servo
+   period: lateness of each wake-up;
+3. streamer in real time at the same period (real clock, real sleep, drives ticked by their own thread):
+   cycle lateness, overruns.
+
+The ratio of (3) to (2) is printed: lateness the streamer adds beyond what the OS timer gives any loop.
+Absolute numbers vary with the machine; compare ratios. Usage::
+
+    python tools/bench_streamer.py [--profile ur10] [--cycles 1000] [--period 0.004]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from drivers.master import Cia402Master  # noqa: E402
+from drivers.sim_drive import ManualClock, SimArm  # noqa: E402
+from vsgate.profile import load_profile  # noqa: E402
+from vsgate.stream_checks import SampledTrajectory  # noqa: E402
+from vsgate.streamer import Streamer  # noqa: E402
+
+
+def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.2) -> SampledTrajectory:
+    """Rest-to-rest quintic over ``cycles`` samples, every joint moving by ``amplitude`` rad."""
+    s = np.linspace(0.0, 1.0, cycles)
+    s = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return SampledTrajectory(q0 + amplitude * s[:, None], period)
+
+
+class AnswerPacer:
+    """Sleep replacement: wait until every drive answered the last SYNC, then advance the manual clock."""
+
+    def __init__(self, clock: ManualClock, master: Cia402Master | None):
+        self.clock, self.master, self.streamer, self.arm = clock, master, None, None
+        self.base: dict[int, int] = {}
+        self.sync_base = 0
+
+    def attach(self, streamer: Streamer) -> None:
+        self.streamer = streamer
+        self.sync_base = streamer.syncs_sent
+        self.base = {n: f.count for n, f in self.master.monitor.feedback.items()}
+
+    def __call__(self, dt: float) -> None:
+        if self.streamer is not None and self.streamer.progress.running:
+            sent = self.streamer.syncs_sent - self.sync_base
+            for n, f in self.master.monitor.feedback.items():
+                f.wait_count(self.base[n] + sent, 2.0)
+        else:
+            time.sleep(0.0002)
+        self.clock.advance(dt)
+        self.master.tick()
+        if self.arm is not None:
+            self.arm.tick()
+
+
+def bench_throughput(profile, cycles: int) -> dict:
+    channel = "bench-streamer-throughput"
+    clock = ManualClock(0.0)
+    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock)
+    arm.network.NOTIFIER_CYCLE = 0.1
+    master_bus = can.Bus(interface="virtual", channel=channel)
+    pacer = AnswerPacer(clock, None)
+    master = Cia402Master(master_bus, profile, clock=clock, sleep=pacer, heartbeat="tick")
+    pacer.master = master
+    master.connect()
+    arm.start()
+    pacer.arm = arm
+    try:
+        master.boot()
+        master.enable()
+        streamer = Streamer(master, sleep=pacer, realtime=False)
+        pacer.attach(streamer)
+        traj = trajectory(master.actual_positions(), profile.servo_period, cycles)
+        cpu = {}
+
+        def run():
+            t0 = time.thread_time()
+            cpu["result"] = streamer.run(traj)
+            cpu["cpu"] = time.thread_time() - t0
+
+        wall0 = time.perf_counter()
+        t = threading.Thread(target=run)
+        t.start()
+        t.join()
+        wall = time.perf_counter() - wall0
+        r = cpu["result"]
+        st = r.stats
+        return {
+            "completed": r.completed,
+            "cycles": st.cycles,
+            "wall_s": wall,
+            "cycles_per_s": st.cycles / wall,
+            "frames_per_s": (st.frames_sent + st.frames_received) / wall,
+            "frames_sent": st.frames_sent,
+            "frames_received": st.frames_received,
+            "cpu_per_cycle_us": cpu["cpu"] / st.cycles * 1e6,
+        }
+    finally:
+        master.close()
+        arm.close()
+        master_bus.shutdown()
+
+
+def bench_bare_loop(period: float, cycles: int) -> np.ndarray:
+    """Lateness (s) of a bare absolute-deadline loop: the OS timer's own jitter at this period."""
+    lateness = np.empty(cycles)
+    deadline = time.monotonic()
+    for k in range(cycles):
+        now = time.monotonic()
+        if now < deadline:
+            time.sleep(deadline - now)
+            now = time.monotonic()
+        lateness[k] = now - deadline
+        deadline += period
+        if now - deadline > 0.1 * period:  # same re-anchoring as the streamer
+            deadline = now + period
+    return lateness
+
+
+def bench_realtime(profile, cycles: int, realtime: bool) -> dict:
+    channel = "bench-streamer-realtime"
+    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel))
+    arm.network.NOTIFIER_CYCLE = 0.1
+    master_bus = can.Bus(interface="virtual", channel=channel)
+    master = Cia402Master(master_bus, profile)
+    master.connect()
+    arm.start()
+    arm.start_realtime(0.005)
+    try:
+        master.boot()
+        master.enable()
+        streamer = Streamer(master, realtime=realtime, feedback_timeout=0.5)
+        traj = trajectory(master.actual_positions(), profile.servo_period, cycles)
+        r = streamer.run(traj)
+        return {"result": r}
+    finally:
+        master.close()
+        arm.close()
+        master_bus.shutdown()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="ur10")
+    ap.add_argument("--cycles", type=int, default=1000)
+    ap.add_argument("--period", type=float, default=None, help="servo period (s); default: the profile's")
+    ap.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
+    args = ap.parse_args(argv)
+    profile = load_profile(args.profile)
+    if args.period:
+        profile = dataclasses.replace(profile, servo_period=args.period)
+    period = profile.servo_period
+    print(f"bench_streamer: {profile.name}, {profile.dof} simulated drives, period {period * 1e3:g} ms, "
+          f"{args.cycles} cycles, pid {os.getpid()}")
+
+    tp = bench_throughput(profile, args.cycles)
+    print(f"[throughput] paced by the drives' answers: {tp['cycles_per_s']:.0f} cycles/s, "
+          f"{tp['frames_per_s']:.0f} frames/s ({tp['frames_sent']} sent, {tp['frames_received']} received "
+          f"in {tp['wall_s']:.2f} s); streamer CPU {tp['cpu_per_cycle_us']:.0f} us/cycle "
+          f"(servo period {period * 1e6:.0f} us: {tp['cycles_per_s'] * period:.1f}x real time)")
+
+    bare = bench_bare_loop(period, args.cycles)
+    rt = bench_realtime(profile, args.cycles, not args.no_realtime)["result"]
+    st = rt.stats
+    b50, b99, bmax = np.percentile(bare, 50), np.percentile(bare, 99), bare.max()
+    print(f"[baseline] bare timing loop: lateness p50 {b50 * 1e6:.0f} us, p99 {b99 * 1e6:.0f} us, "
+          f"max {bmax * 1e6:.0f} us")
+    print(f"[streamer] real time ({st.realtime_note}): lateness p50 {st.lateness_p50 * 1e6:.0f} us, "
+          f"p99 {st.lateness_p99 * 1e6:.0f} us, max {st.lateness_max * 1e6:.0f} us, overruns {st.overruns}"
+          f"/{st.cycles}, completed {rt.completed}" + ("" if rt.completed else f" ({rt.cause.message})"))
+    ratio50 = st.lateness_p50 / b50 if b50 > 0 else float("inf")
+    ratio99 = st.lateness_p99 / b99 if b99 > 0 else float("inf")
+    print(f"[ratio] streamer / bare loop lateness: p50 {ratio50:.2f}x, p99 {ratio99:.2f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
