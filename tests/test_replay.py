@@ -348,3 +348,25 @@ def test_bad_options_are_named(files):
                       (["--can", "socketcan:can0/x"], "is not a network interface name")):
         code, tb, out, err = run([str(files["loop_npz"]), "--profile", "ur10", *argv])
         assert code == 2 and msg in err, err
+
+
+def test_a_real_time_optimal_plan_replays_in_loops_and_at_half_rate(ur10, tmp_path):
+    """vsgate.plan output (limits reached on some joint) written by vsgate.trajectory_io, as vsgate plan --out
+    does: accepted at rate 1 (the finite-difference acceleration check does not refuse a feasible plan),
+    re-timed at 0.5, looped."""
+    import vsgate
+    from vsgate.trajectory_io import write_samples
+
+    goal = ur10.home + np.array([0.6, -0.3, 0.4, -0.5, 0.6, 0.9])
+    plan = vsgate.plan({"profile": "ur10", "grid": 300,
+                        "path": {"kind": "joint", "waypoints": [ur10.home.tolist(), goal.tolist(),
+                                                                ur10.home.tolist()]}})
+    npz, csv = write_samples(plan.samples, tmp_path / "plan", "ur10", ur10.joint_names)
+    code, tb, out, err = run([str(csv), "--profile", "ur10", "--dry-run"])
+    assert code == 0, err
+    assert f"duration: {plan.duration:.4f} s per loop" in out
+    code, tb, out, err = run([str(npz), "--profile", "ur10", "--rate", "0.5", "--loop", "2"])
+    assert code == 0, err
+    n_slow = 2 * (len(plan.samples.t) - 1) + 1
+    assert all(len(t) == 2 * (n_slow + SETTLE) for t in latched(tb).values())
+    assert "loop 2/2: completed" in out
