@@ -676,7 +676,11 @@ def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: R
     streamer.recorder = FrameTee(recorder, frames.append if frames is not None else None)
     result = None
     try:
-        handle = streamer.start(traj)
+        try:
+            handle = streamer.start(traj)
+        except VsgateError as exc:  # refused before the first frame: say so in the recording
+            result = {"completed": False, "refused": str(exc)}
+            raise
         if interrupted.is_set():  # Ctrl-C while the run was being prepared (start() clears earlier stop requests)
             handle.stop("Ctrl-C")
         while True:
