@@ -419,30 +419,45 @@ def decode_cycles(messages: Iterable[tuple[int | None, can.Message]], profile: P
 
 
 def _numbered_log(path: Path) -> Iterator[tuple[int, can.Message]]:
-    """Messages of a candump log with their line numbers, read by python-can's ``can.LogReader``.
-    A line python-can cannot parse raises :class:`RequestError` naming it."""
-    line_no = 0
-    with open(path, "r", errors="replace") as f:
-        lines = f.read().splitlines()
-    numbers = [i + 1 for i, text in enumerate(lines) if text.strip()]
-    raw = path.read_bytes()
-    if raw and not raw.endswith(b"\n"):
-        raise RequestError(f"{path.name}: line {len(lines)}: the last line is not terminated: the file is truncated")
+    """Messages of a candump log with their line numbers, read by python-can's ``can.LogReader`` (a second
+    handle on the file follows along to number the lines). A line python-can cannot parse, or a last line
+    without its newline (cut off), raises :class:`RequestError` naming it."""
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        if size:
+            f.seek(size - 1)
+            if f.read(1) != b"\n":
+                lines = sum(1 for _ in open(path, "rb"))
+                raise RequestError(f"{path.name}: line {lines}: the last line is not terminated: the file is "
+                                   f"truncated")
     reader = can.LogReader(str(path))
-    it = iter(reader)
+    numbers = open(path, "r", errors="replace")
+    line_no = 0
+    text = ""
+
+    def next_line() -> tuple[int, str]:
+        nonlocal line_no
+        for raw in numbers:
+            line_no += 1
+            if raw.strip():
+                return line_no, raw.strip()
+        return line_no, ""
+
     try:
+        it = iter(reader)
         while True:
+            number, text = next_line()
             try:
                 msg = next(it)
             except StopIteration:
                 return
             except (ValueError, IndexError) as exc:
-                bad = numbers[line_no] if line_no < len(numbers) else len(lines)
-                text = lines[bad - 1].strip() if 0 < bad <= len(lines) else ""
-                raise RequestError(f"{path.name}: line {bad}: not a candump log line ({exc}): {text[:80]!r}") from None
-            yield numbers[line_no], msg
-            line_no += 1
+                raise RequestError(f"{path.name}: line {number}: not a candump log line ({exc}): "
+                                   f"{text[:80]!r}") from None
+            yield number, msg
     finally:
+        numbers.close()
         reader.stop()
 
 
