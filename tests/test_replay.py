@@ -18,7 +18,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers.cia402_objects import RPDO1_STRUCT, Sync, rpdo1_cob_id
+from drivers.cia402_objects import RPDO1_STRUCT, Sync
 from drivers.sim_drive import DriveState
 from tools.replay import Lockstep, main, retime
 from vsgate.profile import load_profile
@@ -370,3 +370,31 @@ def test_a_real_time_optimal_plan_replays_in_loops_and_at_half_rate(ur10, tmp_pa
     n_slow = 2 * (len(plan.samples.t) - 1) + 1
     assert all(len(t) == 2 * (n_slow + SETTLE) for t in latched(tb).values())
     assert "loop 2/2: completed" in out
+
+
+def test_console_script_dry_run_in_its_own_process(files):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(files["recording"]), "--profile", "ur10",
+                           "--dry-run"], capture_output=True, text=True, timeout=120,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 0, proc.stderr
+    assert "dry run: nothing sent on the bus" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(files["recording"]), "--profile", "ur10",
+                           "--rate", "-1"], capture_output=True, text=True, timeout=120,
+                          cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    assert proc.returncode == 2 and "vsgate-replay: error: --rate: -1.0 must be a positive number" in proc.stderr
+
+
+def test_replay_over_a_loopback_remote_bus(files, ur10):
+    """python-can-remote server (child process, 127.0.0.1) serving a virtual backend; drives and master are
+    its clients."""
+    from drivers.bus import RemoteBusServer
+
+    with RemoteBusServer(channel=f"test-replay-remote-{next(_channels)}") as server:
+        code, tb, out, err = run([str(files["recording"]), "--profile", "ur10", "--can", server.spec])
+    assert code == 0, err
+    rec = read_recording(files["recording"], ur10)
+    for j, d in enumerate(ur10.drives):
+        assert latched(tb)[d.node_id] == rec.cycles.targets[:, j].tolist()
