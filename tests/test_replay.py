@@ -307,7 +307,12 @@ def test_window_must_start_and_end_at_rest(files):
 def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
     per_loop = len(files["loop_q"]) + SETTLE
     tb = Lockstep()
-    tb.at(2 * per_loop + 40, lambda: os.kill(os.getpid(), signal.SIGINT))  # in the third loop
+
+    def ctrl_c():  # in the third loop; the cycle thread waits until the main thread's handler asked for the stop
+        os.kill(os.getpid(), signal.SIGINT)
+        assert tb.streamer._stop.wait(10.0)
+
+    tb.at(2 * per_loop + 40, ctrl_c)
     code, tb, out, err, frames = run([str(files["loop_npz"]), "--profile", "ur10", "--forever"], tb=tb,
                                      listen=True)
     assert code == 130
@@ -319,7 +324,7 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
     rpdos = [m for m in frames if 0x201 <= m.arbitration_id <= 0x27F]
     cws = [RPDO1_STRUCT.unpack(bytes(m.data))[0] for m in rpdos]
     first_stop = cws.index(0x0002)
-    assert (2 * per_loop + 40) * ur10.dof <= first_stop < 3 * per_loop * ur10.dof
+    assert first_stop == (2 * per_loop + 40) * ur10.dof  # the very next cycle after Ctrl-C is the quick stop
     assert all(cw == 0x0002 for cw in cws[first_stop:])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
