@@ -115,6 +115,10 @@ def test_replayed_recording_is_latched_frame_for_frame_and_loops_are_honoured(fi
     assert len(again) == 3
     for side in again:
         assert np.array_equal(read_recording(side.with_suffix(".log"), ur10).cycles.targets, rec.cycles.targets)
+    # one interface name on every line, both directions (the virtual channel), and the bus in the sidecar
+    bus = json.loads(again[0].read_text())["bus"]
+    channels = {line.split()[1] for line in again[0].with_suffix(".log").read_text().splitlines()}
+    assert bus.startswith("virtual:test-replay-") and channels == {bus.split(":", 1)[1]}
     # loops 2 and 3 start where loop 1 settled (residual following error), not at rest on the setpoint as the
     # recording did: close to the recorded feedback, not equal
     dev = verified_deviations(out)

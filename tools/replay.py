@@ -670,8 +670,10 @@ def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: R
     if store is not None:
         summary = {"replay_of": str(options.file), "kind": kind, "loop": loop + 1, "rate": plan.rate,
                    "first_sample": plan.first_sample, "duration": traj.duration}
+        cfg = side.config
         recorder = store.new(plan.profile, n_samples=traj.n_samples, settle_cycles=streamer.settle_cycles,
-                             label=f"replay-{kind}", plan_summary=summary)
+                             label=f"replay-{kind}", plan_summary=summary, bus=f"{cfg.interface}:{cfg.channel}",
+                             channel=cfg.channel if cfg.interface in ("virtual", "socketcan") else cfg.interface)
     frames: list[can.Message] | None = [] if verification is not None else None
     streamer.recorder = FrameTee(recorder, frames.append if frames is not None else None)
     result = None

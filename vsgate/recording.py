@@ -41,6 +41,7 @@ joint positions (rad) at the servo period.
 """
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import hashlib
 import json
@@ -135,6 +136,12 @@ def file_sha256(path: Path) -> str:
 
 # --------------------------------------------------------------------------- recorder
 
+def _log_channel(name: str) -> str:
+    """An interface name a candump line can carry (no whitespace, ':' or '/'), e.g. ``can0``, ``vsgate``."""
+    clean = re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).strip("_")
+    return clean or LOG_CHANNEL
+
+
 class Recorder(can.Listener):
     """Writes every frame it gets to a candump log and, on :meth:`finish`, completes the sidecar.
 
@@ -144,12 +151,14 @@ class Recorder(can.Listener):
     streamer: it is counted, logged and written to the sidecar (``write_errors``, ``write_error``).
     """
 
-    def __init__(self, log_path: Path, sidecar_path: Path, sidecar: dict):
+    def __init__(self, log_path: Path, sidecar_path: Path, sidecar: dict, channel: str = LOG_CHANNEL):
         self.log_path = Path(log_path)
         self.sidecar_path = Path(sidecar_path)
         self.sidecar = dict(sidecar)
+        #: the interface name written on every line (one name for both directions, as candump writes it)
+        self.channel = _log_channel(channel)
         self._lock = threading.Lock()
-        self._writer = can.Logger(str(self.log_path), channel=LOG_CHANNEL)
+        self._writer = can.Logger(str(self.log_path), channel=self.channel)
         self.frames_sent = 0
         self.frames_received = 0
         self.syncs_sent = 0
@@ -164,6 +173,9 @@ class Recorder(can.Listener):
                 self.write_errors += 1
                 self.first_write_error = self.first_write_error or "frame after the recording was finished"
                 return
+            if msg.channel is not None and msg.channel != self.channel:
+                msg = copy.copy(msg)  # received frames are shared with the other listeners: never modify them
+                msg.channel = self.channel
             try:
                 self._writer.on_message_received(msg)
             except (OSError, ValueError) as exc:
@@ -270,8 +282,9 @@ class RecordingStore:
         return sorted(p for p in self.directory.glob(f"*{SIDECAR_SUFFIX}") if _STEM_RE.match(p.stem))
 
     def new(self, profile: Profile, *, n_samples: int, settle_cycles: int, label: str = "",
-            plan_summary: dict | None = None) -> Recorder:
-        """Start a recording (creates the directory), then apply retention."""
+            plan_summary: dict | None = None, bus: str = "", channel: str = LOG_CHANNEL) -> Recorder:
+        """Start a recording (creates the directory), then apply retention.
+        bus: the ``INTERFACE:CHANNEL`` selection, kept in the sidecar; channel: interface name for the log lines."""
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -287,8 +300,9 @@ class RecordingStore:
         side_path = self.directory / f"{stem}{SIDECAR_SUFFIX}"
         sidecar = new_sidecar(profile, n_samples=n_samples, settle_cycles=settle_cycles, start_time=now,
                               log_name=log_path.name, label=label, plan_summary=plan_summary)
+        sidecar["bus"] = bus
         try:
-            rec = Recorder(log_path, side_path, sidecar)
+            rec = Recorder(log_path, side_path, sidecar, channel=channel)
         except OSError as exc:
             raise RequestError(f"recordings directory {self.directory}: cannot write {log_path.name}: {exc}") from None
         self.apply_retention()
