@@ -7,6 +7,7 @@ bus itself.
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import itertools
 import json
@@ -21,6 +22,7 @@ import pytest
 from drivers.cia402_objects import RPDO1_STRUCT, Sync
 from drivers.sim_drive import DriveState
 from tools.replay import Lockstep, main, retime
+from vsgate.errors import SafetyError
 from vsgate.profile import load_profile
 from vsgate.recording import RecordingStore, read_recording, write_plan_npz
 from vsgate.stream_checks import SampledTrajectory
@@ -407,3 +409,26 @@ def test_replay_over_a_loopback_remote_bus(files, ur10):
     rec = read_recording(files["recording"], ur10)
     for j, d in enumerate(ur10.drives):
         assert latched(tb)[d.node_id] == rec.cycles.targets[:, j].tolist()
+
+
+def test_torque_check_for_faster_replays(files, ur10):
+    from tools.replay import check_torque, joint_torques
+
+    traj = SampledTrajectory(files["loop_q"], ur10.servo_period)
+    peak = check_torque(traj, ur10)
+    assert np.all(peak > 0) and np.all(peak <= ur10.torque_limits)
+    # gravity alone holds the shoulder: the torque at rest is the static load (RNEA at q, 0, 0)
+    at_rest = joint_torques(SampledTrajectory(files["loop_q"][:1].repeat(3, axis=0), ur10.servo_period), ur10)
+    assert at_rest[1, 1] > 10.0
+    weak = dataclasses.replace(ur10, torque_limits=peak * np.array([1, 0.5, 1, 1, 1, 1]))
+    with pytest.raises(SafetyError, match=r"joint 1 \(shoulder_lift_joint\): torque .* exceeds the limit"):
+        check_torque(traj, weak)
+
+
+def test_a_faster_replay_within_every_limit_is_accepted(ur10, tmp_path):
+    q = quintic(ur10.home, DELTA, ur10.servo_period, duration=0.8)  # 37 % of wrist_3's velocity limit
+    npz = write_plan_npz(tmp_path / "slow.npz", q, ur10.servo_period)
+    code, tb, out, err = run([str(npz), "--profile", "ur10", "--rate", "1.5", "--dry-run"])
+    assert code == 0, err
+    assert "rate 1.49" in out or "rate 1.5" in out
+    assert "duration: 0.5360 s per loop" in out  # ceil(0.8 / 1.5 / 4 ms) = 134 cycles

@@ -17,7 +17,8 @@ What happens, in order (any failure before motion is an error naming what is wro
    :mod:`vsgate.stream_checks`): position limits, finite-difference velocity limits, and here also the
    finite-difference acceleration limits, with the arm at rest before the first and after the last
    sample (so a window that starts or ends in motion, or a rate that is too fast, is refused); the
-   worst-case bus load.
+   worst-case bus load; faster than recorded (``--rate`` > 1), the joint torques too (inverse dynamics
+   of the re-timed samples plus friction).
 5. Loops (``--loop N``, ``--forever``): the end of the motion must be within
    ``streaming.start_tolerance`` (and one cycle at the velocity limit) of its start, or
    ``--return-move`` plans a time-optimal return move with ``vsgate.plan`` (joint path end -> start)
@@ -226,6 +227,33 @@ def check_acceleration(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
     return np.abs(a).max(axis=0)
 
 
+def joint_torques(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Worst-case joint torque magnitudes (n, dof) in N·m of the setpoints as sent: rigid-body inverse
+    dynamics (Pinocchio) on finite-difference velocity (central) and acceleration (rest-padded), plus the
+    profile's Coulomb and viscous friction at their worst sign."""
+    from vsgate.dynamics import InverseDynamics
+
+    q = sent_positions(traj, profile)
+    v, a = rest_padded_differences(q, traj.period)
+    qd = 0.5 * (v[:-1] + v[1:])
+    tau = InverseDynamics(profile.model)(q, qd, a)
+    return np.abs(tau) + profile.coulomb_friction * (np.abs(qd) > 0) + profile.viscous_friction * np.abs(qd)
+
+
+def check_torque(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Refuse a sample whose torque (:func:`joint_torques`) exceeds a joint's limit × (1 + tolerance);
+    returns the peak per joint (N·m). Used when re-timing faster than recorded: slowing down a feasible
+    motion never raises torque above max(original, gravity), speeding it up can."""
+    tau = joint_torques(traj, profile)
+    over = tau > profile.torque_limits * (1.0 + ACCELERATION_TOLERANCE)
+    if over.any():
+        k, j = np.argwhere(over)[0]
+        raise SafetyError(f"replay refused: sample {k} (t = {k * traj.period:.4f} s), joint {j} "
+                          f"({profile.joint_names[j]}): torque {tau[k, j]:.6g} N·m exceeds the limit "
+                          f"{profile.torque_limits[j]:g} N·m")
+    return tau.max(axis=0)
+
+
 def check_replayable(traj: SampledTrajectory, profile: Profile) -> tuple[BusLoad, np.ndarray, np.ndarray]:
     """The streamer's checks (shape, period, position and velocity limits in counts, bus load) plus the
     acceleration check. Returns (bus load, peak |velocity|, peak |acceleration|) per joint."""
@@ -304,6 +332,8 @@ def prepare(options: ReplayOptions, profile: Profile) -> ReplayPlan:
     traj, eff = retime(traj, options.rate)
     try:
         load, peak_v, peak_a = check_replayable(traj, profile)
+        if options.rate > 1.0:
+            check_torque(traj, profile)
     except SafetyError as exc:
         if options.rate == 1.0:
             raise
