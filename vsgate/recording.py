@@ -28,8 +28,12 @@ follow this naming.
 Decoding (:func:`decode_cycles`): a servo cycle is the RPDO1 frames the
 streamer sends (controlword + 0x607A target position, one per drive) followed
 by the SYNC that makes the drives latch them; TPDO1 frames (statusword +
-0x6064 position actual value) after that SYNC are the drives' answer to it.
-Counts become rad with the profile's :class:`vsgate.profile.DriveMapping`.
+0x6064 position actual value) after that SYNC are the drives' answer to it
+(a drive's second answer while the next cycle's RPDO1 are pending belongs to
+the next SYNC: the notifier thread can log it before the streamer has logged
+its copy of that SYNC). Counts become rad with the profile's
+:class:`vsgate.profile.DriveMapping`. Sent frames are stamped by the streamer,
+received ones by the bus backend, so timestamps are checked per direction.
 Every inconsistency (unknown node, two RPDO1 to one node in a cycle, a SYNC
 without every drive's RPDO1, timestamps going back, RPDO1 after the last SYNC,
 a count of cycles or a checksum different from the sidecar's) is a
