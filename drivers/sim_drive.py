@@ -91,7 +91,7 @@ from canopen import objectdictionary
 from canopen.node.local import LocalNode
 from canopen.sdo import SdoAbortedError
 
-from drivers.sim_cia402 import Controlword, DriveState, Statusword, Transition, next_state
+from drivers.sim_cia402 import Command, Controlword, DriveState, Statusword, Transition, next_state
 from drivers.sim_motor import TrackingAxis
 from drivers.sim_pdo import PdoConfig, PdoParameters, pdo_of
 from vsgate.errors import RequestError
@@ -664,7 +664,7 @@ class SimDrive:
     def _transmit(self, can_id: int, data: bytes, remote: bool = False) -> None:
         """Every frame the drive sends passes here (silence, drop rules)."""
         with self._lock:
-            if self._silent or any(rule.take(can_id, data) for rule in self._drops["tx"]):
+            if self._silent or self._take_drop("tx", can_id, data):
                 self.frames_dropped += 1
                 return
             try:
@@ -673,10 +673,18 @@ class SimDrive:
                 logger.error("%s: cannot send frame 0x%03X: %s", self.name, can_id, exc)
 
     def _rx_dropped(self, can_id: int, data: bytes) -> bool:
-        if any(rule.take(can_id, bytes(data)) for rule in self._drops["rx"]):
+        if self._take_drop("rx", can_id, bytes(data)):
             self.frames_dropped += 1
             return True
         return False
+
+    def _take_drop(self, direction: str, can_id: int, data: bytes) -> bool:
+        rules = self._drops[direction]
+        if not rules:
+            return False
+        taken = any(rule.take(can_id, data) for rule in rules)
+        self._drops[direction] = [r for r in rules if r.predicate is not None or r.remaining]
+        return taken
 
     def _send_emcy(self, code: int, register: int) -> None:
         self._emcy_log.append((code, register))
@@ -806,6 +814,9 @@ class SimDrive:
     # ================================================================== CiA 402 behaviour
     def _on_controlword(self, value: int) -> None:
         command = Controlword.command(value, self._controlword_prev)
+        if command is Command.FAULT_RESET and self._state is not DriveState.FAULT:
+            # no fault to reset: the other bits still form a command (e.g. 0x008F = enable operation)
+            command = Controlword.command(value & ~Controlword.FAULT_RESET, 0)
         self._controlword_prev = value
         for transition in next_state(self._state, command, self._read(0x605A)):
             if transition.number == 15:

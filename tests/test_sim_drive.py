@@ -319,6 +319,13 @@ def test_state_machine_walks_every_transition(rig):
         assert DriveState.from_statusword(sword).value == sword & DriveState.from_statusword(sword).mask
 
 
+def test_fault_reset_bit_outside_fault_does_not_hide_the_command(rig):
+    n = rig.nodes[1]
+    n.sdo[0x6040].raw = 0x06
+    n.sdo[0x6040].raw = 0x87  # switch on with bit 7 rising: no fault to reset, so it is "switch on"
+    assert sw(n) == 0x0233
+
+
 def test_fault_reset_needs_a_rising_edge(rig):
     n, drive = rig.nodes[1], rig.arm.drive(1)
     n.sdo[0x6040].raw = 0x80
