@@ -12,8 +12,10 @@ process, so to reach the drives from another process use ``remote:`` (and
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import signal
+import sys
 import threading
 
 from vsgate.errors import RequestError
@@ -35,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="preset producer heartbeat 0x1017 (ms) before the master writes it (default: EDS, 0)")
     parser.add_argument("--tick", type=float, default=0.005, metavar="S",
                         help="period of the heartbeat/timer thread in s (default 0.005)")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="log drive events at INFO level (default: warnings: faults, EMCY causes, lost heartbeats)")
 
 
 def parse_initial(text: str, dof: int) -> list[float]:
@@ -77,6 +81,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         config = parse_can_spec(args.can) if args.can is not None else profile.bus
 
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="vsgate sim-drives: %(levelname)s %(name)s: %(message)s")
+    if config.interface == "virtual":
+        print(f"vsgate sim-drives: note: virtual:{config.channel} is visible only inside this process; "
+              f"use remote: (or --serve-bus) to reach the drives from another process", file=sys.stderr)
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001
