@@ -412,6 +412,38 @@ def test_pdos_only_in_operational(rig):
     assert drive.latched_targets == [p0, p0 + 100]
 
 
+def test_reads_from_another_thread_are_consistent(rig):
+    rig.enable_csp(1)
+    drive = rig.arm.drive(1)
+    p0 = drive.position_counts
+    stop, problems, seen = threading.Event(), [], []
+
+    def reader():
+        last = 0
+        while not stop.is_set():
+            log, word, pos = drive.latch_log, drive.statusword, drive.position_counts
+            if len(log) < last or any(b.sync_count <= a.sync_count for a, b in zip(log, log[1:])):
+                problems.append(("latch log", len(log), last))
+            if DriveState.from_statusword(word) is not DriveState.OPERATION_ENABLED:
+                problems.append(("statusword", hex(word)))
+            if not p0 <= pos <= p0 + 100 * 80:
+                problems.append(("position", pos))
+            last = len(log)
+            seen.append(last)
+
+    t = threading.Thread(target=reader)
+    t.start()
+    try:
+        for k in range(80):
+            rig.send_target(1, p0 + 100 * (k + 1))
+            rig.sync()
+    finally:
+        stop.set()
+        t.join(WAIT)
+    assert problems == [] and len(seen) > 0
+    assert drive.latched_targets == [p0 + 100 * (k + 1) for k in range(80)]
+
+
 # ============================================================================ faults
 
 def test_following_error_faults_with_emcy_8611(rig):
