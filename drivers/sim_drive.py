@@ -21,7 +21,15 @@ SDO server
     disabled), 0x1016 (consumer heartbeat), 0x1017, PDO parameters (see
     :mod:`drivers.sim_pdo`: RPDO/TPDO follow the written mapping, transmission
     types 0-240/254/255), 0x6040, 0x6060 (0 or 8 only, else abort 0x06090030),
-    0x6065/0x6066/0x6067, 0x607D, 0x6085, 0x60C2.
+    0x6065/0x6066/0x6067, 0x607D, 0x607F, 0x6085, 0x60C2.
+    TPDOs: types 1-240 every n-th SYNC, 0 on SYNC when the data changed,
+    254/255 whenever the mapped data changes (and on the event timer, sub 5).
+    RPDOs: types 0-240 buffered until the next SYNC, 254/255 applied at once.
+Not supported
+    Node guarding (RTR), SDO block transfer (canopen's ``SdoServer`` aborts
+    it), the SYNC counter byte and SYNC start value, PDO inhibit times,
+    LSS, modes other than CSP, the halt bit, 0x1029 error behaviour (a lost
+    heartbeat does not change the NMT state).
 CiA 402 state machine
     :mod:`drivers.sim_cia402`, driven by 0x6040 written by SDO or RPDO
     (a synchronous RPDO is applied at the next SYNC, as CiA 301 says). On
@@ -68,10 +76,15 @@ Time
     :class:`ManualClock` and call :meth:`SimArm.tick`; the CLI calls
     :meth:`SimArm.start_realtime`, a thread that ticks every few ms.
 Test hooks
-    :meth:`~SimDrive.inject_fault`, :meth:`~SimDrive.go_silent`,
-    :meth:`~SimDrive.drop_frames`, :attr:`~SimDrive.latched_targets`,
-    :meth:`~SimDrive.wait_until`. All state is guarded by one lock per drive;
-    the notifier thread and the tests both take it.
+    :meth:`~SimDrive.inject_fault`, :meth:`~SimDrive.go_silent` (sends
+    nothing, still receives and acts), :meth:`~SimDrive.drop_frames`,
+    :attr:`~SimDrive.latched_targets` (every latched 0x607A, counts, one per
+    SYNC in operation enabled), :attr:`~SimDrive.latch_log` (with SYNC number
+    and whether it was new), :attr:`~SimDrive.refused_targets`,
+    :attr:`~SimDrive.speed_violations`, :attr:`~SimDrive.emcy_log`,
+    :attr:`~SimDrive.transitions`, :meth:`~SimDrive.wait_until`. All state is
+    guarded by one lock per drive; the notifier thread and the tests both
+    take it.
 """
 from __future__ import annotations
 
