@@ -321,6 +321,7 @@ class SimDrive:
         self._transitions: list[Transition] = []
         self.missed_setpoints = 0
         self.frames_dropped = 0
+        self.send_errors = 0
         self._silent = False
         self._drops: dict[str, list[_DropRule]] = {"tx": [], "rx": []}
         self._hb_period = 0.0
@@ -682,8 +683,11 @@ class SimDrive:
                 return
             try:
                 self.network.send_message(can_id, data, remote)
-            except (can.CanError, OSError, RuntimeError) as exc:
-                logger.error("%s: cannot send frame 0x%03X: %s", self.name, can_id, exc)
+            except Exception as exc:  # noqa: BLE001 - the bus is gone or broken: count, log the first
+                self.send_errors += 1
+                if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                    logger.error("%s: cannot send frame 0x%03X (%d send errors): %s: %s", self.name, can_id,
+                                 self.send_errors, type(exc).__name__, exc)
 
     def _rx_dropped(self, can_id: int, data: bytes) -> bool:
         if self._take_drop("rx", can_id, bytes(data)):
@@ -1139,17 +1143,29 @@ class SimArm:
             self._thread = None
         for drive in self.drives:
             drive.detach()
-        if self._connected:
-            self._connected = False
-            self.network.disconnect()
-        else:
-            self.network.bus.shutdown()
+        bus = self.network.bus
+        try:
+            if self._connected:
+                self._connected = False
+                self.network.disconnect()  # stops the notifier, shuts the bus down
+            elif bus is not None:
+                bus.shutdown()
+        except Exception as exc:  # noqa: BLE001 - a broken bus (e.g. remote server gone) still closes
+            logger.warning("closing the CAN bus: %s: %s", type(exc).__name__, exc)
+            if bus is not None:
+                bus._is_shutdown = True  # python-can would retry in __del__ and fail the same way
 
     def __enter__(self) -> "SimArm":
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    @property
+    def bus_error(self) -> BaseException | None:
+        """The exception that stopped the notifier (bus closed or broken), if any."""
+        notifier = self.network.notifier
+        return notifier.exception if notifier is not None else None
 
     # ------------------------------------------------------------------ access
     def drive(self, node_id: int) -> SimDrive:

@@ -839,6 +839,22 @@ def test_sim_drives_command_serves_its_own_loopback_bus(profile):
         assert proc.wait(10) == 0
 
 
+def test_sim_drives_command_exits_with_an_error_when_its_bus_dies():
+    server = RemoteBusServer(f"dies-{uuid.uuid4().hex[:8]}").start()
+    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", "ur10",
+                             "--can", server.spec], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith("vsgate sim-drives: ready")
+    finally:
+        server.stop()
+    try:
+        assert proc.wait(20) == 6  # DriveError
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert f"error: CAN bus {server.spec} failed" in proc.stderr.read()
+
+
 # ============================================================================ across processes
 
 def test_remote_bus_sim_drives_subprocess_boots_and_follows(profile):

@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 
-from vsgate.errors import RequestError
+from vsgate.errors import DriveError, RequestError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -101,8 +101,10 @@ def run(args: argparse.Namespace) -> int:
         arm.start_realtime(args.tick)
         nodes = ",".join(str(d.node_id) for d in arm.drives)
         print(f"vsgate sim-drives: ready: {profile.name} drives {nodes} on {format_can_spec(config)}", flush=True)
-        while not stop.wait(0.5):
-            pass
+        while not stop.wait(0.2):
+            if arm.bus_error is not None:
+                raise DriveError(f"CAN bus {format_can_spec(config)} failed: "
+                                 f"{type(arm.bus_error).__name__}: {arm.bus_error}")
         print("vsgate sim-drives: stopping", flush=True)
     finally:
         if arm is not None:
