@@ -147,20 +147,20 @@ class Cia402Drive:
 
     # ------------------------------------------------------------------ boot
 
-    def wait_for_presence(self, timeout: float, network: canopen.Network) -> None:
-        """Wait for a boot-up message or heartbeat of this node.
+    def wait_for_presence(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a boot-up message or heartbeat of this node; True if one came
+        (or one was already seen)."""
+        return self.heartbeat.count > 0 or self.heartbeat.wait(lambda h: h.count > 0, timeout, self._hb_sleep)
 
-        If none comes within half of ``timeout`` (a drive that booted before we
-        listened and has no producer heartbeat configured is silent), send it
-        NMT reset communication and wait for its boot-up for the rest.
-        """
-        first = timeout / 2.0
-        seen_before = self.heartbeat.count
-        if self.heartbeat.count > 0 or self.heartbeat.wait(lambda h: h.count > seen_before, first, self._hb_sleep):
-            return
-        self.node.nmt.send_command(0x82)  # reset communication -> boot-up
-        if not self.heartbeat.wait(lambda h: h.bootups > 0, timeout - first, self._hb_sleep):
-            raise DriveError(f"{self.who}: no boot-up or heartbeat within {timeout:g} s "
+    def reset_communication(self) -> None:
+        """NMT reset communication: the node answers with a boot-up message."""
+        self.node.nmt.send_command(0x82)
+
+    def wait_for_bootup(self, timeout: float, since: int, total: float | None = None) -> None:
+        """Wait for a boot-up message (after ``since`` boot-ups were counted); DriveError naming the node
+        and the ``total`` time waited for it (default ``timeout``)."""
+        if not self.heartbeat.wait(lambda h: h.bootups > since, timeout, self._hb_sleep):
+            raise DriveError(f"{self.who}: no boot-up or heartbeat within {total or timeout:g} s "
                              f"(also not after NMT reset communication); check power, wiring, node id and bit rate")
 
     def configure(self, settings: DriveSettings) -> None:

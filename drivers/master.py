@@ -3,7 +3,9 @@ one :class:`drivers.cia402.Cia402Drive` per joint and the :class:`drivers.cia402
 
 Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
 
-1. wait for its boot-up or heartbeat (NMT reset communication if it stays silent),
+1. wait for its boot-up or heartbeat; drives silent for ``PRESENCE_WINDOW`` s (booted
+   before the master listened, no producer heartbeat) get NMT reset communication and
+   must then send their boot-up within the rest of the timeout,
 2. NMT pre-operational,
 3. SDO configuration: RPDO1 = controlword 0x6040 + target position 0x607A,
    TPDO1 = statusword 0x6041 + position actual 0x6064 (both transmission type 1,
@@ -104,6 +106,9 @@ class Cia402Master:
     own the bus: :meth:`close` stops the notifier and heartbeat, not the bus.
     """
 
+    #: s to listen for boot-ups / heartbeats before resetting the communication of silent drives
+    PRESENCE_WINDOW = 0.5
+
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
                  clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
                  heartbeat: str = "periodic"):
@@ -182,8 +187,16 @@ class Cia402Master:
         """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""
         self.connect()
         timeout = self.timeout if timeout is None else timeout
-        for drive in self.drives:
-            drive.wait_for_presence(timeout, self.network)
+        # 1. listen for boot-ups / heartbeats; a drive that booted before we listened and has no producer
+        #    heartbeat yet is silent: reset its communication, which makes it send a boot-up
+        window = min(timeout / 2.0, self.PRESENCE_WINDOW)
+        deadline = time.monotonic() + window
+        silent = [d for d in self.drives if not d.wait_for_presence(max(0.0, deadline - time.monotonic()))]
+        bootups = {d.node_id: d.heartbeat.bootups for d in silent}
+        for drive in silent:
+            drive.reset_communication()
+        for drive in silent:
+            drive.wait_for_bootup(timeout - window, bootups[drive.node_id], total=timeout)
         for j, drive in enumerate(self.drives):
             drive.configure(self.settings(j))
         for drive in self.drives:

@@ -41,6 +41,7 @@ class Lockstep:
         self.master: Cia402Master | None = None
         self.streamer: Streamer | None = None
         self.skip: set[int] = set()
+        self.ticking = True  # tick the drives' and gateway's clock-driven services
         self.hooks: dict[int, list] = {}
         self._base: dict[int, int] = {}
         self._sync_base = 0
@@ -64,9 +65,9 @@ class Lockstep:
         else:
             time.sleep(0.0002)  # boot / enable: let the SDO answers through
         self.clock.advance(dt)
-        if self.arm is not None:
+        if self.ticking and self.arm is not None:
             self.arm.tick()
-        if self.master is not None:
+        if self.ticking and self.master is not None:
             self.master.tick()
 
 
@@ -333,6 +334,8 @@ def test_bus_send_error_stops_the_arm(rig):
     stall = {}
 
     def stall_bus():
+        # no clock-driven sends from this thread while stalled: the simulated drives send without a timeout
+        rig.lockstep.ticking = False
         stall["bus"] = can.Bus(interface="virtual", channel=rig.master.bus.channel_id, rx_queue_size=1)
 
     def release():  # the stalled receiver goes away (drained, then shut down) during the quick stop
@@ -341,6 +344,7 @@ def test_bus_send_error_stops_the_arm(rig):
             while bus.recv(0) is not None:
                 pass
             bus.shutdown()
+        rig.lockstep.ticking = True
 
     rig.lockstep.at(12, stall_bus)
     rig.lockstep.skip.update(rig.streamer.node_ids)  # answers are stuck behind the stalled receiver
@@ -468,3 +472,62 @@ def _wait(predicate, timeout: float = 2.0) -> bool:
             return False
         time.sleep(0.001)
     return True
+
+
+# --------------------------------------------------------------------------- cross-process
+
+def test_cross_process_stream_and_stop_over_remote_loopback_bus():
+    """Streamer here, `vsgate sim-drives` in a subprocess, both on a python-can-remote server (virtual backend)
+    bound to 127.0.0.1. Real clock and sleep: only outcomes are asserted, never timing."""
+    import subprocess
+    import sys
+
+    from drivers.bus import RemoteBusServer, open_bus
+
+    profile = load_profile("ur10")
+    with RemoteBusServer(f"xproc-{next(_channels)}") as server:
+        sim = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", "ur10",
+                                "--can", server.spec], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        bus = None
+        master = None
+        try:
+            ready = sim.stdout.readline()
+            assert "ready" in ready, sim.stderr.read() if sim.poll() is not None else ready
+            bus = open_bus(server.spec)
+            master = Cia402Master(bus, profile, timeout=5.0)
+            master.connect()
+            master.boot()
+            master.enable()
+            streamer = Streamer(master, realtime=False, feedback_timeout=1.0)
+            q0 = master.actual_positions()
+            n = 76
+            s = np.linspace(0.0, 1.0, n)
+            s = 10 * s**3 - 15 * s**4 + 6 * s**5
+            traj = SampledTrajectory(q0 + np.outer(s, np.full(6, 0.1)), profile.servo_period)
+            result = streamer.run(traj)
+            assert result.completed, result.cause
+            st = result.stats
+            assert st.cycles == n + streamer.settle_cycles and st.frames_sent == st.cycles * 7
+            assert st.frames_received >= 6 * (st.cycles - 2)  # TPDO1 answers crossed the process boundary
+            np.testing.assert_allclose(master.actual_positions(), traj.q[-1], atol=2e-3)
+            # a stop request quick-stops the remote drives
+            handle = streamer.start(SampledTrajectory(traj.q[::-1].copy(), traj.period))
+            assert _wait(lambda: streamer.progress.cycle >= 10, 10.0)
+            handle.stop("test stop")
+            result = handle.wait(10.0)
+            assert result.cause.kind == "stop_requested"
+            states = {n: Statusword.state(sw) for n, sw in master.states().items()}
+            assert all(st in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED) for st in states.values()), states
+            master.enable()
+            assert all(Statusword.state(sw) is Cia402State.OPERATION_ENABLED for sw in master.states().values())
+        finally:
+            if master is not None:
+                master.close()
+            if bus is not None:
+                bus.shutdown()
+            sim.terminate()
+            try:
+                sim.wait(10)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+                sim.wait(5)
