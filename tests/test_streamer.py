@@ -222,6 +222,15 @@ def test_background_run_reports_progress_and_events(rig):
     assert not rig.streamer.busy
 
 
+def test_finished_event_comes_when_the_streamer_is_free_again(rig):
+    busy_at_finish = []
+    rig.streamer.on_event = lambda e: busy_at_finish.append(rig.streamer.busy) if e.kind == "finished" else None
+    assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+    handle = rig.streamer.start(rig.quintic([-0.05] * 6, duration=0.1))
+    assert handle.wait(30.0).completed
+    assert busy_at_finish == [False, False]
+
+
 def test_second_run_while_streaming_is_refused(rig):
     traj = rig.quintic([0.1] * 6, duration=0.2)
     errors = []
@@ -531,3 +540,35 @@ def test_cross_process_stream_and_stop_over_remote_loopback_bus():
             except subprocess.TimeoutExpired:
                 sim.kill()
                 sim.wait(5)
+
+
+def test_realtime_scheduling_is_requested_reported_and_restored(rig):
+    import os
+
+    policy = os.sched_getscheduler(0)
+    streamer = Streamer(rig.master, sleep=rig.lockstep, realtime=True)
+    rig.lockstep.attach(streamer)
+    result = streamer.run(rig.quintic([0.05] * 6, duration=0.1))
+    assert result.completed
+    note = result.stats.realtime_note
+    if result.stats.realtime:
+        assert note.startswith("SCHED_FIFO priority 80")
+    else:  # the OS refused: said so, and the run went on with normal scheduling
+        assert "refused" in note or "not available" in note
+    assert os.sched_getscheduler(0) == policy
+
+
+def test_recorder_gets_every_frame_sent_and_received(rig):
+    traj = rig.quintic([0.05] * 6, duration=0.1)
+    result = rig.streamer.run(traj)
+    cycles = result.stats.cycles
+    sent = [m for m in rig.sent if not m.is_rx]
+    received = [m for m in rig.sent if m.is_rx]
+    assert len(sent) == result.stats.frames_sent == cycles * 7
+    tpdo = [m for m in received if 0x181 <= m.arbitration_id <= 0x186]
+    assert len(tpdo) >= 6 * (cycles - 1)  # the answers to the last SYNC may come after the run
+    assert all(m.timestamp > 0 for m in sent + received)
+    # the recorded RPDO1 payloads are the setpoints in counts
+    expected = rig.expected_counts(traj)
+    node1 = [RPDO1_STRUCT.unpack(bytes(m.data))[1] for m in sent if m.arbitration_id == 0x201]
+    assert node1[: traj.n_samples] == expected[:, 0].tolist()

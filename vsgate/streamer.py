@@ -152,7 +152,8 @@ class StreamRun:
     """A run in a background thread (from :meth:`Streamer.start`).
 
     ``events`` is a queue of :class:`StreamEvent` ('started', 'fault', 'stopped', 'finished'; the last one
-    carries the result); ``progress`` is live; ``stop()`` requests a stop; ``wait()`` returns the result.
+    carries the result and comes after the streamer is free again, so its listener may start the next run);
+    ``progress`` is live; ``stop()`` requests a stop; ``wait()`` returns the result.
     """
 
     def __init__(self, streamer: "Streamer", prepared: PreparedTrajectory):
@@ -172,6 +173,10 @@ class StreamRun:
             log.exception("streamer thread failed")
         finally:
             self._streamer._release()
+        try:
+            if self.result is not None:
+                self._streamer._emit_finished(self.result, self.events)
+        finally:
             self._done.set()
 
     @property
@@ -271,9 +276,11 @@ class Streamer:
         self._acquire()
         try:
             prepared = self._prepare(trajectory)
-            return self._execute(prepared, None)
+            result = self._execute(prepared, None)
         finally:
             self._release()
+        self._emit_finished(result, None)
+        return result
 
     def start(self, trajectory) -> StreamRun:
         """Like :meth:`run`, but streams in a background thread; checks still happen here, before return."""
@@ -467,11 +474,14 @@ class Streamer:
             peak_following_error=tuple(peak), final_positions=final, realtime=rt, realtime_note=rt_note,
             period=period,
         )
-        result = ExecutionResult(completed=cause is None and cycles == total, stats=stats, cause=cause,
-                                 stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
-        self._emit(events, StreamEvent("finished", cycles, "completed" if result.completed else cause.message,
-                                       cause, result))
-        return result
+        return ExecutionResult(completed=cause is None and cycles == total, stats=stats, cause=cause,
+                               stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
+
+    def _emit_finished(self, result: ExecutionResult, events: "queue.Queue[StreamEvent] | None") -> None:
+        """The 'finished' event, emitted after the streamer is free again (a listener may start the next run)."""
+        self._emit(events, StreamEvent("finished", result.stats.cycles,
+                                       "completed" if result.completed else result.cause.message,
+                                       result.cause, result))
 
     # ------------------------------------------------------------------ stopping
 
