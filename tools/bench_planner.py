@@ -129,11 +129,23 @@ def random_joint_cases(count: int, seed: int = 2026, profile_name: str = "ur10")
     return cases
 
 
-def build_case(case: Case) -> Built:
-    """Profile, path object and vsgate constraint objects of a case (no friction: toppra has none)."""
+def build_case(case: Case, rnea_threads: int | None = None) -> Built:
+    """Profile, path object and vsgate constraint objects of a case (no friction: toppra has none).
+
+    ``rnea_threads`` (diagnostic) replaces the torque constraint's batched inverse dynamics by one
+    with that many threads; None keeps the planner's default.
+    """
     profile = cached_profile(case.request["profile"])
     req = plan_request(case, 10)
-    return Built(case, profile, build_path(req, profile), build_constraints(req, profile))
+    constraints = build_constraints(req, profile)
+    if rnea_threads is not None:
+        from vsgate.constraints import JointTorqueConstraint
+        from vsgate.dynamics import InverseDynamics
+
+        constraints = [JointTorqueConstraint(profile.model, c.tau_max, c.coulomb, c.viscous,
+                                             InverseDynamics(profile.model, threads=rnea_threads))
+                       if isinstance(c, JointTorqueConstraint) else c for c in constraints]
+    return Built(case, profile, build_path(req, profile), constraints)
 
 
 def plan_request(case: Case, n: int, variant: str = "exact") -> PlanRequest:
@@ -286,13 +298,13 @@ def reference_duration(built: Built, n: int) -> float:
 # the run
 
 def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n: int,
-                  variant: str = "exact", log=print) -> dict:
+                  variant: str = "exact", log=print, rnea_threads: int | None = None) -> dict:
     """Every case at every N with both solvers; returns a JSON-able dict (``cases``, ``summary``)."""
     out = {"sizes": sizes, "repeats": repeats, "reference_n": reference_n, "variant": variant,
-           "machine": machine_description(), "cases": []}
+           "rnea_threads": rnea_threads, "machine": machine_description(), "cases": []}
     load_start = out["machine"]["load_average_1min"]
     for case in cases:
-        built = build_case(case)
+        built = build_case(case, rnea_threads)
         period = built.profile.servo_period
         try:
             ref = reference_duration(built, reference_n)
@@ -397,7 +409,8 @@ def format_run(name: str, run: dict) -> str:
 def format_summary(out: dict) -> str:
     s = out["summary"]
     lines = ["", f"Summary ({len(out['cases'])} cases, N = {out['sizes']}, reference TOPP-RA N = {out['reference_n']}, "
-                 f"compute times min of {out['repeats']}, VS variant {out['variant']})"]
+                 f"compute times min of {out['repeats']}, VS variant {out['variant']}"
+                 + (f", VS RNEA threads {out['rnea_threads']}" if out.get("rnea_threads") else "") + ")"]
     for key, fmt in (("gap", lambda v: f"{v * 100:+.4f} %"), ("time_ratio", lambda v: f"{v:.3f}"),
                      ("utilization", lambda v: f"{v:.5f}")):
         t = s[key]
@@ -420,6 +433,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--random", type=int, default=None, help="number of random UR10 joint paths (default 5)")
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--variant", choices=("exact", "paper"), default="exact", help="VS method variant")
+    ap.add_argument("--rnea-threads", type=int, default=None,
+                    help="diagnostic: threads of VS's batched RNEA (default: the planner's own choice)")
     ap.add_argument("--json", type=FsPath, default=None, help="also write the results as JSON here")
     args = ap.parse_args(argv)
     if args.repeats < 1:
@@ -427,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes, ref_n = ([20], 200) if args.quick else ([100, 1000], 5000)
     n_random = args.random if args.random is not None else (2 if args.quick else 5)
     cases = random_joint_cases(n_random, args.seed) + paper_cases()
-    out = run_benchmark(cases, sizes, args.repeats, ref_n, args.variant)
+    out = run_benchmark(cases, sizes, args.repeats, ref_n, args.variant, rnea_threads=args.rnea_threads)
     print(format_summary(out))
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1, default=float))
