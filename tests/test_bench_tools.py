@@ -109,3 +109,13 @@ def test_paper_figures_write_pngs_and_table(tmp_path):
     assert len(table) == 4 and all("refused" not in ln for ln in table)
     rows = [ln for ln in md.splitlines() if ln.startswith(("| line |", "| circle |"))]
     assert len(rows) == 8  # 2 paths × (VS exact, VS paper, TOPP-RA, reference)
+
+
+def test_rnea_thread_diagnostic_plans_the_same_motion():
+    case = bench_planner.paper_cases()[1]  # the circle: torque-limited
+    default, _ = bench_planner.run_vs(bench_planner.build_case(case), 20, 1)
+    single, _ = bench_planner.run_vs(bench_planner.build_case(case, rnea_threads=1), 20, 1)
+    assert default.ok and single.ok
+    assert single.duration == pytest.approx(default.duration, rel=1e-12)
+    assert single.peak_by_limit["torque"] == pytest.approx(default.peak_by_limit["torque"], rel=1e-9)
+    assert default.peak_by_limit["torque"] > 0.9  # the torque rows are what binds here
