@@ -102,7 +102,8 @@ class Cia402Master:
     TPDO1 arrival) and must be the streamer's clock; ``timeout`` (s) bounds
     every boot wait and state-machine transition, measured in real time;
     ``sleep`` is called between polls during those waits (inject one that
-    advances a manual clock and ticks simulated drives in tests). The master does not
+    advances a manual clock and ticks simulated drives in tests). ``sdo_timeout``
+    (s) is the wait for each SDO answer (canopen retries once). The master does not
     own the bus: :meth:`close` stops the notifier and heartbeat, not the bus.
     """
 
@@ -111,7 +112,7 @@ class Cia402Master:
 
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
                  clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
-                 heartbeat: str = "periodic"):
+                 heartbeat: str = "periodic", sdo_timeout: float = 0.5):
         self.bus = bus
         self.profile = profile
         self.eds = str(eds)
@@ -126,6 +127,7 @@ class Cia402Master:
         drives = []
         for mapping, name in zip(profile.drives, profile.joint_names):
             node = canopen.RemoteNode(mapping.node_id, self.eds)
+            node.sdo.RESPONSE_TIMEOUT = sdo_timeout  # per SDO segment; canopen retries once
             self.network.add_node(node)
             drives.append(Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id],
                                       timeout=timeout, sleep=sleep))

@@ -113,7 +113,7 @@ def open_pair(master_profile, sim_profile=None, *, start_arm=True, connect_first
     arm = SimArm(sim_profile or master_profile, can.Bus(interface="virtual", channel=channel), clock=clock)
     arm.network.NOTIFIER_CYCLE = 0.1
     master = Cia402Master(can.Bus(interface="virtual", channel=channel), master_profile, clock=clock, sleep=ticker,
-                          heartbeat="tick", timeout=timeout)
+                          heartbeat="tick", timeout=timeout, sdo_timeout=1.0)
     ticker.master = master
     if connect_first:
         master.connect()

@@ -111,7 +111,8 @@ def make_rig(profile=None, **streamer_kwargs) -> Rig:
     arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock)
     arm.network.NOTIFIER_CYCLE = 0.1  # canopen's notifier poll: short, so that teardown is quick
     master_bus = can.Bus(interface="virtual", channel=channel)
-    master = Cia402Master(master_bus, profile, clock=clock, sleep=lockstep, heartbeat="tick", timeout=5.0)
+    master = Cia402Master(master_bus, profile, clock=clock, sleep=lockstep, heartbeat="tick", timeout=5.0,
+                          sdo_timeout=1.0)
     lockstep.master = master
     master.connect()
     arm.start()

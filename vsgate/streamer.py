@@ -453,9 +453,10 @@ class Streamer:
                 self._emit(events, StreamEvent("fault" if cause.kind != "stop_requested" else "stopped", k,
                                                cause.message, cause))
                 hold = targets[latched] if latched >= 0 else prep.actual_counts.tolist()
+                answers_before = {f.node_id: f.count for f in feedback}
                 qs_sent, send_errors = self._quick_stop_all(hold, period)
                 frames_sent += qs_sent
-                stopped, unconfirmed = self._confirm_stop()
+                stopped, unconfirmed = self._confirm_stop(answers_before)
             if self.recorder is not None:
                 master.remove_listener(self.recorder)
             if rt_restore is not None:
@@ -507,13 +508,14 @@ class Streamer:
                 self.sleep(deadline - now)
         return sent, errors
 
-    def _confirm_stop(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        """Which drives show a stopped state in their last TPDO1; SDO quick stop to the others."""
+    def _confirm_stop(self, answers_before: dict[int, int]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """Which drives show a stopped state in a TPDO1 received after the quick stop frames went out
+        (``answers_before``: TPDO1 counts before); SDO quick stop and statusword read for the others."""
         monitor = self.master.monitor
         stopped, unconfirmed = [], []
         for drive in self.master.drives:
-            sw = monitor.feedback[drive.node_id].statusword
-            if Statusword.state(sw) in STOPPED_STATES:
+            f = monitor.feedback[drive.node_id]
+            if f.count > answers_before[drive.node_id] and Statusword.state(f.statusword) in STOPPED_STATES:
                 stopped.append(drive.node_id)
                 continue
             try:
