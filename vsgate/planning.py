@@ -64,6 +64,21 @@ class Problem:
     def torque(self) -> JointTorqueConstraint:
         return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
 
+    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
+        """(s, rows at the N+1 grid points, rows at the N segment midpoints), evaluated in one batch."""
+        s = np.linspace(*self.path.path_interval, self.grid + 1)
+        s2 = np.linspace(s[0], s[-1], 2 * self.grid + 1)
+        s2[::2] = s  # even entries grid points, odd entries midpoints
+        both = Rows.stack([c.rows(PathPoints.of(self.path, s2)) for c in self.constraints])
+        rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
+        mid = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
+        return s, rows, mid
+
+    def algorithm(self, method) -> VelocitySinking:
+        """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""
+        s, rows, mid = self.grid_rows()
+        return VelocitySinking(rows, s, method, mid_rows=mid)
+
 
 def build_path(request: PlanRequest, profile: Profile) -> Path:
     spec = request.path
@@ -198,13 +213,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     t0 = time.perf_counter() if t0 is None else t0
     timings = dict(timings or {})
     t = time.perf_counter()
-    s = np.linspace(*problem.path.path_interval, problem.grid + 1)
-    # grid points and segment midpoints in one batch: even rows are grid points, odd rows midpoints
-    s2 = np.linspace(s[0], s[-1], 2 * problem.grid + 1)
-    s2[::2] = s
-    both = Rows.stack([c.rows(PathPoints.of(problem.path, s2)) for c in problem.constraints])
-    rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
-    mid_rows = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
+    s, rows, mid_rows = problem.grid_rows()
     timings["constraints"] = time.perf_counter() - t
 
     t = time.perf_counter()
