@@ -34,26 +34,16 @@ static double max_x(double rho, double gamma, double delta) {
     return y * y;
 }
 
-static double forward_bound(int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                            const double *W, double xi, int viscous) {
-    double yi = viscous ? sqrt(xi) : 0.0, best = INFINITY;
+/* Largest value of one end of a segment given the other end x_fixed: the inequalities read
+ * f2*x_fixed + f1*sqrt(x_fixed) + g2*x_free + g1*sqrt(x_free) <= W. Forward: (f, g) = (p, q);
+ * backward: (f, g) = (q, p). Rows with no budget left at x_free = 0 are the other end's to fix. */
+static double end_bound(int K, const double *f2, const double *f1, const double *g2, const double *g1,
+                        const double *W, double x_fixed, int viscous) {
+    double y_fixed = viscous ? sqrt(x_fixed) : 0.0, best = INFINITY;
     for (int k = 0; k < K; k++) {
-        double rho = W[k] - p2[k] * xi - p1[k] * yi;
+        double rho = W[k] - f2[k] * x_fixed - f1[k] * y_fixed;
         if (rho >= 0) {
-            double b = max_x(rho, q2[k], q1[k]);
-            if (b < best) best = b;
-        }
-    }
-    return best;
-}
-
-static double backward_bound(int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                             const double *W, double xj, int viscous) {
-    double yj = viscous ? sqrt(xj) : 0.0, best = INFINITY;
-    for (int k = 0; k < K; k++) {
-        double rho = W[k] - q2[k] * xj - q1[k] * yj;
-        if (rho >= 0) {
-            double b = max_x(rho, p2[k], p1[k]);
+            double b = max_x(rho, g2[k], g1[k]);
             if (b < best) best = b;
         }
     }
@@ -66,7 +56,7 @@ int vs_forward_pass(int N, int K, const double *p2, const double *p1, const doub
                     const double *W, int viscous, double *x, int stop_at_cap) {
     for (int i = 0; i < N; i++) {
         size_t o = (size_t)i * K;
-        double b = forward_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i], viscous);
+        double b = end_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i], viscous);
         if (b < x[i + 1]) x[i + 1] = b;
         else if (stop_at_cap) break;
     }
@@ -77,7 +67,7 @@ int vs_backward_pass(int N, int K, const double *p2, const double *p1, const dou
                      const double *W, int viscous, double *x, int stop_at_cap) {
     for (int i = N - 1; i >= 0; i--) {
         size_t o = (size_t)i * K;
-        double b = backward_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i + 1], viscous);
+        double b = end_bound(K, q2 + o, q1 + o, p2 + o, p1 + o, W + o, x[i + 1], viscous);
         if (b < x[i]) x[i] = b;
         else if (stop_at_cap) break;
     }
