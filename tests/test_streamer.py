@@ -573,3 +573,16 @@ def test_recorder_gets_every_frame_sent_and_received(rig):
     expected = rig.expected_counts(traj)
     node1 = [RPDO1_STRUCT.unpack(bytes(m.data))[1] for m in sent if m.arbitration_id == 0x201]
     assert node1[: traj.n_samples] == expected[:, 0].tolist()
+
+
+def test_payload_buffer_holds_every_setpoint_as_6_byte_rpdo1():
+    from vsgate.streamer import build_payloads
+
+    counts = np.array([[1, -2, 3], [2**31 - 1, -(2**31), 0]], dtype=np.int64)
+    buf = build_payloads(counts)
+    assert len(buf) == counts.size * 6
+    decoded = [RPDO1_STRUCT.unpack_from(buf, 6 * i) for i in range(counts.size)]
+    assert [d[0] for d in decoded] == [Controlword.ENABLE_OPERATION] * counts.size
+    assert [d[1] for d in decoded] == counts.ravel().tolist()
+    with pytest.raises(SafetyError, match="INTEGER32"):
+        build_payloads(np.array([[2**31]], dtype=np.int64))

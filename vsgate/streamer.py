@@ -20,9 +20,11 @@ the position limits (the 0x607D counts) and every finite-difference velocity
 within the velocity limit × (1 + 1e-3); the worst-case bus load
 (:mod:`vsgate.busload`); every drive OPERATION ENABLED and NMT operational;
 the first setpoint within ``streaming.start_tolerance`` of the actual position
-(and within one cycle at the velocity limit). All RPDO1 frames of the
-trajectory are then built (``can.Message``, payload controlword 0x000F +
-target counts), so a cycle only sends ready frames.
+(and within one cycle at the velocity limit). All RPDO1 payloads of the
+trajectory are then built into one buffer (controlword 0x000F + target
+counts, 6 bytes each), so a cycle only copies 6 prepared bytes into each of
+six prebuilt ``can.Message`` objects and sends them raw on the python-can bus
+(canopen's PDO API is kept for configuration; it would encode per variable).
 
 A cycle, every ``period`` s on an absolute-deadline schedule of ``clock``:
 
@@ -89,11 +91,12 @@ from drivers.cia402_objects import (
     NmtState,
     Statusword,
     Sync,
+    TargetPosition,
     rpdo1_cob_id,
 )
 from drivers.master import Cia402Master
 from vsgate.busload import BusLoad, check_bus_load
-from vsgate.errors import DriveError
+from vsgate.errors import DriveError, SafetyError
 from vsgate.stream_checks import SampledTrajectory, as_trajectory, check_limits, check_shape, check_start, to_counts
 from vsgate.stream_stats import ExecutionResult, Progress, RunStats, StreamEvent, lateness_percentiles
 
@@ -107,16 +110,29 @@ STOPPED_STATES = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED,
                   Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
 
 
+#: RPDO1 payload as a numpy record: controlword (u16), target position (i32), little endian, 6 bytes
+RPDO1_DTYPE = np.dtype([("controlword", "<u2"), ("target", "<i4")])
+assert RPDO1_DTYPE.itemsize == RPDO1_STRUCT.size
+
+
 @dataclass(frozen=True)
 class PreparedTrajectory:
-    """A checked trajectory and its ready-to-send frames: ``frames[k]`` holds the RPDO1 of every drive
-    for sample k (joint order); ``counts`` (n_samples, dof) are their targets."""
+    """A checked trajectory and its ready-to-send RPDO1 payloads.
+
+    ``payloads`` holds, for sample k and joint j, the 6-byte RPDO1 payload (controlword 0x000F, target
+    counts) at offset (k · dof + j) · 6: one contiguous buffer (6 bytes per setpoint, not one Python object
+    per frame, so long trajectories stay small). ``counts`` (n_samples, dof) are the targets.
+    """
 
     trajectory: SampledTrajectory
     counts: np.ndarray
-    frames: tuple[tuple[can.Message, ...], ...]
+    payloads: bytes
     bus_load: BusLoad
     actual_counts: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.counts.shape[0])
 
 
 def _rpdo1(node_id: int, controlword: int, target: int) -> can.Message:
@@ -124,10 +140,14 @@ def _rpdo1(node_id: int, controlword: int, target: int) -> can.Message:
                        is_extended_id=False)
 
 
-def build_frames(counts: np.ndarray, node_ids: tuple[int, ...]) -> tuple[tuple[can.Message, ...], ...]:
-    """RPDO1 (controlword enable operation 0x000F, target position) per sample and drive."""
-    rows = counts.tolist()
-    return tuple(tuple(_rpdo1(n, Controlword.ENABLE_OPERATION, int(c)) for n, c in zip(node_ids, row)) for row in rows)
+def build_payloads(counts: np.ndarray) -> bytes:
+    """RPDO1 payloads (controlword enable operation 0x000F, target position) for every sample and drive."""
+    if counts.size and (counts.min() < TargetPosition.MIN or counts.max() > TargetPosition.MAX):
+        raise SafetyError("trajectory refused: a target position does not fit 0x607A (INTEGER32 counts)")
+    rec = np.empty(counts.shape, dtype=RPDO1_DTYPE)
+    rec["controlword"] = Controlword.ENABLE_OPERATION
+    rec["target"] = counts
+    return rec.tobytes()
 
 
 def _realtime_on(priority: int) -> tuple[bool, str, Callable[[], None] | None]:
@@ -322,8 +342,7 @@ class Streamer:
                 raise DriveError(f"{drive.who} is not enabled: {Statusword.describe(sw)}; enable the drives first")
         actual = self.master.actual_positions_counts()
         check_start(traj, counts, actual, self.profile)
-        frames = build_frames(counts, self.node_ids)
-        return PreparedTrajectory(traj, counts, frames, load, actual)
+        return PreparedTrajectory(traj, counts, build_payloads(counts), load, actual)
 
     # ------------------------------------------------------------------ the cycle
 
@@ -338,7 +357,7 @@ class Streamer:
 
     def _record_sent(self, msg: can.Message) -> None:
         rec = self.recorder
-        copy = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, data=msg.data,
+        copy = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, data=bytes(msg.data),
                            is_extended_id=False, is_rx=False)
         (rec.on_message_received if hasattr(rec, "on_message_received") else rec)(copy)
 
@@ -352,7 +371,7 @@ class Streamer:
         clock, sleep = self.clock, self.sleep
         period = prep.trajectory.period
         self._send_timeout = period if self.send_timeout is None else self.send_timeout
-        n = len(prep.frames)
+        n = prep.n_samples
         total = n + self.settle_cycles
         dof = len(self.node_ids)
         feedback = [monitor.feedback[nid] for nid in self.node_ids]
@@ -361,7 +380,12 @@ class Streamer:
         rx_before = sum(f.count for f in feedback) + sum(h.count for h in heartbeats) + sum(e.count for e in emcys)
         counts_per_rad = [abs(d.counts_per_rad) for d in self.profile.drives]
         targets = prep.counts.tolist()
-        frames = prep.frames
+        payloads = memoryview(prep.payloads)
+        row_bytes = dof * RPDO1_STRUCT.size
+        # one RPDO1 message per drive, refilled in place every cycle (every backend copies on send)
+        rpdos = [_rpdo1(nid, Controlword.ENABLE_OPERATION, 0) for nid in self.node_ids]
+        offsets = [j * RPDO1_STRUCT.size for j in range(dof)]
+        size = RPDO1_STRUCT.size
         sync = self._sync
         send = self._send
         send_lock = master.network.send_lock
@@ -428,9 +452,13 @@ class Streamer:
                     break
                 # -- send: targets first, then the SYNC that latches them
                 sample = k if k < n else n - 1
+                base = sample * row_bytes
                 try:
                     with send_lock:
-                        for msg in frames[sample]:
+                        for j in range(dof):
+                            msg = rpdos[j]
+                            o = base + offsets[j]
+                            msg.data[:] = payloads[o:o + size]
                             send(msg)
                             frames_sent += 1
                         send(sync)
