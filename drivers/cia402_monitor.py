@@ -92,7 +92,10 @@ class HeartbeatConsumer:
 
 
 class EmcyWatch:
-    """Latches the first non-reset EMCY (COB-ID 0x080 + node) of one node since :meth:`clear`."""
+    """Latches the first non-reset EMCY (COB-ID 0x080 + node) of one node since :meth:`clear`.
+
+    Fed by canopen's EMCY consumer of the node (``RemoteNode.emcy.add_callback(watch.on_emcy_error)``),
+    or directly from the network (:meth:`on_emcy`)."""
 
     def __init__(self, node_id: int, clock: Clock):
         self.node_id = node_id
@@ -113,6 +116,15 @@ class EmcyWatch:
         self.register = register
         self.seen_at = self._clock()
         self.code = code  # set last: the cycle reads ``code`` as the flag
+
+    def on_emcy_error(self, entry) -> None:
+        """Callback for ``canopen.emcy.EmcyConsumer``: ``entry`` is a ``canopen.emcy.EmcyError``."""
+        self.count += 1
+        if entry.code == Emergency.ERROR_RESET or self.code is not None:
+            return
+        self.register = entry.register
+        self.seen_at = self._clock()
+        self.code = entry.code  # set last: the cycle reads ``code`` as the flag
 
     def clear(self) -> None:
         self.code = None
@@ -191,14 +203,23 @@ class FaultMonitor:
         self._armed_at: float | None = None
 
     def subscribe(self, network) -> None:
-        """Register every consumer on a ``canopen.Network``."""
+        """Register every consumer on a ``canopen.Network``. EMCYs come through the canopen EMCY consumer
+        of the network's ``RemoteNode`` for that id if there is one, else straight from the network."""
         for n in self.node_ids:
             network.subscribe(self.heartbeats[n].cob_id, self.heartbeats[n].on_heartbeat)
-            network.subscribe(self.emcys[n].cob_id, self.emcys[n].on_emcy)
+            node = network.nodes.get(n)
+            if node is not None and hasattr(node, "emcy") and hasattr(node.emcy, "add_callback"):
+                node.emcy.add_callback(self.emcys[n].on_emcy_error)
+            else:
+                network.subscribe(self.emcys[n].cob_id, self.emcys[n].on_emcy)
             network.subscribe(self.feedback[n].cob_id, self.feedback[n].on_tpdo)
 
     def unsubscribe(self, network) -> None:
         for n in self.node_ids:
+            node = network.nodes.get(n)
+            if node is not None and hasattr(node, "emcy") and self.emcys[n].on_emcy_error in getattr(
+                    node.emcy, "callbacks", []):
+                node.emcy.callbacks.remove(self.emcys[n].on_emcy_error)
             for cob_id, cb in ((self.heartbeats[n].cob_id, self.heartbeats[n].on_heartbeat),
                                (self.emcys[n].cob_id, self.emcys[n].on_emcy),
                                (self.feedback[n].cob_id, self.feedback[n].on_tpdo)):

@@ -123,15 +123,16 @@ class Cia402Master:
         self.network.NOTIFIER_CYCLE = 0.1
         node_ids = tuple(d.node_id for d in profile.drives)
         self.monitor = FaultMonitor(node_ids, profile.streaming.heartbeat_timeout, clock, profile.joint_names)
-        self.monitor.subscribe(self.network)
-        drives = []
-        for mapping, name in zip(profile.drives, profile.joint_names):
+        nodes = []
+        for mapping in profile.drives:
             node = canopen.RemoteNode(mapping.node_id, self.eds)
             node.sdo.RESPONSE_TIMEOUT = sdo_timeout  # per SDO segment; canopen retries once
             self.network.add_node(node)
-            drives.append(Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id],
-                                      timeout=timeout, sleep=sleep))
-        self.drives: tuple[Cia402Drive, ...] = tuple(drives)
+            nodes.append(node)
+        self.monitor.subscribe(self.network)  # EMCY through each RemoteNode's canopen EMCY consumer
+        self.drives: tuple[Cia402Drive, ...] = tuple(
+            Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id], timeout=timeout, sleep=sleep)
+            for node, mapping, name in zip(nodes, profile.drives, profile.joint_names))
         self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat)
         self._connected = False
 
