@@ -79,7 +79,6 @@ import itertools  # noqa: E402
 import time  # noqa: E402
 
 import can  # noqa: E402
-import numpy as np  # noqa: E402
 
 from drivers.cia402 import Cia402Drive  # noqa: E402
 from drivers.master import Cia402Master  # noqa: E402

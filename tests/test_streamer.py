@@ -586,3 +586,48 @@ def test_payload_buffer_holds_every_setpoint_as_6_byte_rpdo1():
     assert [d[1] for d in decoded] == counts.ravel().tolist()
     with pytest.raises(SafetyError, match="INTEGER32"):
         build_payloads(np.array([[2**31]], dtype=np.int64))
+
+
+def test_a_time_optimal_plan_streams_exactly(rig):
+    """A trajectory from the planner (vsgate.plan) saturates velocity limits: it must pass the pre-motion
+    checks (tolerance consistent with the planner's) and be latched exactly."""
+    from vsgate.planning import plan
+
+    q0 = rig.master.actual_positions()
+    q1 = q0 + np.array([0.4, -0.3, 0.3, 0.5, -0.5, 0.6])
+    samples = plan({"profile": "ur10", "path": {"kind": "joint", "waypoints": [q0.tolist(), q1.tolist()]},
+                    "grid": 300}).samples
+    vel = np.abs(np.diff(samples.q, axis=0)) / samples.period
+    assert (vel / rig.profile.velocity_limits).max() > 0.9  # it really is close to a velocity limit
+    result = rig.streamer.run(samples)
+    assert result.completed, result.cause
+    expected = rig.expected_counts(SampledTrajectory(samples.q, samples.period))
+    for j, node in enumerate(rig.streamer.node_ids):
+        assert rig.latched(node)[: len(samples.q)] == expected[:, j].tolist()
+    assert all(d.refused_targets == [] and d.speed_violations == [] for d in rig.arm)
+
+
+def test_velocity_check_boundary_agrees_with_the_drives_0x607F_guard(rig):
+    """A step of exactly the largest admissible count change is accepted by us and by the drive (whose
+    0x607F the master wrote with the same tolerance); one count more is refused before any frame."""
+    from vsgate.stream_checks import max_step_counts
+
+    period = rig.profile.servo_period
+    m = rig.profile.drives[0]
+    step = int(np.floor(max_step_counts(rig.profile, period)[0]))
+    actual = rig.master.actual_positions_counts()
+
+    def traj_with(step_counts: int, n: int = 20) -> SampledTrajectory:
+        counts = np.tile(actual, (n, 1))
+        counts[1:, 0] = actual[0] + step_counts * np.arange(1, n)
+        q = np.stack([d.to_rad(counts[:, j]) for j, d in enumerate(rig.profile.drives)], axis=1)
+        return SampledTrajectory(q, period)
+
+    with pytest.raises(SafetyError, match="joint 0 .*velocity"):
+        rig.streamer.run(traj_with(step + 1))
+    _assert_nothing_sent(rig)
+    traj = traj_with(step)
+    result = rig.streamer.run(traj)
+    assert result.completed, result.cause
+    assert rig.drive(m.node_id).speed_violations == []
+    assert rig.latched(m.node_id)[:20] == rig.expected_counts(traj)[:, 0].tolist()

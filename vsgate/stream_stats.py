@@ -1,7 +1,7 @@
 """Result and statistics of one streamed trajectory, and the events a run emits (plain data)."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -99,15 +99,3 @@ def lateness_percentiles(lateness: np.ndarray) -> tuple[float, float, float, flo
         return (0.0, 0.0, 0.0, 0.0)
     p50, p90, p99 = np.percentile(lateness, [50, 90, 99])
     return float(p50), float(p90), float(p99), float(lateness.max())
-
-
-@dataclass
-class _Counters:
-    """Mutable per-run counters used by the cycle loop."""
-
-    frames_sent: int = 0
-    send_errors: int = 0
-    overruns: int = 0
-    cycles: int = 0
-    samples_sent: int = 0
-    peak_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
