@@ -167,7 +167,7 @@ def test_every_drive_latches_every_setpoint_in_order_one_per_sync(rig):
     traj = rig.quintic([0.2, -0.15, 0.1, 0.3, -0.3, 0.25])
     expected = rig.expected_counts(traj)
     result = rig.streamer.run(traj)
-    assert result.completed and result.cause is None
+    assert result.completed and result.cause is None and result.stats.stop_cause is None
     n, settle = traj.n_samples, rig.streamer.settle_cycles
     st = result.stats
     assert st.cycles == n + settle and st.samples_sent == n and st.overruns == 0
@@ -258,6 +258,7 @@ def test_emcy_quick_stops_all_drives_within_one_cycle_and_reset_recovers(rig):
     result = rig.streamer.run(rig.quintic([0.2] * 6))
     assert not result.completed
     assert (result.cause.kind, result.cause.node_id, result.cause.code) == ("emcy", 3, 0x2310)
+    assert result.stats.stop_cause == result.cause.to_dict()
     assert "node 3" in result.cause.message and "0x2310" in result.cause.message
     assert result.stats.samples_sent == 20
     assert_quick_stop_follows(rig, 20)
@@ -530,6 +531,17 @@ def test_cross_process_stream_and_stop_over_remote_loopback_bus():
             assert all(st in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED) for st in states.values()), states
             master.enable()
             assert all(Statusword.state(sw) is Cia402State.OPERATION_ENABLED for sw in master.states().values())
+            # the gateway heartbeat (python-can periodic task) crosses the remote bus too
+            observer = open_bus(server.spec)
+            try:
+                deadline = time.monotonic() + 5.0
+                seen = False
+                while not seen and time.monotonic() < deadline:
+                    m = observer.recv(0.5)
+                    seen = m is not None and m.arbitration_id == 0x77F and bytes(m.data) == b"\x05"
+                assert seen
+            finally:
+                observer.shutdown()
         finally:
             if master is not None:
                 master.close()

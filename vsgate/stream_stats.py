@@ -21,6 +21,7 @@ class RunStats:
     peak_following_error: per joint, max |position actual (TPDO1 answering SYNC k) - setpoint latched at SYNC k|.
     final_positions: per joint, last position actual value received (rad), NaN if none.
     realtime: whether SCHED_FIFO was in effect; realtime_note says why not.
+    stop_cause: why the run stopped early (``DriveFault.to_dict()``: kind, node_id, code, message), else None.
     """
 
     cycles: int
@@ -39,6 +40,7 @@ class RunStats:
     realtime: bool
     realtime_note: str
     period: float
+    stop_cause: dict | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -501,7 +501,7 @@ class Streamer:
             lateness_p50=p50, lateness_p90=p90, lateness_p99=p99, lateness_max=pmax,
             frames_sent=frames_sent, frames_received=rx_after - rx_before, send_errors=send_errors,
             peak_following_error=tuple(peak), final_positions=final, realtime=rt, realtime_note=rt_note,
-            period=period,
+            period=period, stop_cause=None if cause is None else cause.to_dict(),
         )
         return ExecutionResult(completed=cause is None and cycles == total, stats=stats, cause=cause,
                                stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
