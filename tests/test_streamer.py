@@ -305,6 +305,18 @@ def test_following_error_bit_stops_the_arm():
         close_rig(rig)
 
 
+def test_drive_leaving_operation_enabled_without_emcy_stops_the_arm(rig):
+    # someone disables drive 2 (controlword 0x0000 by SDO): no fault bit, no EMCY, just another state
+    rig.lockstep.at(18, lambda: rig.master.drives[1].write_controlword(0x0000))
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "not_enabled" and result.cause.node_id == 2
+    assert Statusword.state(result.cause.code) is Cia402State.SWITCH_ON_DISABLED
+    assert "switch on disabled" in result.cause.message
+    assert result.stats.samples_sent == 19  # the TPDO1 answering SYNC 19 shows it
+    assert_quick_stop_follows(rig, 19)
+    assert_all_stopped(rig, result)
+
+
 def test_heartbeat_loss_stops_the_arm(rig):
     rig.lockstep.at(10, lambda: rig.drive(4).drop_frames(lambda cid, data: cid == 0x704))
     traj = rig.quintic([0.3] * 6, duration=1.0)

@@ -31,7 +31,9 @@ A cycle, every ``period`` s on an absolute-deadline schedule of ``clock``:
 1. supervision: the flags the notifier-thread callbacks set since the last
    cycle (EMCY, heartbeat lost / not operational, statusword fault bit 3,
    following-error bit 13) and the TPDO1 answers to the previous SYNC (missing
-   for ``feedback_timeout`` = lost; following error measured); a stop request.
+   for ``feedback_timeout`` = lost; a statusword no longer showing operation
+   enabled, e.g. a drive-internal stop without EMCY; following error
+   measured); a stop request.
 2. RPDO1 to every drive (controlword + target of this cycle's sample), **then**
    SYNC. The order matters: in CSP a drive latches the last received 0x607A on
    SYNC, so the targets must be on the bus before the SYNC that latches them;
@@ -104,6 +106,9 @@ log = logging.getLogger(__name__)
 
 Clock = Callable[[], float]
 Sleep = Callable[[float], None]
+
+#: statusword mask / pattern of OPERATION ENABLED, checked on every TPDO1 during motion
+ENABLED_MASK, ENABLED_PATTERN = Cia402State.OPERATION_ENABLED.value
 
 #: states that confirm a drive has stopped after a quick stop
 STOPPED_STATES = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED,
@@ -438,6 +443,13 @@ class Streamer:
                             err = abs(f.position - tgt[j]) / counts_per_rad[j]
                             if err > peak[j]:
                                 peak[j] = err
+                            sw = f.statusword
+                            if sw & ENABLED_MASK != ENABLED_PATTERN:
+                                nid = self.node_ids[j]
+                                cause = DriveFault("not_enabled", nid, sw,
+                                                   f"node {nid} ({self.profile.joint_names[j]}) left operation "
+                                                   f"enabled: {Statusword.describe(sw)}", now)
+                                break
                         else:
                             missing[j] += 1
                             if missing[j] >= feedback_limit:
