@@ -55,7 +55,8 @@ Faults (EMCY via canopen's ``EmcyProducer``, 0x603F and 0x1001 set)
       listed in :attr:`SimDrive.speed_violations`.
     * consumer heartbeat lost (0x1016 sub 1: producer node id << 16 | ms;
       monitoring starts with the first heartbeat received, checked on every
-      SYNC and every :meth:`tick`) → EMCY 0x8130, then the 0x6007 abort
+      SYNC, and by :meth:`tick` once no SYNC came for half the consumer time)
+      → EMCY 0x8130, then the 0x6007 abort
       connection option: 0 none, 1 fault (default), 2 disable voltage,
       3 quick stop. Leaving NMT OPERATIONAL while operation is enabled does
       the same with EMCY 0x8100.
@@ -311,6 +312,7 @@ class SimDrive:
         self._following_error_time = 0.0
         self._internal_limit = False
         self._sync_count = 0
+        self._last_sync_time: float | None = None
         self._last_motion_time = clock()
         self._latched: list[LatchedTarget] = []
         self._refused_targets: list[int] = []
@@ -372,7 +374,10 @@ class SimDrive:
                 self._transmit(0x700 + self.node_id, bytes([self._nmt]))
                 late = now - self._hb_last_sent >= 2 * self._hb_period
                 self._hb_last_sent = now if late else self._hb_last_sent + self._hb_period
-            self._check_heartbeat_consumer(now)
+            # While SYNCs flow, the SYNC handler checks the consumer heartbeat in frame order, so a
+            # heartbeat still queued behind a notifier backlog is never mistaken for a lost one.
+            if self._last_sync_time is None or now - self._last_sync_time > self._hb_consumer_timeout / 2:
+                self._check_heartbeat_consumer(now)
             if self._state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
                 if now - self._last_motion_time >= 2 * self.interpolation_period:
                     self._stopping_step(now - self._last_motion_time)
@@ -782,6 +787,7 @@ class SimDrive:
             return
         now = self.clock()
         self._sync_count += 1
+        self._last_sync_time = now
         if self._nmt == NMT_OPERATIONAL:
             pending, self._rpdo_pending = self._rpdo_pending, {}
             by_number = {c.number: c for c in self._rpdos.values()}

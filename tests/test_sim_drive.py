@@ -581,6 +581,28 @@ def test_heartbeat_loss_without_syncs_is_seen_by_tick(rig):
     assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_HEARTBEAT
 
 
+def test_heartbeat_queued_behind_syncs_is_not_taken_for_lost(rig):
+    """While SYNCs flow, the verdict is taken in frame order by the SYNC handler, not by tick()."""
+    rig.enable_csp(1)
+    n, drive = rig.nodes[1], rig.arm.drive(1)
+    n.sdo[0x1016][1].raw = (GATEWAY_NODE_ID << 16) | 500
+    rig.master.send_message(0x700 + GATEWAY_NODE_ID, b"\x05")
+    rig.clock.advance(0.45)
+    rig.sync()
+    rig.clock.advance(0.15)  # 0.6 s since the heartbeat by the clock, but a SYNC 0.15 s ago
+    rig.arm.tick()
+    assert drive.state is DriveState.OPERATION_ENABLED
+    rig.master.send_message(0x700 + GATEWAY_NODE_ID, b"\x05")  # it was only late, e.g. queued
+    rig.sync()
+    assert drive.state is DriveState.OPERATION_ENABLED
+    rig.clock.advance(0.3)   # SYNCs stopped for longer than half the consumer time: tick decides
+    rig.arm.tick()
+    assert drive.state is DriveState.OPERATION_ENABLED  # 0.3 s since the heartbeat
+    rig.clock.advance(0.25)
+    rig.arm.tick()
+    assert drive.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+
+
 def test_heartbeat_monitoring_starts_with_first_heartbeat(rig):
     n, drive = rig.nodes[1], rig.arm.drive(1)
     n.sdo[0x1016][1].raw = (GATEWAY_NODE_ID << 16) | 100
