@@ -4,8 +4,9 @@
    request planned locally with ``vsgate.plan`` (so the gateway's own overhead is visible).
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
-   lateness with no clients. Measured by a servo-period probe thread (absolute-deadline sleep at the
-   profile's servo period, SCHED_FIFO when allowed, as the CSP streamer does) inside the gateway's process.
+   lateness with no clients: (a) the real CSP streamer's own statistics, streaming to the profile's
+   simulated drives in the gateway's process, and (b) a bare probe thread without any bus work. The probe is an absolute-deadline sleep at the profile's servo period,
+   SCHED_FIFO when allowed, as the CSP streamer does.
 
     .venv/bin/python tools/bench_gateway.py [--profile ur10] [--seconds 5]
 
@@ -126,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput/lateness phase")
     parser.add_argument("--n", type=int, default=50, help="plan requests for the latency figures")
     parser.add_argument("--plan-processes", type=int, default=2)
+    parser.add_argument("--skip-streaming", action="store_true", help="skip the streamer-on-simulated-drives phase")
     args = parser.parse_args(argv)
     import vsgate
 
@@ -188,8 +190,84 @@ def main(argv: list[str] | None = None) -> int:
         results["lateness_busy"] = busy.summary()
         results["lateness_busy"]["ratio_p99_vs_idle"] = (results["lateness_busy"]["p99_ms"]
                                                          / max(1e-6, results["lateness_idle"]["p99_ms"]))
+    if not args.skip_streaming:
+        results.update(bench_streaming(profile, args.seconds))
     print(json.dumps(results, indent=2))
     return 0
+
+
+def bench_streaming(profile, seconds: float) -> dict:
+    """The real CSP streamer on simulated drives (virtual bus, same process as the gateway): its own
+    cycle-lateness statistics for one trajectory with no clients, then the same trajectory (back) while
+    8 clients plan at full rate, alternating twice."""
+    import secrets
+
+    from vsgate.gateway.drive_side import open_drive_side
+
+    out: dict = {}
+    port = free_port()
+    endpoint = loopback_endpoint(port)
+    motion = open_drive_side(profile, f"virtual:bench-{secrets.token_hex(4)}", sim_drives=True)
+    config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
+    with Gateway(config, profile, motion, GatewayOptions(robot="bench", plan_processes=2, plan_queue=64,
+                                                         plan_workers=8)) as gw, \
+            Client("bench", connect=[endpoint], timeout=120) as c:
+        c.wait_alive()
+        q0 = np.asarray(c.next_state(5.0)["q"])
+        q1 = np.clip(q0 + np.array([1.0, 0.3, -0.3, 0.8, 0.8, 1.0])[: profile.dof],
+                     profile.position_limits[:, 0] + 0.05, profile.position_limits[:, 1] - 0.05)
+        limits = {"velocity_scale": 0.5, "acceleration_scale": 0.5}
+        # requests, not plan ids: under load the LRU plan store turns over within a second
+        there = {"path": {"kind": "joint", "waypoints": [q0.tolist(), q1.tolist()]}, "limits": limits}
+        back = {"path": {"kind": "joint", "waypoints": [q1.tolist(), q0.tolist()]}, "limits": limits}
+        runs = {"idle": [], "loaded": []}
+        stop_load = threading.Event()
+        for phase in ("idle", "loaded", "idle", "loaded"):
+            load_thread = None
+            if phase == "loaded":
+                stop_load.clear()
+                load_thread = threading.Thread(target=_plan_until, args=(endpoint, profile, stop_load))
+                load_thread.start()
+                time.sleep(0.5)  # let the 8 clients get going
+            try:
+                for request in (there, back):
+                    end = c.execute_and_wait(request=request, approach=True)
+                    runs[phase].append(end["statistics"])
+            finally:
+                if load_thread is not None:
+                    stop_load.set()
+                    load_thread.join()
+    for phase, stats in runs.items():
+        out[f"streamer_{phase}"] = {
+            "runs": len(stats), "cycles": sum(s["cycles"] for s in stats),
+            "overruns": sum(s["overruns"] for s in stats),
+            "lateness_p99_ms_worst_run": max(s["lateness_p99"] for s in stats) * 1e3,
+            "lateness_max_ms": max(s["lateness_max"] for s in stats) * 1e3,
+            "realtime": all(s["realtime"] for s in stats),
+        }
+    idle, loaded = out["streamer_idle"], out["streamer_loaded"]
+    loaded["overrun_rate_ratio_vs_idle"] = ((loaded["overruns"] / loaded["cycles"])
+                                            / max(1e-9, idle["overruns"] / idle["cycles"]))
+    return out
+
+
+def _plan_until(endpoint: str, profile, stop: threading.Event) -> None:
+    threads = []
+    for i in range(8):
+        def worker(i=i):
+            with Client("bench", connect=[endpoint], timeout=60) as c:
+                k = i
+                while not stop.is_set():
+                    try:
+                        c.plan(joint_request(profile, k))
+                    except Exception:  # noqa: BLE001 - busy is fine here
+                        pass
+                    k += 8
+        t = threading.Thread(target=worker)
+        t.start()
+        threads.append(t)
+    for t in threads:
+        t.join()
 
 
 if __name__ == "__main__":

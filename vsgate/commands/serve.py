@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 
+from vsgate.errors import RequestError
 from vsgate.gateway.config import ZenohSettings, build_config, exposure_warnings, loopback_only_from_env
 
 
@@ -26,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser, default_mode=None)
     parser.add_argument("--name", help="ROBOT in the key expressions vsgate/ROBOT/* (default: the profile name)")
     parser.add_argument("--plan-processes", type=int, default=1, help="planner worker processes (default 1)")
+    parser.add_argument("--plan-store", type=int, default=64,
+                        help="plans kept for execute by plan_id, least recently used evicted (default 64)")
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -54,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if not 0 <= args.plan_processes <= 16:
+        raise RequestError(f"--plan-processes: {args.plan_processes} must be in [0, 16]")
+    if not 1 <= args.plan_store <= 10_000:
+        raise RequestError(f"--plan-store: {args.plan_store} must be in [1, 10000]")
     profile = load_profile(args.profile)
     config = build_config(zenoh_settings(args))
     for warning in exposure_warnings(config):
@@ -71,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
         motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives)
         try:
             gateway = Gateway(config, profile, motion,
-                              GatewayOptions(robot=robot, plan_processes=args.plan_processes))
+                              GatewayOptions(robot=robot, plan_processes=args.plan_processes,
+                                             plan_store=args.plan_store))
         except BaseException:
             motion.close()
             raise
