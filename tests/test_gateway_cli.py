@@ -159,3 +159,13 @@ def test_serve_drives_whatever_is_on_a_cross_process_bus(tmp_path):
                     p.wait(10)
             p.stdout.close()
             p.stderr.close()
+
+
+def test_demo_runs_the_papers_line_and_circle_to_the_end():
+    result = vsgate("demo", timeout=240)
+    assert result.returncode == 0, result.stderr[-3000:]
+    out = result.stdout
+    assert "== line" in out and "== circle" in out
+    assert out.count(": finished") == 2
+    for needle in ('"compute_time"', "peak following error", "cycles:", "overruns:", "100.0%"):
+        assert needle in out

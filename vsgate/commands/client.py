@@ -76,8 +76,10 @@ def run(args: argparse.Namespace) -> int:
             try:
                 event = client.execute_and_wait(plan_id=args.plan_id, request=request, approach=args.approach,
                                                 on_progress=bar.update)
-            finally:
+            except BaseException:
                 bar.finish()
+                raise
+            bar.finish(completed=event.get("event") == "finished", duration=event.get("duration"))
             print(format_result(event))
             return 0 if event.get("event") == "finished" else 1
         elif args.action == "stop":

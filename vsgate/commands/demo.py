@@ -67,8 +67,10 @@ def run(args: argparse.Namespace) -> int:
             bar = ProgressBar(sys.stdout)
             try:
                 event = client.execute_and_wait(plan_id=plan["plan_id"], approach=True, on_progress=bar.update)
-            finally:
+            except BaseException:
                 bar.finish()
+                raise
+            bar.finish(completed=event.get("event") == "finished", duration=event.get("duration"))
             approach = event["accepted"].get("approach")
             if approach:
                 print(f"approach move first: {approach['duration']:.3f} s over {approach['distance']:.3f} rad")

@@ -61,6 +61,7 @@ class StreamerMotion:
         self._sink: EventSink = lambda event: None
         self._run = None
         self._execution_id: str | None = None
+        self._planned_duration = 0.0
         self._run_lock = threading.Lock()
         self._counts = np.zeros(profile.dof, dtype=np.int64)
         self._have_q = False
@@ -147,8 +148,11 @@ class StreamerMotion:
         if exec_id is not None:
             p = self.streamer.progress
             period = self.profile.servo_period
-            execution = ExecutionProgress(exec_id, elapsed=p.cycle * period, duration=p.total * period,
-                                          cycles=p.cycle)
+            if p.running:
+                execution = ExecutionProgress(exec_id, elapsed=p.cycle * period, duration=p.total * period,
+                                              cycles=p.cycle)
+            else:  # accepted, streamer not yet cycling: the previous run's counters must not show
+                execution = ExecutionProgress(exec_id, elapsed=0.0, duration=self._planned_duration, cycles=0)
         return MotionSnapshot(q=q, drives=drives, enabled=enabled,
                               fault="; ".join(faults) if faults else None, execution=execution)
 
@@ -163,6 +167,7 @@ class StreamerMotion:
             if self._execution_id is not None:
                 raise SafetyError(f"another motion is running (execution {self._execution_id})")
             self._execution_id = execution_id
+            self._planned_duration = traj.duration
         try:
             with self._sdo_lock:
                 for f in self.master.monitor.feedback.values():

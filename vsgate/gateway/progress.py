@@ -14,15 +14,17 @@ class ProgressBar:
         self.step = step
         self.drawn = False
         self._last = 0.0
+        self._duration = 0.0
 
     def update(self, state: dict[str, Any]) -> None:
         execution = state.get("execution")
         if not execution:
             return
         fraction = min(1.0, max(0.0, float(execution.get("progress") or 0.0)))
-        if self.drawn and fraction < 1.0 and fraction - self._last < self.step:
+        if self.drawn and fraction < 1.0 and abs(fraction - self._last) < self.step:
             return  # redraw only every ``step`` of progress
         self._last = fraction
+        self._duration = float(execution.get("duration", 0.0))
         filled = int(round(fraction * self.width))
         bar = "#" * filled + "." * (self.width - filled)
         self.stream.write(f"\r[{bar}] {fraction * 100:5.1f}%  {float(execution.get('elapsed', 0.0)):6.2f} / "
@@ -30,7 +32,12 @@ class ProgressBar:
         self.stream.flush()
         self.drawn = True
 
-    def finish(self) -> None:
+    def finish(self, completed: bool = False, duration: float | None = None) -> None:
+        """End the bar's line; with ``completed`` first draw it full (the last state messages may
+        arrive after the end event)."""
+        if completed and self.drawn:
+            d = self._duration if self._duration else float(duration or 0.0)
+            self.stream.write(f"\r[{'#' * self.width}] 100.0%  {d:6.2f} / {d:.2f} s")
         if self.drawn:
             self.stream.write("\n")
             self.stream.flush()
