@@ -19,7 +19,7 @@ from typing import Any, Callable
 import zenoh
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.config import DEFAULT_ENDPOINT, ZenohSettings, build_config
+from vsgate.gateway.config import DEFAULT_ENDPOINT, ZenohSettings, build_config, loopback_only_from_env
 from vsgate.gateway.protocol import Keys, to_json_bytes
 
 
@@ -54,7 +54,8 @@ class Client:
         self.keys = Keys(robot)
         self.timeout = timeout
         if config is None:
-            config = build_config(ZenohSettings(mode="client", connect=tuple(connect or [DEFAULT_ENDPOINT])))
+            config = build_config(ZenohSettings(mode="client", connect=tuple(connect or [DEFAULT_ENDPOINT]),
+                                                loopback_only=loopback_only_from_env()))
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as exc:

@@ -67,8 +67,12 @@ PLANNER_NICENESS = 10
 
 
 def _init_worker() -> None:
+    """Worker process setup: lower priority; ignore SIGINT (a Ctrl-C in the terminal reaches the whole
+    process group; the gateway process decides when its planners stop)."""
     import os
+    import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(PLANNER_NICENESS)
     except OSError:  # pragma: no cover - lowering one's own priority is always allowed on Linux
