@@ -118,7 +118,14 @@ def test_two_gateways_behind_a_router_reached_by_name(profile, clients):
                 with pytest.raises(GatewayError) as info:
                     c.execute(plan_id="plan-000000000000")
                 assert info.value.code == "unknown_plan"
-            assert gws[0].counters["queries"] == 1 and gws[1].counters["queries"] == 1
+                reply = c.plan({"path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 0, 0],
+                                                                        [0.3, -1.4, 1.4, 0.2, 0.1, 0.0]]},
+                                "grid": 100})
+                gw = gws[0] if name == "arm1" else gws[1]
+                assert reply["plan_id"] in gw.plans  # planned by that arm's gateway, stored there only
+                other = gws[1] if name == "arm1" else gws[0]
+                assert reply["plan_id"] not in other.plans
+            assert gws[0].counters["queries"] == 2 and gws[1].counters["queries"] == 2
             nobody = clients("arm3", port=router_port, timeout=2.0)
             assert not nobody.alive(timeout=1.0)
             with pytest.raises(GatewayUnavailable):
