@@ -160,11 +160,13 @@ def test_sinking_counts_iterations_and_lowers_pmv():
     # a PMV that is too fast somewhere: start from the MMV alone and let sinking do all the work
     path, s, rows = multi_joint_rows(200)
     alg = vs.VelocitySinking(rows, s, vs.VsOptions())
-    start = alg.mmv.copy()
+    cap = np.minimum(alg.mmv, alg.seg_rows.caps)
+    start = cap.copy()
     start[0] = start[-1] = 0.0
     x, iterations, sunk = vs.sink(alg.seg_rows, start, vs.VsOptions())
     assert iterations > 0 and sunk > 0
-    np.testing.assert_allclose(x, alg.run().x, rtol=1e-9, atol=1e-12)
+    # the same greatest solution as PMV + sinking under the same caps
+    np.testing.assert_allclose(x, alg._run(cap, False).x, rtol=1e-9, atol=1e-12)
 
 
 def test_static_infeasibility_names_s_and_joint():
@@ -185,3 +187,21 @@ def test_joint_at_rest_and_reversal_points_are_handled():
     # passing through the reversal: the velocity there is limited by |q''| ṡ² ≤ a, not zero
     i = int(np.argmin(np.abs(path(s, 1)[:, 0])))
     assert g.x[i] > 0
+
+
+def test_refining_the_coupled_caps_never_loses_and_helps_on_coarse_grids():
+    # a coarse grid over a long spline: the caps that replace ṡ²-dominated rows bind everywhere
+    path = JointSplinePath([[0.0, 0.0], [2.0, -1.0], [0.5, 1.5], [3.0, 0.0]])
+    s = np.linspace(*path.path_interval, 21)
+    pts_mid = PathPoints.of(path, 0.5 * (s[1:] + s[:-1]))
+    rows = rows_for(path, s, [1.0, 1.2], [2.0, 3.0])
+    mid = Rows.stack([JointVelocityConstraint([1.0, 1.2]).rows(pts_mid), JointAccelerationConstraint([2.0, 3.0]).rows(pts_mid)])
+    plain = vs.VelocitySinking(rows, s, vs.VsOptions(refine_rounds=0), mid_rows=mid).run()
+    refined = vs.VelocitySinking(rows, s, vs.VsOptions(), mid_rows=mid).run()
+    assert refined.refine_rounds > 0
+    assert refined.duration() < plain.duration()
+    alg = vs.VelocitySinking(rows, s, vs.VsOptions(), mid_rows=mid)
+    assert not alg.seg_rows.violation(np.arange(len(s) - 1), refined.x).any()
+    seg, W, p2, q2, p1, q1 = alg.seg_rows._coupled  # the coupled rows themselves hold too
+    x = refined.x
+    assert np.all(p2 * x[seg] + q2 * x[seg + 1] + p1 * np.sqrt(x[seg]) + q1 * np.sqrt(x[seg + 1]) <= W * (1 + 1e-9) + 1e-12)

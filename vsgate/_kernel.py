@@ -21,8 +21,10 @@ except (ImportError, OSError):  # pragma: no cover - depends on the install
 AVAILABLE = _lib is not None
 
 if _lib is not None:
-    _d = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-    _u8 = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
+    # raw pointers: the arrays are checked (float64, C-contiguous) where they are made, once per
+    # problem (``_Args``), not on every call -- ndpointer's per-call checks cost more than the passes
+    _d = ctypes.c_void_p
+    _u8 = ctypes.c_void_p
     _i = ctypes.c_int
     _pi = ctypes.POINTER(ctypes.c_int)
     for _name in ("vs_forward_pass", "vs_backward_pass"):
@@ -42,31 +44,50 @@ def use(backend: str) -> bool:
     return AVAILABLE
 
 
-def _arrays(seg_rows):
-    return [np.ascontiguousarray(a, dtype=np.float64) for a in
-            (seg_rows.p2, seg_rows.p1, seg_rows.q2, seg_rows.q1, seg_rows.W)]
+def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
+    a = np.ascontiguousarray(a, dtype=dtype)
+    return a, a.ctypes.data
+
+
+class _Args:
+    """The segment arrays as C-contiguous float64 plus their addresses, kept alive together."""
+
+    def __init__(self, seg_rows):
+        arrays = [_ptr(a) for a in (seg_rows.p2, seg_rows.p1, seg_rows.q2, seg_rows.q1, seg_rows.W)]
+        self.keep = [a for a, _ in arrays]
+        self.upper, upper_ptr = _ptr(seg_rows.upper, np.uint8)
+        self.N, self.K = seg_rows.W.shape
+        self.pointers = [p for _, p in arrays]
+        self.upper_ptr = upper_ptr
+        self.viscous = int(seg_rows.viscous)
+
+
+def _arrays(seg_rows) -> _Args:
+    args = getattr(seg_rows, "_c_args", None)
+    if args is None:
+        args = seg_rows._c_args = _Args(seg_rows)
+    return args
 
 
 def forward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    N, K = seg_rows.W.shape
-    _lib.vs_forward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x, int(stop_at_cap))
+    a = _arrays(seg_rows)
+    x, xp = _ptr(x)
+    _lib.vs_forward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
     return x
 
 
 def backward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    N, K = seg_rows.W.shape
-    _lib.vs_backward_pass(N, K, *_arrays(seg_rows), int(seg_rows.viscous), x, int(stop_at_cap))
+    a = _arrays(seg_rows)
+    x, xp = _ptr(x)
+    _lib.vs_backward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
     return x
 
 
 def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int, int]:
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    N, K = seg_rows.W.shape
+    a = _arrays(seg_rows)
+    x, xp = _ptr(x)
     it, sunk, seg, row = ctypes.c_int(0), ctypes.c_int(0), ctypes.c_int(-1), ctypes.c_int(-1)
-    upper = np.ascontiguousarray(seg_rows.upper, dtype=np.uint8)
-    status = _lib.vs_sink(N, K, *_arrays(seg_rows), upper, int(seg_rows.viscous), x, int(max_iterations),
+    status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
                           ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
     if status == 1:
         raise InfeasibleError(f"velocity sinking cannot satisfy segment {seg.value} (row {seg_rows.row[row.value]}); "
@@ -80,8 +101,8 @@ def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int,
 
 def avc_atc(rows) -> tuple[np.ndarray, np.ndarray]:
     n, m = rows.a.shape
-    arrs = [np.ascontiguousarray(x, dtype=np.float64) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-    is_vel = np.array([lim == "velocity" for lim in rows.limit], dtype=np.uint8)
+    arrs = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+    is_vel, is_vel_ptr = _ptr(np.array([lim == "velocity" for lim in rows.limit]), np.uint8)
     avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
-    _lib.vs_avc_atc(n, m, *arrs, is_vel, avc, atc, work)
+    _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, avc.ctypes.data, atc.ctypes.data, work.ctypes.data)
     return avc, atc

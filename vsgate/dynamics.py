@@ -6,8 +6,6 @@ unless the URDF says otherwise). Arrays are row-major ``(n, dof)`` at this inter
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 
@@ -19,7 +17,9 @@ class InverseDynamics:
 
         self._pin = pin
         self.model = model
-        self.threads = threads or max(1, min(2, os.cpu_count() or 1))
+        # one thread by default: on a 2-core controller the other core belongs to the servo cycle, and
+        # a second RNEA thread competing for it costs more than it saves (see tools/bench_planner.py)
+        self.threads = threads or 1
         self._pool = pin.ModelPool(model, self.threads)
 
     def __call__(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:

@@ -59,6 +59,8 @@ class VsOptions:
     scan_levels: int = 1000
     sink_step: float = 0.005
     pmv: str = "full"  # "full": V1, V2 over the whole path | "paper": each until it meets the MMV
+    refine_rounds: int = 8  # re-splits of the caps that replace ṡ²-dominated rows (see SegmentRows.decouple)
+    refine_tolerance: float = 1e-4  # stop re-splitting once a round gains less than this (relative duration)
     max_iterations: int = 100_000
     backend: str = "auto"  # "auto" (C kernel when built) | "c" | "python" (the reference)
 
@@ -80,6 +82,7 @@ class GridProfile:
     iterations: int
     sunk_points: int
     history: list[np.ndarray] = field(default_factory=list)
+    refine_rounds: int = 0
 
     @property
     def sd(self) -> np.ndarray:
@@ -109,6 +112,9 @@ def max_x(rho: np.ndarray, gamma: np.ndarray, delta: np.ndarray) -> np.ndarray:
     Requires ρ ≥ 0 (the condition holds at rest); returns +inf where it holds for every y.
     """
     rho, gamma, delta = np.broadcast_arrays(np.asarray(rho, float), np.asarray(gamma, float), np.asarray(delta, float))
+    if not delta.any():  # no viscous term: ρ − γ·x ≥ 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(gamma > 0, np.where(rho > 0, rho / np.where(gamma > 0, gamma, 1.0), 0.0), np.inf)
     y = np.full(rho.shape, np.inf)
     disc = delta * delta + 4.0 * gamma * rho
     sq = np.sqrt(np.maximum(disc, 0.0))
@@ -300,6 +306,30 @@ class SegmentRows:
         return cls(np.hstack(p2), np.hstack(p1), np.hstack(q2), np.hstack(q1), np.hstack(W),
                    np.concatenate(upper), np.concatenate(rix), viscous, np.full(len(s), np.inf))
 
+    _coupled: tuple = ()
+
+    @property
+    def has_coupled(self) -> bool:
+        return bool(self._coupled)
+
+    def coupled_caps(self, Mi: np.ndarray, Mj: np.ndarray) -> np.ndarray:
+        """Caps (N+1,) replacing the coupled inequalities, split in the ratio of the estimates.
+
+        Mi, Mj: the estimate of x at the starting and ending point of each coupled entry
+        (per entry, or per grid point when given as an (N+1,) profile, see ``refine``).
+        """
+        seg, W, p2, q2, p1, q1 = self._coupled
+        lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
+        caps = np.full(self.W.shape[0] + 1, np.inf)
+        np.minimum.at(caps, seg, lam * Mi)
+        np.minimum.at(caps, seg + 1, lam * Mj)
+        return caps
+
+    def refined_caps(self, x: np.ndarray) -> np.ndarray:
+        """Caps split in the ratio of a feasible profile x: every cap ≥ x, so re-solving never loses."""
+        seg = self._coupled[0]
+        return self.coupled_caps(x[seg], x[seg + 1])
+
     @staticmethod
     def _own_bound(rows: Rows, pt: np.ndarray, r: np.ndarray, upper: np.ndarray) -> np.ndarray:
         """ṡ²-only bound of point row r at grid point pt on the given side (+inf if none)."""
@@ -341,9 +371,8 @@ class SegmentRows:
                 # x never exceeds the MMV: the smaller of the two is the better estimate of x
                 Mi = np.where(good, np.where(ok, np.minimum(Xi, Mi), Xi), Mi)
                 Mj = np.where(good, np.where(ok, np.minimum(Xj, Mj), Xj), Mj)
-            lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
-            np.minimum.at(self.caps, seg, lam * Mi)
-            np.minimum.at(self.caps, seg + 1, lam * Mj)
+            self._coupled = (seg, W, p2, q2, p1, q1)
+            self.caps = self.coupled_caps(Mi, Mj)
         neutral = coupled | slack
         for arr in (self.p2, self.p1, self.q2, self.q1):
             arr[neutral] = 0.0
@@ -515,10 +544,31 @@ class VelocitySinking:
             i = int(np.argmin(np.isfinite(self.mmv)))
             raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
         self.seg_rows = SegmentRows.build(rows, s, options.discretization, mid_rows, self.mmv)
-        self.mmv = np.minimum(self.mmv, self.seg_rows.caps)
 
     def run(self, cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
-        mmv = self.mmv if cap is None else np.minimum(self.mmv, cap)
+        """Solve; with coupled rows, re-split their caps by the solution until it stops improving.
+
+        Each re-split gives caps ≥ the current solution (it satisfies the coupled rows), so the
+        next solution is at least as fast: the rounds only ever gain (``refine_rounds``).
+        """
+        base = self.mmv if cap is None else np.minimum(self.mmv, cap)
+        best = self._run(np.minimum(base, self.seg_rows.caps), keep_history)
+        if not self.seg_rows.has_coupled:
+            return best
+        t_best = best.duration()
+        for r in range(1, self.options.refine_rounds + 1):
+            cand = self._run(np.minimum(base, self.seg_rows.refined_caps(best.x)), keep_history)
+            t = cand.duration()
+            if not t < t_best * (1 - 1e-9):
+                break
+            gain = 1 - t / t_best
+            cand.refine_rounds = r
+            best, t_best = cand, t
+            if gain < self.options.refine_tolerance:
+                break
+        return best
+
+    def _run(self, mmv: np.ndarray, keep_history: bool) -> GridProfile:
         stop = self.options.pmv == "paper"
         v1 = forward_pass(self.seg_rows, mmv, self.x_start, self.options.backend, stop)
         v2 = backward_pass(self.seg_rows, mmv, self.x_end, self.options.backend, stop)
