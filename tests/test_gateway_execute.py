@@ -206,3 +206,17 @@ def test_a_fault_while_idle_is_reported_once_and_cleared_by_enable(rig):
         client.execute(request=request_from(q, q + 0.1))
     assert client.enable()["enabled"] is True
     assert client.execute_and_wait(request=request_from(q, q + 0.1))["event"] == "finished"
+
+
+def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    target = q0 + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.2])
+    plan = client.plan(request_from(q0, target, servo_period=0.008), return_samples=True)
+    assert plan["samples"]["period"] == 0.008
+    end = client.execute_and_wait(plan_id=plan["plan_id"])
+    assert end["event"] == "finished"
+    assert end["statistics"]["period"] == profile.servo_period
+    servo = gw.plans.get(plan["plan_id"]).result.servo_samples
+    assert servo.period == profile.servo_period and end["statistics"]["n_samples"] == len(servo.t)
+    np.testing.assert_allclose(end["statistics"]["final_positions"], target, atol=2e-3)
