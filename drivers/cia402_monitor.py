@@ -44,7 +44,7 @@ class DriveFault:
 
 
 FAULT_KINDS = ("emcy", "heartbeat_lost", "nmt_state", "fault_bit", "following_error", "feedback_lost",
-               "not_enabled", "bus_error", "stop_requested")
+               "not_enabled", "bus_error", "stop_requested", "internal_error")
 
 
 class HeartbeatConsumer:

@@ -398,6 +398,32 @@ def test_stop_request_quick_stops_every_drive(rig):
     assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 
 
+def test_exception_inside_the_cycle_quick_stops_then_propagates(rig):
+    def boom():
+        raise KeyboardInterrupt  # e.g. Ctrl-C while the streamer sleeps in the main thread
+
+    rig.lockstep.at(11, boom)
+    with pytest.raises(KeyboardInterrupt):
+        rig.streamer.run(rig.quintic([0.2] * 6))
+    assert_quick_stop_follows(rig, 11)
+    for d in rig.arm:
+        assert d.state in STOPPED_SIM_STATES
+    assert not rig.streamer.busy
+    rig.master.enable()
+    assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+
+
+def test_failing_recorder_does_not_stop_the_frames(rig):
+    def broken(msg):
+        raise OSError("disk full")
+
+    rig.streamer.recorder = broken
+    result = rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1))
+    assert result.completed
+    # every frame sent and received was offered to it; reception went on (the run completed)
+    assert rig.streamer.recorder_errors >= result.stats.frames_sent + 6 * (result.stats.cycles - 1)
+
+
 def test_stop_from_another_thread_in_a_background_run(rig):
     rig.lockstep.at(9, lambda: threading.Thread(target=rig.streamer.stop).start() or time.sleep(0.05))
     handle = rig.streamer.start(rig.quintic([0.2] * 6))

@@ -54,7 +54,8 @@ After the last sample, ``settle_cycles`` more cycles repeat it (the drives
 catch up, final positions are read); then SYNC stops and the drives stay in
 OPERATION ENABLED holding the last target.
 
-Stopping (fault, bus send error, or ``stop()``): in the same cycle, every drive
+Stopping (fault, bus send error, ``stop()``, or an exception inside the cycle
+such as KeyboardInterrupt, which is re-raised after the stop): in the same cycle, every drive
 gets RPDO1 with controlword quick stop (0x0002) and its last latched target,
 then SYNC, repeated for ``stop_cycles`` cycles; no further setpoints are sent
 to any drive. Drives whose statusword does not confirm (quick stop active,
@@ -268,6 +269,8 @@ class Streamer:
         self._running = False
         #: SYNC frames sent by this streamer so far (all runs)
         self.syncs_sent = 0
+        #: calls of the recorder that raised (they are logged once and otherwise ignored)
+        self.recorder_errors = 0
 
     # ------------------------------------------------------------------ public API
 
@@ -360,11 +363,20 @@ class Streamer:
             except Exception:  # a broken observer must not stop a stop
                 log.exception("stream event callback failed")
 
-    def _record_sent(self, msg: can.Message) -> None:
+    def _record(self, msg: can.Message) -> None:
+        """Hand one frame to the recorder; a failing recorder must stop neither the frames, nor the quick
+        stop, nor (as a notifier listener) the reception: its errors are counted and logged once."""
         rec = self.recorder
-        copy = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, data=bytes(msg.data),
-                           is_extended_id=False, is_rx=False)
-        (rec.on_message_received if hasattr(rec, "on_message_received") else rec)(copy)
+        try:
+            (rec.on_message_received if hasattr(rec, "on_message_received") else rec)(msg)
+        except Exception:
+            self.recorder_errors += 1
+            if self.recorder_errors == 1:
+                log.exception("frame recorder failed (further failures not logged)")
+
+    def _record_sent(self, msg: can.Message) -> None:
+        self._record(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id, data=bytes(msg.data),
+                                 is_extended_id=False, is_rx=False))
 
     def _send(self, msg: can.Message) -> None:
         self.master.bus.send(msg, self._send_timeout)
@@ -404,10 +416,12 @@ class Streamer:
         overruns = 0
         latched = -1  # index of the sample latched by the last SYNC sent
         cause: DriveFault | None = None
+        error: BaseException | None = None
 
         rt, rt_note, rt_restore = _realtime_on(self.rt_priority) if self.realtime else (False, "realtime off", None)
-        if self.recorder is not None:
-            master.add_listener(self.recorder)
+        listener = self._record if self.recorder is not None else None
+        if listener is not None:
+            master.add_listener(listener)
         self._cycle, self._total, self._running = 0, total, True
         monitor.arm()
         self._emit(events, StreamEvent("started", 0, f"streaming {n} samples every {period * 1e3:g} ms "
@@ -484,6 +498,10 @@ class Streamer:
                 k += 1
                 self._cycle = k
                 deadline += period
+        except BaseException as exc:  # a bug, a failing injected sleep, KeyboardInterrupt: stop, then re-raise
+            error = exc
+            cause = DriveFault("internal_error", None, None,
+                               f"streamer interrupted at cycle {k}: {type(exc).__name__}: {exc}", self.clock())
         finally:
             monitor.disarm()
             stopped: tuple[int, ...] = ()
@@ -497,8 +515,8 @@ class Streamer:
                 qs_sent, send_errors = self._quick_stop_all(hold, period)
                 frames_sent += qs_sent
                 stopped, unconfirmed = self._confirm_stop(answers_before)
-            if self.recorder is not None:
-                master.remove_listener(self.recorder)
+            if listener is not None:
+                master.remove_listener(listener)
             if rt_restore is not None:
                 rt_restore()
             self._running = False
@@ -515,8 +533,12 @@ class Streamer:
             peak_following_error=tuple(peak), final_positions=final, realtime=rt, realtime_note=rt_note,
             period=period, stop_cause=None if cause is None else cause.to_dict(),
         )
-        return ExecutionResult(completed=cause is None and cycles == total, stats=stats, cause=cause,
-                               stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
+        result = ExecutionResult(completed=cause is None and cycles == total, stats=stats, cause=cause,
+                                 stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
+        if error is not None:
+            log.error("%s; drives quick-stopped: %s, unconfirmed: %s", cause.message, stopped, unconfirmed)
+            raise error
+        return result
 
     def _emit_finished(self, result: ExecutionResult, events: "queue.Queue[StreamEvent] | None") -> None:
         """The 'finished' event, emitted after the streamer is free again (a listener may start the next run)."""
@@ -538,7 +560,7 @@ class Streamer:
                     try:
                         self._send(msg)
                         sent += 1
-                    except can.CanError as exc:
+                    except Exception as exc:  # noqa: BLE001 - every frame is attempted, whatever the bus says
                         errors += 1
                         log.error("quick stop frame 0x%03X not sent: %s", msg.arbitration_id, exc)
             self.syncs_sent += 1
