@@ -220,3 +220,32 @@ def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, pr
     servo = gw.plans.get(plan["plan_id"]).result.servo_samples
     assert servo.period == profile.servo_period and end["statistics"]["n_samples"] == len(servo.t)
     np.testing.assert_allclose(end["statistics"]["final_positions"], target, atol=2e-3)
+
+
+def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path):
+    from vsgate.recording import RecordingStore, read_recording
+
+    motion = open_drive_side(profile, f"virtual:gw-rec-{secrets.token_hex(4)}", sim_drives=True,
+                             recordings=RecordingStore(tmp_path, keep=5))
+    port = free_port()
+    gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
+                 profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
+    gw.start()
+    client = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
+    try:
+        client.wait_alive()
+        q0 = actual_q(client)
+        before = [list(d.latched_targets) for d in motion.sim_arm.drives]
+        end = client.execute_and_wait(request=request_from(q0, q0 + np.array([0.3, -0.2, 0.2, 0.1, 0.2, -0.3])))
+        assert end["event"] == "finished"
+        rec = read_recording(end["recording"], profile)
+        latched = [list(d.latched_targets)[len(b):] for d, b in zip(motion.sim_arm.drives, before)]
+    finally:
+        client.close()
+        gw.close()
+    n = end["statistics"]["samples_sent"]
+    assert rec.trajectory.n_samples == n and rec.sidecar["complete"]
+    # frame for frame: the targets in the log are the targets every drive latched, in order
+    for j, drive_targets in enumerate(latched):
+        assert len(drive_targets) == rec.cycles.n_cycles >= n
+        np.testing.assert_array_equal(rec.cycles.targets[:, j], drive_targets)

@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default="paper-arm", help="paper-arm (line + circle) or ur10 (joint paths)")
     parser.add_argument("--grid", type=int, default=1000, help="planner grid points")
     parser.add_argument("--port", type=int, default=0, help="Zenoh port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--record-dir", metavar="DIR",
+                        help="record the executions here (default $VSGATE_RECORDINGS or ./recordings)")
+    parser.add_argument("--no-record", action="store_true", help="do not record the executions")
 
 
 def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
@@ -54,7 +57,12 @@ def run(args: argparse.Namespace) -> int:
     endpoint = loopback_endpoint(args.port or free_port())
     bus = f"virtual:vsgate-demo-{secrets.token_hex(4)}"
     print(f"vsgate demo: {profile.name}, simulated drives on {bus}, gateway on {endpoint}", flush=True)
-    motion = open_drive_side(profile, bus, sim_drives=True)
+    recordings = None
+    if not args.no_record:
+        from vsgate.recording import RecordingStore
+
+        recordings = RecordingStore(args.record_dir)
+    motion = open_drive_side(profile, bus, sim_drives=True, recordings=recordings)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     ok = True
     with Gateway(config, profile, motion, GatewayOptions(robot=profile.name)) as gateway, \

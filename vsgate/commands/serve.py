@@ -29,6 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plan-processes", type=int, default=1, help="planner worker processes (default 1)")
     parser.add_argument("--plan-store", type=int, default=64,
                         help="plans kept for execute by plan_id, least recently used evicted (default 64)")
+    parser.add_argument("--record-dir", metavar="DIR",
+                        help="where every execution is recorded (CAN log + sidecar; default $VSGATE_RECORDINGS "
+                             "or ./recordings)")
+    parser.add_argument("--keep", type=int, metavar="N", help="recordings to keep (default $VSGATE_RECORDINGS_KEEP or 20)")
+    parser.add_argument("--no-record", action="store_true", help="do not record executions")
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -75,7 +80,12 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         Keys(robot)  # a bad --name fails here, before any drive is touched
-        motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives)
+        recordings = None
+        if not args.no_record:
+            from vsgate.recording import RecordingStore
+
+            recordings = RecordingStore(args.record_dir, args.keep)
+        motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives, recordings=recordings)
         try:
             gateway = Gateway(config, profile, motion,
                               GatewayOptions(robot=robot, plan_processes=args.plan_processes,

@@ -46,8 +46,13 @@ class StreamerMotion:
 
     def __init__(self, profile: Profile, master, streamer, *, closers: list[Callable[[], Any]] | None = None,
                  idle_poll: float = 0.2, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], Any] | None = None):
+                 sleep: Callable[[float], Any] | None = None, recordings=None, bus_spec: str = ""):
+        """recordings: a :class:`vsgate.recording.RecordingStore`; every execution is then recorded
+        there (CAN log + sidecar), its path reported in the end event as ``"recording"``."""
         self.profile = profile
+        self.recordings = recordings
+        self._bus_spec = bus_spec
+        self._recorder = None
         self.master = master
         self.streamer = streamer
         streamer.on_event = self._on_stream_event
@@ -168,12 +173,22 @@ class StreamerMotion:
                 raise SafetyError(f"another motion is running (execution {self._execution_id})")
             self._execution_id = execution_id
             self._planned_duration = traj.duration
+        rec = None
         try:
+            if self.recordings is not None:
+                rec = self.recordings.new(self.profile, n_samples=traj.n_samples,
+                                          settle_cycles=self.streamer.settle_cycles, label=execution_id,
+                                          bus=self._bus_spec)
+            self._recorder = rec
+            self.streamer.recorder = rec
             with self._sdo_lock:
                 for f in self.master.monitor.feedback.values():
                     f.clear()
                 self._run = self.streamer.start(traj)
-        except BaseException:
+        except BaseException as exc:
+            self.streamer.recorder = self._recorder = None
+            if rec is not None:
+                rec.finish({"completed": False, "refused": str(exc)})
             with self._run_lock:
                 self._execution_id = None
             raise
@@ -189,11 +204,19 @@ class StreamerMotion:
         if event.kind != "finished" or event.result is None:
             return  # fault/stopped are reported once, with the result, below
         result = event.result
+        rec, self._recorder = self._recorder, None
+        self.streamer.recorder = None
         body: dict[str, Any] = {"execution_id": exec_id, "statistics": result.stats.to_dict(),
                                 "stopped_nodes": list(result.stopped_nodes),
                                 "unconfirmed_nodes": list(result.unconfirmed_nodes)}
         stats = result.stats
         body["duration"] = stats.samples_sent * stats.period
+        if rec is not None:
+            try:
+                rec.finish(result)
+                body["recording"] = str(rec.log_path)
+            except OSError as exc:  # a full disk must not hide how the motion ended
+                log.warning("finishing the recording %s failed: %s", rec.log_path, exc)
         cause = result.cause
         if result.completed:
             body["event"] = "finished"
@@ -262,7 +285,7 @@ class StreamerMotion:
 
 
 def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False,
-                    boot_timeout: float = 5.0, sim_tick: float = 0.005) -> StreamerMotion:
+                    boot_timeout: float = 5.0, sim_tick: float = 0.005, recordings=None) -> StreamerMotion:
     """Open the bus ``can_spec``, optionally start the profile's simulated drives on it, boot and enable
     every drive, and return the gateway's MotionController. Raises DriveError/RequestError naming the problem
     (everything opened so far is closed again)."""
@@ -300,6 +323,7 @@ def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False
         unwind()
         raise
     # close order: master (inside StreamerMotion.close), then our bus, then the simulation
-    motion = StreamerMotion(profile, master, streamer, closers=list(reversed(closers)))
+    motion = StreamerMotion(profile, master, streamer, closers=list(reversed(closers)), recordings=recordings,
+                            bus_spec=can_spec)
     motion.sim_arm = arm if sim_drives else None
     return motion

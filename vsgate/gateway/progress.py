@@ -60,7 +60,7 @@ def format_result(event: dict[str, Any]) -> str:
         finite = [float(x) for x in peak if x is not None]
         if finite:
             worst = max(range(len(finite)), key=lambda j: finite[j])
-            lines.append(f"  peak following error: {finite[worst]:.3e} rad (joint {worst})")
+            lines.append(f"  peak following error: {finite[worst]:.3e} rad (joint {worst + 1})")
     for key, label, unit, scale in (("cycles", "cycles", "", None), ("samples_sent", "samples sent", "", None),
                                     ("overruns", "overruns", "", None),
                                     ("lateness_p99", "cycle lateness p99", "ms", 1e3),
@@ -71,6 +71,8 @@ def format_result(event: dict[str, Any]) -> str:
             continue
         text = f"{float(value) * scale:.3f}" if scale else str(value)
         lines.append(f"  {label}: {text} {unit}".rstrip())
+    if event.get("recording"):
+        lines.append(f"  recorded: {event['recording']}")
     if stats.get("realtime") is False and stats.get("realtime_note"):
         lines.append(f"  note: {stats['realtime_note']}")
     return "\n".join(lines)
