@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
@@ -115,7 +116,7 @@ class Cia402Drive:
         try:
             obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
             obj.raw = value
-        except (SdoAbortedError, SdoCommunicationError, KeyError) as exc:
+        except (SdoAbortedError, SdoCommunicationError, KeyError, can.CanError) as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
             raise DriveError(f"{self.who}: writing {what} ({where} = {value}) failed: {exc}") from None
 
@@ -123,7 +124,7 @@ class Cia402Drive:
         try:
             obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
             return int(obj.raw)
-        except (SdoAbortedError, SdoCommunicationError, KeyError) as exc:
+        except (SdoAbortedError, SdoCommunicationError, KeyError, can.CanError) as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
             raise DriveError(f"{self.who}: reading {what} ({where}) failed: {exc}") from None
 
@@ -218,7 +219,7 @@ class Cia402Drive:
                     pdo.trans_type = TpdoCommunication.SYNCHRONOUS_EVERY_SYNC
                     pdo.enabled = True
                 pdos.save()
-        except (SdoAbortedError, SdoCommunicationError) as exc:
+        except (SdoAbortedError, SdoCommunicationError, can.CanError) as exc:
             raise DriveError(f"{self.who}: PDO configuration by SDO failed: {exc}") from None
 
     def start(self, timeout: float) -> None:
