@@ -4,7 +4,7 @@ Three measurements, all in one run so that they share the machine's state:
 
 1. throughput: the streamer paced only by the drives' answers (manual clock; after each SYNC it waits for
    the six TPDO1, then goes on): cycles/s and CAN frames/s (sent + received) it sustains, and the streamer
-   thread's CPU time per cycle (``time.thread_time``);
+   thread's CPU time per cycle (``time.thread_time``, minus the time spent in the pacing sleep);
 2. baseline: a bare absolute-deadline timing loop (``time.monotonic`` + ``time.sleep``) at the servo
    period: lateness of each wake-up;
 3. streamer in real time at the same period (real clock, real sleep, drives ticked by their own thread):
@@ -49,6 +49,7 @@ class AnswerPacer:
 
     def __init__(self, clock: ManualClock, master: Cia402Master | None):
         self.clock, self.master, self.streamer, self.arm = clock, master, None, None
+        self.cpu = 0.0  # s of thread CPU spent in here (waiting, ticking the drives), not the streamer's
         self.base: dict[int, int] = {}
         self.sync_base = 0
 
@@ -58,6 +59,13 @@ class AnswerPacer:
         self.base = {n: f.count for n, f in self.master.monitor.feedback.items()}
 
     def __call__(self, dt: float) -> None:
+        t0 = time.thread_time()
+        try:
+            self._pace(dt)
+        finally:
+            self.cpu += time.thread_time() - t0
+
+    def _pace(self, dt: float) -> None:
         if self.streamer is not None and self.streamer.progress.running:
             sent = self.streamer.syncs_sent - self.sync_base
             for n, f in self.master.monitor.feedback.items():
@@ -92,8 +100,9 @@ def bench_throughput(profile, cycles: int) -> dict:
 
         def run():
             t0 = time.thread_time()
+            pacer.cpu = 0.0
             cpu["result"] = streamer.run(traj)
-            cpu["cpu"] = time.thread_time() - t0
+            cpu["cpu"] = time.thread_time() - t0 - pacer.cpu  # the streamer's own CPU, without the pacing
 
         wall0 = time.perf_counter()
         t = threading.Thread(target=run)
