@@ -281,3 +281,54 @@ def test_stuck_transition_names_node_state_and_statusword():
     finally:
         close_pair(arm, master)
 
+
+
+# --------------------------------------------------------------------------- gateway-side supervision (pure)
+
+from drivers.cia402_monitor import FaultMonitor  # noqa: E402
+
+
+def _monitor():
+    clock = ManualClock(10.0)
+    return clock, FaultMonitor((1, 2), heartbeat_timeout=0.5, clock=clock, joint_names=("a", "b"))
+
+
+def _emcy(code, register=0x01):
+    """An 8-byte EMCY payload: error code (u16 LE), error register, 5 vendor bytes."""
+    return bytearray(code.to_bytes(2, "little") + bytes([register]) + bytes(5))
+
+
+def test_monitor_heartbeat_timeout_boundary_and_nmt_state():
+    clock, mon = _monitor()
+    for n in (1, 2):
+        mon.heartbeats[n].on_heartbeat(0x700 + n, bytearray([0x05]), 0.0)
+    mon.arm()
+    clock.advance(0.5)
+    mon.heartbeats[1].on_heartbeat(0x701, bytearray([0x05]), 0.0)
+    assert mon.check(clock()) is None  # exactly the timeout: not yet lost
+    clock.advance(0.001)
+    fault = mon.check(clock())
+    assert (fault.kind, fault.node_id) == ("heartbeat_lost", 2) and "node 2 (b)" in fault.message
+    mon.heartbeats[2].on_heartbeat(0x702, bytearray([0x7F]), 0.0)  # back, but pre-operational
+    fault = mon.check(clock())
+    assert (fault.kind, fault.node_id, fault.code) == ("nmt_state", 2, 0x7F)
+
+
+def test_monitor_emcy_latch_reset_and_priority():
+    clock, mon = _monitor()
+    for n in (1, 2):
+        mon.heartbeats[n].on_heartbeat(0x700 + n, bytearray([0x05]), 0.0)
+    mon.arm()
+    mon.emcys[2].on_emcy(0x82, _emcy(0x0000), 0.0)  # error reset: not a fault
+    assert mon.check(clock()) is None
+    # node 1: statusword with fault bit and following error bit; node 2: EMCY
+    mon.feedback[1].on_tpdo(0x181, bytearray(RPDO1_STRUCT.pack(0x2008, 5)), 0.0)
+    mon.emcys[2].on_emcy(0x82, _emcy(0x2310), 0.0)
+    mon.emcys[2].on_emcy(0x82, _emcy(0x4310), 0.0)  # the first one stays latched
+    fault = mon.check(clock())
+    assert (fault.kind, fault.node_id) == ("following_error", 1)  # node order first, bit 13 before bit 3
+    mon.feedback[1].clear()
+    fault = mon.check(clock())
+    assert (fault.kind, fault.node_id, fault.code) == ("emcy", 2, 0x2310)
+    mon.arm()  # a new run forgets what was latched before
+    assert mon.check(clock()) is None
