@@ -21,6 +21,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from drivers.cia402_monitor import HeartbeatConsumer
 from drivers.cia402_objects import (
     GATEWAY_NODE_ID,
+    AbortConnectionOptionCode,
     RPDO1_MAPPING,
     TPDO1_MAPPING,
     Cia402State,
@@ -192,6 +193,10 @@ class Cia402Drive:
         self._sdo_write(ConsumerHeartbeatTime.INDEX, 1,
                         ConsumerHeartbeatTime.encode(GATEWAY_NODE_ID, settings.heartbeat_timeout),
                         "consumer heartbeat time (watching the gateway, node 127)")
+        if AbortConnectionOptionCode.INDEX in self.node.object_dictionary:
+            # losing the gateway = fault: the drive ramps down (0x605E) and stays faulted until a conscious reset
+            self._sdo_write(AbortConnectionOptionCode.INDEX, None, AbortConnectionOptionCode.FAULT,
+                            "abort connection option code (fault)")
 
     def software_limits_counts(self, position_limits: tuple[float, float]) -> tuple[int, int]:
         """0x607D (min, max) in counts for joint limits (rad); with direction -1 the lower joint limit

@@ -191,6 +191,15 @@ class ModesOfOperationDisplay:
     INDEX = 0x6061
 
 
+class AbortConnectionOptionCode:
+    """0x6007 abort connection option code (INTEGER16): the drive's reaction when it loses the master
+    (e.g. its consumer heartbeat 0x1016 times out): 0 none, 1 fault, 2 disable voltage, 3 quick stop."""
+
+    INDEX = 0x6007
+    FAULT = 1
+    QUICK_STOP = 3
+
+
 class PositionActualValue:
     """0x6064 position actual value (INTEGER32, counts)."""
 

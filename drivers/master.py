@@ -13,7 +13,9 @@ Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
    0x60C2 = servo period; 0x6065 following error window; 0x607D software
    position limits (counts, ordered for the drive's direction); 0x607F max
    profile velocity (the joint velocity limit × (1 + 1e-3), counts/s); 0x1017 producer
-   heartbeat; 0x1016 sub 1 consumer heartbeat watching node 127 (the gateway),
+   heartbeat; 0x1016 sub 1 consumer heartbeat watching node 127 (the gateway);
+   0x6007 abort connection option = 1 (fault) if the drive has it, so a drive that
+   loses the gateway stops by itself even when no quick stop can reach it,
 4. NMT operational (confirmed by a heartbeat that shows state 0x05).
 
 The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state

@@ -164,7 +164,13 @@ def test_boot_writes_the_csp_configuration_by_sdo():
             assert r(0x607F) == vmax[j]
             assert r(0x1017) == 50
             assert r(0x1016, 1) == (127 << 16) | 300
+            assert r(0x6007) == 1  # abort connection option: fault
             assert d.nmt_state == "OPERATIONAL"
+        # a drive whose abort connection option was changed gets it back at the next boot
+        master.drives[0]._sdo_write(0x6007, None, 3, "test")
+        assert arm.drives[0].read_object(0x6007) == 3
+        master.boot()
+        assert arm.drives[0].read_object(0x6007) == 1
     finally:
         close_pair(arm, master)
 

@@ -386,6 +386,27 @@ def test_bus_send_error_stops_the_arm(rig):
         assert d.state in STOPPED_SIM_STATES
 
 
+def test_dead_bus_is_reported_and_the_drives_stop_by_their_heartbeat_consumer(rig):
+    """The gateway's bus adapter dies: nothing can be sent, not even the quick stop. The streamer reports
+    the bus error and every drive as unconfirmed; the drives, missing the gateway heartbeat (0x1016), fault
+    by themselves (0x6007 = 1, written at boot)."""
+    rig.lockstep.at(10, rig.master.bus.shutdown)
+    rig.lockstep.skip.update(rig.streamer.node_ids)
+    result = rig.streamer.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "bus_error" and "closed bus" in result.cause.message
+    assert result.stats.samples_sent == 10
+    assert set(result.unconfirmed_nodes) == set(rig.streamer.node_ids) and result.stopped_nodes == ()
+    assert result.stats.send_errors == rig.streamer.stop_cycles * 7
+    for _ in range(int(rig.profile.streaming.heartbeat_timeout / 0.01) + 5):
+        rig.clock.advance(0.01)
+        rig.arm.tick()
+    for d in rig.arm:
+        assert d.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT), d.state
+        assert any(code == 0x8130 for code, _ in d.emcy_log)  # EMCY heartbeat lost
+    for node in rig.streamer.node_ids:
+        assert len(rig.latched(node)) == 10
+
+
 def test_stop_request_quick_stops_every_drive(rig):
     rig.lockstep.at(7, lambda: rig.streamer.stop("operator pressed stop"))
     result = rig.streamer.run(rig.quintic([0.2] * 6))
