@@ -359,6 +359,7 @@ def test_bus_send_error_stops_the_arm(rig):
     def stall_bus():
         # no clock-driven sends from this thread while stalled: the simulated drives send without a timeout
         rig.lockstep.ticking = False
+        rig.lockstep.skip.update(rig.streamer.node_ids)  # answers are stuck behind the stalled receiver
         stall["bus"] = can.Bus(interface="virtual", channel=rig.master.bus.channel_id, rx_queue_size=1)
 
     def release():  # the stalled receiver goes away (drained, then shut down) during the quick stop
@@ -370,7 +371,6 @@ def test_bus_send_error_stops_the_arm(rig):
         rig.lockstep.ticking = True
 
     rig.lockstep.at(12, stall_bus)
-    rig.lockstep.skip.update(rig.streamer.node_ids)  # answers are stuck behind the stalled receiver
     rig.lockstep.at(13, release)
     rig.lockstep.at(14, release)
     result = rig.streamer.run(rig.quintic([0.2] * 6))
@@ -390,8 +390,11 @@ def test_dead_bus_is_reported_and_the_drives_stop_by_their_heartbeat_consumer(ri
     """The gateway's bus adapter dies: nothing can be sent, not even the quick stop. The streamer reports
     the bus error and every drive as unconfirmed; the drives, missing the gateway heartbeat (0x1016), fault
     by themselves (0x6007 = 1, written at boot)."""
-    rig.lockstep.at(10, rig.master.bus.shutdown)
-    rig.lockstep.skip.update(rig.streamer.node_ids)
+    def die():
+        rig.lockstep.skip.update(rig.streamer.node_ids)  # no answers can come any more
+        rig.master.bus.shutdown()
+
+    rig.lockstep.at(10, die)
     result = rig.streamer.run(rig.quintic([0.2] * 6))
     assert result.cause.kind == "bus_error" and "closed bus" in result.cause.message
     assert result.stats.samples_sent == 10
