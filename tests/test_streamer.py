@@ -386,6 +386,7 @@ def test_bus_send_error_stops_the_arm(rig):
         assert d.state in STOPPED_SIM_STATES
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the notifier sees the dead bus
 def test_dead_bus_is_reported_and_the_drives_stop_by_their_heartbeat_consumer(rig):
     """The gateway's bus adapter dies: nothing can be sent, not even the quick stop. The streamer reports
     the bus error and every drive as unconfirmed; the drives, missing the gateway heartbeat (0x1016), fault
