@@ -706,3 +706,13 @@ def test_velocity_check_boundary_agrees_with_the_drives_0x607F_guard(rig):
     assert result.completed, result.cause
     assert rig.drive(m.node_id).speed_violations == []
     assert rig.latched(m.node_id)[:20] == rig.expected_counts(traj)[:, 0].tolist()
+
+
+def test_check_without_bus_traffic_refuses_what_run_would(rig):
+    traj = rig.quintic([0.1] * 6)
+    assert rig.streamer.check(traj).n_samples == traj.n_samples
+    q = traj.q.copy()
+    q[50:, 4] += 0.2  # a jump: velocity far beyond the limit
+    with pytest.raises(SafetyError, match="sample 50 .*joint 4"):
+        rig.streamer.check(SampledTrajectory(q, traj.period))
+    _assert_nothing_sent(rig)
