@@ -111,6 +111,9 @@ from drivers.sim_pdo import PdoConfig, PdoParameters, pdo_of
 from vsgate.errors import RequestError
 from vsgate.profile import DriveMapping, Profile
 
+#: longest a simulated drive waits to put one frame on the bus (s)
+SEND_TIMEOUT = 0.05
+
 logger = logging.getLogger(__name__)
 
 #: the EDS every simulated drive uses
@@ -687,7 +690,12 @@ class SimDrive:
                 self.frames_dropped += 1
                 return
             try:
-                self.network.send_message(can_id, data, remote)
+                # bounded: a receiver whose queue is full must not block the notifier thread (and this
+                # drive's lock) forever; such a frame is lost and counted, as on a real bus-off
+                msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=can_id > 0x7FF,
+                                  is_remote_frame=remote)
+                with self.network.send_lock:
+                    self.network.bus.send(msg, timeout=SEND_TIMEOUT)
             except Exception as exc:  # noqa: BLE001 - the bus is gone or broken: count, log the first
                 self.send_errors += 1
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
