@@ -205,3 +205,29 @@ def test_refining_the_coupled_caps_never_loses_and_helps_on_coarse_grids():
     seg, W, p2, q2, p1, q1 = alg.seg_rows._coupled  # the coupled rows themselves hold too
     x = refined.x
     assert np.all(p2 * x[seg] + q2 * x[seg + 1] + p1 * np.sqrt(x[seg]) + q1 * np.sqrt(x[seg + 1]) <= W * (1 + 1e-9) + 1e-12)
+
+
+@pytest.mark.skipif(not _kernel.AVAILABLE, reason="C kernel not built")
+@pytest.mark.parametrize("disc", ["interpolation", "collocation"])
+@pytest.mark.parametrize("with_mid", [True, False])
+def test_c_segment_build_matches_python_reference(disc, with_mid):
+    # rows with viscous terms and sign changes of q' so that coupled and slack inequalities occur
+    path = JointSplinePath([[0.0, 0.0], [2.0, -1.0], [0.5, 1.5], [3.0, 0.0]])
+    s = np.linspace(*path.path_interval, 61)
+    rows = rows_for(path, s, [1.0, 1.2], [2.0, 3.0])
+    rows = Rows(rows.a, rows.b, np.where(rows.a != 0, 0.05 * rows.a, 0.0), rows.lo, rows.hi, rows.limit, rows.joint)
+    mid = None
+    if with_mid:
+        m = rows_for(path, 0.5 * (s[1:] + s[:-1]), [1.0, 1.2], [2.0, 3.0])
+        mid = Rows(m.a, m.b, np.where(m.a != 0, 0.05 * m.a, 0.0), m.lo, m.hi, m.limit, m.joint)
+    mmv = np.minimum(*vs.avc_atc_exact(rows))
+    c = vs.SegmentRows.build(rows, s, disc, mid, mmv, backend="c")
+    py = vs.SegmentRows.build(rows, s, disc, mid, mmv, backend="python")
+    for name in ("p2", "p1", "q2", "q1", "W", "caps"):
+        np.testing.assert_allclose(getattr(c, name), getattr(py, name), rtol=1e-13, atol=0, err_msg=name)
+    np.testing.assert_array_equal(c.upper, py.upper)
+    np.testing.assert_array_equal(c.row, py.row)
+    assert c.viscous and py.viscous
+    assert c.has_coupled == py.has_coupled
+    for a, b in zip(c._coupled, py._coupled):
+        np.testing.assert_allclose(a, b, rtol=1e-13)

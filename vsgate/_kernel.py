@@ -34,6 +34,9 @@ if _lib is not None:
     _lib.vs_sink.restype = _i
     _lib.vs_avc_atc.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _d, _d, _d]
     _lib.vs_avc_atc.restype = _i
+    _lib.vs_build.argtypes = [_i, _i] + [_d] * 10 + [_u8, _d, _i, _d, _i] + [_d] * 5 + [_u8, _d, _d, _d] \
+        + [_d] * 5 + [_pi]
+    _lib.vs_build.restype = _i
 
 
 def use(backend: str) -> bool:
@@ -106,3 +109,38 @@ def avc_atc(rows) -> tuple[np.ndarray, np.ndarray]:
     avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
     _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, avc.ctypes.data, atc.ctypes.data, work.ctypes.data)
     return avc, atc
+
+
+def build_segments(rows, s: np.ndarray, interpolation: bool, mid_rows, mmv: np.ndarray) -> dict:
+    """The C twin of ``SegmentRows._build`` + ``decouple``: the SegmentRows fields as a dict."""
+    n1, m = rows.a.shape
+    N = n1 - 1
+    is_vel = np.array([lim == "velocity" for lim in rows.limit], dtype=np.uint8)
+    nv = int(m - is_vel.sum())
+    K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
+    pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+    if mid_rows is not None:
+        mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)]
+        mid_ptrs = [p for _, p in mids]
+    else:
+        mid_ptrs = [None] * 5
+    ds, ds_ptr = _ptr(np.diff(s))
+    mmv_arr, mmv_ptr = _ptr(mmv)
+    out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
+    upper = np.empty(K, dtype=np.uint8)
+    row = np.empty(K, dtype=np.int32)
+    caps = np.full(N + 1, np.inf)
+    cap_n = max(N * K, 1)
+    c_seg = np.empty(cap_n, dtype=np.int32)
+    coupled = {name: np.empty(cap_n) for name in ("W", "p2", "q2", "p1", "q1")}
+    n_c = ctypes.c_int(0)
+    status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr, int(interpolation),
+                           mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
+                           upper.ctypes.data, row.ctypes.data, caps.ctypes.data, c_seg.ctypes.data,
+                           *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
+    if status:
+        raise RuntimeError(f"vs_build failed with status {status}")
+    nc = n_c.value
+    out.update(upper=upper.astype(bool), row=row.astype(np.intp), caps=caps,
+               coupled=(c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in ("W", "p2", "q2", "p1", "q1")))
+    return out

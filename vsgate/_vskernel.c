@@ -181,6 +181,99 @@ int vs_avc_atc(int n, int m, const double *a, const double *b, const double *e, 
     return 0;
 }
 
+/* ṡ²-only bound of point row r at grid point pt, on the upper or lower side (+inf if none; 0 if
+ * the side is unbounded, which the caller treats as "no estimate"). Twin of SegmentRows._own_bound. */
+static double own_bound(int m, const double *b, const double *e, const double *lo, const double *hi,
+                        int pt, int r, int up) {
+    size_t o = (size_t)pt * m + r;
+    if (up) {
+        double h = isfinite(hi[o]) ? hi[o] : 0.0;
+        return b[o] > 0 ? max_x(h > 0 ? h : 0.0, b[o], e[o]) : INFINITY;
+    } else {
+        double l = isfinite(lo[o]) ? -lo[o] : 0.0;
+        return b[o] < 0 ? max_x(l > 0 ? l : 0.0, -b[o], -e[o]) : INFINITY;
+    }
+}
+
+/* Segment inequalities from point rows ((N+1) x m) and midpoint rows (N x m, or NULL), decoupled:
+ * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/vs.py (same column layout).
+ * Outputs: p2, p1, q2, q1, W (N x K), upper and row (K), caps (N+1, set to +inf by the caller),
+ * the coupled entries (capacity N*K) and their count. */
+int vs_build(int N, int m, const double *a, const double *b, const double *e, const double *lo, const double *hi,
+             const double *am, const double *bm, const double *em, const double *lom, const double *him,
+             const unsigned char *is_vel, const double *ds, int interpolation, const double *mmv, int K,
+             double *p2, double *p1, double *q2, double *q1, double *W, unsigned char *upper, int *row,
+             double *caps, int *c_seg, double *c_W, double *c_p2, double *c_q2, double *c_p1, double *c_q1,
+             int *n_coupled) {
+    int nv = 0, k = 0, nc = 0;
+    int *idx = malloc(sizeof(int) * (size_t)(m > 0 ? m : 1));
+    if (!idx) return 3;
+    for (int r = 0; r < m; r++) if (!is_vel[r]) idx[nv++] = r;
+    /* column layout */
+    for (int blk = 0; blk < 6; blk++) {
+        int rows_in = blk < 4 ? nv : m;
+        if ((blk == 2 || blk == 3) && !interpolation) continue;
+        if (blk >= 4 && am == NULL) continue;
+        for (int c = 0; c < rows_in; c++, k++) {
+            upper[k] = (blk % 2 == 0);
+            row[k] = blk < 4 ? idx[c] : c;
+        }
+    }
+    if (k != K) { free(idx); return 4; }
+    for (int i = 0; i < N; i++) {
+        double two_d = 2.0 * ds[i], half = ds[i];
+        size_t oi = (size_t)i * m, oj = (size_t)(i + 1) * m, orow = (size_t)i * K;
+        k = 0;
+        for (int blk = 0; blk < 6; blk++) {
+            if ((blk == 2 || blk == 3) && !interpolation) continue;
+            if (blk >= 4 && am == NULL) continue;
+            int rows_in = blk < 4 ? nv : m;
+            for (int c = 0; c < rows_in; c++, k++) {
+                double P2, P1, Q2, Q1, w;
+                if (blk < 2) {          /* left point, (u_i, x_i) */
+                    int r = idx[c];
+                    double A = a[oi + r], B = b[oi + r], E = e[oi + r];
+                    if (blk == 0) { P2 = two_d * B - A; P1 = two_d * E; Q2 = A; Q1 = 0.0; w = two_d * hi[oi + r]; }
+                    else { P2 = A - two_d * B; P1 = -two_d * E; Q2 = -A; Q1 = 0.0; w = -two_d * lo[oi + r]; }
+                } else if (blk < 4) {   /* right point, (u_i, x_{i+1}) */
+                    int r = idx[c];
+                    double A = a[oj + r], B = b[oj + r], E = e[oj + r];
+                    if (blk == 2) { P2 = -A; P1 = 0.0; Q2 = A + two_d * B; Q1 = two_d * E; w = two_d * hi[oj + r]; }
+                    else { P2 = A; P1 = 0.0; Q2 = -A - two_d * B; Q1 = -two_d * E; w = -two_d * lo[oj + r]; }
+                } else {                /* midpoint, (u_i, (x_i + x_{i+1}) / 2) */
+                    double A = am[oi + c], B = bm[oi + c], E = em[oi + c];
+                    double bound = blk == 4 ? him[oi + c] : lom[oi + c];
+                    if (!isfinite(bound)) { P2 = P1 = Q2 = Q1 = 0.0; w = 1.0; }
+                    else if (blk == 4) { P2 = half * B - A; Q2 = A + half * B; P1 = Q1 = half * E; w = two_d * bound; }
+                    else { P2 = A - half * B; Q2 = -A - half * B; P1 = Q1 = -half * E; w = -two_d * bound; }
+                }
+                if (P2 > 0 && Q2 > 0) {  /* coupled: replace by caps (SegmentRows.decouple) */
+                    double wc = w > 0 ? w : 0.0, Mi = mmv[i], Mj = mmv[i + 1], Xi, Xj, lam;
+                    int ok = isfinite(Mi) && isfinite(Mj) && Mi > 0 && Mj > 0;
+                    if (!ok) Mi = Mj = 1.0;
+                    Xi = own_bound(m, b, e, lo, hi, i, row[k], upper[k]);
+                    Xj = own_bound(m, b, e, lo, hi, i + 1, row[k], upper[k]);
+                    if (isfinite(Xi) && isfinite(Xj) && Xi > 0 && Xj > 0) {
+                        Mi = ok ? (Xi < Mi ? Xi : Mi) : Xi;
+                        Mj = ok ? (Xj < Mj ? Xj : Mj) : Xj;
+                    }
+                    lam = max_x(wc, P2 * Mi + Q2 * Mj, P1 * sqrt(Mi) + Q1 * sqrt(Mj));
+                    if (lam * Mi < caps[i]) caps[i] = lam * Mi;
+                    if (lam * Mj < caps[i + 1]) caps[i + 1] = lam * Mj;
+                    c_seg[nc] = i; c_W[nc] = wc; c_p2[nc] = P2; c_q2[nc] = Q2; c_p1[nc] = P1; c_q1[nc] = Q1; nc++;
+                    P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;
+                } else if (P2 <= 0 && Q2 <= 0 && P1 <= 0 && Q1 <= 0 && w >= 0) {  /* never violated */
+                    P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;
+                }
+                p2[orow + k] = P2; p1[orow + k] = P1; q2[orow + k] = Q2; q1[orow + k] = Q1; W[orow + k] = w;
+            }
+        }
+    }
+    *n_coupled = nc;
+    free(idx);
+    return 0;
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_vskernel",
                                     "C kernels of the velocity sinking planner (called through ctypes).", -1, NULL};
 

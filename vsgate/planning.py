@@ -69,7 +69,8 @@ class Problem:
         s = np.linspace(*self.path.path_interval, self.grid + 1)
         s2 = np.linspace(s[0], s[-1], 2 * self.grid + 1)
         s2[::2] = s  # even entries grid points, odd entries midpoints
-        both = Rows.stack([c.rows(PathPoints.of(self.path, s2)) for c in self.constraints])
+        pts = PathPoints.of(self.path, s2)
+        both = Rows.stack([c.rows(pts) for c in self.constraints])
         rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
         mid = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
         return s, rows, mid

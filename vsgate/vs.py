@@ -249,13 +249,22 @@ class SegmentRows:
 
     @classmethod
     def build(cls, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None = None,
-              mmv: np.ndarray | None = None) -> "SegmentRows":
+              mmv: np.ndarray | None = None, backend: str = "auto") -> "SegmentRows":
         """Inequalities of every segment from the point rows (and the midpoint rows, if given).
 
         ``mid_rows`` (N, m) are the rows at the segment midpoints, where ṡ² is
         (x_i + x_{i+1}) / 2 and s̈ the segment's u_i: with them the profile is admissible
         between grid points too, not only at them (velocity rows included).
         """
+        if discretization not in ("interpolation", "collocation"):
+            raise ValueError(f"unknown discretization {discretization!r}")
+        if mmv is not None and _kernel.use(backend):
+            f = _kernel.build_segments(rows, s, discretization == "interpolation", mid_rows, mmv)
+            viscous = bool(np.any(rows.e != 0)) or (mid_rows is not None and bool(np.any(mid_rows.e != 0)))
+            out = cls(f["p2"], f["p1"], f["q2"], f["q1"], f["W"], f["upper"], f["row"], viscous, f["caps"])
+            if len(f["coupled"][0]):
+                out._coupled = f["coupled"]
+            return out
         out = cls._build(rows, s, discretization, mid_rows)
         out.decouple(mmv, rows)
         return out
@@ -543,7 +552,7 @@ class VelocitySinking:
         if not np.all(np.isfinite(self.mmv)):
             i = int(np.argmin(np.isfinite(self.mmv)))
             raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
-        self.seg_rows = SegmentRows.build(rows, s, options.discretization, mid_rows, self.mmv)
+        self.seg_rows = SegmentRows.build(rows, s, options.discretization, mid_rows, self.mmv, options.backend)
 
     def run(self, cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
         """Solve; with coupled rows, re-split their caps by the solution until it stops improving.
