@@ -40,11 +40,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 from tools.bench_planner import (Built, Case, build_case, machine_description, paper_cases,  # noqa: E402
                                  peak_utilization, sample_trajectory, toppra_constraints, toppra_solve,
                                  toppra_trajectory, vs_compute_time)
-from vsgate.constraints import PathPoints, Rows  # noqa: E402
 from vsgate.errors import VsgateError  # noqa: E402
 from vsgate.planning import Plan, Problem, build_path, plan, solve_problem  # noqa: E402
 from vsgate.request import parse_request  # noqa: E402
-from vsgate.vs import VelocitySinking, segment_durations  # noqa: E402
+from vsgate.vs import segment_durations  # noqa: E402
 
 #: the paper's Table 2 (MATLAB, 2.59 GHz industrial PC), CPU time in s
 PAPER_TABLE2 = {"line": {"VS": 0.24, "SQP": 0.75, "GA": 1.71}, "circle": {"VS": 0.87, "SQP": 1.32, "GA": 1.85}}
@@ -105,17 +104,6 @@ def request_for(case: Case, grid: int, variant: str) -> dict:
     return dict(case.request, grid=grid, friction=False, method={"variant": variant})
 
 
-def sinking_stages(problem: Problem, req) -> VelocitySinking:
-    """A VelocitySinking object on the same rows the planner builds (grid points + segment midpoints)."""
-    s = np.linspace(*problem.path.path_interval, problem.grid + 1)
-    s2 = np.linspace(s[0], s[-1], 2 * problem.grid + 1)
-    s2[::2] = s
-    both = Rows.stack([c.rows(PathPoints.of(problem.path, s2)) for c in problem.constraints])
-    rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
-    mid = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
-    return VelocitySinking(rows, s, req.method, mid_rows=mid)
-
-
 def run_variant(case: Case, built: Built, grid: int, variant: str) -> VariantResult:
     """Plan once (the figures' data) and collect the VS stages; timings are filled in by ``measure_times``."""
     d = request_for(case, grid, variant)
@@ -128,7 +116,7 @@ def run_variant(case: Case, built: Built, grid: int, variant: str) -> VariantRes
         res.stages, res.history_note = p.grid, "the plan's own sinking history"
     else:
         req = parse_request(d, built.profile)
-        stages = sinking_stages(Problem(built.profile, built.path, built.constraints, grid), req).run(
+        stages = Problem(built.profile, built.path, built.constraints, grid).algorithm(req.method).run(
             keep_history=True)
         same = np.allclose(stages.x, p.grid.x, rtol=1e-9, atol=0)
         res.stages = stages
