@@ -339,7 +339,8 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
     rig.lockstep.at(10, silence)
     result = rig.streamer.run(rig.quintic([0.2] * 6))
     assert result.cause.kind == "feedback_lost" and result.cause.node_id == 5
-    limit = int(np.ceil(rig.streamer.feedback_timeout / rig.profile.servo_period))
+    limit = rig.streamer.feedback_cycles(rig.profile.servo_period)
+    assert limit <= 5  # a silent drive stops the arm within a few cycles (20 ms at 4 ms)
     assert result.stats.samples_sent == 10 + limit
     assert_quick_stop_follows(rig, 10 + limit)
     # the silent drive still receives: it quick-stops too, it just cannot confirm
@@ -436,6 +437,24 @@ def test_exception_inside_the_cycle_quick_stops_then_propagates(rig):
     assert not rig.streamer.busy
     rig.master.enable()
     assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+
+
+def test_exception_in_a_background_run_still_ends_with_a_finished_event(rig):
+    def boom():
+        raise RuntimeError("bug in a cycle")
+
+    ends = []
+    rig.streamer.on_event = lambda e: ends.append(e) if e.kind == "finished" else None
+    rig.lockstep.at(11, boom)
+    handle = rig.streamer.start(rig.quintic([0.2] * 6))
+    with pytest.raises(RuntimeError):
+        handle.wait(30.0)
+    # listeners (the gateway) learn how the run ended, with the cause, and the streamer is free again
+    assert len(ends) == 1 and ends[0].result is not None
+    assert not ends[0].result.completed and ends[0].result.cause is not None
+    assert not rig.streamer.busy
+    for d in rig.arm:
+        assert d.state in STOPPED_SIM_STATES
 
 
 def test_failing_recorder_does_not_stop_the_frames(rig):

@@ -194,8 +194,10 @@ class StreamRun:
     def _main(self) -> None:
         try:
             self.result = self._streamer._execute(self._prepared, self.events)
-        except BaseException as exc:  # reported through wait()
+        except BaseException as exc:  # reported through wait(); the drives were quick-stopped (see _execute)
             self.error = exc
+            # the run still has a result (cause: the exception): listeners get their 'finished' event
+            self.result = getattr(exc, "execution_result", None)
             log.exception("streamer thread failed")
         finally:
             self._streamer._release()
@@ -234,7 +236,8 @@ class Streamer:
     settle_cycles: cycles repeating the last sample after the trajectory.
     stop_cycles: cycles of quick-stop frames + SYNC on a stop.
     overrun_threshold: lateness (fraction of the period) above which a cycle is an overrun.
-    feedback_timeout: s without TPDO1 from a drive before its feedback counts as lost.
+    feedback_timeout: s without TPDO1 from a drive before its feedback counts as lost
+        (default max(3 periods, 20 ms)).
     send_timeout: s a frame may wait for bus buffer space (default: one period).
     realtime / rt_priority: ask for SCHED_FIFO at this priority during a run.
     recorder: ``can.Listener`` or callable getting every frame sent and received during a run.
@@ -243,7 +246,7 @@ class Streamer:
 
     def __init__(self, master: Cia402Master, *, clock: Clock | None = None, sleep: Sleep = time.sleep,
                  settle_cycles: int = 5, stop_cycles: int = 3, overrun_threshold: float = 0.1,
-                 feedback_timeout: float = 0.1, send_timeout: float | None = None, realtime: bool = True,
+                 feedback_timeout: float | None = None, send_timeout: float | None = None, realtime: bool = True,
                  rt_priority: int = 80, recorder: can.Listener | Callable[[can.Message], None] | None = None,
                  on_event: Callable[[StreamEvent], None] | None = None):
         self.master = master
@@ -253,7 +256,9 @@ class Streamer:
         self.settle_cycles = int(settle_cycles)
         self.stop_cycles = max(1, int(stop_cycles))
         self.overrun_threshold = float(overrun_threshold)
-        self.feedback_timeout = float(feedback_timeout)
+        #: None: max(3 cycles, 20 ms) -- a silent drive stops the arm within a few cycles, while a
+        #: feedback frame delayed by a scheduling hiccup of this process is not taken for a dead drive
+        self.feedback_timeout = None if feedback_timeout is None else float(feedback_timeout)
         self.send_timeout = send_timeout
         self.realtime = realtime
         self.rt_priority = rt_priority
@@ -321,6 +326,11 @@ class Streamer:
             raise
         handle._thread.start()
         return handle
+
+    def feedback_cycles(self, period: float) -> int:
+        """Cycles without TPDO1 from a drive after which its feedback counts as lost."""
+        timeout = self.feedback_timeout if self.feedback_timeout is not None else max(3 * period, 0.02)
+        return max(2, math.ceil(timeout / period - 1e-9))
 
     # ------------------------------------------------------------------ preparation
 
@@ -407,7 +417,7 @@ class Streamer:
         send = self._send
         send_lock = master.network.send_lock
         threshold = self.overrun_threshold * period
-        feedback_limit = max(2, math.ceil(self.feedback_timeout / period))
+        feedback_limit = self.feedback_cycles(period)
         lateness = np.zeros(total + 1)
         seen = [f.count for f in feedback]
         missing = [0] * dof
@@ -537,6 +547,10 @@ class Streamer:
                                  stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
         if error is not None:
             log.error("%s; drives quick-stopped: %s, unconfirmed: %s", cause.message, stopped, unconfirmed)
+            try:
+                error.execution_result = result  # so a background run can still report how it ended
+            except AttributeError:  # pragma: no cover - exceptions without a __dict__
+                pass
             raise error
         return result
 
