@@ -249,3 +249,37 @@ def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latche
     for j, drive_targets in enumerate(latched):
         assert len(drive_targets) == rec.cycles.n_cycles >= n
         np.testing.assert_array_equal(rec.cycles.targets[:, j], drive_targets)
+
+
+def test_a_stop_during_a_slow_start_is_not_lost(profile):
+    """The operator stops while the drive side is still preparing the run (SDO round trips on a slow
+    bus): stop() must wait for the start and quick-stop the run, not answer "stopped" and let it go."""
+    import threading
+
+    import vsgate
+
+    motion = open_drive_side(profile, f"virtual:gw-race-{secrets.token_hex(4)}", sim_drives=True)
+    try:
+        q0 = np.asarray(motion.master.actual_positions())
+        samples = vsgate.plan({"profile": "ur10", "grid": 200,
+                               "path": {"kind": "joint", "waypoints": [q0.tolist(), (q0 + 0.3).tolist()]}}).samples
+        prepare = motion.streamer._prepare
+        preparing = threading.Event()
+
+        def slow_prepare(traj):
+            preparing.set()
+            time.sleep(0.2)
+            return prepare(traj)
+
+        motion.streamer._prepare = slow_prepare
+        starter = threading.Thread(target=motion.start, args=("exec-race", samples))
+        starter.start()
+        assert preparing.wait(10)
+        assert motion.stop(10.0)
+        starter.join(10)
+        result = motion._run.wait(30)
+        assert result is not None and not result.completed
+        assert result.cause is not None and result.cause.kind == "stop_requested"
+        assert result.stats.samples_sent < len(samples.t) // 2
+    finally:
+        motion.close()

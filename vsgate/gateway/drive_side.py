@@ -65,6 +65,11 @@ class StreamerMotion:
         self._sdo_lock = threading.Lock()
         self._sink: EventSink = lambda event: None
         self._run = None
+        # a stop that arrives while start() is still preparing (SDO round trips) must not be lost:
+        # stop() counts itself and waits for the start to finish; start() stops the new run if a stop came
+        self._stop_requests = 0
+        self._not_starting = threading.Event()
+        self._not_starting.set()
         self._execution_id: str | None = None
         self._planned_duration = 0.0
         self._run_lock = threading.Lock()
@@ -173,6 +178,18 @@ class StreamerMotion:
                 raise SafetyError(f"another motion is running (execution {self._execution_id})")
             self._execution_id = execution_id
             self._planned_duration = traj.duration
+            self._not_starting.clear()
+            stops_before = self._stop_requests
+        try:
+            self._start_run(execution_id, traj)
+        finally:
+            with self._run_lock:
+                stopped_meanwhile = self._stop_requests != stops_before
+                self._not_starting.set()
+        if stopped_meanwhile and self._run is not None:
+            self._run.stop("stop requested while the motion was starting")
+
+    def _start_run(self, execution_id: str, traj: SampledTrajectory) -> None:
         rec = None
         try:
             if self.recordings is not None:
@@ -234,6 +251,10 @@ class StreamerMotion:
         self._sink(body)
 
     def stop(self, timeout: float) -> bool:
+        with self._run_lock:
+            self._stop_requests += 1
+        if not self._not_starting.wait(timeout):  # a start in progress: let it finish, then stop its run
+            return False
         run = self._run
         if run is None or run.done:
             return True  # idle: nothing moves, the drives keep holding position

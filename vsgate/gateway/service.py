@@ -119,6 +119,8 @@ class Gateway:
         self._sleep = sleep
         self.plans: LruStore[PlanRecord] = LruStore(options.plan_store)
         self._execution: ExecutionRecord | None = None
+        #: counts stop queries; an execute prepared across a stop is not started
+        self._stop_generation = 0
         self._exec_lock = threading.Lock()
         self._events: queue.Queue[dict | None] = queue.Queue(maxsize=10_000)
         self._closing = threading.Event()
@@ -274,6 +276,8 @@ class Gateway:
 
     # ------------------------------------------------------------------ execute
     def _handle_execute(self, query: zenoh.Query) -> dict:
+        with self._exec_lock:
+            stops_seen = self._stop_generation
         body = query_json(query, limit=self.options.max_payload)
         approach = pop_bool(body, "approach")
         unknown = set(body) - {"plan_id", "request"}
@@ -295,7 +299,7 @@ class Gateway:
         self._check_ready(self.motion.snapshot())  # refuse early, before spending time planning
         if record is None:
             record = self._plan(self._checked_request(body["request"]))
-        return self._start(record, approach)
+        return self._start(record, approach, stops_seen)
 
     def _check_ready(self, snap: MotionSnapshot) -> None:
         if snap.fault:
@@ -312,7 +316,7 @@ class Gateway:
         if snap.q is None:
             raise SafetyError("no position feedback from the drives yet")
 
-    def _start(self, record: PlanRecord, approach: bool) -> dict:
+    def _start(self, record: PlanRecord, approach: bool, stops_seen: int | None = None) -> dict:
         snap = self.motion.snapshot()
         self._check_ready(snap)
         samples = record.result.servo_samples
@@ -340,6 +344,8 @@ class Gateway:
         execution = ExecutionRecord(new_id("exec"), record.plan_id, float(samples.t[-1] - samples.t[0]),
                                     approach_info["duration"] if approach_info else 0.0)
         with self._exec_lock:
+            if stops_seen is not None and self._stop_generation != stops_seen:
+                raise SafetyError("a stop was requested while this execute was being prepared; not started")
             if self._execution is not None:
                 raise SafetyError(f"another motion is running (execution {self._execution.execution_id})")
             self._execution = execution
@@ -365,6 +371,7 @@ class Gateway:
         if self.motion is None:
             raise SafetyError(f"gateway {self.options.robot} has no drives attached")
         with self._exec_lock:
+            self._stop_generation += 1
             running = self._execution
         ok = self.motion.stop(self.options.stop_timeout)
         if not ok:
