@@ -310,12 +310,13 @@ def test_window_must_start_and_end_at_rest(files):
 
 # --------------------------------------------------------------------------- stopping
 
-def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
+@pytest.mark.parametrize("sig,reason", [(signal.SIGINT, "Ctrl-C"), (signal.SIGTERM, "SIGTERM")])
+def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10, sig, reason):
     per_loop = len(files["loop_q"]) + SETTLE
     tb = Lockstep()
 
     def ctrl_c():  # in the third loop; the cycle thread waits until the main thread's handler asked for the stop
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), sig)
         assert tb.streamer._stop.wait(10.0)
 
     tb.at(2 * per_loop + 40, ctrl_c)
@@ -323,7 +324,7 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
                                      listen=True)
     assert code == 130
     assert "loop 2: completed" in out
-    assert "stopped in loop 3" in err and "quick stop sent to every drive (Ctrl-C)" in err
+    assert "stopped in loop 3" in err and f"quick stop sent to every drive ({reason})" in err
     for d in tb.arm:
         assert d.state in STOPPED, f"node {d.node_id} still {d.state}"
     # after the first quick-stop frame no setpoint with 'enable operation' follows
@@ -333,6 +334,7 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10):
     assert first_stop == (2 * per_loop + 40) * ur10.dof  # the very next cycle after Ctrl-C is the quick stop
     assert all(cw == 0x0002 for cw in cws[first_stop:])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_a_drive_fault_stops_the_replay_and_is_reported(files, ur10, tmp_path):

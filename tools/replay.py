@@ -31,7 +31,7 @@ What happens, in order (any failure before motion is an error naming what is wro
    tolerance from the actual positions (every joint listed with its distance), then stream every loop
    and return move through :class:`vsgate.streamer.Streamer` (which repeats its own pre-motion checks
    before each run). Each run is recorded (:class:`vsgate.recording.RecordingStore`).
-8. Ctrl-C: the streamer quick-stops every drive; exit code 130. A fault: the streamer stops the arm,
+8. Ctrl-C or SIGTERM: the streamer quick-stops every drive; exit code 130. A fault: the streamer stops the arm,
    the cause is printed, exit code 6. At the end the drives are disabled (switch on disabled), so that
    the gateway heartbeat stopping does not trip their heartbeat consumer.
 
@@ -332,7 +332,7 @@ def prepare(options: ReplayOptions, profile: Profile) -> ReplayPlan:
     traj, eff = retime(traj, options.rate)
     try:
         load, peak_v, peak_a = check_replayable(traj, profile)
-        if options.rate > 1.0:
+        if options.rate != 1.0:  # re-timed: the recorded torques no longer apply, check the new ones
             check_torque(traj, profile)
     except SafetyError as exc:
         if options.rate == 1.0:
@@ -631,13 +631,16 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
     interrupted = threading.Event()
 
     def on_sigint(signum, frame):  # noqa: ARG001
+        interrupted.reason = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
         interrupted.set()
         if side.streamer is not None:
-            side.streamer.stop("Ctrl-C")
+            side.streamer.stop(interrupted.reason)
 
-    previous = None
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGINT, on_sigint)
+        # SIGTERM too (kill, systemctl stop): the drives are quick-stopped through the streamer, not left
+        # holding a target with a velocity step until their heartbeat consumer trips
+        previous = {sig: signal.signal(sig, on_sigint) for sig in (signal.SIGINT, signal.SIGTERM)}
     bar = ProgressBar(err)
     verification = Verification() if options.verify else None
     code = 0
@@ -685,8 +688,8 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
         return EXIT_INTERRUPTED
     finally:
         bar.finish()
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         for problem in side.close(disable=disable):
             print(f"{PROG}: warning: {problem}", file=err)
 
@@ -714,7 +717,7 @@ def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: R
             result = {"completed": False, "refused": str(exc)}
             raise
         if interrupted.is_set():  # Ctrl-C while the run was being prepared (start() clears earlier stop requests)
-            handle.stop("Ctrl-C")
+            handle.stop(getattr(interrupted, "reason", "Ctrl-C"))
         while True:
             result = handle.wait(0.1)
             progress = handle.progress
