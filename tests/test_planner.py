@@ -246,3 +246,36 @@ def test_viscous_and_coulomb_friction_are_respected(tmp_path):
     smp0 = without.samples
     tau0 = torque.values(smp0.q, smp0.qd, smp0.qdd)
     assert np.max(np.abs(tau0) / with_f.profile.torque_limits) > 1.001
+
+
+# ------------------------------------------------------------------ regressions from review
+def test_a_profile_that_would_stop_mid_path_is_a_clear_error(tmp_path):
+    # heavy viscous friction on a 3-segment grid with the paper's collocation: the sinking drives an
+    # interior point to rest; that must be an error naming s, not a traceback or an endless trajectory
+    import yaml
+
+    src = vsgate.load_profile("ur10").source
+    data = yaml.safe_load(src.read_text())
+    data["urdf"] = str(src.parent / data["urdf"])
+    for j in data["joints"]:
+        j["viscous_friction"] = 250.0
+    prof = tmp_path / "visc.yaml"
+    prof.write_text(yaml.safe_dump(data))
+    wp = [[0.7593023466698443, -2.771571125375618, 2.2583630660427296, -0.8306229953449933, -2.1161629496781837,
+           0.790896478828252],
+          [0.74439093604867, -2.8629655646595786, 2.3149911346743544, -2.568400632826343, -1.564072068892671,
+           -0.12666589564869457],
+          [-0.5934943277708704, -2.250114710848788, 2.5124306620540873, -1.9378958251910197, -2.2727228329328883,
+           0.3970239806366216]]
+    req = {"profile": str(prof), "path": {"kind": "joint", "waypoints": wp}, "grid": 3}
+    assert vsgate.plan(req).report["peak"] <= 1.001  # the default method copes
+    for method in ({"discretization": "collocation", "pmv": "paper"}, {"variant": "paper"}):
+        with pytest.raises(InfeasibleError, match=r"comes to rest inside the path at s = .*more grid segments"):
+            vsgate.plan({**req, "method": method})
+
+
+def test_gravity_beyond_the_torque_limit_between_grid_points_is_named():
+    req = {"profile": "ur10", "grid": 2, "limits": {"torque_scale": 0.303},
+           "path": {"kind": "joint", "waypoints": [[0, -math.pi / 4, 0, 0, 0, 0], [0, 3 * math.pi / 4, 0, 0, 0, 0]]}}
+    with pytest.raises(InfeasibleError, match=r"at rest already violates the torque limit of joint 2"):
+        vsgate.plan(req)

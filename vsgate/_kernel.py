@@ -34,7 +34,7 @@ if _lib is not None:
     _lib.vs_sink.restype = _i
     _lib.vs_avc_atc.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _d, _d, _d]
     _lib.vs_avc_atc.restype = _i
-    _lib.vs_build.argtypes = [_i, _i] + [_d] * 10 + [_u8, _d, _i, _d, _i] + [_d] * 5 + [_u8, _d, _d, _d] \
+    _lib.vs_build.argtypes = [_i, _i] + [_d] * 10 + [_u8, _d, _i, _d, _i] + [_d] * 5 + [_u8, _d, _d, _i, _d] \
         + [_d] * 5 + [_pi]
     _lib.vs_build.restype = _i
 
@@ -93,8 +93,9 @@ def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int,
     status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
                           ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
     if status == 1:
-        raise InfeasibleError(f"velocity sinking cannot satisfy segment {seg.value} (row {seg_rows.row[row.value]}); "
-                              f"the grid may be too coarse")
+        from vsgate.vs import StuckError
+
+        raise StuckError(seg.value, int(seg_rows.row[row.value]))
     if status == 2:
         raise InfeasibleError(f"velocity sinking did not converge in {max_iterations} iterations")
     if status == 3:
@@ -126,18 +127,22 @@ def build_segments(rows, s: np.ndarray, interpolation: bool, mid_rows, mmv: np.n
         mid_ptrs = [None] * 5
     ds, ds_ptr = _ptr(np.diff(s))
     mmv_arr, mmv_ptr = _ptr(mmv)
-    out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
-    upper = np.empty(K, dtype=np.uint8)
-    row = np.empty(K, dtype=np.int32)
-    caps = np.full(N + 1, np.inf)
-    cap_n = max(N * K, 1)
-    c_seg = np.empty(cap_n, dtype=np.int32)
-    coupled = {name: np.empty(cap_n) for name in ("W", "p2", "q2", "p1", "q1")}
-    n_c = ctypes.c_int(0)
-    status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr, int(interpolation),
-                           mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
-                           upper.ctypes.data, row.ctypes.data, caps.ctypes.data, c_seg.ctypes.data,
-                           *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
+    capacity = 4 * N + 64  # coupled entries are few (near zero crossings of q'_j, midpoint velocity rows)
+    while True:
+        out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
+        upper = np.empty(K, dtype=np.uint8)
+        row = np.empty(K, dtype=np.int32)
+        caps = np.full(N + 1, np.inf)
+        c_seg = np.empty(capacity, dtype=np.int32)
+        coupled = {name: np.empty(capacity) for name in ("W", "p2", "q2", "p1", "q1")}
+        n_c = ctypes.c_int(0)
+        status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
+                               int(interpolation), mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
+                               upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
+                               *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
+        if status or n_c.value <= capacity:
+            break
+        capacity = n_c.value
     if status:
         raise RuntimeError(f"vs_build failed with status {status}")
     nc = n_c.value

@@ -198,13 +198,14 @@ static double own_bound(int m, const double *b, const double *e, const double *l
 /* Segment inequalities from point rows ((N+1) x m) and midpoint rows (N x m, or NULL), decoupled:
  * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/vs.py (same column layout).
  * Outputs: p2, p1, q2, q1, W (N x K), upper and row (K), caps (N+1, set to +inf by the caller),
- * the coupled entries (capacity N*K) and their count. */
+ * the coupled entries (at most c_capacity are written) and their count (all of them: if it exceeds
+ * c_capacity the caller calls again with room for all). */
 int vs_build(int N, int m, const double *a, const double *b, const double *e, const double *lo, const double *hi,
              const double *am, const double *bm, const double *em, const double *lom, const double *him,
              const unsigned char *is_vel, const double *ds, int interpolation, const double *mmv, int K,
              double *p2, double *p1, double *q2, double *q1, double *W, unsigned char *upper, int *row,
-             double *caps, int *c_seg, double *c_W, double *c_p2, double *c_q2, double *c_p1, double *c_q1,
-             int *n_coupled) {
+             double *caps, int c_capacity, int *c_seg, double *c_W, double *c_p2, double *c_q2, double *c_p1,
+             double *c_q1, int *n_coupled) {
     int nv = 0, k = 0, nc = 0;
     int *idx = malloc(sizeof(int) * (size_t)(m > 0 ? m : 1));
     if (!idx) return 3;
@@ -260,7 +261,10 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
                     lam = max_x(wc, P2 * Mi + Q2 * Mj, P1 * sqrt(Mi) + Q1 * sqrt(Mj));
                     if (lam * Mi < caps[i]) caps[i] = lam * Mi;
                     if (lam * Mj < caps[i + 1]) caps[i + 1] = lam * Mj;
-                    c_seg[nc] = i; c_W[nc] = wc; c_p2[nc] = P2; c_q2[nc] = Q2; c_p1[nc] = P1; c_q1[nc] = Q1; nc++;
+                    if (nc < c_capacity) {
+                        c_seg[nc] = i; c_W[nc] = wc; c_p2[nc] = P2; c_q2[nc] = Q2; c_p1[nc] = P1; c_q1[nc] = Q1;
+                    }
+                    nc++;
                     P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;
                 } else if (P2 <= 0 && Q2 <= 0 && P1 <= 0 && Q1 <= 0 && w >= 0) {  /* never violated */
                     P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;

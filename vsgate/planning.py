@@ -243,6 +243,8 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
             raise InfeasibleError(f"servo samples exceed a limit near t = {samples.t[int(np.argmax(util))]:.4f} s "
                                   f"after {MAX_REPAIR_ROUNDS} repair rounds")
         grid = algorithm.run(cap)
+    if isinstance(problem.path, JointSplinePath):  # the ends are the waypoints exactly, not to 1 ulp
+        samples.q[0], samples.q[-1] = problem.path.waypoints[0], problem.path.waypoints[-1]
     _check_sample_positions(problem, samples)
     timings["sampling"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t0

@@ -199,8 +199,8 @@ def _parse_method(m: Any) -> VsOptions:
         opts.scan_levels = v
     if "sink_step" in m:
         v = _number(m["sink_step"], "method.sink_step")
-        if not 0 < v < 0.5:
-            _fail("method.sink_step", f"must be in (0, 0.5), got {v}")
+        if not 1e-4 <= v < 0.5:
+            _fail("method.sink_step", f"must be in [0.0001, 0.5) (a fraction of ṡ per iteration), got {v}")
         opts.sink_step = v
     return opts
 

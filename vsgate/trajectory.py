@@ -18,7 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vsgate.errors import InfeasibleError
 from vsgate.vs import segment_durations
+
+#: longest trajectory resample() produces (10^7 samples: 11 h at 4 ms)
+MAX_SAMPLES = 10_000_000
 
 
 @dataclass
@@ -88,7 +92,11 @@ class TimedProfile:
 
 def resample(profile: TimedProfile, path, period: float, torque_fn=None) -> Samples:
     """Sample at t_k = k·period, k = 0..K, with t_K = K·period the (rounded-up) end at rest."""
-    K = max(1, int(np.ceil(profile.duration / period - 1e-9)))
+    n = profile.duration / period
+    if not np.isfinite(n) or n > MAX_SAMPLES:
+        raise InfeasibleError(f"the motion would take {profile.duration:.4g} s, over {MAX_SAMPLES} servo samples "
+                              f"of {period:g} s; check the limits and the grid")
+    K = max(1, int(np.ceil(n - 1e-9)))
     lam = profile.duration / (K * period)
     scaled = profile.scaled(lam)
     t = np.arange(K + 1) * period

@@ -49,6 +49,15 @@ from vsgate import _kernel
 VIOLATION_TOL = 1e-9
 
 
+class StuckError(InfeasibleError):
+    """A violated segment inequality that lowering either end cannot fix (segment index, point-row index);
+    :class:`VelocitySinking` turns it into a message naming s, the joint and the limit."""
+
+    def __init__(self, segment: int, row: int):
+        super().__init__(f"velocity sinking cannot satisfy segment {segment} (row {row}); the grid may be too coarse")
+        self.segment, self.row = segment, row
+
+
 @dataclass
 class VsOptions:
     """Method options; ``VsOptions.paper()`` is the paper's variant."""
@@ -330,8 +339,9 @@ class SegmentRows:
         seg, W, p2, q2, p1, q1 = self._coupled
         lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
         caps = np.full(self.W.shape[0] + 1, np.inf)
-        np.minimum.at(caps, seg, lam * Mi)
-        np.minimum.at(caps, seg + 1, lam * Mj)
+        with np.errstate(invalid="ignore"):  # an end estimated at rest stays at rest (no inf·0)
+            np.minimum.at(caps, seg, np.where(Mi > 0, lam * Mi, 0.0))
+            np.minimum.at(caps, seg + 1, np.where(Mj > 0, lam * Mj, 0.0))
         return caps
 
     def refined_caps(self, x: np.ndarray) -> np.ndarray:
@@ -501,9 +511,7 @@ def sink(seg_rows: SegmentRows, x: np.ndarray, options: VsOptions, history: list
         stuck = v & ~use_f & ~use_b
         if stuck.any():
             r = np.argwhere(stuck)[0]
-            raise InfeasibleError(
-                f"velocity sinking cannot satisfy segment {segs[r[0]]} (row {seg_rows.row[r[1]]}); "
-                f"the grid may be too coarse")
+            raise StuckError(int(segs[r[0]]), int(seg_rows.row[r[1]]))
         if options.sinking == "exact":  # lower to exactly the largest admissible value
             bf = np.where(use_f, np.where(rho_f >= 0, max_x(np.maximum(rho_f, 0.0), q2, seg_rows.q1[segs]), 0.0),
                           np.inf).min(axis=1)
@@ -538,6 +546,8 @@ class VelocitySinking:
         self.rows, self.s, self.options = rows, s, options
         self.x_start, self.x_end = x_start, x_end
         static_feasibility(rows, s)
+        if mid_rows is not None:
+            static_feasibility(mid_rows, 0.5 * (s[:-1] + s[1:]))
         avc, atc_exact = avc_atc_exact(rows, options.backend)
         if options.atc == "scan":
             finite = np.isfinite(avc)
@@ -577,7 +587,29 @@ class VelocitySinking:
                 break
         return best
 
+    def _describe_row(self, segment: int, row: int) -> str:
+        s = self.s
+        return (f"between s = {s[segment]:.6g} and s = {s[segment + 1]:.6g} the {self.rows.limit[row]} limit of joint "
+                f"{self.rows.joint[row] + 1} cannot be met by lowering the path velocity; use a finer grid")
+
+    def _check_moving(self, g: GridProfile) -> GridProfile:
+        """Refuse a profile that stops inside the path (a degenerate result of a coarse grid)."""
+        inner = g.x[1:-1]
+        scale = max(float(np.max(g.x)), 1e-300)
+        if inner.size and (np.min(inner) <= 1e-12 * scale or not np.isfinite(g.duration())):
+            i = int(np.argmin(inner)) + 1
+            raise InfeasibleError(f"the velocity profile comes to rest inside the path at s = {self.s[i]:.6g} "
+                                  f"(ṡ = {np.sqrt(max(g.x[i], 0.0)):.3g}); the grid is too coarse for these limits "
+                                  f"there: use more grid segments")
+        return g
+
     def _run(self, mmv: np.ndarray, keep_history: bool) -> GridProfile:
+        try:
+            return self._check_moving(self._run_once(mmv, keep_history))
+        except StuckError as exc:
+            raise InfeasibleError(self._describe_row(exc.segment, exc.row)) from None
+
+    def _run_once(self, mmv: np.ndarray, keep_history: bool) -> GridProfile:
         stop = self.options.pmv == "paper"
         v1 = forward_pass(self.seg_rows, mmv, self.x_start, self.options.backend, stop)
         v2 = backward_pass(self.seg_rows, mmv, self.x_end, self.options.backend, stop)
