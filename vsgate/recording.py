@@ -52,6 +52,7 @@ import json
 import logging
 import math
 import os
+import queue
 import re
 import threading
 import time
@@ -151,7 +152,8 @@ class Recorder(can.Listener):
 
     Hand it to :class:`vsgate.streamer.Streamer` as ``recorder`` (``streamer.recorder = rec``): the
     streamer passes the frames it sends (streaming thread) and the master's notifier the frames received
-    (notifier thread); writes are serialised by a lock. A write error (disk full) never reaches the
+    (notifier thread); both only enqueue, in arrival order, and a writer thread of the recorder does the
+    file I/O. A write error (disk full) never reaches the
     streamer: it is counted, logged and written to the sidecar (``write_errors``, ``write_error``).
     """
 
@@ -170,12 +172,25 @@ class Recorder(can.Listener):
         self.first_write_error = ""
         self.finished = False
         _write_json_atomic(self.sidecar_path, self.sidecar)
+        # the streaming thread only enqueues; the disk is written by this thread (no file I/O, and no lock
+        # held during I/O, in the real-time cycle or the notifier thread)
+        self._queue: "queue.SimpleQueue[can.Message | None]" = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._write_loop, name=f"vsgate-recorder-{self.log_path.stem}",
+                                        daemon=True)
+        self._thread.start()
 
     def on_message_received(self, msg: can.Message) -> None:
-        with self._lock:
+        with self._lock:  # held only to order the frame against finish(); no I/O here
             if self.finished:
                 self.write_errors += 1
                 self.first_write_error = self.first_write_error or "frame after the recording was finished"
+                return
+            self._queue.put(msg)
+
+    def _write_loop(self) -> None:
+        while True:
+            msg = self._queue.get()
+            if msg is None:
                 return
             if msg.channel is not None and msg.channel != self.channel:
                 msg = copy.copy(msg)  # received frames are shared with the other listeners: never modify them
@@ -187,7 +202,7 @@ class Recorder(can.Listener):
                 if not self.first_write_error:
                     self.first_write_error = f"{type(exc).__name__}: {exc}"
                     log.error("recording %s: frame not written: %s", self.log_path.name, exc)
-                return
+                continue
             if msg.is_rx:
                 self.frames_received += 1
             else:
@@ -207,6 +222,9 @@ class Recorder(can.Listener):
             if self.finished:
                 return self.sidecar
             self.finished = True
+            self._queue.put(None)
+        self._thread.join()  # every frame enqueued before finish() is written
+        with self._lock:
             try:
                 self._writer.stop()
             except OSError as exc:  # pragma: no cover - flush failure (disk full)
