@@ -250,6 +250,12 @@ class StreamerMotion:
         self._wake.set()  # fresh statuswords by SDO as soon as the streamer lets go
         self._sink(body)
 
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """Non-blocking: the running (or starting) motion quick-stops at its next cycle."""
+        with self._run_lock:
+            self._stop_requests += 1
+        self.streamer.stop(reason)
+
     def stop(self, timeout: float) -> bool:
         with self._run_lock:
             self._stop_requests += 1

@@ -238,6 +238,8 @@ class Gateway:
             try:
                 if self._closing.is_set():
                     raise GatewayClosing(f"gateway {self.options.robot} is shutting down")
+                if lane == "stop":
+                    self._request_stop_now()  # before anything can fail or queue: the arm stops even if busy
                 check_payload_size(query, self.options.max_payload)
                 if not self._pools[lane].submit(lambda: job(query)):
                     self._count("busy")
@@ -367,6 +369,18 @@ class Gateway:
         return self._planner.plan(approach_request)
 
     # ------------------------------------------------------------------ stop
+    def _request_stop_now(self) -> None:
+        """Zenoh callback thread: ask for the quick stop at once (non-blocking); the stop lane's worker
+        then waits for the drives to confirm it and answers."""
+        with self._exec_lock:
+            self._stop_generation += 1
+        request = getattr(self.motion, "request_stop", None)
+        if request is not None:
+            try:
+                request("stop requested over Zenoh")
+            except Exception:  # noqa: BLE001 - the worker's motion.stop() reports what is wrong
+                log.exception("immediate stop request failed")
+
     def _handle_stop(self, query: zenoh.Query) -> dict:
         if self.motion is None:
             raise SafetyError(f"gateway {self.options.robot} has no drives attached")
