@@ -283,3 +283,22 @@ def test_a_stop_during_a_slow_start_is_not_lost(profile):
         assert result.stats.samples_sent < len(samples.t) // 2
     finally:
         motion.close()
+
+
+def test_a_drive_that_stops_answering_while_idle_is_a_fault_and_blocks_execute(rig):
+    gw, client, motion = rig
+    drive = motion.sim_arm.drives[2]
+    q = actual_q(client)
+    with client.subscribe("events") as events:
+        drive.go_silent()
+        deadline = time.monotonic() + 20
+        faults = []
+        while not faults and time.monotonic() < deadline:
+            faults = [e for e in events.drain() if e["event"] == "fault"]
+            time.sleep(0.05)
+    assert faults and faults[0]["kind"] == "no_answer" and faults[0]["node"] == drive.node_id
+    state = client.next_state(5.0)
+    assert state["enabled"] is False
+    with pytest.raises(GatewayError):
+        client.execute(request=request_from(q, q + 0.1))
+    drive.go_silent(False)

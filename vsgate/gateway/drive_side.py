@@ -18,6 +18,7 @@ Stop while idle is a no-op (nothing is moving; the drives keep holding position)
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from typing import Any, Callable
@@ -77,6 +78,7 @@ class StreamerMotion:
         self._have_q = False
         self._statuswords: dict[int, int | None] = {d.node_id: None for d in profile.drives}
         self._idle_fault_reported: set[int] = set()
+        self._poll_failed = False
         self._last_fault: str | None = None
         self._closed = False
         #: the simulated arm when the drives are simulated in-process (``open_drive_side(sim_drives=True)``)
@@ -95,8 +97,25 @@ class StreamerMotion:
                 counts = self.master.actual_positions_counts()
                 states = self.master.states()
             except DriveError as exc:
+                # a drive that stops answering while idle is a fault: states unknown (so `enabled` is false
+                # and executes are refused), reported once until the drives answer again
                 log.warning("drive poll failed: %s", exc)
+                for node in self._statuswords:
+                    self._statuswords[node] = None
+                if not self._poll_failed:
+                    self._poll_failed = True
+                    self._last_fault = f"drives not answering: {exc}"
+                    node = getattr(exc, "node_id", None)
+                    if node is None:  # the master's messages name the node: "node 3 (elbow_joint): ..."
+                        m = re.search(r"\bnode (\d+)", str(exc))
+                        node = int(m.group(1)) if m else None
+                    self._sink({"event": "fault", "node": node, "code": None, "kind": "no_answer",
+                                "message": self._last_fault})
                 return
+        if self._poll_failed:
+            self._poll_failed = False
+            if self._last_fault and self._last_fault.startswith("drives not answering"):
+                self._last_fault = None
         self._counts = np.asarray(counts, dtype=np.int64)
         self._have_q = True
         self._statuswords.update(states)
