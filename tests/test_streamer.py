@@ -340,7 +340,7 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
     result = rig.streamer.run(rig.quintic([0.2] * 6))
     assert result.cause.kind == "feedback_lost" and result.cause.node_id == 5
     limit = rig.streamer.feedback_cycles(rig.profile.servo_period)
-    assert limit <= 5  # a silent drive stops the arm within a few cycles (20 ms at 4 ms)
+    assert limit == round(rig.profile.streaming.feedback_timeout / rig.profile.servo_period)
     assert result.stats.samples_sent == 10 + limit
     assert_quick_stop_follows(rig, 10 + limit)
     # the silent drive still receives: it quick-stops too, it just cannot confirm

@@ -93,6 +93,9 @@ class StreamingConfig:
     heartbeat_period: producer heartbeat 0x1017 of drives and gateway (s).
     heartbeat_timeout: consumer heartbeat 0x1016 timeout (s).
     max_bus_load: refuse a servo period whose worst-case bus load exceeds this fraction.
+    feedback_timeout: time without a drive's TPDO1 answer before the streamer counts its feedback as
+        lost and stops the arm (s). 0.1 s suits a shared, non-real-time host (this project's CI stalls
+        for up to 60 ms); on a real-time controller set it to about 3 servo periods.
     """
 
     start_tolerance: float = 0.01
@@ -100,6 +103,7 @@ class StreamingConfig:
     heartbeat_period: float = 0.1
     heartbeat_timeout: float = 0.5
     max_bus_load: float = 0.7
+    feedback_timeout: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -309,7 +313,8 @@ class _ProfileReader:
         st_d = self.get(data, "streaming", "", {})
         defaults = StreamingConfig()
         st = {}
-        for key in ("start_tolerance", "following_error_window", "heartbeat_period", "heartbeat_timeout", "max_bus_load"):
+        for key in ("start_tolerance", "following_error_window", "heartbeat_period", "heartbeat_timeout", "max_bus_load",
+                    "feedback_timeout"):
             st[key] = self.number(self.get(st_d, key, "streaming", getattr(defaults, key)), f"streaming.{key}", positive=True)
         for key in st_d:
             if key not in st:

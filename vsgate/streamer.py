@@ -237,7 +237,7 @@ class Streamer:
     stop_cycles: cycles of quick-stop frames + SYNC on a stop.
     overrun_threshold: lateness (fraction of the period) above which a cycle is an overrun.
     feedback_timeout: s without TPDO1 from a drive before its feedback counts as lost
-        (default max(3 periods, 20 ms)).
+        (default: the profile's ``streaming.feedback_timeout``).
     send_timeout: s a frame may wait for bus buffer space (default: one period).
     realtime / rt_priority: ask for SCHED_FIFO at this priority during a run.
     recorder: ``can.Listener`` or callable getting every frame sent and received during a run.
@@ -256,8 +256,7 @@ class Streamer:
         self.settle_cycles = int(settle_cycles)
         self.stop_cycles = max(1, int(stop_cycles))
         self.overrun_threshold = float(overrun_threshold)
-        #: None: max(3 cycles, 20 ms) -- a silent drive stops the arm within a few cycles, while a
-        #: feedback frame delayed by a scheduling hiccup of this process is not taken for a dead drive
+        #: None: the profile's ``streaming.feedback_timeout`` (0.1 s by default; ~3 periods on a real-time host)
         self.feedback_timeout = None if feedback_timeout is None else float(feedback_timeout)
         self.send_timeout = send_timeout
         self.realtime = realtime
@@ -329,7 +328,7 @@ class Streamer:
 
     def feedback_cycles(self, period: float) -> int:
         """Cycles without TPDO1 from a drive after which its feedback counts as lost."""
-        timeout = self.feedback_timeout if self.feedback_timeout is not None else max(3 * period, 0.02)
+        timeout = self.feedback_timeout if self.feedback_timeout is not None else self.profile.streaming.feedback_timeout
         return max(2, math.ceil(timeout / period - 1e-9))
 
     # ------------------------------------------------------------------ preparation
