@@ -2,6 +2,7 @@
 (python-can virtual bus, real canopen stack) and real Zenoh sessions on loopback."""
 from __future__ import annotations
 
+import contextlib
 import secrets
 import time
 
@@ -22,10 +23,10 @@ def profile():
     return load_profile("ur10")
 
 
-@pytest.fixture
-def rig(profile):
+@contextlib.contextmanager
+def make_rig(profile, **drive_side):
     """(gateway, client, motion) with simulated drives on a fresh virtual bus; everything closed afterwards."""
-    motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True)
+    motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True, **drive_side)
     port = free_port()
     gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
                  profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
@@ -37,6 +38,12 @@ def rig(profile):
     finally:
         client.close()
         gw.close()
+
+
+@pytest.fixture
+def rig(profile):
+    with make_rig(profile) as r:
+        yield r
 
 
 def actual_q(client) -> np.ndarray:
@@ -225,24 +232,13 @@ def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, pr
 def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path):
     from vsgate.recording import RecordingStore, read_recording
 
-    motion = open_drive_side(profile, f"virtual:gw-rec-{secrets.token_hex(4)}", sim_drives=True,
-                             recordings=RecordingStore(tmp_path, keep=5))
-    port = free_port()
-    gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
-                 profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
-    gw.start()
-    client = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
-    try:
-        client.wait_alive()
+    with make_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
         q0 = actual_q(client)
         before = [list(d.latched_targets) for d in motion.sim_arm.drives]
         end = client.execute_and_wait(request=request_from(q0, q0 + np.array([0.3, -0.2, 0.2, 0.1, 0.2, -0.3])))
         assert end["event"] == "finished"
         rec = read_recording(end["recording"], profile)
         latched = [list(d.latched_targets)[len(b):] for d, b in zip(motion.sim_arm.drives, before)]
-    finally:
-        client.close()
-        gw.close()
     n = end["statistics"]["samples_sent"]
     assert rec.trajectory.n_samples == n and rec.sidecar["complete"]
     # frame for frame: the targets in the log are the targets every drive latched, in order
