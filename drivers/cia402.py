@@ -10,6 +10,7 @@ converts from the joint's SI values (rad) with the profile's
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -54,6 +55,8 @@ _ENABLE_STEP: dict[Cia402State, tuple[str, int]] = {
     Cia402State.SWITCHED_ON: ("enable operation", Controlword.ENABLE_OPERATION),
     Cia402State.QUICK_STOP_ACTIVE: ("disable voltage", Controlword.DISABLE_VOLTAGE),
 }
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -197,10 +200,14 @@ class Cia402Drive:
             # losing the gateway = fault: the drive ramps down (0x605E) and stays faulted until a conscious reset
             self._sdo_write(AbortConnectionOptionCode.INDEX, None, AbortConnectionOptionCode.FAULT,
                             "abort connection option code (fault)")
+        else:
+            log.warning("%s: the object dictionary has no 0x6007 abort connection option code: what the drive "
+                        "does when the gateway's heartbeat stops is its vendor default", self.who)
 
     def software_limits_counts(self, position_limits: tuple[float, float]) -> tuple[int, int]:
         """0x607D (min, max) in counts for joint limits (rad); with direction -1 the lower joint limit
-        is the upper count limit. Counts are rounded inwards so that the limit itself is admissible."""
+        is the upper count limit. Rounded to the nearest count, like every setpoint (DriveMapping.to_counts),
+        so a setpoint at the limit itself is admissible (at most half a count beyond the limit in rad)."""
         a, b = (int(c) for c in self.mapping.to_counts(list(position_limits)))
         lo, hi = min(a, b), max(a, b)
         return max(lo, TargetPosition.MIN), min(hi, TargetPosition.MAX)
