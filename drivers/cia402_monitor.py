@@ -83,12 +83,7 @@ class HeartbeatConsumer:
                 sleep(poll)
             return True
         with self._cond:
-            while not predicate(self):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
-            return True
+            return self._cond.wait_for(lambda: predicate(self), max(0.0, deadline - time.monotonic()))
 
 
 class EmcyWatch:
@@ -173,14 +168,8 @@ class Tpdo1Feedback:
 
     def wait_count(self, count: int, timeout: float) -> bool:
         """Block (real time, at most ``timeout`` s) until ``count`` TPDO1 frames have been received in total."""
-        deadline = time.monotonic() + timeout
         with self._cond:
-            while self.count < count:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
-            return True
+            return self._cond.wait_for(lambda: self.count >= count, timeout)
 
 
 class FaultMonitor:
