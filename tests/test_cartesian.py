@@ -24,11 +24,6 @@ def paper():
 
 
 @pytest.fixture(scope="module")
-def ur10():
-    return vsgate.load_profile("ur10")
-
-
-@pytest.fixture(scope="module")
 def paths(paper, ur10):
     return {
         "paper-line": LinePath(paper, *PAPER_LINE),

@@ -19,11 +19,6 @@ INT32 = (-(2 ** 31), 2 ** 31 - 1)
 
 
 @pytest.fixture(scope="module")
-def ur10():
-    return vsgate.load_profile("ur10")
-
-
-@pytest.fixture(scope="module")
 def paper():
     return vsgate.load_profile("paper-arm")
 

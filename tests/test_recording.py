@@ -55,11 +55,6 @@ def record_execution(directory, traj: SampledTrajectory, profile, label: str = "
 
 
 @pytest.fixture(scope="module")
-def ur10():
-    return load_profile("ur10")
-
-
-@pytest.fixture(scope="module")
 def recorded(ur10, tmp_path_factory):
     directory = tmp_path_factory.mktemp("recordings")
     traj = out_and_back(ur10.home, ur10.servo_period)

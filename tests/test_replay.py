@@ -42,11 +42,6 @@ def quintic(q0, delta, period: float, duration: float = 0.4) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def ur10():
-    return load_profile("ur10")
-
-
-@pytest.fixture(scope="module")
 def files(ur10, tmp_path_factory):
     """Plan NPZs (out-and-back loop, one-way move) and a recording of the out-and-back plan made by the tool."""
     d = tmp_path_factory.mktemp("replay")
