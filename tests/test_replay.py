@@ -23,7 +23,6 @@ from drivers.cia402_objects import RPDO1_STRUCT, Sync
 from drivers.sim_drive import DriveState
 from tools.replay import Lockstep, main, retime
 from vsgate.errors import SafetyError
-from vsgate.profile import load_profile
 from vsgate.recording import RecordingStore, read_recording, write_plan_npz
 from vsgate.stream_checks import SampledTrajectory
 
