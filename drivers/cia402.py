@@ -2,7 +2,7 @@
 
 One :class:`Cia402Drive` wraps one ``canopen.RemoteNode``. Everything here is
 acyclic (SDO and NMT); the cyclic traffic (RPDO1 + SYNC out, TPDO1 in) belongs
-to :mod:`vsgate.streamer` and :mod:`drivers.cia402_monitor`.
+to :mod:`vsgate.streaming.streamer` and :mod:`drivers.cia402_monitor`.
 
 Units: the drive works in counts (0x607A, 0x6064, 0x607D, 0x6065); this class
 converts from the joint's SI values (rad) with the profile's

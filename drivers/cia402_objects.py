@@ -13,11 +13,15 @@ import enum
 import math
 import struct
 from dataclasses import dataclass
+from pathlib import Path
 
 from vsgate.errors import DriveError
 
 #: Node id of the vsgate gateway itself (it produces heartbeat COB-ID 0x700 + 127 = 0x77F).
 GATEWAY_NODE_ID = 127
+
+#: The object dictionary of vsgate's servo drive, which the master and the simulated drives default to.
+DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
 
 
 # --------------------------------------------------------------------------- CiA 301 communication objects

@@ -38,13 +38,12 @@ import numpy as np
 
 from drivers.cia402 import Cia402Drive, DriveSettings
 from drivers.cia402_monitor import FaultMonitor
-from drivers.cia402_objects import GATEWAY_NODE_ID, Heartbeat, NmtState
+from drivers.cia402_objects import DEFAULT_EDS, GATEWAY_NODE_ID, Heartbeat, NmtState
 from vsgate.errors import DriveError
 from vsgate.profile import Profile
-from vsgate.stream_checks import max_velocity_counts
+from vsgate.streaming.checks import max_velocity_counts
 
 #: EDS of vsgate's servo (the simulated drive); a real drive's EDS can be passed instead
-DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
 
 Clock = Callable[[], float]
 Sleep = Callable[[float], None]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vsgate.busload import check_bus_load, csp_bus_load, profile_bus_load, worst_case_frame_bits
+from vsgate.streaming.busload import check_bus_load, csp_bus_load, profile_bus_load, worst_case_frame_bits
 from vsgate.errors import SafetyError
 from vsgate.profile import BusConfig, DriveMapping, Profile, StreamingConfig
 

@@ -1,5 +1,5 @@
 """CiA 402 master side: protocol object encodings, and boot / configuration / state machine against the
-drive-side simulated drives (drivers.sim_drive) on a python-can virtual bus with the real canopen stack."""
+drive-side simulated drives (drivers.sim.drive) on a python-can virtual bus with the real canopen stack."""
 from __future__ import annotations
 
 import pytest
@@ -82,10 +82,10 @@ import can  # noqa: E402
 
 from drivers.cia402 import Cia402Drive  # noqa: E402
 from drivers.master import Cia402Master  # noqa: E402
-from drivers.sim_cia402 import DriveState  # noqa: E402
-from drivers.sim_drive import ManualClock, SimArm  # noqa: E402
+from drivers.sim.state_machine import DriveState  # noqa: E402
+from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
-from vsgate.stream_checks import max_velocity_counts  # noqa: E402
+from vsgate.streaming.checks import max_velocity_counts  # noqa: E402
 
 _channels = itertools.count()
 

@@ -11,7 +11,7 @@ import pytest
 
 from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-from vsgate.gateway.drive_side import open_drive_side
+from vsgate.gateway.streamer_motion import open_drive_side
 from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
 
@@ -230,7 +230,7 @@ def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, pr
 
 
 def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path):
-    from vsgate.recording import RecordingStore, read_recording
+    from vsgate.recording.store import RecordingStore, read_recording
 
     with make_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
         q0 = actual_q(client)

@@ -12,7 +12,7 @@ from vsgate.gateway.config import (DEFAULT_ENDPOINT, ZenohConfigError, ZenohSett
                                    effective_endpoints, exposure_warnings, is_loopback_endpoint, multicast_enabled)
 from vsgate.gateway.protocol import Keys, PayloadTooLarge, decode_json_object, to_json_bytes
 from vsgate.gateway.store import LruStore
-from vsgate.gateway.workers import WorkerPool
+from vsgate.gateway.lanes import WorkerPool
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "zenoh"
 

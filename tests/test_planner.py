@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 import vsgate
 from vsgate.errors import InfeasibleError, PathError, ProfileError, RequestError
-from vsgate.trajectory_io import read_samples
+from vsgate.planner.trajectory_io import read_samples
 
 UR10_WP = [[0.0, -1.57, 1.57, 0.0, 1.57, 0.0], [1.0, -1.0, 1.0, 0.5, 1.0, 0.5], [2.0, -1.5, 0.5, -0.5, 1.5, 1.0]]
 LINE = {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]}
@@ -46,7 +46,7 @@ def toppra_duration(plan, N):
     inst = algo.TOPPRA(cs, path, gridpoints=np.linspace(*path.path_interval, N + 1),
                        parametrizer="ParametrizeConstAccel")
     sdd, sd, _ = inst.compute_parameterization(0, 0)
-    from vsgate.vs import segment_durations
+    from vsgate.planner.sinking import segment_durations
 
     return float(segment_durations(inst.gridpoints, sd ** 2).sum())
 

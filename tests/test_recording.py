@@ -1,7 +1,7 @@
-"""Recording (vsgate.recording): a real execution on simulated CiA 402 drives (drivers.sim_drive.SimArm) on a
+"""Recording (vsgate.recording.store): a real execution on simulated CiA 402 drives (drivers.sim.drive.SimArm) on a
 python-can virtual bus, real canopen master and streamer, recorded to a candump log + JSON sidecar; read back
 with python-can's LogReader and vsgate's decoder; every kind of bad file refused with a message naming it;
-retention; plan files. Deterministic: tools.replay.Lockstep (manual clock), no wall-clock assertion.
+retention; plan files. Deterministic: vsgate.replay.Lockstep (manual clock), no wall-clock assertion.
 """
 from __future__ import annotations
 
@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, TPDO1_STRUCT, Sync, rpdo1_cob_id, tpdo1_cob_id
-from tools.replay import DriveSide, Lockstep
+from vsgate.replay import DriveSide, Lockstep
 from vsgate.errors import RequestError
 from vsgate.profile import load_profile
-from vsgate.recording import (DEFAULT_KEEP, SIDECAR_FORMAT, RecordingStore, decode_cycles, default_directory,
+from vsgate.recording.store import (DEFAULT_KEEP, SIDECAR_FORMAT, RecordingStore, decode_cycles, default_directory,
                               default_keep, load_setpoints, read_plan_file, read_recording, write_plan_npz)
-from vsgate.stream_checks import SampledTrajectory
+from vsgate.streaming.checks import SampledTrajectory
 
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])
@@ -352,9 +352,9 @@ def test_frames_after_finish_are_counted_not_silently_dropped(ur10, tmp_path):
 # --------------------------------------------------------------------------- plan files
 
 def test_plan_files_of_vsgate_plan_out_are_read(ur10, tmp_path):
-    """Both files ``vsgate plan --out`` writes (vsgate.trajectory_io), from a real plan."""
+    """Both files ``vsgate plan --out`` writes (vsgate.planner.trajectory_io), from a real plan."""
     import vsgate
-    from vsgate.trajectory_io import write_samples
+    from vsgate.planner.trajectory_io import write_samples
 
     goal = ur10.home + np.array([0.4, -0.3, 0.2, 0.1, -0.2, 0.3])
     plan = vsgate.plan({"profile": "ur10", "grid": 200,

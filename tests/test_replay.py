@@ -1,6 +1,6 @@
-"""vsgate-replay (tools/replay.py) end to end through ``main(argv)``: simulated CiA 402 drives in-process
+"""vsgate-replay (vsgate/replay.py) end to end through ``main(argv)``: simulated CiA 402 drives in-process
 (``--sim-drives``) on a python-can virtual bus (a unique channel per test), the real canopen master and the
-streamer, in lockstep with a manual clock (tools.replay.Lockstep): no wall-clock assertion anywhere.
+streamer, in lockstep with a manual clock (vsgate.replay.Lockstep): no wall-clock assertion anywhere.
 
 A listener bus on the same virtual channel sees every frame anyone sends, so "nothing sent" is checked on the
 bus itself.
@@ -20,11 +20,11 @@ import numpy as np
 import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, Sync
-from drivers.sim_drive import DriveState
-from tools.replay import Lockstep, main, retime
+from drivers.sim.drive import DriveState
+from vsgate.replay import Lockstep, main, retime
 from vsgate.errors import SafetyError
-from vsgate.recording import RecordingStore, read_recording, write_plan_npz
-from vsgate.stream_checks import SampledTrajectory
+from vsgate.recording.store import RecordingStore, read_recording, write_plan_npz
+from vsgate.streaming.checks import SampledTrajectory
 
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])
@@ -358,11 +358,11 @@ def test_bad_options_are_named(files):
 
 
 def test_a_real_time_optimal_plan_replays_in_loops_and_at_half_rate(ur10, tmp_path):
-    """vsgate.plan output (limits reached on some joint) written by vsgate.trajectory_io, as vsgate plan --out
+    """vsgate.plan output (limits reached on some joint) written by vsgate.planner.trajectory_io, as vsgate plan --out
     does: accepted at rate 1 (the finite-difference acceleration check does not refuse a feasible plan),
     re-timed at 0.5, looped."""
     import vsgate
-    from vsgate.trajectory_io import write_samples
+    from vsgate.planner.trajectory_io import write_samples
 
     goal = ur10.home + np.array([0.6, -0.3, 0.4, -0.5, 0.6, 0.9])
     plan = vsgate.plan({"profile": "ur10", "grid": 300,
@@ -383,12 +383,12 @@ def test_console_script_dry_run_in_its_own_process(files):
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(files["recording"]), "--profile", "ur10",
+    proc = subprocess.run([sys.executable, "-m", "vsgate.replay", str(files["recording"]), "--profile", "ur10",
                            "--dry-run"], capture_output=True, text=True, timeout=120,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, proc.stderr
     assert "dry run: nothing sent on the bus" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "tools.replay", str(files["recording"]), "--profile", "ur10",
+    proc = subprocess.run([sys.executable, "-m", "vsgate.replay", str(files["recording"]), "--profile", "ur10",
                            "--rate", "-1"], capture_output=True, text=True, timeout=120,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 2 and "vsgate-replay: error: --rate: -1.0 must be a positive number" in proc.stderr
@@ -408,7 +408,7 @@ def test_replay_over_a_loopback_remote_bus(files, ur10):
 
 
 def test_torque_check_for_faster_replays(files, ur10):
-    from tools.replay import check_torque, joint_torques
+    from vsgate.replay import check_torque, joint_torques
 
     traj = SampledTrajectory(files["loop_q"], ur10.servo_period)
     peak = check_torque(traj, ur10)

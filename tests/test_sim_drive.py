@@ -1,4 +1,4 @@
-"""Simulated CiA 402 drives (drivers.sim_drive) against a real canopen master.
+"""Simulated CiA 402 drives (drivers.sim.drive) against a real canopen master.
 
 The master is a plain ``canopen.Network`` with ``RemoteNode``s built from the
 drives' EDS, on a python-can virtual bus (unique channel per test); the
@@ -20,8 +20,8 @@ import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.bus import RemoteBusServer, open_bus
-from drivers.sim_cia402 import DriveState, Statusword
-from drivers.sim_drive import (
+from drivers.sim.state_machine import DriveState, Statusword
+from drivers.sim.drive import (
     DEFAULT_EDS,
     EMCY_FOLLOWING_ERROR,
     EMCY_HEARTBEAT,
@@ -921,7 +921,7 @@ def test_remote_bus_sim_drives_subprocess_boots_and_follows(profile):
 # ============================================================================ motor model
 
 def test_tracking_axis_matches_fine_integration_and_trails_without_overshoot():
-    from drivers.sim_motor import TrackingAxis
+    from drivers.sim.motor import TrackingAxis
 
     omega, dt = 2 * 3.141592653589793 * 25, 0.004
     exact = TrackingAxis(0.0, omega)
@@ -943,7 +943,7 @@ def test_tracking_axis_matches_fine_integration_and_trails_without_overshoot():
 
 
 def test_decelerate_stops_in_v_squared_over_2a():
-    from drivers.sim_motor import TrackingAxis
+    from drivers.sim.motor import TrackingAxis
 
     axis = TrackingAxis(0.0, 100.0)
     axis.state.velocity = 1000.0

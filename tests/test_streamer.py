@@ -1,5 +1,5 @@
-"""CSP streamer end to end: the master (drivers.master) and streamer (vsgate.streamer) against six simulated
-CiA 402 drives (drivers.sim_drive.SimArm) on a python-can virtual bus, real canopen stack on both sides.
+"""CSP streamer end to end: the master (drivers.master) and streamer (vsgate.streaming.streamer) against six simulated
+CiA 402 drives (drivers.sim.drive.SimArm) on a python-can virtual bus, real canopen stack on both sides.
 
 Determinism: master, streamer and simulated drives share one ManualClock. The streamer's injected sleep
 (:class:`Lockstep`) waits until every drive has answered the last SYNC with its TPDO1, then advances the
@@ -19,12 +19,12 @@ import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statusword
 from drivers.master import Cia402Master
-from drivers.sim_cia402 import DriveState
-from drivers.sim_drive import ManualClock, SimArm
+from drivers.sim.state_machine import DriveState
+from drivers.sim.drive import ManualClock, SimArm
 from vsgate.errors import DriveError, SafetyError
 from vsgate.profile import load_profile
-from vsgate.stream_checks import SampledTrajectory
-from vsgate.streamer import Streamer
+from vsgate.streaming.checks import SampledTrajectory
+from vsgate.streaming.streamer import Streamer
 
 _channels = itertools.count()
 STOPPED_SIM_STATES = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED,
@@ -670,7 +670,7 @@ def test_recorder_gets_every_frame_sent_and_received(rig):
 
 
 def test_payload_buffer_holds_every_setpoint_as_6_byte_rpdo1():
-    from vsgate.streamer import build_payloads
+    from vsgate.streaming.streamer import build_payloads
 
     counts = np.array([[1, -2, 3], [2**31 - 1, -(2**31), 0]], dtype=np.int64)
     buf = build_payloads(counts)
@@ -685,7 +685,7 @@ def test_payload_buffer_holds_every_setpoint_as_6_byte_rpdo1():
 def test_a_time_optimal_plan_streams_exactly(rig):
     """A trajectory from the planner (vsgate.plan) saturates velocity limits: it must pass the pre-motion
     checks (tolerance consistent with the planner's) and be latched exactly."""
-    from vsgate.planning import plan
+    from vsgate.planner.planning import plan
 
     q0 = rig.master.actual_positions()
     q1 = q0 + np.array([0.4, -0.3, 0.3, 0.5, -0.5, 0.6])
@@ -704,7 +704,7 @@ def test_a_time_optimal_plan_streams_exactly(rig):
 def test_velocity_check_boundary_agrees_with_the_drives_0x607F_guard(rig):
     """A step of exactly the largest admissible count change is accepted by us and by the drive (whose
     0x607F the master wrote with the same tolerance); one count more is refused before any frame."""
-    from vsgate.stream_checks import max_step_counts
+    from vsgate.streaming.checks import max_step_counts
 
     period = rig.profile.servo_period
     m = rig.profile.drives[0]

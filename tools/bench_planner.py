@@ -3,7 +3,7 @@
 Cases: several random UR10 joint-space splines (seeded, 3–5 waypoints inside the position limits) and
 the paper's line and circle on ``paper-arm``. Every case is solved at each grid size N (segments) by
 
-* **VS**: ``vsgate.planning.solve_problem`` on a prebuilt :class:`~vsgate.planning.Problem` (path object
+* **VS**: ``vsgate.planner.planning.solve_problem`` on a prebuilt :class:`~vsgate.planner.planning.Problem` (path object
   + limits). Compute time = the report's ``constraints + vs + grid_check`` stages (problem → grid profile;
   ``grid_check`` only where the planner reports it as a stage). Repair rounds triggered by the servo
   samples run in the ``sampling`` stage and are not in this time.
@@ -46,10 +46,10 @@ if __package__ in (None, ""):  # run as a script: make the repo importable
     sys.path.insert(0, str(FsPath(__file__).resolve().parents[1]))
 
 from vsgate.errors import VsgateError  # noqa: E402
-from vsgate.planning import Plan, Problem, build_constraints, build_path, cached_profile, solve_problem  # noqa: E402
+from vsgate.planner.planning import Plan, Problem, build_constraints, build_path, cached_profile, solve_problem  # noqa: E402
 from vsgate.profile import Profile  # noqa: E402
-from vsgate.request import PlanRequest, parse_request  # noqa: E402
-from vsgate.vs import segment_durations  # noqa: E402
+from vsgate.planner.request import PlanRequest, parse_request  # noqa: E402
+from vsgate.planner.sinking import segment_durations  # noqa: E402
 
 #: the paper's line (m, paper-arm base frame)
 PAPER_LINE = {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]}
@@ -139,8 +139,8 @@ def build_case(case: Case, rnea_threads: int | None = None) -> Built:
     req = plan_request(case, 10)
     constraints = build_constraints(req, profile)
     if rnea_threads is not None:
-        from vsgate.constraints import JointTorqueConstraint
-        from vsgate.dynamics import InverseDynamics
+        from vsgate.planner.constraints import JointTorqueConstraint
+        from vsgate.planner.dynamics import InverseDynamics
 
         constraints = [JointTorqueConstraint(profile.model, c.tau_max, c.coulomb, c.viscous,
                                              InverseDynamics(profile.model, threads=rnea_threads))

@@ -31,10 +31,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from drivers.master import Cia402Master  # noqa: E402
-from drivers.sim_drive import ManualClock, SimArm  # noqa: E402
+from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
-from vsgate.stream_checks import SampledTrajectory  # noqa: E402
-from vsgate.streamer import Streamer  # noqa: E402
+from vsgate.streaming.checks import SampledTrajectory  # noqa: E402
+from vsgate.streaming.streamer import Streamer  # noqa: E402
 
 
 def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.2) -> SampledTrajectory:

@@ -17,7 +17,7 @@ __all__ = ["plan", "Plan", "load_profile", "Profile", "VsgateError", "RequestErr
 
 def __getattr__(name: str):
     if name in ("plan", "Plan"):
-        from vsgate import planning
+        from vsgate.planner import planning
 
         return getattr(planning, name)
     raise AttributeError(name)

@@ -57,7 +57,7 @@ def read_json(source: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import DEFAULT_ENDPOINT, build_config
-    from vsgate.gateway.progress import ProgressBar, format_result
+    from vsgate.commands.progress import ProgressBar, format_result
 
     settings = zenoh_settings(args)
     if settings.config_file is None and settings.mode is None:

@@ -48,8 +48,8 @@ def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-    from vsgate.gateway.drive_side import open_drive_side
-    from vsgate.gateway.progress import ProgressBar, format_result
+    from vsgate.gateway.streamer_motion import open_drive_side
+    from vsgate.commands.progress import ProgressBar, format_result
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
 
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"vsgate demo: {profile.name}, simulated drives on {bus}, gateway on {endpoint}", flush=True)
     recordings = None
     if not args.no_record:
-        from vsgate.recording import RecordingStore
+        from vsgate.recording.store import RecordingStore
 
         recordings = RecordingStore(args.record_dir)
     motion = open_drive_side(profile, bus, sim_drives=True, recordings=recordings)

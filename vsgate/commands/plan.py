@@ -16,8 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from vsgate.planning import plan
-    from vsgate.trajectory_io import write_samples
+    from vsgate.planner.planning import plan
+    from vsgate.planner.trajectory_io import write_samples
 
     if args.request == "-":
         text = sys.stdin.read()

@@ -55,7 +55,7 @@ def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsgate.gateway.drive_side import open_drive_side
+    from vsgate.gateway.streamer_motion import open_drive_side
     from vsgate.gateway.protocol import Keys
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         Keys(robot)  # a bad --name fails here, before any drive is touched
         recordings = None
         if not args.no_record:
-            from vsgate.recording import RecordingStore
+            from vsgate.recording.store import RecordingStore
 
             recordings = RecordingStore(args.record_dir, args.keep)
         motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives, recordings=recordings)

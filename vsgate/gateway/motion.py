@@ -1,7 +1,7 @@
 """What the gateway needs from the drive side, as one small interface.
 
 :class:`MotionController` is implemented by :class:`vsgate.gateway.streamer_motion.StreamerMotion`
-on top of ``drivers.cia402`` and ``vsgate.streamer``; the gateway itself never
+on top of ``drivers.cia402`` and ``vsgate.streaming.streamer``; the gateway itself never
 touches CANopen. All positions are joint angles in rad (URDF joint order).
 """
 from __future__ import annotations

@@ -20,11 +20,11 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
 - liveliness token ``vsgate/ROBOT/alive``.
 
 Threading: Zenoh callbacks only size-check a query and hand it to a bounded
-:class:`~vsgate.gateway.workers.WorkerPool` (plan lane, execute lane, stop
+:class:`~vsgate.gateway.lanes.WorkerPool` (plan lane, execute lane, stop
 lane, so a queue of plans never delays a stop). A full lane is answered
 ``busy`` at once. Every query is answered (reply or ``reply_err`` with
 ``{code, message}``) and then dropped, so no client waits for a timeout.
-Planning runs in spawned processes (:mod:`vsgate.gateway.planner`) so it does
+Planning runs in spawned processes (:mod:`vsgate.gateway.planner_pool`) so it does
 not take the GIL from the servo thread. Motion events from the streamer go
 through a queue to a publisher thread: a congested Zenoh link never blocks the
 streamer. An execution belongs to the gateway, not to the client that asked
@@ -47,7 +47,7 @@ import zenoh
 from vsgate.errors import RequestError, SafetyError, VsgateError
 from vsgate.gateway.config import ZenohConfigError
 from vsgate.gateway.motion import MotionController, MotionSnapshot
-from vsgate.gateway.planner import Planner, PlanResult
+from vsgate.gateway.planner_pool import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
 from vsgate.gateway.store import LruStore, new_id
@@ -140,7 +140,7 @@ class Gateway:
         self.close()
 
     def start(self) -> None:
-        from vsgate.gateway.workers import WorkerPool
+        from vsgate.gateway.lanes import WorkerPool
 
         o = self.options
         self._pools = {

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsgate.dynamics import InverseDynamics
+from vsgate.planner.dynamics import InverseDynamics
 
 
 @dataclass(frozen=True)

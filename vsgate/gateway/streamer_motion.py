@@ -1,4 +1,4 @@
-"""The gateway's drive side: ``drivers.master.Cia402Master`` + ``vsgate.streamer.Streamer`` behind
+"""The gateway's drive side: ``drivers.master.Cia402Master`` + ``vsgate.streaming.streamer.Streamer`` behind
 :class:`vsgate.gateway.motion.MotionController`.
 
 Feedback without blocking: while a trajectory streams, positions and statuswords come from the
@@ -29,7 +29,7 @@ from drivers.cia402_objects import Cia402State, NmtState, Statusword
 from vsgate.errors import DriveError, SafetyError
 from vsgate.gateway.motion import DriveStatus, EventSink, ExecutionProgress, MotionSnapshot
 from vsgate.profile import Profile
-from vsgate.stream_checks import SampledTrajectory
+from vsgate.streaming.checks import SampledTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ class StreamerMotion:
     def __init__(self, profile: Profile, master, streamer, *, closers: list[Callable[[], Any]] | None = None,
                  idle_poll: float = 0.2, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], Any] | None = None, recordings=None, bus_spec: str = ""):
-        """recordings: a :class:`vsgate.recording.RecordingStore`; every execution is then recorded
+        """recordings: a :class:`vsgate.recording.store.RecordingStore`; every execution is then recorded
         there (CAN log + sidecar), its path reported in the end event as ``"recording"``."""
         self.profile = profile
         self.recordings = recordings
@@ -337,7 +337,7 @@ def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False
     (everything opened so far is closed again)."""
     from drivers.bus import open_bus
     from drivers.master import Cia402Master
-    from vsgate.streamer import Streamer
+    from vsgate.streaming.streamer import Streamer
 
     closers: list[Callable[[], Any]] = []
 
@@ -355,7 +355,7 @@ def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False
         closers.append(master.close)
         master.connect()  # listen first, so the simulated drives' boot-up messages are seen
         if sim_drives:
-            from drivers.sim_drive import SimArm
+            from drivers.sim.drive import SimArm
 
             arm = SimArm(profile, open_bus(can_spec))
             closers.insert(0, arm.close)  # closed last

@@ -40,7 +40,7 @@ a count of cycles or a checksum different from the sidecar's) is a
 :class:`vsgate.errors.RequestError` naming the file, line and node.
 
 Plan files written by ``vsgate plan --out`` are setpoints too
-(:func:`read_plan_file`, through :mod:`vsgate.trajectory_io`): NPZ or CSV of
+(:func:`read_plan_file`, through :mod:`vsgate.planner.trajectory_io`): NPZ or CSV of
 joint positions (rad) at the servo period.
 """
 from __future__ import annotations
@@ -68,7 +68,7 @@ from drivers.cia402_objects import (RPDO1_STRUCT, TPDO1_STRUCT, Controlword, Syn
                                     tpdo1_cob_id)
 from vsgate.errors import RequestError
 from vsgate.profile import DriveMapping, Profile
-from vsgate.stream_checks import SampledTrajectory
+from vsgate.streaming.checks import SampledTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +150,7 @@ def _log_channel(name: str) -> str:
 class Recorder(can.Listener):
     """Writes every frame it gets to a candump log and, on :meth:`finish`, completes the sidecar.
 
-    Hand it to :class:`vsgate.streamer.Streamer` as ``recorder`` (``streamer.recorder = rec``): the
+    Hand it to :class:`vsgate.streaming.streamer.Streamer` as ``recorder`` (``streamer.recorder = rec``): the
     streamer passes the frames it sends (streaming thread) and the master's notifier the frames received
     (notifier thread); both only enqueue, in arrival order, and a writer thread of the recorder does the
     file I/O. A write error (disk full) never reaches the
@@ -619,9 +619,9 @@ def read_recording(log_path: str | os.PathLike, profile: Profile) -> Setpoints:
 # --------------------------------------------------------------------------- plan files
 
 def read_plan_file(path: str | os.PathLike, profile: Profile) -> Setpoints:
-    """A ``vsgate plan --out`` file (``.npz`` or ``.csv``, read by :func:`vsgate.trajectory_io.read_samples`)
+    """A ``vsgate plan --out`` file (``.npz`` or ``.csv``, read by :func:`vsgate.planner.trajectory_io.read_samples`)
     as setpoints for ``profile``: joint count and servo period must match."""
-    from vsgate.trajectory_io import read_samples
+    from vsgate.planner.trajectory_io import read_samples
 
     p = Path(path)
     if not p.is_file():
@@ -660,9 +660,9 @@ def load_setpoints(path: str | os.PathLike, profile: Profile) -> Setpoints:
 
 def write_plan_npz(path: str | os.PathLike, q: np.ndarray, period: float, profile_name: str = "") -> Path:
     """Write joint positions (rad) sampled every ``period`` s as a plan NPZ in the ``vsgate plan --out``
-    layout (:mod:`vsgate.trajectory_io`; qd by finite differences, qdd and tau zero)."""
-    from vsgate.trajectory import Samples
-    from vsgate.trajectory_io import write_samples
+    layout (:mod:`vsgate.planner.trajectory_io`; qd by finite differences, qdd and tau zero)."""
+    from vsgate.planner.trajectory import Samples
+    from vsgate.planner.trajectory_io import write_samples
 
     q = np.asarray(q, dtype=float)
     n = q.shape[0]

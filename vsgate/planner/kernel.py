@@ -1,6 +1,6 @@
-"""ctypes bindings of the C kernel ``vsgate/_vskernel.c`` (PMV passes and exact sinking).
+"""ctypes bindings of the C kernel ``vsgate/planner/_vskernel.c`` (PMV passes and exact sinking).
 
-The Python implementations in ``vsgate.vs`` are the reference; when the extension was not
+The Python implementations in ``vsgate.planner.sinking`` are the reference; when the extension was not
 built (no compiler at install time) they are used instead, only slower.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 from vsgate.errors import InfeasibleError
 
 try:
-    from vsgate import _vskernel  # noqa: F401  (built by setup.py)
+    from vsgate.planner import _vskernel  # noqa: F401  (built by setup.py)
 
     _lib = ctypes.CDLL(_vskernel.__file__)
 except (ImportError, OSError):  # pragma: no cover - depends on the install
@@ -43,7 +43,7 @@ def use(backend: str) -> bool:
     if backend == "python":
         return False
     if backend == "c" and not AVAILABLE:
-        raise RuntimeError("the C kernel vsgate._vskernel is not built (reinstall with a C compiler)")
+        raise RuntimeError("the C kernel vsgate.planner._vskernel is not built (reinstall with a C compiler)")
     return AVAILABLE
 
 
@@ -93,7 +93,7 @@ def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int,
     status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
                           ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
     if status == 1:
-        from vsgate.vs import StuckError
+        from vsgate.planner.sinking import StuckError
 
         raise StuckError(seg.value, int(seg_rows.row[row.value]))
     if status == 2:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vsgate.errors import InfeasibleError
-from vsgate.vs import segment_durations
+from vsgate.planner.sinking import segment_durations
 
 #: longest trajectory resample() produces (10^7 samples: 11 h at 4 ms)
 MAX_SAMPLES = 10_000_000

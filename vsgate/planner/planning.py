@@ -3,7 +3,7 @@
 Guarantee: the samples a Plan hands out never exceed any joint's velocity, acceleration or
 torque limit (as scaled by the request) by more than 1e-6 relative, and never leave the
 joint position limits. The limit rows are imposed at grid points and at segment midpoints
-(``vsgate.vs.SegmentRows``), so the grid profile is admissible between grid points too;
+(``vsgate.planner.sinking.SegmentRows``), so the grid profile is admissible between grid points too;
 every servo sample is then checked, and where one exceeds a limit the velocity cap of its
 segment's end points is lowered by the excess and the sinking re-run
 (``report["repair_rounds"]``).
@@ -15,15 +15,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsgate import _kernel
-from vsgate.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
+from vsgate.planner import kernel as _kernel
+from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
                                 PathPoints, Rows)
 from vsgate.errors import InfeasibleError, PathError, VsgateError
-from vsgate.paths import JointSplinePath, Path
+from vsgate.planner.paths import JointSplinePath, Path
 from vsgate.profile import Profile, load_profile
-from vsgate.request import PlanRequest, decode, parse_request
-from vsgate.trajectory import Samples, TimedProfile, resample
-from vsgate.vs import GridProfile, VelocitySinking
+from vsgate.planner.request import PlanRequest, decode, parse_request
+from vsgate.planner.trajectory import Samples, TimedProfile, resample
+from vsgate.planner.sinking import GridProfile, VelocitySinking
 
 #: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
 REPAIR_TOLERANCE = 1e-6
@@ -87,7 +87,7 @@ def build_path(request: PlanRequest, profile: Profile) -> Path:
         path = JointSplinePath(spec["waypoints"])
         _check_spline_limits(path, profile)
         return path
-    from vsgate.cartesian import CirclePath, LinePath
+    from vsgate.planner.cartesian import CirclePath, LinePath
 
     common = dict(orientation=spec.get("orientation"), seed=spec.get("seed"))
     if spec["kind"] == "line":
@@ -192,7 +192,7 @@ class Plan:
 
 
 def plan(request: dict | str | bytes | PlanRequest) -> Plan:
-    """Plan a time-optimal trajectory for a request (see ``vsgate.request`` for the schema)."""
+    """Plan a time-optimal trajectory for a request (see ``vsgate.planner.request`` for the schema)."""
     t0 = time.perf_counter()
     if isinstance(request, PlanRequest):
         req = request

@@ -48,7 +48,7 @@ class RunStats:
 
 @dataclass(frozen=True)
 class ExecutionResult:
-    """Outcome of :meth:`vsgate.streamer.Streamer.run`.
+    """Outcome of :meth:`vsgate.streaming.streamer.Streamer.run`.
 
     completed: every sample was sent and no fault occurred.
     cause: why motion stopped early (fault or stop request), else None.

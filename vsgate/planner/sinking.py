@@ -41,9 +41,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsgate.constraints import Rows
+from vsgate.planner.constraints import Rows
 from vsgate.errors import InfeasibleError
-from vsgate import _kernel
+from vsgate.planner import kernel as _kernel
 
 #: relative tolerance of a segment inequality before it counts as violated
 VIOLATION_TOL = 1e-9

@@ -19,7 +19,7 @@ SDO server
     canopen's ``SdoServer``; writes are range-checked against the EDS limits
     and take effect: 0x1005 (SYNC COB-ID), 0x1014 (EMCY COB-ID, bit 31 =
     disabled), 0x1016 (consumer heartbeat), 0x1017, PDO parameters (see
-    :mod:`drivers.sim_pdo`: RPDO/TPDO follow the written mapping, transmission
+    :mod:`drivers.sim.pdo`: RPDO/TPDO follow the written mapping, transmission
     types 0-240/254/255), 0x6040, 0x6060 (0 or 8 only, else abort 0x06090030),
     0x6065/0x6066/0x6067, 0x607D, 0x607F, 0x6085, 0x60C2.
     TPDOs: types 1-240 every n-th SYNC, 0 on SYNC when the data changed,
@@ -31,7 +31,7 @@ Not supported
     LSS, modes other than CSP, the halt bit, 0x1029 error behaviour (a lost
     heartbeat does not change the NMT state).
 CiA 402 state machine
-    :mod:`drivers.sim_cia402`, driven by 0x6040 written by SDO or RPDO
+    :mod:`drivers.sim.state_machine`, driven by 0x6040 written by SDO or RPDO
     (a synchronous RPDO is applied at the next SYNC, as CiA 301 says). On
     entering operation enabled the drive sets 0x607A and the demand to the
     actual position, so a stale target never moves the axis. Halt (bit 8) is
@@ -40,7 +40,7 @@ Cyclic synchronous position (0x6060 = 8)
     On each SYNC in operation enabled: latch 0x607A (the last value received
     since the previous SYNC; if none arrived, the held value, counted in
     :attr:`SimDrive.missed_setpoints`), check it against 0x607D, advance the
-    motor model (:mod:`drivers.sim_motor`, critically damped loop with
+    motor model (:mod:`drivers.sim.motor`, critically damped loop with
     natural frequency ``2π·tracking_bandwidth_hz``) by one interpolation period
     0x60C2, check the following error, then send the synchronous TPDOs
     (default TPDO1 = 0x6041 + 0x6064) as the answer to that SYNC.
@@ -105,9 +105,10 @@ from canopen import objectdictionary
 from canopen.node.local import LocalNode
 from canopen.sdo import SdoAbortedError
 
-from drivers.sim_cia402 import Command, Controlword, DriveState, Statusword, Transition, next_state
-from drivers.sim_motor import TrackingAxis
-from drivers.sim_pdo import PdoConfig, PdoParameters, pdo_of
+from drivers.cia402_objects import DEFAULT_EDS
+from drivers.sim.state_machine import Command, Controlword, DriveState, Statusword, Transition, next_state
+from drivers.sim.motor import TrackingAxis
+from drivers.sim.pdo import PdoConfig, PdoParameters, pdo_of
 from vsgate.errors import RequestError
 from vsgate.profile import DriveMapping, Profile
 
@@ -117,7 +118,6 @@ SEND_TIMEOUT = 0.05
 logger = logging.getLogger(__name__)
 
 #: the EDS every simulated drive uses
-DEFAULT_EDS = Path(__file__).resolve().with_name("vsgate_servo.eds")
 #: node id of the gateway (NMT master, heartbeat producer the drives monitor)
 GATEWAY_NODE_ID = 127
 #: modes of operation (0x6060) the drive accepts: 0 = none, 8 = cyclic synchronous position

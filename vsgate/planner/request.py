@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from vsgate.errors import RequestError
-from vsgate.vs import VsOptions
+from vsgate.planner.sinking import VsOptions
 
 MAX_GRID = 100_000
 TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples"}

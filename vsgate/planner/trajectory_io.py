@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vsgate.errors import RequestError
-from vsgate.trajectory import Samples
+from vsgate.planner.trajectory import Samples
 
 FIELDS = ("q", "qd", "qdd", "tau")
 

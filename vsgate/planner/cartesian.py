@@ -8,14 +8,14 @@ Construction (:class:`CartesianPath`):
 
 1. Dense samples s_k, evenly spaced, at most ``max_sample_spacing`` (default 0.01 m) apart and at least
    :data:`MIN_SAMPLES` of them.
-2. IK at each sample (:mod:`vsgate.ik`, tolerance 1e-10 m / 1e-10 rad), the first seeded with ``seed``
+2. IK at each sample (:mod:`vsgate.planner.ik`, tolerance 1e-10 m / 1e-10 rad), the first seeded with ``seed``
    (default ``profile.home``), every next one with the Taylor prediction q_k + h q'_k + h²/2 q''_k from
    the previous solution, so the solution follows one branch.
 3. Exact derivatives from the Jacobian: J q' = (p'(s), 0) and J q'' = (p''(s), 0) − J̇ q'.
 4. Checks at every sample, each failing with :class:`~vsgate.errors.PathError` naming s (m), the tool
    point (m) and, where it applies, the joint: IK not converged (point unreachable with that orientation),
    branch jump (a joint moved more than :data:`BRANCH_JUMP_TOLERANCE` rad away from the prediction),
-   singularity (σ_min of the Jacobian below ``IKOptions.min_singular_value``, see :mod:`vsgate.ik`),
+   singularity (σ_min of the Jacobian below ``IKOptions.min_singular_value``, see :mod:`vsgate.planner.ik`),
    joint position limit exceeded (also checked at interval midpoints of the interpolant).
 5. Between samples q(s) is the piecewise quintic Hermite interpolant of (q, q', q'') at both ends of each
    interval, so the path is C2 and ``path(ss, 1)``, ``path(ss, 2)`` are the exact derivatives of
@@ -30,8 +30,8 @@ import numpy as np
 import pinocchio as pin
 
 from vsgate.errors import PathError
-from vsgate.ik import IKOptions, ToolKinematics
-from vsgate.paths import Path
+from vsgate.planner.ik import IKOptions, ToolKinematics
+from vsgate.planner.paths import Path
 from vsgate.profile import Profile
 
 #: fewest IK samples on any Cartesian path

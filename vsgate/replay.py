@@ -6,7 +6,7 @@
 
 What happens, in order (any failure before motion is an error naming what is wrong; nothing is sent):
 
-1. The file is read (:func:`vsgate.recording.load_setpoints`): a recording (``.log`` + ``.json``
+1. The file is read (:func:`vsgate.recording.store.load_setpoints`): a recording (``.log`` + ``.json``
    sidecar, checked against the profile: joint count, node ids, counts mapping, servo period, frame
    order, truncation, checksum) or a ``vsgate plan --out`` file (``.npz``/``.csv``).
 2. ``--from``/``--to`` (s) crop it to the samples inside the window.
@@ -14,7 +14,7 @@ What happens, in order (any failure before motion is an error naming what is wro
    the samples (clamped to zero velocity at ends that are at rest), resampled at the servo period; the
    duration becomes ceil(T / (R·period))·period (the effective rate is printed).
 4. Checks on the setpoints as they will be sent, in counts (the streamer's own checks from
-   :mod:`vsgate.stream_checks`): position limits, finite-difference velocity limits, and here also the
+   :mod:`vsgate.streaming.checks`): position limits, finite-difference velocity limits, and here also the
    finite-difference acceleration limits, with the arm at rest before the first and after the last
    sample (so a window that starts or ends in motion, or a rate that is too fast, is refused); the
    worst-case bus load; faster than recorded (``--rate`` > 1), the joint torques too (inverse dynamics
@@ -29,8 +29,8 @@ What happens, in order (any failure before motion is an error naming what is wro
    the first setpoint unless ``--sim-initial``), boot and enable the drives
    (:class:`drivers.master.Cia402Master`), refuse if the first setpoint is farther than the start
    tolerance from the actual positions (every joint listed with its distance), then stream every loop
-   and return move through :class:`vsgate.streamer.Streamer` (which repeats its own pre-motion checks
-   before each run). Each run is recorded (:class:`vsgate.recording.RecordingStore`).
+   and return move through :class:`vsgate.streaming.streamer.Streamer` (which repeats its own pre-motion checks
+   before each run). Each run is recorded (:class:`vsgate.recording.store.RecordingStore`).
 8. Ctrl-C or SIGTERM: the streamer quick-stops every drive; exit code 130. A fault: the streamer stops the arm,
    the cause is printed, exit code 6. At the end the drives are disabled (switch on disabled), so that
    the gateway heartbeat stopping does not trip their heartbeat consumer.
@@ -58,11 +58,11 @@ import can
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from vsgate.busload import BusLoad, check_bus_load
+from vsgate.streaming.busload import BusLoad, check_bus_load
 from vsgate.errors import DriveError, RequestError, SafetyError, VsgateError
 from vsgate.profile import Profile, load_profile
-from vsgate.recording import RecordingStore, Setpoints, decode_cycles, load_setpoints
-from vsgate.stream_checks import (VELOCITY_TOLERANCE, SampledTrajectory, check_limits, check_shape, counts_to_rad,
+from vsgate.recording.store import RecordingStore, Setpoints, decode_cycles, load_setpoints
+from vsgate.streaming.checks import (VELOCITY_TOLERANCE, SampledTrajectory, check_limits, check_shape, counts_to_rad,
                                   to_counts)
 
 PROG = "vsgate-replay"
@@ -231,7 +231,7 @@ def joint_torques(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
     """Worst-case joint torque magnitudes (n, dof) in N·m of the setpoints as sent: rigid-body inverse
     dynamics (Pinocchio) on finite-difference velocity (central) and acceleration (rest-padded), plus the
     profile's Coulomb and viscous friction at their worst sign."""
-    from vsgate.dynamics import InverseDynamics
+    from vsgate.planner.dynamics import InverseDynamics
 
     q = sent_positions(traj, profile)
     v, a = rest_padded_differences(q, traj.period)
@@ -405,7 +405,7 @@ class RealTime:
 
 
 class Lockstep:
-    """Deterministic time base for simulated drives: a :class:`drivers.sim_drive.ManualClock` shared by
+    """Deterministic time base for simulated drives: a :class:`drivers.sim.drive.ManualClock` shared by
     drives, master and streamer. Its ``sleep(dt)`` waits (real time, bounded) until every drive has
     answered every SYNC sent so far with its TPDO1, then advances the clock by ``dt`` and ticks the
     clock-driven services (drive heartbeats, gateway heartbeat). ``at(k, fn)`` runs ``fn`` once the
@@ -416,7 +416,7 @@ class Lockstep:
     realtime = False
 
     def __init__(self, start: float = 1000.0, feedback_timeout: float = 2.0):
-        from drivers.sim_drive import ManualClock
+        from drivers.sim.drive import ManualClock
 
         self.clock = ManualClock(start)
         self.feedback_timeout = feedback_timeout
@@ -479,8 +479,8 @@ class DriveSide:
     def open(self) -> "DriveSide":
         from drivers.bus import open_bus
         from drivers.master import Cia402Master
-        from drivers.sim_drive import SimArm
-        from vsgate.streamer import Streamer
+        from drivers.sim.drive import SimArm
+        from vsgate.streaming.streamer import Streamer
 
         tb = self.timebase
         if self.sim_drives:

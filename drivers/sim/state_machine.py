@@ -3,7 +3,7 @@
 Pure logic, no I/O: :class:`Controlword` decodes 0x6040 into a device control
 command, :class:`DriveState` names the states of CiA 402 (IEC 61800-7-201)
 with their 0x6041 statusword patterns, and :func:`next_state` gives the
-transition a command causes. Used by :mod:`drivers.sim_drive`.
+transition a command causes. Used by :mod:`drivers.sim.drive`.
 
 State / statusword (value under mask, bits 0-3, 5, 6):
 

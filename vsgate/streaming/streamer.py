@@ -18,7 +18,7 @@ shape and period (must equal the profile's servo period, which is what 0x60C2
 holds); rad -> counts once (``DriveMapping.to_counts``); every setpoint within
 the position limits (the 0x607D counts) and every finite-difference velocity
 within the velocity limit × (1 + 1e-3); the worst-case bus load
-(:mod:`vsgate.busload`); every drive OPERATION ENABLED and NMT operational;
+(:mod:`vsgate.streaming.busload`); every drive OPERATION ENABLED and NMT operational;
 the first setpoint within ``streaming.start_tolerance`` of the actual position
 (and within one cycle at the velocity limit). All RPDO1 payloads of the
 trajectory are then built into one buffer (controlword 0x000F + target
@@ -98,10 +98,10 @@ from drivers.cia402_objects import (
     rpdo1_cob_id,
 )
 from drivers.master import Cia402Master
-from vsgate.busload import BusLoad, check_bus_load
+from vsgate.streaming.busload import BusLoad, check_bus_load
 from vsgate.errors import DriveError, SafetyError
-from vsgate.stream_checks import SampledTrajectory, as_trajectory, check_limits, check_shape, check_start, to_counts
-from vsgate.stream_stats import ExecutionResult, Progress, RunStats, StreamEvent, lateness_percentiles
+from vsgate.streaming.checks import SampledTrajectory, as_trajectory, check_limits, check_shape, check_start, to_counts
+from vsgate.streaming.stats import ExecutionResult, Progress, RunStats, StreamEvent, lateness_percentiles
 
 log = logging.getLogger(__name__)
 

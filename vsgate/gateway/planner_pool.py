@@ -81,7 +81,7 @@ def _init_worker() -> None:
 
 def _warm_up() -> bool:
     import vsgate  # noqa: F401 - import the planner (numpy, scipy, pinocchio) once per worker process
-    from vsgate import planning  # noqa: F401
+    from vsgate.planner import planning  # noqa: F401
 
     return True
 

@@ -6,10 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from vsgate import _kernel, vs
-from vsgate.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
+from vsgate.planner import kernel as _kernel
+from vsgate.planner import sinking as vs
+from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
 from vsgate.errors import InfeasibleError
-from vsgate.paths import JointSplinePath
+from vsgate.planner.paths import JointSplinePath
 
 
 def rows_for(path, s, vmax=None, amax=None):

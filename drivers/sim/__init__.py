@@ -1,0 +1,1 @@
+"""Simulated CiA 402 drives and arm on a python-can bus."""

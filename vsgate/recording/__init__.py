@@ -1,0 +1,1 @@
+"""Recording of executions (CAN log + sidecar) and reading them back as setpoints."""

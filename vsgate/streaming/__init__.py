@@ -1,0 +1,1 @@
+"""Streaming: the cyclic CSP streamer, its pre-motion checks, statistics and bus load."""
