@@ -41,7 +41,6 @@ from drivers.cia402_monitor import FaultMonitor
 from drivers.cia402_objects import DEFAULT_EDS, GATEWAY_NODE_ID, Heartbeat, NmtState
 from vsgate.errors import DriveError
 from vsgate.profile import Profile
-from vsgate.streaming.checks import max_velocity_counts
 
 #: EDS of vsgate's servo (the simulated drive); a real drive's EDS can be passed instead
 
@@ -185,7 +184,7 @@ class Cia402Master:
         return DriveSettings(position_limits=(float(lo), float(hi)), following_error_window=st.following_error_window,
                              servo_period=self.profile.servo_period, heartbeat_period=st.heartbeat_period,
                              heartbeat_timeout=st.heartbeat_timeout,
-                             max_velocity_counts=int(max_velocity_counts(self.profile)[joint]))
+                             max_velocity_counts=int(self.profile.max_velocity_counts()[joint]))
 
     def boot(self, timeout: float | None = None) -> None:
         """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""

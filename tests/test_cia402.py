@@ -85,7 +85,6 @@ from drivers.master import Cia402Master  # noqa: E402
 from drivers.sim.state_machine import DriveState  # noqa: E402
 from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
-from vsgate.streaming.checks import max_velocity_counts  # noqa: E402
 
 _channels = itertools.count()
 
@@ -146,7 +145,7 @@ def test_boot_writes_the_csp_configuration_by_sdo():
     clock, ticker, arm, master = open_pair(profile, base)
     try:
         master.boot()
-        vmax = max_velocity_counts(profile)
+        vmax = profile.max_velocity_counts()
         for j, (d, m) in enumerate(zip(arm.drives, profile.drives)):
             r = d.read_object
             assert (r(0x1400, 1) & 0x7FF, r(0x1400, 2)) == (0x200 + m.node_id, 1)

@@ -20,7 +20,7 @@ from vsgate.errors import RequestError
 from vsgate.profile import load_profile
 from vsgate.recording.store import (DEFAULT_KEEP, SIDECAR_FORMAT, RecordingStore, decode_cycles, default_directory,
                               default_keep, load_setpoints, read_plan_file, read_recording, write_plan_npz)
-from vsgate.streaming.checks import SampledTrajectory
+from vsgate.planner.samples import SampledTrajectory
 
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])

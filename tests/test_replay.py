@@ -24,7 +24,7 @@ from drivers.sim.drive import DriveState
 from vsgate.replay import Lockstep, main, retime
 from vsgate.errors import SafetyError
 from vsgate.recording.store import RecordingStore, read_recording, write_plan_npz
-from vsgate.streaming.checks import SampledTrajectory
+from vsgate.planner.samples import SampledTrajectory
 
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])

@@ -23,7 +23,7 @@ from drivers.sim.state_machine import DriveState
 from drivers.sim.drive import ManualClock, SimArm
 from vsgate.errors import DriveError, SafetyError
 from vsgate.profile import load_profile
-from vsgate.streaming.checks import SampledTrajectory
+from vsgate.planner.samples import SampledTrajectory
 from vsgate.streaming.streamer import Streamer
 
 _channels = itertools.count()

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from drivers.master import Cia402Master  # noqa: E402
 from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
-from vsgate.streaming.checks import SampledTrajectory  # noqa: E402
+from vsgate.planner.samples import SampledTrajectory  # noqa: E402
 from vsgate.streaming.streamer import Streamer  # noqa: E402
 
 

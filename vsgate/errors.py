@@ -40,11 +40,25 @@ class InfeasibleError(VsgateError):
     exit_code = 5
 
 
+class StuckError(InfeasibleError):
+    """A violated segment inequality that lowering either end cannot fix (segment index, point-row index);
+    the sinking algorithm turns it into a message naming s, the joint and the limit."""
+
+    def __init__(self, segment: int, row: int):
+        super().__init__(f"velocity sinking cannot satisfy segment {segment} (row {row}); the grid may be too coarse")
+        self.segment, self.row = segment, row
+
+
 class DriveError(VsgateError):
-    """A drive or bus problem: boot timeout, state machine stuck, fault, EMCY, heartbeat loss."""
+    """A drive or bus problem: boot timeout, state machine stuck, fault, EMCY, heartbeat loss.
+    ``node_id`` is the CANopen node concerned, or None for the bus or the drives as a whole."""
 
     code = "drive_fault"
     exit_code = 6
+
+    def __init__(self, message: str, node_id: int | None = None):
+        super().__init__(message)
+        self.node_id = node_id
 
 
 class SafetyError(VsgateError):

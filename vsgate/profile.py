@@ -43,6 +43,9 @@ from vsgate.errors import ProfileError
 #: CANopen node id of the gateway itself (heartbeat producer); drives must not use it
 GATEWAY_NODE_ID = 127
 INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
+#: relative slack on velocity limits for finite differences of setpoints; the master writes the drives'
+#: 0x607F max profile velocity with the same slack, so a step the streamer accepts is one the drive accepts
+VELOCITY_TOLERANCE = 1e-3
 
 PROFILES_DIR = Path(os.environ.get("VSGATE_PROFILES", Path(__file__).resolve().parent.parent / "profiles"))
 
@@ -132,6 +135,19 @@ class Profile:
     @property
     def dof(self) -> int:
         return len(self.joint_names)
+
+    @property
+    def counts_per_rad(self) -> np.ndarray:
+        """(dof,) signed drive counts per joint radian, from each joint's :class:`DriveMapping`."""
+        return np.array([d.counts_per_rad for d in self.drives])
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return tuple(d.node_id for d in self.drives)
+
+    def max_velocity_counts(self) -> np.ndarray:
+        """(dof,) 0x607F max profile velocity (counts/s, rounded up): velocity limit × (1 + VELOCITY_TOLERANCE)."""
+        return np.ceil(self.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * np.abs(self.counts_per_rad)).astype(np.int64)
 
     @cached_property
     def model(self):

@@ -62,7 +62,9 @@ from vsgate.streaming.busload import BusLoad, check_bus_load
 from vsgate.errors import DriveError, RequestError, SafetyError, VsgateError
 from vsgate.profile import Profile, load_profile
 from vsgate.recording.store import RecordingStore, Setpoints, decode_cycles, load_setpoints
-from vsgate.streaming.checks import (VELOCITY_TOLERANCE, SampledTrajectory, check_limits, check_shape, counts_to_rad,
+from vsgate.planner.samples import SampledTrajectory
+from vsgate.profile import VELOCITY_TOLERANCE
+from vsgate.streaming.checks import (check_limits, check_shape, counts_to_rad,
                                   to_counts)
 
 PROG = "vsgate-replay"
@@ -292,8 +294,7 @@ def plan_return_move(profile_arg: str, profile: Profile, end: np.ndarray, start:
 
     request = {"profile": profile_arg, "servo_period": profile.servo_period, "label": "replay return move",
                "path": {"kind": "joint", "waypoints": [end.tolist(), start.tolist()]}}
-    samples = vsgate.plan(request).samples
-    return SampledTrajectory(q=np.asarray(samples.q, dtype=float), period=profile.servo_period)
+    return vsgate.plan(request).samples
 
 
 # --------------------------------------------------------------------------- the replay plan (no bus)

@@ -11,6 +11,8 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
+from vsgate.planner.samples import SampledTrajectory
+
 
 @dataclass
 class DriveStatus:
@@ -56,8 +58,8 @@ class MotionController(Protocol):
     def snapshot(self) -> MotionSnapshot:
         """Current feedback; must not block on the bus."""
 
-    def start(self, execution_id: str, samples: Any) -> None:
-        """Begin streaming ``samples`` (servo-rate t/q/qd/qdd/tau). Raises SafetyError/DriveError when refused;
+    def start(self, execution_id: str, samples: SampledTrajectory) -> None:
+        """Begin streaming ``samples`` (at the drives' servo period). Raises SafetyError/DriveError when refused;
         on return the motion runs in the background and reports through the event sink."""
 
     def stop(self, timeout: float) -> bool:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from vsgate.errors import VsgateError
+from vsgate.planner.samples import SampledTrajectory
 
 
 class PlanTimeout(VsgateError):
@@ -26,16 +27,16 @@ class PlanTimeout(VsgateError):
 class PlanResult:
     """What the gateway keeps of a plan: JSON-ready summary/report and the servo-rate samples.
 
-    duration: trajectory duration (s). samples: ``vsgate`` Samples (t in s, q rad, qd rad/s, qdd rad/s², tau N·m),
+    duration: trajectory duration (s). samples: the planner's :class:`SampledTrajectory` (q rad, qd rad/s, qdd rad/s², tau N·m),
     sampled at the request's servo period (the profile's by default).
     """
 
     duration: float
     summary: dict[str, Any]
     report: dict[str, Any]
-    samples: Any
+    samples: SampledTrajectory
     profile: str
-    servo_samples: Any = None
+    servo_samples: SampledTrajectory | None = None
     servo_error: dict[str, Any] | None = None
 
 

@@ -341,9 +341,9 @@ class Gateway:
             approach_result = self._plan_approach(record.request, q_actual, q_start)
             if approach_result.servo_samples is None:
                 raise SafetyError(f"approach move cannot run at the servo period: {approach_result.servo_error}")
-            samples = concatenate_samples(approach_result.servo_samples, samples)
+            samples = approach_result.servo_samples.then(samples)
             approach_info = {"duration": approach_result.duration, "distance": float(diff[joint])}
-        execution = ExecutionRecord(new_id("exec"), record.plan_id, float(samples.t[-1] - samples.t[0]),
+        execution = ExecutionRecord(new_id("exec"), record.plan_id, samples.duration,
                                     approach_info["duration"] if approach_info else 0.0)
         with self._exec_lock:
             if stops_seen is not None and self._stop_generation != stops_seen:
@@ -455,26 +455,6 @@ class Gateway:
             if next_t <= now:  # late (machine stall): re-anchor, never catch up in a burst
                 next_t = now + period
             self._sleep(next_t - now)
-
-
-def concatenate_samples(first: Any, second: Any) -> Any:
-    """``first`` then ``second`` as one trajectory sampled every ``period`` s (both must share it).
-
-    ``second``'s times are shifted to follow ``first``'s last sample by one period; every other per-sample
-    array (q, qd, qdd, tau, s, ...) is stacked. Both are rest-to-rest, so the join holds still for one cycle.
-    """
-    period = float(second.period)
-    if abs(float(first.period) - period) > 1e-12:
-        raise SafetyError(f"cannot join trajectories sampled at {first.period} s and {period} s")
-    n1, n2 = len(first.t), len(second.t)
-    fields = {"t": np.concatenate([np.asarray(first.t, dtype=float),
-                                   np.asarray(second.t, dtype=float) - float(second.t[0])
-                                   + float(first.t[-1]) + period])}
-    for f in dataclasses.fields(second):
-        a, b = getattr(first, f.name), getattr(second, f.name)
-        if f.name != "t" and isinstance(b, np.ndarray) and b.ndim >= 1 and len(b) == n2 and len(a) == n1:
-            fields[f.name] = np.concatenate([a, b], axis=0)
-    return dataclasses.replace(second, **fields)
 
 
 def _safe(fn: Callable[[], Any]) -> None:

@@ -29,7 +29,7 @@ from drivers.cia402_objects import Cia402State, NmtState, Statusword
 from vsgate.errors import DriveError, SafetyError
 from vsgate.gateway.motion import DriveStatus, EventSink, ExecutionProgress, MotionSnapshot
 from vsgate.profile import Profile
-from vsgate.streaming.checks import SampledTrajectory
+from vsgate.planner.samples import SampledTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -189,9 +189,7 @@ class StreamerMotion:
     def set_event_sink(self, sink: EventSink) -> None:
         self._sink = sink
 
-    def start(self, execution_id: str, samples: Any) -> None:
-        traj = SampledTrajectory(q=np.asarray(samples.q, dtype=float), period=float(samples.period),
-                                 qd=np.asarray(samples.qd, dtype=float))
+    def start(self, execution_id: str, traj: SampledTrajectory) -> None:
         with self._run_lock:
             if self._execution_id is not None:
                 raise SafetyError(f"another motion is running (execution {self._execution_id})")

@@ -9,7 +9,7 @@ import ctypes
 
 import numpy as np
 
-from vsgate.errors import InfeasibleError
+from vsgate.errors import InfeasibleError, StuckError
 
 try:
     from vsgate.planner import _vskernel  # noqa: F401  (built by setup.py)
@@ -93,7 +93,6 @@ def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int,
     status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
                           ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
     if status == 1:
-        from vsgate.planner.sinking import StuckError
 
         raise StuckError(seg.value, int(seg_rows.row[row.value]))
     if status == 2:

@@ -22,7 +22,8 @@ from vsgate.errors import InfeasibleError, PathError, VsgateError
 from vsgate.planner.paths import JointSplinePath, Path
 from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
-from vsgate.planner.trajectory import Samples, TimedProfile, resample
+from vsgate.planner.samples import SampledTrajectory
+from vsgate.planner.trajectory import TimedProfile, resample
 from vsgate.planner.sinking import GridProfile, VelocitySinking
 
 #: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
@@ -123,7 +124,7 @@ def utilization(constraints: list, q, qd, qdd) -> dict[str, np.ndarray]:
     return {c.limit: c.utilization(q, qd, qdd) for c in constraints}
 
 
-def sample_utilization(problem: Problem, samples: Samples) -> dict[str, np.ndarray]:
+def sample_utilization(problem: Problem, samples: SampledTrajectory) -> dict[str, np.ndarray]:
     """Like :func:`utilization`, reusing the samples' torques (τ incl. friction) instead of recomputing them."""
     out = {}
     for c in problem.constraints:
@@ -158,7 +159,7 @@ class Plan:
     path: Path
     grid: GridProfile
     timed: TimedProfile
-    samples: Samples
+    samples: SampledTrajectory
     report: dict = field(default_factory=dict)
     problem: Problem | None = None
 
@@ -170,7 +171,7 @@ class Plan:
     def servo_period(self) -> float:
         return self.samples.period
 
-    def sample(self, period: float | None = None) -> Samples:
+    def sample(self, period: float | None = None) -> SampledTrajectory:
         """Samples every ``period`` s (default: the planned servo period), checked against every limit."""
         if period is None or abs(period - self.samples.period) < 1e-15:
             return self.samples
@@ -273,7 +274,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
                 report=report, problem=problem)
 
 
-def _check_sample_positions(problem: Problem, samples: Samples) -> None:
+def _check_sample_positions(problem: Problem, samples: SampledTrajectory) -> None:
     lim = problem.profile.position_limits
     bad = (samples.q < lim[:, 0]) | (samples.q > lim[:, 1])
     if bad.any():

@@ -42,20 +42,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsgate.planner.constraints import Rows
-from vsgate.errors import InfeasibleError
+from vsgate.errors import InfeasibleError, StuckError
 from vsgate.planner import kernel as _kernel
 
 #: relative tolerance of a segment inequality before it counts as violated
 VIOLATION_TOL = 1e-9
-
-
-class StuckError(InfeasibleError):
-    """A violated segment inequality that lowering either end cannot fix (segment index, point-row index);
-    :class:`VelocitySinking` turns it into a message naming s, the joint and the limit."""
-
-    def __init__(self, segment: int, row: int):
-        super().__init__(f"velocity sinking cannot satisfy segment {segment} (row {row}); the grid may be too coarse")
-        self.segment, self.row = segment, row
 
 
 @dataclass

@@ -14,40 +14,14 @@ planner's sample check covers); the slow-down is less than one period.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vsgate.errors import InfeasibleError
+from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.sinking import segment_durations
 
 #: longest trajectory resample() produces (10^7 samples: 11 h at 4 ms)
 MAX_SAMPLES = 10_000_000
-
-
-@dataclass
-class Samples:
-    """A trajectory sampled every ``period`` s: t (n,), s/sd/sdd (n,), q/qd/qdd/tau (n, dof)."""
-
-    period: float
-    t: np.ndarray
-    s: np.ndarray
-    sd: np.ndarray
-    sdd: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    tau: np.ndarray
-
-    @property
-    def duration(self) -> float:
-        return float(self.t[-1])
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def to_dict(self) -> dict:
-        return {"period": self.period, **{k: getattr(self, k).tolist() for k in ("t", "q", "qd", "qdd", "tau")}}
 
 
 class TimedProfile:
@@ -90,7 +64,7 @@ class TimedProfile:
         return i, x, self.u[i]
 
 
-def resample(profile: TimedProfile, path, period: float, torque_fn=None) -> Samples:
+def resample(profile: TimedProfile, path, period: float, torque_fn=None) -> SampledTrajectory:
     """Sample at t_k = k·period, k = 0..K, with t_K = K·period the (rounded-up) end at rest."""
     n = profile.duration / period
     if not np.isfinite(n) or n > MAX_SAMPLES:
@@ -107,4 +81,4 @@ def resample(profile: TimedProfile, path, period: float, torque_fn=None) -> Samp
     qd = dq * sd[:, None]
     qdd = dq * sdd[:, None] + ddq * (sd * sd)[:, None]
     tau = torque_fn(q, qd, qdd) if torque_fn is not None else np.zeros_like(q)
-    return Samples(period=period, t=t, s=s, sd=sd, sdd=sdd, q=q, qd=qd, qdd=qdd, tau=tau)
+    return SampledTrajectory(q=q, period=period, qd=qd, qdd=qdd, tau=tau, s=s, sd=sd, sdd=sdd)

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from vsgate.errors import RequestError
-from vsgate.planner.trajectory import Samples
+from vsgate.planner.samples import SampledTrajectory
 
 FIELDS = ("q", "qd", "qdd", "tau")
 
 
-def write_samples(samples: Samples, out: str | Path, profile_name: str, joint_names) -> list[Path]:
+def write_samples(samples: SampledTrajectory, out: str | Path, profile_name: str, joint_names) -> list[Path]:
     """Write ``out`` as NPZ and CSV (``out`` with its suffix replaced); returns the files written."""
     out = Path(out)
     base = out.with_suffix("") if out.suffix in (".npz", ".csv") else out
@@ -32,7 +32,7 @@ def write_samples(samples: Samples, out: str | Path, profile_name: str, joint_na
     return [npz, csv]
 
 
-def read_samples(path: str | Path) -> tuple[Samples, str | None]:
+def read_samples(path: str | Path) -> tuple[SampledTrajectory, str | None]:
     """Read a file written by :func:`write_samples` (NPZ or CSV) -> (samples, profile name or None)."""
     path = Path(path)
     try:
@@ -66,5 +66,4 @@ def read_samples(path: str | Path) -> tuple[Samples, str | None]:
     dt = np.diff(t)
     if np.any(dt <= 0) or np.max(np.abs(dt - period)) > 1e-6 * max(period, 1e-9) + 1e-9:
         raise RequestError(f"{path.name}: samples are not evenly spaced at {period} s")
-    s = np.zeros(len(t))
-    return Samples(period=period, t=t, s=s, sd=s.copy(), sdd=s.copy(), q=q, qd=qd, qdd=qdd, tau=tau), profile
+    return SampledTrajectory(q=q, period=period, qd=qd, qdd=qdd, tau=tau), profile

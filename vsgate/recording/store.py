@@ -68,7 +68,7 @@ from drivers.cia402_objects import (RPDO1_STRUCT, TPDO1_STRUCT, Controlword, Syn
                                     tpdo1_cob_id)
 from vsgate.errors import RequestError
 from vsgate.profile import DriveMapping, Profile
-from vsgate.streaming.checks import SampledTrajectory
+from vsgate.planner.samples import SampledTrajectory
 
 log = logging.getLogger(__name__)
 
@@ -661,16 +661,12 @@ def load_setpoints(path: str | os.PathLike, profile: Profile) -> Setpoints:
 def write_plan_npz(path: str | os.PathLike, q: np.ndarray, period: float, profile_name: str = "") -> Path:
     """Write joint positions (rad) sampled every ``period`` s as a plan NPZ in the ``vsgate plan --out``
     layout (:mod:`vsgate.planner.trajectory_io`; qd by finite differences, qdd and tau zero)."""
-    from vsgate.planner.trajectory import Samples
     from vsgate.planner.trajectory_io import write_samples
 
     q = np.asarray(q, dtype=float)
     n = q.shape[0]
-    t = np.arange(n) * period
-    zeros = np.zeros(n)
     qd = np.gradient(q, period, axis=0) if n > 1 else np.zeros_like(q)
-    samples = Samples(period=period, t=t, s=zeros, sd=zeros, sdd=zeros, q=q, qd=qd, qdd=np.zeros_like(q),
-                      tau=np.zeros_like(q))
+    samples = SampledTrajectory(q=q, period=period, qd=qd, qdd=np.zeros_like(q), tau=np.zeros_like(q))
     names = [f"joint{j + 1}" for j in range(q.shape[1] if q.ndim == 2 else 0)]
     files = write_samples(samples, path, profile_name, names)
     return next(f for f in files if f.suffix == ".npz")

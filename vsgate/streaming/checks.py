@@ -8,16 +8,12 @@ sample index, its time, the joint, the value and the limit.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vsgate.errors import RequestError, SafetyError
-from vsgate.profile import Profile
+from vsgate.planner.samples import SampledTrajectory
+from vsgate.profile import VELOCITY_TOLERANCE, Profile
 
-#: relative slack on velocity limits for finite differences of setpoints; the master writes the drives'
-#: 0x607F max profile velocity with the same slack, so a step we accept is one the drive accepts
-VELOCITY_TOLERANCE = 1e-3
 #: counts of rounding allowed on top of a step at the velocity limit (rad -> counts rounds to nearest)
 ROUNDING_COUNTS = 1
 
@@ -25,46 +21,15 @@ ROUNDING_COUNTS = 1
 def max_step_counts(profile: Profile, period: float) -> np.ndarray:
     """Largest admissible setpoint change per cycle, per joint, in counts:
     velocity limit × (1 + VELOCITY_TOLERANCE) × |counts/rad| × period + ROUNDING_COUNTS."""
-    scale = np.array([abs(d.counts_per_rad) for d in profile.drives])
-    return profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * scale * period + ROUNDING_COUNTS
+    return profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * np.abs(profile.counts_per_rad) * period + ROUNDING_COUNTS
 
 
-def max_velocity_counts(profile: Profile) -> np.ndarray:
-    """0x607F max profile velocity per joint (counts/s, rounded up): velocity limit × (1 + VELOCITY_TOLERANCE)."""
-    scale = np.array([abs(d.counts_per_rad) for d in profile.drives])
-    return np.ceil(profile.velocity_limits * (1.0 + VELOCITY_TOLERANCE) * scale).astype(np.int64)
-
-
-@dataclass(frozen=True)
-class SampledTrajectory:
-    """Joint positions ``q`` (n_samples, dof) in rad, one sample every ``period`` s, sample k at t = k·period.
-    ``qd`` (n_samples, dof) rad/s is optional and, when given, checked against the velocity limits too."""
-
-    q: np.ndarray
-    period: float
-    qd: np.ndarray | None = None
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.q.shape[0])
-
-    @property
-    def duration(self) -> float:
-        return (self.n_samples - 1) * self.period
-
-
-def as_trajectory(obj) -> SampledTrajectory:
-    """Accept a :class:`SampledTrajectory` or any object with ``q``, ``period`` (and optionally ``qd``)."""
-    if isinstance(obj, SampledTrajectory):
-        traj = obj
-    else:
-        try:
-            traj = SampledTrajectory(q=obj.q, period=obj.period, qd=getattr(obj, "qd", None))
-        except AttributeError:
-            raise RequestError(f"trajectory: expected an object with q (n, dof) and period, got {type(obj).__name__}") from None
-    q = np.asarray(traj.q, dtype=float)
-    qd = None if traj.qd is None else np.asarray(traj.qd, dtype=float)
-    return SampledTrajectory(q=q, period=float(traj.period), qd=qd)
+def as_trajectory(obj: SampledTrajectory) -> SampledTrajectory:
+    """The trajectory with float arrays; anything but a :class:`SampledTrajectory` is a RequestError."""
+    if not isinstance(obj, SampledTrajectory):
+        raise RequestError(f"trajectory: expected a SampledTrajectory, got {type(obj).__name__}")
+    qd = None if obj.qd is None else np.asarray(obj.qd, dtype=float)
+    return SampledTrajectory(q=np.asarray(obj.q, dtype=float), period=float(obj.period), qd=qd)
 
 
 def _fail(traj: SampledTrajectory, profile: Profile, k: int, j: int, what: str) -> SafetyError:

@@ -100,7 +100,8 @@ from drivers.cia402_objects import (
 from drivers.master import Cia402Master
 from vsgate.streaming.busload import BusLoad, check_bus_load
 from vsgate.errors import DriveError, SafetyError
-from vsgate.streaming.checks import SampledTrajectory, as_trajectory, check_limits, check_shape, check_start, to_counts
+from vsgate.planner.samples import SampledTrajectory
+from vsgate.streaming.checks import as_trajectory, check_limits, check_shape, check_start, to_counts
 from vsgate.streaming.stats import ExecutionResult, Progress, RunStats, StreamEvent, lateness_percentiles
 
 log = logging.getLogger(__name__)
