@@ -1,7 +1,7 @@
 """Recording (vsgate.recording.store): a real execution on simulated CiA 402 drives (drivers.sim.drive.SimArm) on a
 python-can virtual bus, real canopen master and streamer, recorded to a candump log + JSON sidecar; read back
 with python-can's LogReader and vsgate's decoder; every kind of bad file refused with a message naming it;
-retention; plan files. Deterministic: vsgate.replay.Lockstep (manual clock), no wall-clock assertion.
+retention; plan files. Deterministic: drivers.sim.clock.Lockstep (manual clock), no wall-clock assertion.
 """
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, TPDO1_STRUCT, Sync, rpdo1_cob_id, tpdo1_cob_id
-from vsgate.replay import DriveSide, Lockstep
+from drivers.sim.clock import Lockstep
+from vsgate.streaming.session import DriveSession
 from vsgate.errors import RequestError
 from vsgate.profile import load_profile
 from vsgate.recording.store import (DEFAULT_KEEP, SIDECAR_FORMAT, RecordingStore, decode_cycles, default_directory,
@@ -39,7 +40,7 @@ def record_execution(directory, traj: SampledTrajectory, profile, label: str = "
     """Stream ``traj`` on simulated drives (standing at its first sample) and record it.
     Returns (recorder, result, latched targets per node)."""
     tb = Lockstep()
-    side = DriveSide(profile, f"virtual:test-recording-{next(_channels)}", tb, sim_drives=True,
+    side = DriveSession(profile, f"virtual:test-recording-{next(_channels)}", tb, sim_drives=True,
                      sim_initial=traj.q[0]).open()
     try:
         store = RecordingStore(directory, keep=DEFAULT_KEEP)

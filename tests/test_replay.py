@@ -1,6 +1,6 @@
 """vsgate-replay (vsgate/replay.py) end to end through ``main(argv)``: simulated CiA 402 drives in-process
 (``--sim-drives``) on a python-can virtual bus (a unique channel per test), the real canopen master and the
-streamer, in lockstep with a manual clock (vsgate.replay.Lockstep): no wall-clock assertion anywhere.
+streamer, in lockstep with a manual clock (drivers.sim.clock.Lockstep): no wall-clock assertion anywhere.
 
 A listener bus on the same virtual channel sees every frame anyone sends, so "nothing sent" is checked on the
 bus itself.
@@ -21,7 +21,8 @@ import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, Sync
 from drivers.sim.drive import DriveState
-from vsgate.replay import Lockstep, main, retime
+from drivers.sim.clock import Lockstep
+from vsgate.replay import main, retime
 from vsgate.errors import SafetyError
 from vsgate.recording.store import RecordingStore, read_recording, write_plan_npz
 from vsgate.planner.samples import SampledTrajectory

@@ -20,55 +20,17 @@ import pytest
 from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statusword
 from drivers.master import Cia402Master
 from drivers.sim.state_machine import DriveState
-from drivers.sim.drive import ManualClock, SimArm
+from drivers.sim.clock import Lockstep, ManualClock
+from drivers.sim.drive import SimArm
 from vsgate.errors import DriveError, SafetyError
 from vsgate.profile import load_profile
 from vsgate.planner.samples import SampledTrajectory
+from vsgate.streaming.session import DriveSession
 from vsgate.streaming.streamer import Streamer
 
 _channels = itertools.count()
 STOPPED_SIM_STATES = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED,
                       DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
-
-
-class Lockstep:
-    """Injected sleep for master and streamer (see module docstring). ``at(k, fn)`` runs ``fn`` once the
-    streamer has sent k SYNCs in total, before the cycle that would send the (k+1)-th."""
-
-    def __init__(self, clock: ManualClock):
-        self.clock = clock
-        self.arm: SimArm | None = None
-        self.master: Cia402Master | None = None
-        self.streamer: Streamer | None = None
-        self.skip: set[int] = set()
-        self.ticking = True  # tick the drives' and gateway's clock-driven services
-        self.hooks: dict[int, list] = {}
-        self._base: dict[int, int] = {}
-        self._sync_base = 0
-
-    def attach(self, streamer: Streamer) -> None:
-        self.streamer = streamer
-        self._sync_base = streamer.syncs_sent
-        self._base = {n: f.count for n, f in self.master.monitor.feedback.items()}
-
-    def at(self, syncs: int, fn) -> None:
-        self.hooks.setdefault(syncs, []).append(fn)
-
-    def __call__(self, dt: float) -> None:
-        if self.streamer is not None and self.streamer.progress.running:
-            sent = self.streamer.syncs_sent - self._sync_base
-            for n, f in self.master.monitor.feedback.items():
-                if n not in self.skip:
-                    f.wait_count(self._base[n] + sent, timeout=2.0)
-            for fn in self.hooks.pop(sent, []):
-                fn()
-        else:
-            time.sleep(0.0002)  # boot / enable: let the SDO answers through
-        self.clock.advance(dt)
-        if self.ticking and self.arm is not None:
-            self.arm.tick()
-        if self.ticking and self.master is not None:
-            self.master.tick()
 
 
 @dataclasses.dataclass
@@ -80,6 +42,7 @@ class Rig:
     master: Cia402Master
     streamer: Streamer
     sent: list
+    session: DriveSession
 
     def drive(self, node_id: int):
         return self.arm.drive(node_id)
@@ -105,32 +68,15 @@ class Rig:
 
 def make_rig(profile=None, **streamer_kwargs) -> Rig:
     profile = profile or load_profile("ur10")
-    channel = f"test-streamer-{next(_channels)}"
-    clock = ManualClock(1000.0)
-    lockstep = Lockstep(clock)
-    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock)
-    arm.network.NOTIFIER_CYCLE = 0.1  # canopen's notifier poll: short, so that teardown is quick
-    master_bus = can.Bus(interface="virtual", channel=channel)
-    master = Cia402Master(master_bus, profile, clock=clock, sleep=lockstep, heartbeat="tick", timeout=5.0,
-                          sdo_timeout=1.0)
-    lockstep.master = master
-    master.connect()
-    arm.start()
-    lockstep.arm = arm
-    master.boot()
-    master.enable()
+    lockstep = Lockstep(1000.0)
     sent: list = []
-    kwargs = dict(sleep=lockstep, realtime=False, recorder=sent.append)
-    kwargs.update(streamer_kwargs)
-    streamer = Streamer(master, **kwargs)
-    lockstep.attach(streamer)
-    return Rig(profile, clock, lockstep, arm, master, streamer, sent)
+    session = DriveSession(profile, f"virtual:test-streamer-{next(_channels)}", lockstep, sim_drives=True,
+                           sdo_timeout=1.0, streamer_options={"recorder": sent.append, **streamer_kwargs}).open()
+    return Rig(profile, lockstep.clock, lockstep, session.arm, session.master, session.streamer, sent, session)
 
 
 def close_rig(rig: Rig) -> None:
-    rig.master.close()
-    rig.arm.close()
-    rig.master.bus.shutdown()
+    rig.session.close(disable=False)
 
 
 @pytest.fixture
@@ -348,7 +294,7 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
     assert 5 in result.unconfirmed_nodes
     rig.drive(5).go_silent(False)
     rig.lockstep.skip.clear()
-    rig.lockstep.attach(rig.streamer)  # drive 5 answered fewer SYNCs than the others: count from here
+    rig.lockstep.attach_streamer(rig.streamer)  # drive 5 answered fewer SYNCs than the others: count from here
     rig.master.enable()
     assert rig.streamer.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 
@@ -642,7 +588,7 @@ def test_realtime_scheduling_is_requested_reported_and_restored(rig):
 
     policy = os.sched_getscheduler(0)
     streamer = Streamer(rig.master, sleep=rig.lockstep, realtime=True)
-    rig.lockstep.attach(streamer)
+    rig.lockstep.attach_streamer(streamer)
     result = streamer.run(rig.quintic([0.05] * 6, duration=0.1))
     assert result.completed
     note = result.stats.realtime_note

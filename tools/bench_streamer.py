@@ -25,16 +25,14 @@ import threading
 import time
 from pathlib import Path
 
-import can
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from drivers.master import Cia402Master  # noqa: E402
-from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
+from drivers.sim.clock import Lockstep  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
 from vsgate.planner.samples import SampledTrajectory  # noqa: E402
-from vsgate.streaming.streamer import Streamer  # noqa: E402
+from vsgate.streaming.session import DriveSession, RealTime  # noqa: E402
 
 
 def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.2) -> SampledTrajectory:
@@ -44,58 +42,11 @@ def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.
     return SampledTrajectory(q0 + amplitude * s[:, None], period)
 
 
-class AnswerPacer:
-    """Sleep replacement: wait until every drive answered the last SYNC, then advance the manual clock."""
-
-    def __init__(self, clock: ManualClock, master: Cia402Master | None):
-        self.clock, self.master, self.streamer, self.arm = clock, master, None, None
-        self.cpu = 0.0  # s of thread CPU spent in here (waiting, ticking the drives), not the streamer's
-        self.base: dict[int, int] = {}
-        self.sync_base = 0
-
-    def attach(self, streamer: Streamer) -> None:
-        self.streamer = streamer
-        self.sync_base = streamer.syncs_sent
-        self.base = {n: f.count for n, f in self.master.monitor.feedback.items()}
-
-    def __call__(self, dt: float) -> None:
-        t0 = time.thread_time()
-        try:
-            self._pace(dt)
-        finally:
-            self.cpu += time.thread_time() - t0
-
-    def _pace(self, dt: float) -> None:
-        if self.streamer is not None and self.streamer.progress.running:
-            sent = self.streamer.syncs_sent - self.sync_base
-            for n, f in self.master.monitor.feedback.items():
-                f.wait_count(self.base[n] + sent, 2.0)
-        else:
-            time.sleep(0.0002)
-        self.clock.advance(dt)
-        self.master.tick()
-        if self.arm is not None:
-            self.arm.tick()
-
-
 def bench_throughput(profile, cycles: int) -> dict:
-    channel = "bench-streamer-throughput"
-    clock = ManualClock(0.0)
-    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock)
-    arm.network.NOTIFIER_CYCLE = 0.1
-    master_bus = can.Bus(interface="virtual", channel=channel)
-    pacer = AnswerPacer(clock, None)
-    master = Cia402Master(master_bus, profile, clock=clock, sleep=pacer, heartbeat="tick")
-    pacer.master = master
-    master.connect()
-    arm.start()
-    pacer.arm = arm
+    session = DriveSession(profile, "virtual:bench-streamer-throughput", Lockstep(0.0), sim_drives=True).open()
+    pacer, streamer = session.timebase, session.streamer
     try:
-        master.boot()
-        master.enable()
-        streamer = Streamer(master, sleep=pacer, realtime=False)
-        pacer.attach(streamer)
-        traj = trajectory(master.actual_positions(), profile.servo_period, cycles)
+        traj = trajectory(session.master.actual_positions(), profile.servo_period, cycles)
         cpu = {}
 
         def run():
@@ -122,9 +73,7 @@ def bench_throughput(profile, cycles: int) -> dict:
             "cpu_per_cycle_us": cpu["cpu"] / st.cycles * 1e6,
         }
     finally:
-        master.close()
-        arm.close()
-        master_bus.shutdown()
+        session.close(disable=False)
 
 
 def bench_bare_loop(period: float, cycles: int) -> np.ndarray:
@@ -144,25 +93,11 @@ def bench_bare_loop(period: float, cycles: int) -> np.ndarray:
 
 
 def bench_realtime(profile, cycles: int, realtime: bool) -> dict:
-    channel = "bench-streamer-realtime"
-    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel))
-    arm.network.NOTIFIER_CYCLE = 0.1
-    master_bus = can.Bus(interface="virtual", channel=channel)
-    master = Cia402Master(master_bus, profile)
-    master.connect()
-    arm.start()
-    arm.start_realtime(0.005)
-    try:
-        master.boot()
-        master.enable()
-        streamer = Streamer(master, realtime=realtime, feedback_timeout=0.5)
-        traj = trajectory(master.actual_positions(), profile.servo_period, cycles)
-        r = streamer.run(traj)
-        return {"result": r}
-    finally:
-        master.close()
-        arm.close()
-        master_bus.shutdown()
+    options = {"realtime": realtime, "feedback_timeout": 0.5}
+    with DriveSession(profile, "virtual:bench-streamer-realtime", RealTime(0.005), sim_drives=True,
+                      streamer_options=options) as session:
+        traj = trajectory(session.master.actual_positions(), profile.servo_period, cycles)
+        return {"result": session.streamer.run(traj)}
 
 
 def main(argv=None) -> int:

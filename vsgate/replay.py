@@ -64,6 +64,7 @@ from vsgate.profile import Profile, load_profile
 from vsgate.recording.store import RecordingStore, Setpoints, decode_cycles, load_setpoints
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import VELOCITY_TOLERANCE
+from vsgate.streaming.session import DriveSession, RealTime
 from vsgate.streaming.checks import (check_limits, check_shape, counts_to_rad,
                                   to_counts)
 
@@ -385,138 +386,6 @@ def describe(plan: ReplayPlan) -> str:
 
 # --------------------------------------------------------------------------- time base
 
-class RealTime:
-    """Wall-clock time base: monotonic clock, time.sleep, periodic gateway heartbeat, SCHED_FIFO if allowed."""
-
-    heartbeat = "periodic"
-    realtime = True
-
-    def __init__(self) -> None:
-        self.clock: Callable[[], float] = time.monotonic
-        self.sleep: Callable[[float], None] = time.sleep
-
-    def attach_arm(self, arm) -> None:
-        arm.start_realtime()
-
-    def attach_master(self, master) -> None:
-        pass
-
-    def attach_streamer(self, streamer) -> None:
-        pass
-
-
-class Lockstep:
-    """Deterministic time base for simulated drives: a :class:`drivers.sim.drive.ManualClock` shared by
-    drives, master and streamer. Its ``sleep(dt)`` waits (real time, bounded) until every drive has
-    answered every SYNC sent so far with its TPDO1, then advances the clock by ``dt`` and ticks the
-    clock-driven services (drive heartbeats, gateway heartbeat). ``at(k, fn)`` runs ``fn`` once the
-    streamer has sent k SYNCs, before the next cycle (tests inject faults or Ctrl-C there). Runs as fast
-    as the CPU allows; no wall-clock figure means anything under it."""
-
-    heartbeat = "tick"
-    realtime = False
-
-    def __init__(self, start: float = 1000.0, feedback_timeout: float = 2.0):
-        from drivers.sim.drive import ManualClock
-
-        self.clock = ManualClock(start)
-        self.feedback_timeout = feedback_timeout
-        self.arm = None
-        self.master = None
-        self.streamer = None
-        self.hooks: dict[int, list[Callable[[], None]]] = {}
-        self._base: dict[int, int] = {}
-        self._sync_base = 0
-
-    def attach_arm(self, arm) -> None:
-        self.arm = arm
-
-    def attach_master(self, master) -> None:
-        self.master = master
-
-    def attach_streamer(self, streamer) -> None:
-        self.streamer = streamer
-        self._sync_base = streamer.syncs_sent
-        self._base = {n: f.count for n, f in self.master.monitor.feedback.items()}
-
-    def at(self, syncs: int, fn: Callable[[], None]) -> None:
-        self.hooks.setdefault(syncs, []).append(fn)
-
-    def sleep(self, dt: float) -> None:
-        if self.streamer is not None:
-            sent = self.streamer.syncs_sent - self._sync_base
-            for n, f in self.master.monitor.feedback.items():
-                f.wait_count(self._base[n] + sent, timeout=self.feedback_timeout)
-            for fn in self.hooks.pop(sent, []):
-                fn()
-        else:
-            time.sleep(0.0002)  # boot / enable: let the SDO answers through
-        self.clock.advance(max(0.0, dt))
-        if self.arm is not None:
-            self.arm.tick()
-        if self.master is not None:
-            self.master.tick()
-
-
-# --------------------------------------------------------------------------- drives
-
-class DriveSide:
-    """Bus, optional simulated drives, master (booted and enabled) and one streamer for all runs."""
-
-    def __init__(self, profile: Profile, can_spec: str | None, timebase, *, sim_drives: bool = False,
-                 sim_initial: np.ndarray | None = None):
-        from drivers.bus import parse_can_spec
-
-        self.profile = profile
-        self.config = parse_can_spec(can_spec, profile.bus.bitrate) if can_spec else profile.bus
-        self.timebase = timebase
-        self.sim_drives = sim_drives
-        self.sim_initial = sim_initial
-        self.arm = None
-        self.bus: can.BusABC | None = None
-        self.master = None
-        self.streamer = None
-
-    def open(self) -> "DriveSide":
-        from drivers.bus import open_bus
-        from drivers.master import Cia402Master
-        from drivers.sim.drive import SimArm
-        from vsgate.streaming.streamer import Streamer
-
-        tb = self.timebase
-        if self.sim_drives:
-            self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock,
-                              initial_positions=None if self.sim_initial is None else list(self.sim_initial))
-        self.bus = open_bus(self.config)
-        self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep, heartbeat=tb.heartbeat)
-        tb.attach_master(self.master)
-        self.master.connect()  # listening before the simulated drives send their boot-up messages
-        if self.arm is not None:
-            self.arm.start()
-            tb.attach_arm(self.arm)
-        self.master.boot()
-        self.master.enable()
-        self.streamer = Streamer(self.master, clock=tb.clock, sleep=tb.sleep, realtime=tb.realtime)
-        tb.attach_streamer(self.streamer)
-        return self
-
-    def close(self, disable: bool = True) -> list[str]:
-        """Disable the drives (unless a stop left them stopped), stop the master, release the buses."""
-        problems = []
-        if self.master is not None:
-            if disable:
-                try:
-                    self.master.disable()
-                except VsgateError as exc:
-                    problems.append(f"disabling the drives: {exc}")
-            self.master.close()
-        if self.bus is not None:
-            self.bus.shutdown()
-        if self.arm is not None:
-            self.arm.close()
-        return problems
-
-
 def start_deviation(master, traj: SampledTrajectory, profile: Profile) -> np.ndarray:
     """Per joint |first setpoint (as sent) - actual position 0x6064| (rad)."""
     q0 = sent_positions(SampledTrajectory(q=traj.q[:1], period=traj.period), profile)[0]
@@ -628,7 +497,7 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
         source = plan.setpoints.source
         store = RecordingStore(options.record_dir, options.keep,
                                protect=(source, source.with_suffix(".json")))  # never delete what we replay
-    side = DriveSide(prof, options.can, timebase, sim_drives=options.sim_drives, sim_initial=sim_initial)
+    side = DriveSession(prof, options.can, timebase, sim_drives=options.sim_drives, sim_initial=sim_initial)
     interrupted = threading.Event()
 
     def on_sigint(signum, frame):  # noqa: ARG001
@@ -695,7 +564,7 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, out: TextIO, err
             print(f"{PROG}: warning: {problem}", file=err)
 
 
-def run_once(side: DriveSide, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
+def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
              traj: SampledTrajectory, kind: str, label: str, loop: int, bar: ProgressBar,
              verification: Verification | None, interrupted: threading.Event):
     """One streamer run of ``traj``, recorded, with progress; returns the ExecutionResult."""

@@ -106,6 +106,7 @@ from canopen.node.local import LocalNode
 from canopen.sdo import SdoAbortedError
 
 from drivers.cia402_objects import DEFAULT_EDS
+from drivers.sim.clock import ManualClock  # noqa: F401  (re-exported for SimArm users)
 from drivers.sim.state_machine import Command, Controlword, DriveState, Statusword, Transition, next_state
 from drivers.sim.motor import TrackingAxis
 from drivers.sim.pdo import PdoConfig, PdoParameters, pdo_of
@@ -183,25 +184,6 @@ def interpolation_period_encoding(period_s: float) -> tuple[int, int]:
         if 1 <= value <= 255:
             return int(value), index
     raise RequestError(f"interpolation period {period_s} s cannot be expressed as 0x60C2 value·10^index")
-
-
-class ManualClock:
-    """A clock tests advance by hand: ``clock()`` returns the time in s."""
-
-    def __init__(self, start: float = 0.0):
-        self._t = float(start)
-        self._lock = threading.Lock()
-
-    def __call__(self) -> float:
-        with self._lock:
-            return self._t
-
-    def advance(self, dt: float) -> float:
-        if dt < 0:
-            raise ValueError(f"a clock does not go back (dt = {dt})")
-        with self._lock:
-            self._t += dt
-            return self._t
 
 
 @dataclass(frozen=True)

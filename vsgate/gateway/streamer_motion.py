@@ -30,6 +30,7 @@ from vsgate.errors import DriveError, SafetyError
 from vsgate.gateway.motion import DriveStatus, EventSink, ExecutionProgress, MotionSnapshot
 from vsgate.profile import Profile
 from vsgate.planner.samples import SampledTrajectory
+from vsgate.streaming.session import DriveSession, RealTime
 
 log = logging.getLogger(__name__)
 
@@ -42,22 +43,22 @@ def state_name(statusword: int | None) -> str:
 
 
 class StreamerMotion:
-    """MotionController over a booted, enabled master. Owns ``master``, ``streamer`` and ``closers``
-    (called in order by :meth:`close`, e.g. the simulated arm and the buses)."""
+    """MotionController over an open :class:`DriveSession` (drives booted and enabled), which it owns:
+    :meth:`close` stops the motion, disables the drives and closes the session."""
 
-    def __init__(self, profile: Profile, master, streamer, *, closers: list[Callable[[], Any]] | None = None,
-                 idle_poll: float = 0.2, clock: Callable[[], float] = time.monotonic,
+    def __init__(self, session: DriveSession, *, idle_poll: float = 0.2, clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], Any] | None = None, recordings=None, bus_spec: str = ""):
         """recordings: a :class:`vsgate.recording.store.RecordingStore`; every execution is then recorded
         there (CAN log + sidecar), its path reported in the end event as ``"recording"``."""
+        profile = session.profile
+        self.session = session
         self.profile = profile
         self.recordings = recordings
-        self._bus_spec = bus_spec
+        self._bus_spec = bus_spec or session.bus_spec
         self._recorder = None
-        self.master = master
-        self.streamer = streamer
-        streamer.on_event = self._on_stream_event
-        self._closers = closers or []
+        self.master = session.master
+        self.streamer = session.streamer
+        self.streamer.on_event = self._on_stream_event
         self._idle_poll = idle_poll
         self._clock = clock
         self._stop_event = threading.Event()
@@ -82,7 +83,7 @@ class StreamerMotion:
         self._last_fault: str | None = None
         self._closed = False
         #: the simulated arm when the drives are simulated in-process (``open_drive_side(sim_drives=True)``)
-        self.sim_arm = None
+        self.sim_arm = session.arm
         self._poll_once()
         self._thread = threading.Thread(target=self._supervise, name="vsgate-drive-supervisor", daemon=True)
         self._thread.start()
@@ -312,62 +313,20 @@ class StreamerMotion:
         self._stop_event.set()
         self._wake.set()
         self._thread.join(2.0)
-        try:
-            with self._sdo_lock:
-                self.master.disable()
-        except Exception as exc:  # noqa: BLE001 - a silent drive must not prevent releasing the rest
-            log.warning("disabling the drives on close failed: %s", exc)
-        try:
-            self.master.close()
-        except Exception:  # noqa: BLE001
-            log.exception("closing the master failed")
-        for closer in self._closers:
-            try:
-                closer()
-            except Exception:  # noqa: BLE001
-                log.exception("closing %s failed", closer)
+        with self._sdo_lock:  # a silent drive must not prevent releasing the rest
+            for problem in self.session.close(disable=True):
+                log.warning("on close: %s", problem)
 
 
 def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False,
                     boot_timeout: float = 5.0, sim_tick: float = 0.005, recordings=None) -> StreamerMotion:
     """Open the bus ``can_spec``, optionally start the profile's simulated drives on it, boot and enable
-    every drive, and return the gateway's MotionController. Raises DriveError/RequestError naming the problem
-    (everything opened so far is closed again)."""
-    from drivers.bus import open_bus
-    from drivers.master import Cia402Master
-    from vsgate.streaming.streamer import Streamer
-
-    closers: list[Callable[[], Any]] = []
-
-    def unwind():
-        for c in reversed(closers):
-            try:
-                c()
-            except Exception:  # noqa: BLE001
-                log.exception("cleanup failed")
-
+    every drive (:class:`DriveSession`), and return the gateway's MotionController. Raises
+    DriveError/RequestError naming the problem (everything opened so far is closed again)."""
+    session = DriveSession(profile, can_spec, RealTime(sim_tick), sim_drives=sim_drives,
+                           boot_timeout=boot_timeout).open()
     try:
-        bus = open_bus(can_spec)
-        closers.append(bus.shutdown)
-        master = Cia402Master(bus, profile, timeout=boot_timeout)
-        closers.append(master.close)
-        master.connect()  # listen first, so the simulated drives' boot-up messages are seen
-        if sim_drives:
-            from drivers.sim.drive import SimArm
-
-            arm = SimArm(profile, open_bus(can_spec))
-            closers.insert(0, arm.close)  # closed last
-            arm.start()
-            arm.start_realtime(sim_tick)
-        master.boot()
-        master.enable()
-        streamer = Streamer(master)
-        closers.remove(master.close)  # StreamerMotion.close closes the master itself
+        return StreamerMotion(session, recordings=recordings, bus_spec=can_spec)
     except BaseException:
-        unwind()
+        session.close()
         raise
-    # close order: master (inside StreamerMotion.close), then our bus, then the simulation
-    motion = StreamerMotion(profile, master, streamer, closers=list(reversed(closers)), recordings=recordings,
-                            bus_spec=can_spec)
-    motion.sim_arm = arm if sim_drives else None
-    return motion

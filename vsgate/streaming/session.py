@@ -1,0 +1,135 @@
+"""One bring-up of the drive side: bus, optional simulated arm, master booted and enabled, streamer.
+
+The gateway, replay, the streamer benchmark and the tests all open the drives through
+:class:`DriveSession`, on one time base: :class:`RealTime` (monotonic clock, ``time.sleep``,
+SCHED_FIFO where allowed) or :class:`drivers.sim.clock.Lockstep` (a manual clock paced by the
+simulated drives' answers, for deterministic tests).
+"""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from drivers.bus import format_can_spec, open_bus, parse_can_spec
+from drivers.master import Cia402Master
+from vsgate.errors import VsgateError
+from vsgate.profile import BusConfig, Profile
+from vsgate.streaming.streamer import Streamer
+
+log = logging.getLogger(__name__)
+
+
+class RealTime:
+    """Wall-clock time base: monotonic clock, time.sleep, periodic gateway heartbeat, SCHED_FIFO if allowed.
+    Simulated drives tick on their own thread every ``sim_tick`` s."""
+
+    heartbeat = "periodic"
+    realtime = True
+
+    def __init__(self, sim_tick: float = 0.005) -> None:
+        self.clock: Callable[[], float] = time.monotonic
+        self.sleep: Callable[[float], None] = time.sleep
+        self.sim_tick = sim_tick
+
+    def attach_arm(self, arm) -> None:
+        arm.start_realtime(self.sim_tick)
+
+    def attach_master(self, master) -> None:
+        pass
+
+    def attach_streamer(self, streamer) -> None:
+        pass
+
+
+class DriveSession:
+    """Bus + optional simulated drives + :class:`Cia402Master` (booted, enabled) + one :class:`Streamer`.
+
+    ``bus``: a CAN spec (``virtual:arm``, ``remote:ws://127.0.0.1:PORT/``, ``socketcan:can0``), a
+    :class:`BusConfig`, or None for the profile's bus. ``sim_initial``: joint angles (rad) the simulated
+    drives start at (default the profile's home). ``streamer_options`` go to the streamer's constructor.
+    :meth:`open` unwinds everything it opened when any step fails; :meth:`close` disables the drives
+    (unless told not to), then releases master, buses and simulation, and returns the problems met.
+    """
+
+    def __init__(self, profile: Profile, bus: str | BusConfig | None = None, timebase: Any = None, *,
+                 sim_drives: bool = False, sim_initial: np.ndarray | None = None, boot_timeout: float = 5.0,
+                 sdo_timeout: float = 0.5, streamer_options: dict | None = None):
+        self.profile = profile
+        if isinstance(bus, str):
+            bus = parse_can_spec(bus, profile.bus.bitrate)
+        self.config: BusConfig = bus or profile.bus
+        self.timebase = timebase or RealTime()
+        self.sim_drives = sim_drives
+        self.sim_initial = sim_initial
+        self.boot_timeout = boot_timeout
+        self.sdo_timeout = sdo_timeout
+        self.streamer_options = dict(streamer_options or {})
+        self.arm = None
+        self.bus: can.BusABC | None = None
+        self.master: Cia402Master | None = None
+        self.streamer: Streamer | None = None
+        self._closers: list[Callable[[], Any]] = []
+
+    @property
+    def bus_spec(self) -> str:
+        return format_can_spec(self.config)
+
+    def open(self) -> "DriveSession":
+        tb = self.timebase
+        try:
+            if self.sim_drives:
+                from drivers.sim.drive import SimArm
+
+                initial = None if self.sim_initial is None else list(self.sim_initial)
+                self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial)
+                self._closers.append(self.arm.close)
+            self.bus = open_bus(self.config)
+            self._closers.append(self.bus.shutdown)
+            self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep,
+                                       heartbeat=tb.heartbeat, timeout=self.boot_timeout,
+                                       sdo_timeout=self.sdo_timeout)
+            self._closers.append(self.master.close)
+            tb.attach_master(self.master)
+            self.master.connect()  # listening before the simulated drives send their boot-up messages
+            if self.arm is not None:
+                self.arm.start()
+                tb.attach_arm(self.arm)
+            self.master.boot()
+            self.master.enable()
+            options = {"clock": tb.clock, "sleep": tb.sleep, "realtime": tb.realtime, **self.streamer_options}
+            self.streamer = Streamer(self.master, **options)
+            tb.attach_streamer(self.streamer)
+        except BaseException:
+            self._release()
+            raise
+        return self
+
+    def close(self, disable: bool = True) -> list[str]:
+        """Disable the drives (unless ``disable`` is False, e.g. after a stop), then release everything."""
+        problems = []
+        if disable and self.master is not None:
+            try:
+                self.master.disable()
+            except VsgateError as exc:
+                problems.append(f"disabling the drives: {exc}")
+        self._release()
+        return problems
+
+    def _release(self) -> None:
+        # master first (stops its notifier and heartbeat), then our bus, then the simulation
+        for closer in reversed(self._closers):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - release the rest whatever one of them does
+                log.exception("closing %s failed", closer)
+        self._closers.clear()
+
+    def __enter__(self) -> "DriveSession":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
