@@ -52,6 +52,11 @@ class Rows:
     limit: tuple[str, ...]
     joint: tuple[int, ...]
 
+    @property
+    def velocity_mask(self) -> np.ndarray:
+        """(n_rows,) bool: the rows of joint velocity limits (x-only rows that make the AVC)."""
+        return np.array([lim == "velocity" for lim in self.limit], dtype=bool)
+
     @staticmethod
     def stack(parts: list["Rows"]) -> "Rows":
         return Rows(

@@ -1,7 +1,9 @@
-"""ctypes bindings of the C kernel ``vsgate/planner/_vskernel.c`` (PMV passes and exact sinking).
+"""The C backend: ctypes bindings of the kernel ``vsgate/planner/_vskernel.c``.
 
-The Python implementations in ``vsgate.planner.sinking`` are the reference; when the extension was not
-built (no compiler at install time) they are used instead, only slower.
+``CBackend`` has the stage functions of ``vsgate.planner.backend`` (AVC/ATC, segment rows, the PMV
+passes, the exact sinking) in C. The Python modules ``limit_curves``, ``segments``, ``pmv`` and
+``sink`` are the reference; ``backend.make_backend`` uses them when the extension was not built (no
+compiler at install time), only slower. ``AVAILABLE`` says whether it was.
 """
 from __future__ import annotations
 
@@ -10,6 +12,9 @@ import ctypes
 import numpy as np
 
 from vsgate.errors import InfeasibleError, StuckError
+from vsgate.planner import sink as _reference
+from vsgate.planner.constraints import Rows
+from vsgate.planner.segments import SegmentRows
 
 try:
     from vsgate.planner import _vskernel  # noqa: F401  (built by setup.py)
@@ -39,14 +44,6 @@ if _lib is not None:
     _lib.vs_build.restype = _i
 
 
-def use(backend: str) -> bool:
-    if backend == "python":
-        return False
-    if backend == "c" and not AVAILABLE:
-        raise RuntimeError("the C kernel vsgate.planner._vskernel is not built (reinstall with a C compiler)")
-    return AVAILABLE
-
-
 def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
     a = np.ascontiguousarray(a, dtype=dtype)
     return a, a.ctypes.data
@@ -72,79 +69,95 @@ def _arrays(seg_rows) -> _Args:
     return args
 
 
-def forward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
-    a = _arrays(seg_rows)
-    x, xp = _ptr(x)
-    _lib.vs_forward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
-    return x
+class CBackend:
+    """The stage functions in C (see ``vsgate.planner.backend``); needs ``AVAILABLE``."""
 
+    name = "c"
 
-def backward_pass(seg_rows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
-    a = _arrays(seg_rows)
-    x, xp = _ptr(x)
-    _lib.vs_backward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
-    return x
+    def __init__(self):
+        if not AVAILABLE:
+            raise RuntimeError("the C kernel vsgate.planner._vskernel is not built (reinstall with a C compiler)")
 
+    def forward_pass(self, seg_rows: SegmentRows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
+        a = _arrays(seg_rows)
+        x, xp = _ptr(x)
+        _lib.vs_forward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
+        return x
 
-def sink(seg_rows, x: np.ndarray, max_iterations: int) -> tuple[np.ndarray, int, int]:
-    a = _arrays(seg_rows)
-    x, xp = _ptr(x)
-    it, sunk, seg, row = ctypes.c_int(0), ctypes.c_int(0), ctypes.c_int(-1), ctypes.c_int(-1)
-    status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
-                          ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
-    if status == 1:
+    def backward_pass(self, seg_rows: SegmentRows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
+        a = _arrays(seg_rows)
+        x, xp = _ptr(x)
+        _lib.vs_backward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
+        return x
 
-        raise StuckError(seg.value, int(seg_rows.row[row.value]))
-    if status == 2:
-        raise InfeasibleError(f"velocity sinking did not converge in {max_iterations} iterations")
-    if status == 3:
-        raise MemoryError("velocity sinking kernel: out of memory")
-    return x, it.value, sunk.value
+    def sink(self, seg_rows: SegmentRows, x: np.ndarray, max_iterations: int, sink_step: float | None = None,
+             history: list | None = None) -> tuple[np.ndarray, int, int]:
+        """The exact sinking in C; the paper's step variant and a recorded history only exist in the reference."""
+        if sink_step is not None or history is not None:
+            return _reference.sink(seg_rows, x, max_iterations, sink_step, history)
+        a = _arrays(seg_rows)
+        x = x.copy()
+        x, xp = _ptr(x)
+        it, sunk, seg, row = ctypes.c_int(0), ctypes.c_int(0), ctypes.c_int(-1), ctypes.c_int(-1)
+        status = _lib.vs_sink(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, xp, int(max_iterations),
+                              ctypes.byref(it), ctypes.byref(sunk), ctypes.byref(seg), ctypes.byref(row))
+        if status == 1:
+            raise StuckError(seg.value, int(seg_rows.row[row.value]))
+        if status == 2:
+            raise InfeasibleError(f"velocity sinking did not converge in {max_iterations} iterations")
+        if status == 3:
+            raise MemoryError("velocity sinking kernel: out of memory")
+        return x, it.value, sunk.value
 
+    def avc_atc(self, rows: Rows) -> tuple[np.ndarray, np.ndarray]:
+        n, m = rows.a.shape
+        arrs = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+        is_vel, is_vel_ptr = _ptr(rows.velocity_mask, np.uint8)
+        avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
+        _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, avc.ctypes.data, atc.ctypes.data, work.ctypes.data)
+        return avc, atc
 
-def avc_atc(rows) -> tuple[np.ndarray, np.ndarray]:
-    n, m = rows.a.shape
-    arrs = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-    is_vel, is_vel_ptr = _ptr(np.array([lim == "velocity" for lim in rows.limit]), np.uint8)
-    avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
-    _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, avc.ctypes.data, atc.ctypes.data, work.ctypes.data)
-    return avc, atc
-
-
-def build_segments(rows, s: np.ndarray, interpolation: bool, mid_rows, mmv: np.ndarray) -> dict:
-    """The C twin of ``SegmentRows._build`` + ``decouple``: the SegmentRows fields as a dict."""
-    n1, m = rows.a.shape
-    N = n1 - 1
-    is_vel = np.array([lim == "velocity" for lim in rows.limit], dtype=np.uint8)
-    nv = int(m - is_vel.sum())
-    K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
-    pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-    if mid_rows is not None:
-        mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)]
-        mid_ptrs = [p for _, p in mids]
-    else:
-        mid_ptrs = [None] * 5
-    ds, ds_ptr = _ptr(np.diff(s))
-    mmv_arr, mmv_ptr = _ptr(mmv)
-    capacity = 4 * N + 64  # coupled entries are few (near zero crossings of q'_j, midpoint velocity rows)
-    while True:
-        out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
-        upper = np.empty(K, dtype=np.uint8)
-        row = np.empty(K, dtype=np.int32)
-        caps = np.full(N + 1, np.inf)
-        c_seg = np.empty(capacity, dtype=np.int32)
-        coupled = {name: np.empty(capacity) for name in ("W", "p2", "q2", "p1", "q1")}
-        n_c = ctypes.c_int(0)
-        status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
-                               int(interpolation), mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
-                               upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
-                               *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
-        if status or n_c.value <= capacity:
-            break
-        capacity = n_c.value
-    if status:
-        raise RuntimeError(f"vs_build failed with status {status}")
-    nc = n_c.value
-    out.update(upper=upper.astype(bool), row=row.astype(np.intp), caps=caps,
-               coupled=(c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in ("W", "p2", "q2", "p1", "q1")))
-    return out
+    def build_segments(self, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None,
+                       mmv: np.ndarray) -> SegmentRows:
+        """The C twin of ``SegmentRows.build`` (rows of every segment, coupled rows replaced by caps)."""
+        if discretization not in ("interpolation", "collocation"):
+            raise ValueError(f"unknown discretization {discretization!r}")
+        interpolation = discretization == "interpolation"
+        n1, m = rows.a.shape
+        N = n1 - 1
+        is_vel = rows.velocity_mask.astype(np.uint8)
+        nv = int(m - is_vel.sum())
+        K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
+        pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+        if mid_rows is not None:
+            mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)]
+            mid_ptrs = [p for _, p in mids]
+        else:
+            mid_ptrs = [None] * 5
+        ds, ds_ptr = _ptr(np.diff(s))
+        mmv_arr, mmv_ptr = _ptr(mmv)
+        capacity = 4 * N + 64  # coupled entries are few (near zero crossings of q'_j, midpoint velocity rows)
+        while True:
+            out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
+            upper = np.empty(K, dtype=np.uint8)
+            row = np.empty(K, dtype=np.int32)
+            caps = np.full(N + 1, np.inf)
+            c_seg = np.empty(capacity, dtype=np.int32)
+            coupled = {name: np.empty(capacity) for name in ("W", "p2", "q2", "p1", "q1")}
+            n_c = ctypes.c_int(0)
+            status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
+                                   int(interpolation), mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
+                                   upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
+                                   *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
+            if status or n_c.value <= capacity:
+                break
+            capacity = n_c.value
+        if status:
+            raise RuntimeError(f"vs_build failed with status {status}")
+        nc = n_c.value
+        viscous = bool(np.any(rows.e != 0)) or (mid_rows is not None and bool(np.any(mid_rows.e != 0)))
+        seg_rows = SegmentRows(out["p2"], out["p1"], out["q2"], out["q1"], out["W"], upper.astype(bool),
+                               row.astype(np.intp), viscous, caps)
+        if nc:
+            seg_rows._coupled = (c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in ("W", "p2", "q2", "p1", "q1"))
+        return seg_rows

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsgate.planner import kernel as _kernel
 from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
                                 PathPoints, Rows)
 from vsgate.errors import InfeasibleError, PathError, VsgateError
@@ -262,7 +261,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "servo_period": period,
         "method": {"atc": req.method.atc, "sinking": req.method.sinking,
                    "discretization": req.method.discretization, "pmv": req.method.pmv,
-                   "kernel": "c" if _kernel.use(req.method.backend) else "python"},
+                   "kernel": algorithm.backend.name},
         "iterations": grid.iterations,
         "sunk_points": grid.sunk_points,
         "repair_rounds": rounds,
