@@ -243,6 +243,7 @@ class _ProfileReader:
         return np.array([self.number(x, f"{key}[{i}]") for i, x in enumerate(v)])
 
     def read(self, data: Any) -> Profile:
+        """The validated Profile of a parsed YAML document."""
         if not isinstance(data, dict):
             self.fail("(top level)", "must be a mapping")
         known = {"name", "description", "urdf", "tool_frame", "servo_period", "home", "tool_orientation",
@@ -261,72 +262,93 @@ class _ProfileReader:
         if not isinstance(tool_frame, str):
             self.fail("tool_frame", "must be a string")
         servo_period = self.number(self.get(data, "servo_period", ""), "servo_period", positive=True)
-
-        joints = self.get(data, "joints", "")
-        if not isinstance(joints, list) or not joints:
-            self.fail("joints", "must be a non-empty list")
-        names, pos, vel, acc, tau, fc, fv, drives = [], [], [], [], [], [], [], []
-        node_ids: set[int] = set()
-        for i, j in enumerate(joints):
-            w = f"joints[{i}]"
-            jn = self.get(j, "name", w)
-            if not isinstance(jn, str) or not jn:
-                self.fail(f"{w}.name", "must be a non-empty string")
-            names.append(jn)
-            lim = self.vector(self.get(j, "position", w), f"{w}.position", 2)
-            if not lim[0] < lim[1]:
-                self.fail(f"{w}.position", f"lower {lim[0]} must be < upper {lim[1]}")
-            pos.append(lim)
-            vel.append(self.number(self.get(j, "velocity", w), f"{w}.velocity", positive=True))
-            acc.append(self.number(self.get(j, "acceleration", w), f"{w}.acceleration", positive=True))
-            tau.append(self.number(self.get(j, "torque", w), f"{w}.torque", positive=True))
-            fc.append(self.number(self.get(j, "coulomb_friction", w, 0.0), f"{w}.coulomb_friction", nonneg=True))
-            fv.append(self.number(self.get(j, "viscous_friction", w, 0.0), f"{w}.viscous_friction", nonneg=True))
-            d = self.get(j, "drive", w)
-            dw = f"{w}.drive"
-            node_id = self.integer(self.get(d, "node_id", dw), f"{dw}.node_id", 1, 127)
-            if node_id == GATEWAY_NODE_ID:
-                self.fail(f"{dw}.node_id", f"node id {GATEWAY_NODE_ID} is reserved for the gateway (its heartbeat "
-                                           f"producer); drives use 1..{GATEWAY_NODE_ID - 1}")
-            if node_id in node_ids:
-                self.fail(f"{dw}.node_id", f"node id {node_id} used twice")
-            node_ids.add(node_id)
-            direction = self.integer(self.get(d, "direction", dw, 1), f"{dw}.direction")
-            if direction not in (1, -1):
-                self.fail(f"{dw}.direction", f"must be 1 or -1, got {direction}")
-            drive = DriveMapping(
-                node_id=node_id,
-                counts_per_rev=self.integer(self.get(d, "counts_per_rev", dw), f"{dw}.counts_per_rev", 1),
-                gear_ratio=self.number(self.get(d, "gear_ratio", dw, 1.0), f"{dw}.gear_ratio", positive=True),
-                direction=direction,
-                zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset",
-                                         INT32_MIN, INT32_MAX),
-            )
-            ends = [int(c) for c in drive.to_counts(lim)]
-            if min(ends) < INT32_MIN or max(ends) > INT32_MAX:
-                self.fail(dw, f"position range {lim.tolist()} rad maps to counts {ends}, outside the int32 range "
-                              f"of 0x607A target position [{INT32_MIN}, {INT32_MAX}]; lower counts_per_rev or "
-                              f"gear_ratio, or move zero_offset")
-            drives.append(drive)
-        n = len(names)
-        if len(set(names)) != n:
-            self.fail("joints", "joint names must be unique")
-        position_limits = np.array(pos)
-        home = self.vector(self.get(data, "home", "", [0.0] * n), "home", n)
-        for i in range(n):
+        joints = self.joints(self.get(data, "joints", ""))
+        names = [j.name for j in joints]
+        position_limits = np.array([j.position for j in joints])
+        home = self.vector(self.get(data, "home", "", [0.0] * len(joints)), "home", len(joints))
+        for i in range(len(joints)):
             if not position_limits[i, 0] <= home[i] <= position_limits[i, 1]:
                 self.fail(f"home[{i}]", f"{home[i]} outside joint {names[i]} limits {position_limits[i].tolist()}")
         quat = self.vector(self.get(data, "tool_orientation", "", [0.0, 0.0, 0.0, 1.0]), "tool_orientation", 4)
         if abs(np.linalg.norm(quat) - 1.0) > 1e-6:
             self.fail("tool_orientation", f"quaternion must have unit norm, got |q| = {np.linalg.norm(quat):.6g}")
+        return Profile(
+            name=name, source=self.path, urdf_path=urdf_path, tool_frame=tool_frame, joint_names=tuple(names),
+            position_limits=position_limits,
+            velocity_limits=np.array([j.velocity for j in joints]),
+            acceleration_limits=np.array([j.acceleration for j in joints]),
+            torque_limits=np.array([j.torque for j in joints]),
+            coulomb_friction=np.array([j.coulomb for j in joints]),
+            viscous_friction=np.array([j.viscous for j in joints]),
+            servo_period=servo_period, home=home, tool_orientation=quat,
+            drives=tuple(j.drive for j in joints),
+            bus=self.bus(self.get(data, "bus", "", {})),
+            streaming=self.streaming(self.get(data, "streaming", "", {})),
+            description=str(data.get("description", "")),
+        )
 
-        bus_d = self.get(data, "bus", "", {})
-        bus = BusConfig(
+    def joints(self, joints: Any) -> list["_JointSpec"]:
+        """The ``joints`` list: every joint checked, names and node ids unique."""
+        if not isinstance(joints, list) or not joints:
+            self.fail("joints", "must be a non-empty list")
+        out = [self.joint(j, f"joints[{i}]") for i, j in enumerate(joints)]
+        if len({j.name for j in out}) != len(out):
+            self.fail("joints", "joint names must be unique")
+        seen: set[int] = set()
+        for i, j in enumerate(out):
+            if j.drive.node_id in seen:
+                self.fail(f"joints[{i}].drive.node_id", f"node id {j.drive.node_id} used twice")
+            seen.add(j.drive.node_id)
+        return out
+
+    def joint(self, j: Any, w: str) -> "_JointSpec":
+        """One joint's limits (rad, rad/s, rad/s², N·m), friction and drive mapping."""
+        jn = self.get(j, "name", w)
+        if not isinstance(jn, str) or not jn:
+            self.fail(f"{w}.name", "must be a non-empty string")
+        lim = self.vector(self.get(j, "position", w), f"{w}.position", 2)
+        if not lim[0] < lim[1]:
+            self.fail(f"{w}.position", f"lower {lim[0]} must be < upper {lim[1]}")
+        return _JointSpec(
+            name=jn, position=lim,
+            velocity=self.number(self.get(j, "velocity", w), f"{w}.velocity", positive=True),
+            acceleration=self.number(self.get(j, "acceleration", w), f"{w}.acceleration", positive=True),
+            torque=self.number(self.get(j, "torque", w), f"{w}.torque", positive=True),
+            coulomb=self.number(self.get(j, "coulomb_friction", w, 0.0), f"{w}.coulomb_friction", nonneg=True),
+            viscous=self.number(self.get(j, "viscous_friction", w, 0.0), f"{w}.viscous_friction", nonneg=True),
+            drive=self.drive(self.get(j, "drive", w), f"{w}.drive", lim))
+
+    def drive(self, d: Any, dw: str, lim: np.ndarray) -> DriveMapping:
+        """A joint's drive mapping; its position range ``lim`` (rad) must fit 0x607A's int32 counts."""
+        node_id = self.integer(self.get(d, "node_id", dw), f"{dw}.node_id", 1, 127)
+        if node_id == GATEWAY_NODE_ID:
+            self.fail(f"{dw}.node_id", f"node id {GATEWAY_NODE_ID} is reserved for the gateway (its heartbeat "
+                                       f"producer); drives use 1..{GATEWAY_NODE_ID - 1}")
+        direction = self.integer(self.get(d, "direction", dw, 1), f"{dw}.direction")
+        if direction not in (1, -1):
+            self.fail(f"{dw}.direction", f"must be 1 or -1, got {direction}")
+        drive = DriveMapping(
+            node_id=node_id,
+            counts_per_rev=self.integer(self.get(d, "counts_per_rev", dw), f"{dw}.counts_per_rev", 1),
+            gear_ratio=self.number(self.get(d, "gear_ratio", dw, 1.0), f"{dw}.gear_ratio", positive=True),
+            direction=direction,
+            zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset", INT32_MIN, INT32_MAX),
+        )
+        ends = [int(c) for c in drive.to_counts(lim)]
+        if min(ends) < INT32_MIN or max(ends) > INT32_MAX:
+            self.fail(dw, f"position range {lim.tolist()} rad maps to counts {ends}, outside the int32 range "
+                          f"of 0x607A target position [{INT32_MIN}, {INT32_MAX}]; lower counts_per_rev or "
+                          f"gear_ratio, or move zero_offset")
+        return drive
+
+    def bus(self, bus_d: Any) -> BusConfig:
+        return BusConfig(
             interface=str(self.get(bus_d, "interface", "bus", "virtual")),
             channel=str(self.get(bus_d, "channel", "bus", "vsgate")),
             bitrate=self.integer(self.get(bus_d, "bitrate", "bus", 1_000_000), "bus.bitrate", 10_000, 1_000_000),
         )
-        st_d = self.get(data, "streaming", "", {})
+
+    def streaming(self, st_d: Any) -> StreamingConfig:
         defaults = StreamingConfig()
         st = {}
         for key in ("start_tolerance", "following_error_window", "heartbeat_period", "heartbeat_timeout", "max_bus_load",
@@ -337,24 +359,18 @@ class _ProfileReader:
                 self.fail(f"streaming.{key}", "unknown key")
         if st["heartbeat_timeout"] <= st["heartbeat_period"]:
             self.fail("streaming.heartbeat_timeout", "must exceed streaming.heartbeat_period")
+        return StreamingConfig(**st)
 
-        return Profile(
-            name=name,
-            source=self.path,
-            urdf_path=urdf_path,
-            tool_frame=tool_frame,
-            joint_names=tuple(names),
-            position_limits=position_limits,
-            velocity_limits=np.array(vel),
-            acceleration_limits=np.array(acc),
-            torque_limits=np.array(tau),
-            coulomb_friction=np.array(fc),
-            viscous_friction=np.array(fv),
-            servo_period=servo_period,
-            home=home,
-            tool_orientation=quat,
-            drives=tuple(drives),
-            bus=bus,
-            streaming=StreamingConfig(**st),
-            description=str(data.get("description", "")),
-        )
+
+@dataclass(frozen=True)
+class _JointSpec:
+    """One validated ``joints[i]`` entry (SI units), before the per-joint arrays are assembled."""
+
+    name: str
+    position: np.ndarray  # (2,) rad
+    velocity: float  # rad/s
+    acceleration: float  # rad/s²
+    torque: float  # N·m
+    coulomb: float  # N·m
+    viscous: float  # N·m·s/rad
+    drive: DriveMapping
