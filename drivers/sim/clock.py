@@ -1,8 +1,8 @@
 """Deterministic time for simulated drives: a manual clock and the one lock-step pacer.
 
-Tests, replay (``--lockstep`` time base) and the streamer benchmark share :class:`Lockstep`: it is
-the ``sleep`` injected into the master and the streamer, so every cycle runs as fast as the CPU
-allows and no wall-clock figure means anything under it. Times are in seconds.
+Tests, replay and the streamer benchmark share :class:`Lockstep`: it is the ``sleep`` injected into
+the master and the servo loop, so every cycle runs as fast as the CPU allows and no wall-clock figure
+means anything under it. Times are in seconds.
 """
 from __future__ import annotations
 
@@ -31,14 +31,18 @@ class ManualClock:
 
 
 class Lockstep:
-    """Injected ``sleep`` for master and streamer over simulated drives on one :class:`ManualClock`.
+    """Injected ``sleep`` for master and servo loop over simulated drives on one :class:`ManualClock`.
 
-    While the attached streamer runs, ``sleep(dt)`` first waits (real time, bounded by
-    ``feedback_timeout``) until every drive not in ``skip`` has answered every SYNC sent so far with its
-    TPDO1, runs the hooks registered with ``at(k, fn)`` for k SYNCs sent, then advances the clock by
-    ``dt`` and ticks the clock-driven services (drive heartbeats, gateway heartbeat) unless
-    ``ticking`` is off. Outside a run (boot, enable) it lets SDO answers through with a short real
-    sleep. ``cpu`` accumulates the thread CPU time spent in here, so a benchmark can subtract it.
+    Only the loop thread moves time: while the attached loop runs (``loop.pacing``), its ``sleep(dt)``
+    first waits (real time, bounded by ``feedback_timeout``) until every drive not in ``skip`` has
+    answered every SYNC sent so far with its TPDO1 (a drive that did not answer in time is waited for
+    only briefly until it answers again, and its count starts afresh), runs the hooks registered with ``at(k, fn)`` once
+    the running motion has sent k cycles, then advances the clock by ``dt`` and ticks the simulated
+    drives' clock-driven services (heartbeat production and consumption, supervision) unless
+    ``ticking`` is off. Any other thread's sleep (the master's waits for an SDO answer or a state)
+    just yields. Before a loop runs (boot), every sleep advances the clock, ticks drives and master,
+    and lets SDO answers through with a short real sleep. ``cpu`` accumulates the thread CPU time
+    spent in the loop's sleeps, so a benchmark can subtract it.
     """
 
     heartbeat = "tick"
@@ -54,8 +58,9 @@ class Lockstep:
         self.ticking = True
         self.cpu = 0.0
         self.hooks: dict[int, list[Callable[[], None]]] = {}
-        self._base: dict[int, int] = {}
-        self._sync_base = 0
+        self._expected: dict[int, int] = {}
+        self._lagging: set[int] = set()
+        self._last_syncs = 0
 
     def attach_arm(self, arm) -> None:
         self.arm = arm
@@ -63,37 +68,55 @@ class Lockstep:
     def attach_master(self, master) -> None:
         self.master = master
 
-    def attach_streamer(self, streamer) -> None:
-        """Count SYNCs and TPDO1 answers from now on (a streamer that has run before keeps its totals)."""
-        self.streamer = streamer
-        self._sync_base = streamer.syncs_sent
-        self._base = {n: f.count for n, f in self.master.monitor.feedback.items()}
+    def attach_streamer(self, loop) -> None:
+        """Pace ``loop`` (a :class:`vsgate.streaming.servo_loop.ServoLoop`): count SYNCs and TPDO1 answers
+        from now on (call again after a drive answered fewer SYNCs than the others, e.g. back from silence)."""
+        self.streamer = loop
+        self._last_syncs = loop.syncs_sent
+        self._expected = {n: f.count for n, f in self.master.monitor.feedback.items()}
 
-    def at(self, syncs: int, fn: Callable[[], None]) -> None:
-        """Run ``fn`` once the streamer has sent ``syncs`` SYNCs, before the next cycle."""
-        self.hooks.setdefault(syncs, []).append(fn)
+    def at(self, cycles: int, fn: Callable[[], None]) -> None:
+        """Run ``fn`` once the running motion has sent ``cycles`` cycles, before its next cycle."""
+        self.hooks.setdefault(cycles, []).append(fn)
 
     def sleep(self, dt: float) -> None:
+        loop = self.streamer
+        if loop is not None and loop.pacing and threading.get_ident() != loop.thread_ident:
+            time.sleep(0.0002)  # only the loop thread moves time; the others wait for it
+            return
         t0 = time.thread_time()
         try:
-            self._pace(dt)
+            self._pace(dt, loop is not None and loop.pacing)
         finally:
             self.cpu += time.thread_time() - t0
 
     __call__ = sleep
 
-    def _pace(self, dt: float) -> None:
-        if self.streamer is not None and self.streamer.progress.running:
-            sent = self.streamer.syncs_sent - self._sync_base
+    def _pace(self, dt: float, looping: bool) -> None:
+        if looping:
+            loop = self.streamer
+            syncs = loop.syncs_sent
+            new, self._last_syncs = syncs - self._last_syncs, syncs
             for n, f in self.master.monitor.feedback.items():
-                if n not in self.skip:
-                    f.wait_count(self._base[n] + sent, timeout=self.feedback_timeout)
-            for fn in self.hooks.pop(sent, []):
-                fn()
+                if n in self.skip:
+                    self._expected[n] = f.count
+                    continue
+                want = self._expected.get(n, f.count) + new
+                timeout = 0.05 if n in self._lagging else self.feedback_timeout
+                if f.wait_count(want, timeout=timeout):
+                    self._expected[n] = want
+                    self._lagging.discard(n)
+                else:  # silent or behind: count afresh from what it has answered
+                    self._expected[n] = f.count
+                    self._lagging.add(n)
+            progress = loop.progress
+            if progress.running:
+                for fn in self.hooks.pop(progress.cycle, []):
+                    fn()
         else:
             time.sleep(0.0002)  # boot / enable: let the SDO answers through
         self.clock.advance(max(0.0, dt))
         if self.ticking and self.arm is not None:
             self.arm.tick()
-        if self.ticking and self.master is not None:
-            self.master.tick()
+        if self.ticking and self.master is not None and not looping:
+            self.master.tick()  # the loop ticks the master (heartbeat) itself

@@ -1,4 +1,4 @@
-"""One bring-up of the drive side: bus, optional simulated arm, master booted and enabled, streamer.
+"""One bring-up of the drive side: bus, optional simulated arm, master booted, servo loop, drives enabled.
 
 The gateway, replay, the streamer benchmark and the tests all open the drives through
 :class:`DriveSession`, on one time base: :class:`RealTime` (monotonic clock, ``time.sleep``,
@@ -18,16 +18,17 @@ from drivers.bus import format_can_spec, open_bus, parse_can_spec
 from drivers.master import Cia402Master
 from vsgate.errors import VsgateError
 from vsgate.profile import BusConfig, Profile
-from vsgate.streaming.streamer import Streamer
+from vsgate.streaming.servo_loop import ServoLoop
 
 log = logging.getLogger(__name__)
 
 
 class RealTime:
-    """Wall-clock time base: monotonic clock, time.sleep, periodic gateway heartbeat, SCHED_FIFO if allowed.
-    Simulated drives tick on their own thread every ``sim_tick`` s."""
+    """Wall-clock time base: monotonic clock, time.sleep, SCHED_FIFO if allowed; the gateway heartbeat is
+    produced by the servo loop (and the master's own waits during boot). Simulated drives tick on their
+    own thread every ``sim_tick`` s."""
 
-    heartbeat = "periodic"
+    heartbeat = "tick"
     realtime = True
 
     def __init__(self, sim_tick: float = 0.005) -> None:
@@ -46,11 +47,11 @@ class RealTime:
 
 
 class DriveSession:
-    """Bus + optional simulated drives + :class:`Cia402Master` (booted, enabled) + one :class:`Streamer`.
+    """Bus + optional simulated drives + :class:`Cia402Master` (booted) + the :class:`ServoLoop`, drives enabled.
 
     ``bus``: a CAN spec (``virtual:arm``, ``remote:ws://127.0.0.1:PORT/``, ``socketcan:can0``), a
     :class:`BusConfig`, or None for the profile's bus. ``sim_initial``: joint angles (rad) the simulated
-    drives start at (default the profile's home). ``streamer_options`` go to the streamer's constructor.
+    drives start at (default the profile's home). ``streamer_options`` go to the loop's constructor.
     :meth:`open` unwinds everything it opened when any step fails; :meth:`close` disables the drives
     (unless told not to), then releases master, buses and simulation, and returns the problems met.
     """
@@ -71,7 +72,7 @@ class DriveSession:
         self.arm = None
         self.bus: can.BusABC | None = None
         self.master: Cia402Master | None = None
-        self.streamer: Streamer | None = None
+        self.loop: ServoLoop | None = None
         self._closers: list[Callable[[], Any]] = []
 
     @property
@@ -99,10 +100,12 @@ class DriveSession:
                 self.arm.start()
                 tb.attach_arm(self.arm)
             self.master.boot()
-            self.master.enable()
             options = {"clock": tb.clock, "sleep": tb.sleep, "realtime": tb.realtime, **self.streamer_options}
-            self.streamer = Streamer(self.master, **options)
-            tb.attach_streamer(self.streamer)
+            self.loop = ServoLoop(self.master, **options)
+            tb.attach_streamer(self.loop)
+            self._closers.append(self.loop.close)
+            self.loop.start()
+            self.loop.enable()
         except BaseException:
             self._release()
             raise
@@ -113,14 +116,21 @@ class DriveSession:
         problems = []
         if disable and self.master is not None:
             try:
+                if self.loop is not None:
+                    self.loop.disable()
                 self.master.disable()
             except VsgateError as exc:
                 problems.append(f"disabling the drives: {exc}")
         self._release()
         return problems
 
+    @property
+    def streamer(self) -> ServoLoop | None:
+        """The servo loop under its former name (kept while replay moves to :attr:`loop`)."""
+        return self.loop
+
     def _release(self) -> None:
-        # master first (stops its notifier and heartbeat), then our bus, then the simulation
+        # the loop first (silent from then on), master (notifier), then our bus, then the simulation
         for closer in reversed(self._closers):
             try:
                 closer()

@@ -1,0 +1,78 @@
+"""Per-cycle check of the drives' TPDO1 answers (statusword + 0x6064 position actual value).
+
+The drives answer every SYNC with TPDO1; the servo loop reads the answers to the previous SYNC at
+the start of each cycle. A drive whose answer is missing for ``limit`` consecutive cycles has lost
+its feedback; a drive that answers but no longer shows operation enabled while the loop holds or
+moves it has stopped on its own (e.g. a drive-internal stop without EMCY). Following error here is
+the loop's own figure: |position actual answering SYNC k − target latched at SYNC k| (rad), which
+includes one period of the drive's interpolation lag.
+"""
+from __future__ import annotations
+
+from drivers.cia402_monitor import DriveFault, FaultMonitor
+from drivers.cia402_objects import Cia402State, Statusword
+from vsgate.profile import Profile
+
+#: statusword mask / pattern of OPERATION ENABLED
+ENABLED_MASK, ENABLED_PATTERN = Cia402State.OPERATION_ENABLED.value
+
+
+class FeedbackWatch:
+    """TPDO1 bookkeeping of every drive, in joint order; call :meth:`check` once per cycle."""
+
+    def __init__(self, monitor: FaultMonitor, profile: Profile, limit: int):
+        self.node_ids = tuple(d.node_id for d in profile.drives)
+        self.names = profile.joint_names
+        self.limit = limit
+        self.feedback = [monitor.feedback[n] for n in self.node_ids]
+        self.counts_per_rad = [abs(d.counts_per_rad) for d in profile.drives]
+        self.seen = [f.count for f in self.feedback]
+        self.missing = [0] * len(self.node_ids)
+        self.peak = [0.0] * len(self.node_ids)
+        self.grace = 0
+
+    def restart(self, grace: int = 2) -> None:
+        """Count from now; the next ``grace`` cycles' statuswords may still predate an enable."""
+        self.seen = [f.count for f in self.feedback]
+        self.missing = [0] * len(self.node_ids)
+        self.grace = grace
+
+    def reset_peak(self) -> None:
+        self.peak = [0.0] * len(self.node_ids)
+
+    def check(self, now: float, latched: list[int] | None, enabled: bool) -> DriveFault | None:
+        """The first problem with the answers since the last call, or None.
+
+        latched: targets (counts) latched by the previous SYNC, for the following error (None: skip);
+        enabled: the drives should be in operation enabled (holding or moving)."""
+        judge = enabled and self.grace == 0
+        self.grace = max(0, self.grace - 1)
+        for j, f in enumerate(self.feedback):
+            c = f.count
+            if c == self.seen[j]:
+                self.missing[j] += 1
+                if self.missing[j] >= self.limit:
+                    return DriveFault("feedback_lost", self.node_ids[j], None,
+                                      f"{self._who(j)}: no TPDO1 for {self.missing[j]} SYNCs", now)
+                continue
+            self.seen[j] = c
+            self.missing[j] = 0
+            if latched is not None:
+                err = abs(f.position - latched[j]) / self.counts_per_rad[j]
+                if err > self.peak[j]:
+                    self.peak[j] = err
+            sw = f.statusword
+            if judge and sw & ENABLED_MASK != ENABLED_PATTERN:
+                return DriveFault("not_enabled", self.node_ids[j], sw,
+                                  f"{self._who(j)} left operation enabled: {Statusword.describe(sw)}", now)
+        return None
+
+    def positions(self) -> list[int]:
+        """Latest position actual value of every drive (counts)."""
+        return [f.position for f in self.feedback]
+
+    def answered_since(self, counts: list[int]) -> list[bool]:
+        return [f.count > c for f, c in zip(self.feedback, counts)]
+
+    def _who(self, j: int) -> str:
+        return f"node {self.node_ids[j]} ({self.names[j]})"
