@@ -1,4 +1,7 @@
-"""Checks a sampled trajectory must pass before its first frame is sent.
+"""Checks a sampled trajectory must pass before its first frame is sent: all of them, the streamer's
+(shape, position and velocity limits, start position) and those only replay applies (finite-difference
+acceleration and joint torque of setpoints that were re-timed or cropped); the bus load is
+:mod:`vsgate.streaming.busload`.
 
 All in SI units (rad, rad/s, s) on the setpoints as they will be sent: the
 trajectory is converted to drive counts first, and the checks look at those
@@ -16,6 +19,8 @@ from vsgate.profile import VELOCITY_TOLERANCE, Profile
 
 #: counts of rounding allowed on top of a step at the velocity limit (rad -> counts rounds to nearest)
 ROUNDING_COUNTS = 1
+#: relative slack on acceleration and torque limits for finite differences of the setpoints
+ACCELERATION_TOLERANCE = 1e-3
 
 
 def max_step_counts(profile: Profile, period: float) -> np.ndarray:
@@ -60,6 +65,7 @@ def to_counts(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
 
 
 def counts_to_rad(counts: np.ndarray, profile: Profile) -> np.ndarray:
+    """Drive counts (n, dof) back to rad, column j by ``profile.drives[j]``."""
     return np.stack([d.to_rad(counts[:, j]) for j, d in enumerate(profile.drives)], axis=1)
 
 
@@ -103,18 +109,86 @@ def check_limits(traj: SampledTrajectory, counts: np.ndarray, profile: Profile) 
 
 def check_start(traj: SampledTrajectory, counts: np.ndarray, actual_counts: np.ndarray, profile: Profile) -> None:
     """The first setpoint close to the drives' actual positions: within ``streaming.start_tolerance`` and
-    no farther than one sample at the velocity limit (the first step is a step like any other)."""
+    no farther than one sample at the velocity limit (the first step is a step like any other). The refusal
+    lists every joint with its distance (rad) and marks the ones too far."""
     q0 = counts_to_rad(counts[:1], profile)[0]
     actual = np.array([d.to_rad(actual_counts[j]) for j, d in enumerate(profile.drives)])
     dist = np.abs(q0 - actual)
     tol = profile.streaming.start_tolerance
     step = profile.velocity_limits * traj.period * (1.0 + VELOCITY_TOLERANCE)
-    step_counts = max_step_counts(profile, traj.period)
-    for j in range(profile.dof):
-        if dist[j] > tol:
-            raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
-                        f"position {actual[j]:.6g} rad; limit streaming.start_tolerance = {tol:g} rad")
-        if abs(int(counts[0, j]) - int(actual_counts[j])) > step_counts[j]:
-            raise _fail(traj, profile, 0, j, f"first setpoint {q0[j]:.6g} rad is {dist[j]:.6g} rad from the actual "
-                        f"position {actual[j]:.6g} rad, more than one cycle at the velocity limit "
-                        f"({profile.velocity_limits[j]:g} rad/s × {traj.period:g} s = {step[j]:.6g} rad)")
+    steps = np.abs(counts[0].astype(np.int64) - np.asarray(actual_counts, dtype=np.int64))
+    too_far = (dist > tol) | (steps > max_step_counts(profile, traj.period))
+    if not too_far.any():
+        return
+    limit = np.minimum(tol, step)
+    parts = [f"joint {j} ({name}): {dist[j]:.6g} rad" + (f" TOO FAR (limit {limit[j]:.4g} rad)" if too_far[j] else "")
+             for j, name in enumerate(profile.joint_names)]
+    raise SafetyError(f"trajectory refused: sample 0 (t = 0.0000 s): the first setpoint is not where the arm stands "
+                      f"(limit per joint: streaming.start_tolerance = {tol:g} rad, and at most one cycle at the "
+                      f"velocity limit, {traj.period * 1e3:g} ms × limit); distance per joint from the actual "
+                      f"position: " + "; ".join(parts) + ". Move the arm to the start of the motion")
+
+
+# --------------------------------------------------------------------------- replay's checks: acceleration, torque
+
+def sent_positions(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """The setpoints as the drives will get them (rad, after rounding to counts)."""
+    return counts_to_rad(to_counts(traj, profile), profile)
+
+
+def rest_padded_differences(q: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-difference velocity (n+1, dof) in rad/s and acceleration (n, dof) in rad/s² with the arm at
+    rest before the first and after the last sample (what the drives do: they hold before and after)."""
+    padded = np.concatenate([q[:1], q, q[-1:]], axis=0)
+    v = np.diff(padded, axis=0) / period
+    a = np.diff(v, axis=0) / period
+    return v, a
+
+
+def rounding_acceleration(profile: Profile, period: float) -> np.ndarray:
+    """Finite-difference acceleration (rad/s², per joint) that rounding to counts alone can cause: ±1 count
+    on each of two steps, over period²."""
+    return np.array([2.0 / abs(d.counts_per_rad) for d in profile.drives]) / period ** 2
+
+
+def check_acceleration(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Refuse a finite-difference acceleration (rest-padded, of the setpoints as sent) above the limit
+    × (1 + ACCELERATION_TOLERANCE) + count rounding. Returns the peak |acceleration| per joint (rad/s²)."""
+    _, a = rest_padded_differences(sent_positions(traj, profile), traj.period)
+    amax = profile.acceleration_limits * (1.0 + ACCELERATION_TOLERANCE) + rounding_acceleration(profile, traj.period)
+    over = np.abs(a) > amax
+    if over.any():
+        k, j = (int(x) for x in np.argwhere(over)[0])
+        last = traj.n_samples - 1
+        where = ("the first sample, starting from rest" if k == 0 else
+                 "the last sample, stopping there" if k == last else f"sample {k}")
+        hint = "; the window or the recording does not start/end at rest" if k in (0, last) else ""
+        raise _fail(traj, profile, k, j, f"acceleration {a[k, j]:.6g} rad/s² at {where} exceeds the limit "
+                                         f"{profile.acceleration_limits[j]:g} rad/s²{hint}")
+    return np.abs(a).max(axis=0)
+
+
+def joint_torques(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Worst-case joint torque magnitudes (n, dof) in N·m of the setpoints as sent: rigid-body inverse
+    dynamics (Pinocchio) on finite-difference velocity (central) and acceleration (rest-padded), plus the
+    profile's Coulomb and viscous friction at their worst sign."""
+    from vsgate.planner.dynamics import InverseDynamics
+
+    q = sent_positions(traj, profile)
+    v, a = rest_padded_differences(q, traj.period)
+    qd = 0.5 * (v[:-1] + v[1:])
+    tau = InverseDynamics(profile.model)(q, qd, a)
+    return np.abs(tau) + profile.coulomb_friction * (np.abs(qd) > 0) + profile.viscous_friction * np.abs(qd)
+
+
+def check_torque(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
+    """Refuse a sample whose torque (:func:`joint_torques`) exceeds a joint's limit × (1 + tolerance);
+    returns the peak per joint (N·m). Needed when re-timing faster than recorded: slowing down a feasible
+    motion never raises torque above max(original, gravity), speeding it up can."""
+    tau = joint_torques(traj, profile)
+    over = tau > profile.torque_limits * (1.0 + ACCELERATION_TOLERANCE)
+    if over.any():
+        k, j = (int(x) for x in np.argwhere(over)[0])
+        raise _fail(traj, profile, k, j, f"torque {tau[k, j]:.6g} N·m exceeds the limit "
+                                         f"{profile.torque_limits[j]:g} N·m")
+    return tau.max(axis=0)
