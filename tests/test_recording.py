@@ -1,4 +1,4 @@
-"""Recording (vsgate.recording.store): a real execution on simulated CiA 402 drives (drivers.sim.drive.SimArm) on a
+"""Recording (vsgate.recording): a real execution on simulated CiA 402 drives (drivers.sim.drive.SimArm) on a
 python-can virtual bus, real canopen master and streamer, recorded to a candump log + JSON sidecar; read back
 with python-can's LogReader and vsgate's decoder; every kind of bad file refused with a message naming it;
 retention; plan files. Deterministic: drivers.sim.clock.Lockstep (manual clock), no wall-clock assertion.
@@ -19,8 +19,10 @@ from drivers.sim.clock import Lockstep
 from vsgate.streaming.session import DriveSession
 from vsgate.errors import RequestError
 from vsgate.profile import load_profile
-from vsgate.recording.store import (DEFAULT_KEEP, SIDECAR_FORMAT, RecordingStore, decode_cycles, default_directory,
-                              default_keep, load_setpoints, read_plan_file, read_recording, write_plan_npz)
+from vsgate.recording.decode import decode_cycles
+from vsgate.recording.format import DEFAULT_KEEP, SIDECAR_FORMAT
+from vsgate.recording.reader import load_setpoints, read_plan_file, read_recording, write_plan_npz
+from vsgate.recording.writer import RecordingStore, default_directory, default_keep
 from vsgate.planner.samples import SampledTrajectory
 
 _channels = itertools.count()
