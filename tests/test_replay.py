@@ -1,4 +1,4 @@
-"""vsgate-replay (vsgate/replay.py) end to end through ``main(argv)``: simulated CiA 402 drives in-process
+"""vsgate-replay (vsgate/commands/replay.py over the vsgate.replay library) end to end through ``main(argv)``: simulated CiA 402 drives in-process
 (``--sim-drives``) on a python-can virtual bus (a unique channel per test), the real canopen master and the
 streamer, in lockstep with a manual clock (drivers.sim.clock.Lockstep): no wall-clock assertion anywhere.
 
@@ -22,9 +22,11 @@ import pytest
 from drivers.cia402_objects import RPDO1_STRUCT, Sync
 from drivers.sim.drive import DriveState
 from drivers.sim.clock import Lockstep
-from vsgate.replay import main, retime
+from vsgate.commands.replay import main
 from vsgate.errors import SafetyError
-from vsgate.recording.store import RecordingStore, read_recording, write_plan_npz
+from vsgate.recording.reader import read_recording, write_plan_npz
+from vsgate.recording.writer import RecordingStore
+from vsgate.replay.prepare import retime
 from vsgate.planner.samples import SampledTrajectory
 
 _channels = itertools.count()
@@ -384,12 +386,12 @@ def test_console_script_dry_run_in_its_own_process(files):
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "vsgate.replay", str(files["recording"]), "--profile", "ur10",
+    proc = subprocess.run([sys.executable, "-m", "vsgate.commands.replay", str(files["recording"]), "--profile", "ur10",
                            "--dry-run"], capture_output=True, text=True, timeout=120,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 0, proc.stderr
     assert "dry run: nothing sent on the bus" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "vsgate.replay", str(files["recording"]), "--profile", "ur10",
+    proc = subprocess.run([sys.executable, "-m", "vsgate.commands.replay", str(files["recording"]), "--profile", "ur10",
                            "--rate", "-1"], capture_output=True, text=True, timeout=120,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert proc.returncode == 2 and "vsgate-replay: error: --rate: -1.0 must be a positive number" in proc.stderr
@@ -409,7 +411,7 @@ def test_replay_over_a_loopback_remote_bus(files, ur10):
 
 
 def test_torque_check_for_faster_replays(files, ur10):
-    from vsgate.replay import check_torque, joint_torques
+    from vsgate.streaming.checks import check_torque, joint_torques
 
     traj = SampledTrajectory(files["loop_q"], ur10.servo_period)
     peak = check_torque(traj, ur10)
@@ -429,3 +431,29 @@ def test_a_faster_replay_within_every_limit_is_accepted(ur10, tmp_path):
     assert code == 0, err
     assert "rate 1.49" in out or "rate 1.5" in out
     assert "duration: 0.5360 s per loop" in out  # ceil(0.8 / 1.5 / 4 ms) = 134 cycles
+
+
+# --------------------------------------------------------------------------- recordings of earlier versions
+
+#: a 0.2 s one-way motion from the ur10 home recorded by vsgate at commit ca3ad0f, before recording and replay
+#: were restructured (tests/data/make_pre_restructure_recording.py says how)
+OLD_RECORDING = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data",
+                             "20261215T025120.400957Z-ur10-replay-loop.log")
+
+
+def test_a_recording_written_before_the_restructure_still_replays(ur10):
+    rec = read_recording(OLD_RECORDING, ur10)
+    assert rec.kind == "recording" and rec.notes == []
+    assert rec.trajectory.n_samples == 51 and rec.cycles.n_cycles == 51 + SETTLE
+    assert np.allclose(rec.trajectory.q[0], ur10.home, atol=1e-5)  # it starts at home ...
+    assert not np.allclose(rec.trajectory.q[-1], ur10.home, atol=1e-3)  # ... and moves
+    code, tb, out, err, frames = run([OLD_RECORDING, "--profile", "ur10", "--dry-run"], listen=True)
+    assert code == 0, err
+    assert "51 samples every 4 ms from sample 0" in out and "duration: 0.2000 s per loop" in out
+    assert frames == [] and tb.arm is None
+    code, tb, out, err = run([OLD_RECORDING, "--profile", "ur10", "--verify"])
+    assert code == 0, err
+    assert "loop 1/1: completed 51 samples" in out
+    for j, d in enumerate(ur10.drives):  # every recorded target latched again, settle cycles included
+        assert latched(tb)[d.node_id] == rec.cycles.targets[:, j].tolist()
+    assert max(verified_deviations(out)) < 1e-6  # the simulated drives follow as they did then

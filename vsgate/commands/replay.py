@@ -1,0 +1,211 @@
+"""``vsgate-replay`` and ``vsgate replay``: replay a recorded execution or a plan file cyclically on the drives.
+
+    vsgate-replay recordings/20261212T191500.123456Z-ur10.log --profile ur10 --can virtual:arm --sim-drives
+    vsgate-replay plan.npz --profile ur10 --can socketcan:can0 --loop 10 --return-move --verify
+    vsgate-replay plan.npz --profile ur10 --rate 0.5 --from 0.2 --to 1.4 --dry-run
+
+The command line over :mod:`vsgate.replay` (read, crop, re-time and check in :mod:`vsgate.replay.prepare`;
+boot, stream and record in :mod:`vsgate.replay.execute`): the argument parser, what is printed, and the
+exit codes. ``--dry-run`` stops after the checks and prints the duration, bus load and peak
+velocity/acceleration per joint; the bus is not even opened. ``--verify`` prints the peak deviation of
+the drive feedback per joint, from the recording's feedback (recordings replayed at rate 1) and from the
+setpoints.
+
+Exit codes: 0 done; those of :mod:`vsgate.errors` for a refusal before motion (2 bad file or option,
+7 a safety check, ...); 6 a fault stopped the arm; 130 Ctrl-C or SIGTERM (the streamer quick-stopped
+every drive). Time: :func:`main` takes a ``timebase`` (clock, sleep) so tests run in lockstep with a
+manual clock; the default is real time.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TextIO
+
+from vsgate.commands.progress import ProgressDisplay
+from vsgate.errors import DriveError, VsgateError
+from vsgate.profile import Profile, load_profile
+from vsgate.replay.execute import (COMPLETED, INTERRUPTED_BEFORE_MOTION, INTERRUPTED_BETWEEN_RUNS, STOPPED,
+                                   ReplayHooks, ReplayOutcome, execute)
+from vsgate.replay.options import ReplayOptions
+from vsgate.replay.prepare import ReplayPlan, prepare
+from vsgate.replay.verify import Verification
+from vsgate.streaming.session import RealTime
+
+PROG = "vsgate-replay"
+EXIT_INTERRUPTED = 130
+
+
+# --------------------------------------------------------------------------- arguments
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The replay's arguments (``vsgate-replay`` and ``vsgate replay`` take the same)."""
+    parser.add_argument("file", type=Path, help="recording (.log with its .json sidecar) or plan file (.npz, .csv)")
+    parser.add_argument("--profile", required=True, help="profile name (e.g. ur10) or path to its YAML")
+    parser.add_argument("--can", metavar="INTERFACE:CHANNEL",
+                        help="virtual:NAME, remote:ws://127.0.0.1:PORT or socketcan:can0 (default: the profile's bus)")
+    loops = parser.add_mutually_exclusive_group()
+    loops.add_argument("--loop", type=int, default=1, metavar="N", help="replay N times (default 1)")
+    loops.add_argument("--forever", action="store_true", help="replay until Ctrl-C")
+    parser.add_argument("--rate", type=float, default=1.0, metavar="R",
+                        help="time scale: 0.5 = half speed along the same path (default 1)")
+    parser.add_argument("--from", dest="t_from", type=float, metavar="T", help="start of the window to replay (s)")
+    parser.add_argument("--to", dest="t_to", type=float, metavar="T", help="end of the window to replay (s)")
+    parser.add_argument("--dry-run", action="store_true", help="check the file and print duration, bus load, peaks; "
+                                                               "do not touch the bus")
+    parser.add_argument("--verify", action="store_true", help="compare drive feedback with the recording")
+    parser.add_argument("--sim-drives", action="store_true", help="run the profile's simulated drives in this process")
+    parser.add_argument("--sim-initial", metavar="Q1,...,QN",
+                        help="with --sim-drives: where the simulated axes stand (rad; default: the first setpoint)")
+    parser.add_argument("--return-move", action="store_true",
+                        help="between loops, a time-optimal move from the end back to the start (planned by VS)")
+    parser.add_argument("--record-dir", type=Path, metavar="DIR",
+                        help="where recordings of this replay go (default $VSGATE_RECORDINGS or ./recordings)")
+    parser.add_argument("--keep", type=int, metavar="N", help="recordings to keep (default $VSGATE_RECORDINGS_KEEP or 20)")
+    parser.add_argument("--no-record", action="store_true", help="do not record this replay")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Replay a recorded execution or a plan file cyclically "
+                                                       "through vsgate's streamer and safety checks.")
+    add_arguments(p)
+    return p
+
+
+def options_from_args(a: argparse.Namespace) -> ReplayOptions:
+    """Parsed arguments as checked :class:`ReplayOptions` (errors name the flag)."""
+    return ReplayOptions(file=a.file, profile=a.profile, can=a.can, loops=None if a.forever else a.loop,
+                         rate=a.rate, t_from=a.t_from, t_to=a.t_to, dry_run=a.dry_run, verify=a.verify,
+                         sim_drives=a.sim_drives, sim_initial=a.sim_initial, return_move=a.return_move,
+                         record=not a.no_record, record_dir=a.record_dir, keep=a.keep).check()
+
+
+# --------------------------------------------------------------------------- printing
+
+def describe(plan: ReplayPlan) -> str:
+    """Human summary of a replay plan (what --dry-run prints)."""
+    prof, sp, traj = plan.profile, plan.setpoints, plan.trajectory
+    lines = [f"file: {sp.source} ({sp.kind}, {sp.trajectory.n_samples} samples"
+             + (f", recorded {sp.sidecar.get('start_time')} under profile {sp.sidecar.get('profile')}"
+                if sp.sidecar else "") + ")"]
+    lines += [f"note: {n}" for n in sp.notes]
+    loops = "forever" if plan.loops is None else str(plan.loops)
+    lines.append(f"replay: {traj.n_samples} samples every {traj.period * 1e3:g} ms from sample {plan.first_sample}, "
+                 f"rate {plan.rate:.6g}, loops {loops}")
+    total = plan.total_duration()
+    lines.append(f"duration: {plan.loop_duration:.4f} s per loop"
+                 + (f", {total:.4f} s in total" if total is not None else ""))
+    if plan.return_move is not None:
+        lines.append(f"return move between loops: {plan.return_move.duration:.4f} s "
+                     f"(loop ends {plan.gap.max():.4g} rad from its start)")
+    lines.append(f"bus load: {plan.bus_load.describe()} (limit {prof.streaming.max_bus_load:.0%})")
+    lines.append("peak velocity per joint (rad/s, % of limit):")
+    for j, name in enumerate(prof.joint_names):
+        lines.append(f"  {name}: {plan.peak_velocity[j]:.4f} ({plan.peak_velocity[j] / prof.velocity_limits[j]:.1%}); "
+                     f"acceleration {plan.peak_acceleration[j]:.4f} rad/s² "
+                     f"({plan.peak_acceleration[j] / prof.acceleration_limits[j]:.1%})")
+    return "\n".join(lines)
+
+
+def print_verification(v: Verification, profile: Profile, out: TextIO) -> None:
+    print("verify: peak deviation per joint (rad)", file=out)
+    for j, name in enumerate(profile.joint_names):
+        rec = "n/a" if v.vs_recording is None else f"{v.vs_recording[j]:.3e}"
+        sp = "n/a" if v.vs_setpoints is None else f"{v.vs_setpoints[j]:.3e}"
+        print(f"  {name}: feedback vs recorded feedback {rec}; feedback vs setpoints {sp}", file=out)
+    if v.vs_recording is None:
+        print("  (no recorded feedback to compare: a plan file, or a rate other than 1)", file=out)
+
+
+
+class Console:
+    """The replay's output: summaries and run lines on ``out``, progress, warnings and errors on ``err``."""
+
+    def __init__(self, out: TextIO, err: TextIO, prog: str = PROG):
+        self.out, self.err, self.prog = out, err, prog
+        self.progress = ProgressDisplay(err)
+
+    def hooks(self) -> ReplayHooks:
+        return ReplayHooks(progress=lambda label, t, total: self.progress.update(t, total, label),
+                           run_ended=self.run_ended, warning=self.warning)
+
+    def run_ended(self, label: str, result) -> None:
+        self.progress.finish(completed=result.completed)
+        if result.completed:
+            stats = result.stats
+            print(f"{label}: completed {stats.samples_sent} samples, {stats.cycles} cycles, overruns "
+                  f"{stats.overruns}, peak following error {max(stats.peak_following_error, default=0.0):.3e} rad",
+                  file=self.out)
+
+    def warning(self, text: str) -> None:
+        print(f"{self.prog}: warning: {text}", file=self.err)
+
+    def report(self, outcome: ReplayOutcome, profile: Profile) -> int:
+        """Print how the replay ended; returns the exit code."""
+        if outcome.status == COMPLETED:
+            if outcome.verification is not None:
+                print_verification(outcome.verification, profile, self.out)
+            return 0
+        if outcome.status == INTERRUPTED_BEFORE_MOTION:
+            print(f"{self.prog}: interrupted before motion", file=self.err)
+            return EXIT_INTERRUPTED
+        if outcome.status == INTERRUPTED_BETWEEN_RUNS:
+            print(f"{self.prog}: interrupted between runs (no motion was running); disabling the drives",
+                  file=self.err)
+            return EXIT_INTERRUPTED
+        result, label = outcome.result, outcome.label
+        cause = result.cause
+        if outcome.status == STOPPED:
+            print(f"{self.prog}: stopped in {label} at cycle {result.stats.cycles}: quick stop sent to every drive "
+                  f"({cause.message}); stopped nodes {list(result.stopped_nodes)}"
+                  + (f", UNCONFIRMED {list(result.unconfirmed_nodes)}" if result.unconfirmed_nodes else ""),
+                  file=self.err)
+            return EXIT_INTERRUPTED
+        print(f"{self.prog}: error: {label} stopped by a fault at cycle {result.stats.cycles}: "
+              f"{cause.message if cause else 'incomplete'}; the arm was quick-stopped (stopped nodes "
+              f"{list(result.stopped_nodes)}, unconfirmed {list(result.unconfirmed_nodes)})", file=self.err)
+        return DriveError.exit_code
+
+
+# --------------------------------------------------------------------------- entry points
+
+def replay(options: ReplayOptions, timebase=None, out: TextIO | None = None, err: TextIO | None = None,
+           prog: str = PROG) -> int:
+    """Prepare, print the summary, and (unless a dry run) execute; returns the exit code. Refusals
+    before motion raise :class:`vsgate.errors.VsgateError`."""
+    console = Console(out or sys.stdout, err or sys.stderr, prog)
+    profile = load_profile(options.profile)
+    plan = prepare(options, profile)
+    print(describe(plan), file=console.out)
+    if options.dry_run:
+        print("dry run: nothing sent on the bus", file=console.out)
+        return 0
+    try:
+        outcome = execute(plan, options, timebase or RealTime(), console.hooks())
+    finally:
+        console.progress.finish()
+    return console.report(outcome, profile)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``vsgate replay ...`` (errors are printed by :mod:`vsgate.cli`)."""
+    return replay(options_from_args(args), prog="vsgate replay")
+
+
+def main(argv: list[str] | None = None, *, timebase=None, out: TextIO | None = None,
+         err: TextIO | None = None) -> int:
+    """Console script ``vsgate-replay``. ``timebase``: clock/sleep provider (default :class:`RealTime`)."""
+    err = err or sys.stderr
+    try:
+        return replay(options_from_args(build_parser().parse_args(argv)), timebase, out, err)
+    except VsgateError as exc:
+        print(f"{PROG}: error: {exc}", file=err)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=err)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
