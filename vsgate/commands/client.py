@@ -57,7 +57,7 @@ def read_json(source: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import DEFAULT_ENDPOINT, build_config
-    from vsgate.commands.progress import ProgressBar, format_result
+    from vsgate.commands.progress import ProgressDisplay, format_result
 
     settings = zenoh_settings(args)
     if settings.config_file is None and settings.mode is None:
@@ -72,10 +72,10 @@ def run(args: argparse.Namespace) -> int:
             if args.no_wait:
                 print(json.dumps(client.execute(plan_id=args.plan_id, request=request, approach=args.approach)))
                 return 0
-            bar = ProgressBar()
+            bar = ProgressDisplay()
             try:
                 event = client.execute_and_wait(plan_id=args.plan_id, request=request, approach=args.approach,
-                                                on_progress=bar.update)
+                                                on_progress=bar.on_state)
             except BaseException:
                 bar.finish()
                 raise

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
     from vsgate.gateway.streamer_motion import open_drive_side
-    from vsgate.commands.progress import ProgressBar, format_result
+    from vsgate.commands.progress import ProgressDisplay, format_result
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
 
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"vsgate demo: {profile.name}, simulated drives on {bus}, gateway on {endpoint}", flush=True)
     recordings = None
     if not args.no_record:
-        from vsgate.recording.store import RecordingStore
+        from vsgate.recording.writer import RecordingStore
 
         recordings = RecordingStore(args.record_dir)
     motion = open_drive_side(profile, bus, sim_drives=True, recordings=recordings)
@@ -72,9 +72,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"\n== {label}")
             plan = client.plan(request)
             print("plan", plan["plan_id"], json.dumps(plan["summary"], indent=2))
-            bar = ProgressBar(sys.stdout)
+            bar = ProgressDisplay(sys.stdout)
             try:
-                event = client.execute_and_wait(plan_id=plan["plan_id"], approach=True, on_progress=bar.update)
+                event = client.execute_and_wait(plan_id=plan["plan_id"], approach=True, on_progress=bar.on_state)
             except BaseException:
                 bar.finish()
                 raise

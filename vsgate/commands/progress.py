@@ -1,48 +1,78 @@
-"""Text rendering for the client side: progress bar and execution result."""
+"""Text rendering for the command line: the progress display of a running motion and an execution's result.
+
+One progress display (:class:`ProgressDisplay`, on tqdm) for ``vsgate client execute``, ``vsgate demo``
+and ``vsgate-replay``. On a terminal it is a bar redrawn in place; on anything else (a pipe, a log file, a
+test's captured stream) it writes nothing while the motion runs and one line when it ends, so logs are
+not filled with redraws.
+"""
 from __future__ import annotations
 
 import sys
 from typing import Any, TextIO
 
+from tqdm import tqdm
 
-class ProgressBar:
-    """A one-line progress bar redrawn in place (``\\r``) on ``stream`` from gateway state messages."""
+#: characters of the bar
+BAR_WIDTH = 30
+#: s between redraws on a terminal (tqdm's mininterval)
+REDRAW_INTERVAL = 0.1
 
-    def __init__(self, stream: TextIO = sys.stderr, width: int = 30, step: float = 0.02):
-        self.stream = stream
-        self.width = width
-        self.step = step
-        self.drawn = False
-        self._last = 0.0
-        self._duration = 0.0
 
-    def update(self, state: dict[str, Any]) -> None:
-        execution = state.get("execution")
-        if not execution:
+class ProgressDisplay:
+    """Progress of one motion at a time on ``stream`` (default stderr). ``update(elapsed, duration, label)``
+    in s; a new label ends the previous motion's line; :meth:`finish` ends the current one."""
+
+    def __init__(self, stream: TextIO | None = None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.label = ""
+        self.elapsed = 0.0
+        self.duration = 0.0
+        self.active = False
+        self._bar: tqdm | None = None
+
+    def update(self, elapsed: float, duration: float, label: str = "") -> None:
+        """The running motion is at ``elapsed`` of ``duration`` s."""
+        if self.active and label != self.label:
+            self.finish()
+        self.label, self.active = label, True
+        self.duration = max(0.0, float(duration))
+        self.elapsed = min(max(0.0, float(elapsed)), self.duration)
+        if not self.tty or self.duration <= 0:  # a bar needs a total
             return
-        fraction = min(1.0, max(0.0, float(execution.get("progress") or 0.0)))
-        if self.drawn and fraction < 1.0 and abs(fraction - self._last) < self.step:
-            return  # redraw only every ``step`` of progress
-        self._last = fraction
-        self._duration = float(execution.get("duration", 0.0))
-        filled = int(round(fraction * self.width))
-        bar = "#" * filled + "." * (self.width - filled)
-        self.stream.write(f"\r[{bar}] {fraction * 100:5.1f}%  {float(execution.get('elapsed', 0.0)):6.2f} / "
-                          f"{float(execution.get('duration', 0.0)):.2f} s")
-        self.stream.flush()
-        self.drawn = True
+        if self._bar is None:
+            prefix = f"{label} " if label else ""
+            self._bar = tqdm(total=self.duration, file=self.stream, mininterval=REDRAW_INTERVAL, ascii=".#",
+                             bar_format=prefix + "[{bar:%d}] {percentage:5.1f}%%  {n:6.2f} / {total:.2f} s" % BAR_WIDTH)
+        if self._bar.total != self.duration:
+            self._bar.total = self.duration
+        self._bar.update(self.elapsed - self._bar.n)
+
+    def on_state(self, state: dict[str, Any]) -> None:
+        """A gateway state message (``vsgate/ROBOT/state``): its ``execution`` part, if any."""
+        execution = state.get("execution")
+        if execution:
+            self.update(float(execution.get("elapsed") or 0.0), float(execution.get("duration") or 0.0))
 
     def finish(self, completed: bool = False, duration: float | None = None) -> None:
-        """End the bar's line; with ``completed`` first draw it full (the last state messages may
-        arrive after the end event)."""
-        if completed and self.drawn:
-            d = self._duration if self._duration else float(duration or 0.0)
-            self.stream.write(f"\r[{'#' * self.width}] 100.0%  {d:6.2f} / {d:.2f} s")
-        if self.drawn:
-            self.stream.write("\n")
+        """End the motion's line; with ``completed`` it ends full (the last state messages may arrive after
+        the end event; ``duration`` (s) is used if no update said it). Nothing if no update came."""
+        if not self.active:
+            return
+        if completed:
+            self.duration = self.duration or float(duration or 0.0)
+            self.elapsed = self.duration
+        fraction = 1.0 if completed else (self.elapsed / self.duration if self.duration > 0 else 0.0)
+        if self._bar is not None:
+            self._bar.n = self.elapsed
+            self._bar.refresh()
+            self._bar.close()
+            self._bar = None
+        else:
+            prefix = f"{self.label}: " if self.label else ""
+            self.stream.write(f"{prefix}{fraction * 100:5.1f}%  {self.elapsed:6.2f} / {self.duration:.2f} s\n")
             self.stream.flush()
-            self.drawn = False
-            self._last = 0.0
+        self.active = False
 
 
 def format_result(event: dict[str, Any]) -> str:
