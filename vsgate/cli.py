@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("vsgate.commands.serve", "run the gateway: plan/execute/stop/state over Zenoh"),
     "client": ("vsgate.commands.client", "talk to a running gateway over Zenoh"),
     "demo": ("vsgate.commands.demo", "gateway + simulated drives + client, all on loopback"),
+    "replay": ("vsgate.commands.replay", "replay a recording or a plan file cyclically on the drives"),
 }
 
 
@@ -27,12 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vsgate", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue  # subcommand not built yet
+        module = importlib.import_module(module_name)  # a missing subcommand module is an error, not hidden
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
