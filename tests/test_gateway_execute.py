@@ -230,7 +230,8 @@ def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, pr
 
 
 def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path):
-    from vsgate.recording.store import RecordingStore, read_recording
+    from vsgate.recording.reader import read_recording
+    from vsgate.recording.writer import RecordingStore
 
     with make_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
         q0 = actual_q(client)

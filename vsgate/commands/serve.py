@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         Keys(robot)  # a bad --name fails here, before any drive is touched
         recordings = None
         if not args.no_record:
-            from vsgate.recording.store import RecordingStore
+            from vsgate.recording.writer import RecordingStore
 
             recordings = RecordingStore(args.record_dir, args.keep)
         motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives, recordings=recordings)
