@@ -7,15 +7,21 @@ commit before the restructure (tools/replay.py, vsgate/recording.py), on simulat
         /work/main/tests/data/make_pre_restructure_recording.py
     git worktree remove /tmp/vsgate-old
 
-Not run by the tests (it needs that old tree); tests/test_recording_compat.py reads and replays its output.
+Not run by the tests (it needs that old tree); tests/test_replay.py (test_a_recording_written_before_the_restructure_still_replays)
+reads and replays its output.
 """
-import io, sys
+import io
+import os
+import sys
+
 import numpy as np
-sys.path.insert(0, "/tmp/vsgate-old")
+
+sys.path.insert(0, "/tmp/vsgate-old")  # vsgate as of ca3ad0f, before this checkout's vsgate
 from vsgate.profile import load_profile
 from vsgate.recording import write_plan_npz
 from tools.replay import main, Lockstep
 
+os.makedirs("/tmp/oldrec", exist_ok=True)
 prof = load_profile("ur10")
 p = prof.servo_period
 n = int(round(0.2 / p)) + 1
@@ -26,4 +32,3 @@ out, err = io.StringIO(), io.StringIO()
 code = main([str(npz), "--profile", "ur10", "--can", "virtual:old-rec", "--sim-drives", "--record-dir", "/tmp/oldrec/rec"],
             timebase=Lockstep(), out=out, err=err)
 print(code, out.getvalue(), err.getvalue())
-import vsgate; print(vsgate.__file__)

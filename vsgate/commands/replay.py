@@ -67,6 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of the ``vsgate-replay`` console script."""
     p = argparse.ArgumentParser(prog=PROG, description="Replay a recorded execution or a plan file cyclically "
                                                        "through vsgate's streamer and safety checks.")
     add_arguments(p)
@@ -109,6 +110,7 @@ def describe(plan: ReplayPlan) -> str:
 
 
 def print_verification(v: Verification, profile: Profile, out: TextIO) -> None:
+    """What --verify prints: the peak deviations per joint (rad)."""
     print("verify: peak deviation per joint (rad)", file=out)
     for j, name in enumerate(profile.joint_names):
         rec = "n/a" if v.vs_recording is None else f"{v.vs_recording[j]:.3e}"

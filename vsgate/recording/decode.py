@@ -85,6 +85,7 @@ class _CycleDecoder:
             self.last_ts[msg.is_rx] = ts
 
     def on_sync(self, where: str) -> None:
+        """A SYNC sent: the pending RPDO1 of every drive become a cycle."""
         missing = [self.node_ids[j] for j in range(self.dof) if self.pending_t[j] is None]
         if missing:
             raise RequestError(f"{where}: frames out of order: SYNC of cycle {len(self.targets)} without an "
@@ -96,6 +97,7 @@ class _CycleDecoder:
         self._clear_pending()
 
     def on_rpdo(self, msg: can.Message, line: int | None, where: str) -> None:
+        """An RPDO1 sent (controlword + target): pending until the next SYNC, one per drive."""
         cob = msg.arbitration_id
         j = self.rpdo_col.get(cob)
         if j is None:
@@ -112,6 +114,7 @@ class _CycleDecoder:
         self.pending_line = self.pending_line if self.pending_line is not None else line
 
     def on_tpdo(self, msg: can.Message, where: str) -> None:
+        """A TPDO1 received (statusword + position actual): the answer to the last SYNC (or the next one)."""
         j = self.tpdo_col.get(msg.arbitration_id)
         if j is None or not self.targets:
             return
@@ -127,6 +130,7 @@ class _CycleDecoder:
             self.fb[-1][j], self.sws[-1][j] = float(pos), sw
 
     def result(self) -> DecodedCycles:
+        """The cycles; RPDO1 left pending after the last SYNC mean a truncated file."""
         if any(t is not None for t in self.pending_t):
             nodes = [self.node_ids[j] for j in range(self.dof) if self.pending_t[j] is not None]
             raise RequestError(f"{_where(self.source, self.pending_line)}: RPDO1 to node(s) {nodes} after the last "

@@ -55,6 +55,7 @@ def mapping_dict(mapping: DriveMapping) -> dict:
 
 
 def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file (the sidecar's ``log_sha256``), read in 64 KiB blocks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 16), b""):

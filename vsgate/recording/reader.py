@@ -52,6 +52,7 @@ class Setpoints:
 
 
 def read_sidecar(path: Path) -> dict:
+    """A recording's sidecar (:data:`SIDECAR_FORMAT`); a missing, unreadable or foreign file is a RequestError."""
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:

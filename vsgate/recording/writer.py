@@ -195,6 +195,7 @@ def default_directory() -> Path:
 
 
 def default_keep() -> int:
+    """``$VSGATE_RECORDINGS_KEEP`` (an integer >= 1) or :data:`DEFAULT_KEEP`."""
     env = os.environ.get(ENV_KEEP)
     if env is None or env == "":
         return DEFAULT_KEEP

@@ -144,6 +144,7 @@ class ReplayPlan:
         return self.trajectory.duration
 
     def total_duration(self) -> float | None:
+        """s, every loop and return move; None for a replay forever."""
         if self.loops is None:
             return None
         back = self.return_move.duration if self.return_move is not None else 0.0

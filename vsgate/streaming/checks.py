@@ -43,6 +43,7 @@ def _fail(traj: SampledTrajectory, profile: Profile, k: int, j: int, what: str) 
 
 
 def check_shape(traj: SampledTrajectory, profile: Profile) -> None:
+    """q of shape (n >= 1, dof), finite; the period the drives are configured for (0x60C2)."""
     q = traj.q
     if q.ndim != 2 or q.shape[1] != profile.dof or q.shape[0] < 1:
         raise SafetyError(f"trajectory refused: q must have shape (n_samples >= 1, {profile.dof}), got {q.shape}")
