@@ -33,6 +33,7 @@ from drivers.cia402_objects import (
     MaxProfileVelocity,
     ModesOfOperation,
     ModesOfOperationDisplay,
+    NmtCommand,
     NmtState,
     PositionActualValue,
     ProducerHeartbeatTime,
@@ -122,7 +123,7 @@ class Cia402Drive:
             obj.raw = value
         except (SdoAbortedError, SdoCommunicationError, KeyError, can.CanError) as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
-            raise DriveError(f"{self.who}: writing {what} ({where} = {value}) failed: {exc}") from None
+            raise DriveError(f"{self.who}: writing {what} ({where} = {value}) failed: {exc}", node_id=self.node_id) from None
 
     def _sdo_read(self, index: int, subindex: int | None, what: str) -> int:
         try:
@@ -130,7 +131,7 @@ class Cia402Drive:
             return int(obj.raw)
         except (SdoAbortedError, SdoCommunicationError, KeyError, can.CanError) as exc:
             where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
-            raise DriveError(f"{self.who}: reading {what} ({where}) failed: {exc}") from None
+            raise DriveError(f"{self.who}: reading {what} ({where}) failed: {exc}", node_id=self.node_id) from None
 
     def statusword(self) -> int:
         """0x6041 read by SDO."""
@@ -159,19 +160,19 @@ class Cia402Drive:
 
     def reset_communication(self) -> None:
         """NMT reset communication: the node answers with a boot-up message."""
-        self.node.nmt.send_command(0x82)
+        self.node.nmt.send_command(NmtCommand.RESET_COMMUNICATION)
 
     def wait_for_bootup(self, timeout: float, since: int, total: float | None = None) -> None:
         """Wait for a boot-up message (after ``since`` boot-ups were counted); DriveError naming the node
         and the ``total`` time waited for it (default ``timeout``)."""
         if not self.heartbeat.wait(lambda h: h.bootups > since, timeout, self._hb_sleep):
             raise DriveError(f"{self.who}: no boot-up or heartbeat within {total or timeout:g} s "
-                             f"(also not after NMT reset communication); check power, wiring, node id and bit rate")
+                             f"(also not after NMT reset communication); check power, wiring, node id and bit rate", node_id=self.node_id)
 
     def configure(self, settings: DriveSettings) -> None:
         """NMT pre-operational, then the SDO configuration for CSP (see module docstring of
         :mod:`drivers.master` for the list). Leaves the node in pre-operational."""
-        self.node.nmt.send_command(0x80)  # enter pre-operational
+        self.node.nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)
         self._configure_pdos()
         mode = ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION
         self._sdo_write(ModesOfOperation.INDEX, None, mode, "modes of operation (CSP)")
@@ -232,17 +233,17 @@ class Cia402Drive:
                     pdo.enabled = True
                 pdos.save()
         except (SdoAbortedError, SdoCommunicationError, can.CanError) as exc:
-            raise DriveError(f"{self.who}: PDO configuration by SDO failed: {exc}") from None
+            raise DriveError(f"{self.who}: PDO configuration by SDO failed: {exc}", node_id=self.node_id) from None
 
     def start(self, timeout: float) -> None:
         """NMT start remote node; wait for a heartbeat that shows OPERATIONAL."""
         before = self.heartbeat.count
-        self.node.nmt.send_command(0x01)
+        self.node.nmt.send_command(NmtCommand.START_REMOTE_NODE)
         ok = self.heartbeat.wait(lambda h: h.count > before and h.state == NmtState.OPERATIONAL, timeout,
                                  self._hb_sleep)
         if not ok:
             raise DriveError(f"{self.who}: not NMT operational {timeout:g} s after start "
-                             f"(last heartbeat state {self.heartbeat.state!r})")
+                             f"(last heartbeat state {self.heartbeat.state!r})", node_id=self.node_id)
 
     # ------------------------------------------------------------------ state machine
 
@@ -251,7 +252,7 @@ class Cia402Drive:
         deadline = time.monotonic() + timeout
         while not predicate():
             if time.monotonic() > deadline:
-                raise DriveError(f"{self.who}: timed out after {timeout:g} s waiting for {what}")
+                raise DriveError(f"{self.who}: timed out after {timeout:g} s waiting for {what}", node_id=self.node_id)
             self._sleep(self._poll)
 
     def _await_state(self, targets: tuple[Cia402State, ...], command: str) -> int:
@@ -263,12 +264,12 @@ class Cia402Drive:
             if time.monotonic() > deadline:
                 want = " or ".join(t.label for t in targets)
                 raise DriveError(f"{self.who}: '{command}' did not reach {want} within {self.timeout:g} s; "
-                                 f"stuck in {Statusword.describe(sw)}")
+                                 f"stuck in {Statusword.describe(sw)}", node_id=self.node_id)
             self._sleep(self._poll)
 
     def fault_reset(self) -> None:
         """Fault reset: rising edge of controlword bit 7 (0x0000 then 0x0080); waits to leave FAULT."""
-        self.write_controlword(0x0000)
+        self.write_controlword(Controlword.DISABLE_VOLTAGE)  # bit 7 low, for the rising edge
         self.write_controlword(Controlword.FAULT_RESET)
         self._await_state((Cia402State.SWITCH_ON_DISABLED, Cia402State.READY_TO_SWITCH_ON), "fault reset")
         self.write_controlword(Controlword.DISABLE_VOLTAGE)
@@ -304,7 +305,7 @@ class Cia402Drive:
             }[st]
             self._await_state(nxt + (Cia402State.FAULT,), command)
         sw = self.statusword()
-        raise DriveError(f"{self.who}: could not enable operation; stuck in {Statusword.describe(sw)}")
+        raise DriveError(f"{self.who}: could not enable operation; stuck in {Statusword.describe(sw)}", node_id=self.node_id)
 
     def disable(self) -> None:
         """Disable voltage (controlword 0x0000) -> SWITCH ON DISABLED (or stays in FAULT)."""

@@ -1,11 +1,15 @@
-"""CiA 402 / CiA 301 protocol objects used by the vsgate master, one class per object.
+"""CiA 301 / CiA 402 vocabulary of vsgate: one set of names for the master and the simulated drives.
 
-Each class names the object after the standard and carries its index (and
-sub-indices), its size in bits and the encodings the master needs. Nothing
-here touches a bus: these are the numbers of the standard, in one place.
+Each class names an object or service after the standard and carries its index (and sub-indices),
+its size in bits and the encodings both sides need; enums name the states and commands. Nothing
+here touches a bus: these are the numbers of the standard, in one place. Naming rule: a *command*
+is a whole controlword value a master writes (:class:`DeviceControlCommand`, also as
+``Controlword.SHUTDOWN`` …), a *bit* is one flag of a word (:class:`ControlwordBit`,
+:class:`StatuswordBit`).
 
-References: CiA 301 (communication profile: NMT, SYNC, EMCY, PDO, heartbeat)
-and CiA 402 part 2 (drive profile: state machine, cyclic synchronous position).
+The CiA 301 communication objects live in :mod:`drivers.cia301_objects` and are re-exported here,
+so both sides import the whole vocabulary from this module. References: CiA 301 (communication
+profile) and CiA 402 part 2 (drive profile: state machine, cyclic synchronous position, option codes).
 """
 from __future__ import annotations
 
@@ -15,126 +19,50 @@ import struct
 from dataclasses import dataclass
 from pathlib import Path
 
+from drivers.cia301_objects import (  # noqa: F401 - re-exported: one vocabulary for master and simulator
+    NmtCommand,
+    NmtState,
+    Sync,
+    Emergency,
+    EmcyCode,
+    ErrorRegister,
+    SdoAbortCode,
+    Heartbeat,
+    CommunicationCyclePeriod,
+    ProducerHeartbeatTime,
+    ConsumerHeartbeatTime,
+    ErrorBehaviour,
+    RpdoCommunication,
+    TpdoCommunication,
+)
 from vsgate.errors import DriveError
+# defined in vsgate.profile (the profile validation needs them); re-exported here
+from vsgate.profile import GATEWAY_NODE_ID, INT32_MAX, INT32_MIN  # noqa: F401
 
-#: Node id of the vsgate gateway itself (it produces heartbeat COB-ID 0x700 + 127 = 0x77F).
-GATEWAY_NODE_ID = 127
 
 #: The object dictionary of vsgate's servo drive, which the master and the simulated drives default to.
 DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
 
 
-# --------------------------------------------------------------------------- CiA 301 communication objects
-
-class NmtCommand:
-    """NMT module control (COB-ID 0x000): command specifiers."""
-
-    COB_ID = 0x000
-    START_REMOTE_NODE = 0x01  # -> OPERATIONAL
-    STOP_REMOTE_NODE = 0x02
-    ENTER_PRE_OPERATIONAL = 0x80
-    RESET_NODE = 0x81
-    RESET_COMMUNICATION = 0x82
-
-
-class NmtState(enum.IntEnum):
-    """NMT state byte as sent in a heartbeat (toggle bit 7 masked off)."""
-
-    BOOT_UP = 0x00
-    STOPPED = 0x04
-    OPERATIONAL = 0x05
-    PRE_OPERATIONAL = 0x7F
-
-
-class Sync:
-    """SYNC object (COB-ID 0x080, no data): drives latch RPDO targets and send TPDOs on it."""
-
-    COB_ID = 0x080
-    DATA_BYTES = 0
-
-
-class Emergency:
-    """EMCY object (COB-ID 0x080 + node): error code (u16), error register (u8), 5 vendor bytes."""
-
-    COB_ID_BASE = 0x080
-    STRUCT = struct.Struct("<HB5s")
-    ERROR_RESET = 0x0000  # code of the "error reset / no error" EMCY
-
-    @staticmethod
-    def cob_id(node_id: int) -> int:
-        return Emergency.COB_ID_BASE + node_id
-
-
-class Heartbeat:
-    """Heartbeat (COB-ID 0x700 + node, 1 byte: NMT state)."""
-
-    COB_ID_BASE = 0x700
-    DATA_BYTES = 1
-
-    @staticmethod
-    def cob_id(node_id: int) -> int:
-        return Heartbeat.COB_ID_BASE + node_id
-
-
-class ProducerHeartbeatTime:
-    """0x1017 producer heartbeat time (UNSIGNED16, ms)."""
-
-    INDEX = 0x1017
-
-    @staticmethod
-    def encode(period_s: float) -> int:
-        ms = int(round(period_s * 1000.0))
-        if not 1 <= ms <= 0xFFFF:
-            raise DriveError(f"0x1017 producer heartbeat time: {period_s} s is not 1..65535 ms")
-        return ms
-
-
-class ConsumerHeartbeatTime:
-    """0x1016 consumer heartbeat time, sub 1..n (UNSIGNED32): bits 16-23 node id, bits 0-15 timeout (ms)."""
-
-    INDEX = 0x1016
-
-    @staticmethod
-    def encode(producer_node_id: int, timeout_s: float) -> int:
-        ms = int(round(timeout_s * 1000.0))
-        if not 1 <= ms <= 0xFFFF:
-            raise DriveError(f"0x1016 consumer heartbeat time: {timeout_s} s is not 1..65535 ms")
-        return (producer_node_id & 0x7F) << 16 | ms
-
-
-class RpdoCommunication:
-    """0x1400 + n RPDO communication parameter; sub 1 COB-ID, sub 2 transmission type."""
-
-    COB_ID_BASE = {1: 0x200, 2: 0x300, 3: 0x400, 4: 0x500}
-
-
-class TpdoCommunication:
-    """0x1800 + n TPDO communication parameter; sub 1 COB-ID, sub 2 transmission type."""
-
-    COB_ID_BASE = {1: 0x180, 2: 0x280, 3: 0x380, 4: 0x480}
-    #: transmission type 1: synchronous, sent after every SYNC (CiA 301 7.5.2.35)
-    SYNCHRONOUS_EVERY_SYNC = 1
-
-
 # --------------------------------------------------------------------------- CiA 402 drive objects
 
-class Controlword:
-    """0x6040 controlword (UNSIGNED16). Commands of the CiA 402 state machine (bits 0-3, 7)."""
-
-    INDEX = 0x6040
-    BITS = 16
-    SHUTDOWN = 0x0006
-    SWITCH_ON = 0x0007
-    ENABLE_OPERATION = 0x000F
-    DISABLE_VOLTAGE = 0x0000
-    QUICK_STOP = 0x0002
-    DISABLE_OPERATION = 0x0007
-    #: fault reset acts on the rising edge of bit 7: write 0x0000, then 0x0080
-    FAULT_RESET = 0x0080
-
-
 class Cia402State(enum.Enum):
-    """Drive states of CiA 402, each recognised by (statusword & mask) == value."""
+    """Drive states of CiA 402 (IEC 61800-7-201), each recognised by (statusword & mask) == pattern;
+    ``value`` is (mask, pattern). The one drive-state enum of vsgate, master and simulator alike.
+
+    =========================  =======  ======
+    state                      pattern  mask
+    =========================  =======  ======
+    not ready to switch on     0x0000   0x004F
+    switch on disabled         0x0040   0x004F
+    ready to switch on         0x0021   0x006F
+    switched on                0x0023   0x006F
+    operation enabled          0x0027   0x006F
+    quick stop active          0x0007   0x006F
+    fault reaction active      0x000F   0x004F
+    fault                      0x0008   0x004F
+    =========================  =======  ======
+    """
 
     NOT_READY_TO_SWITCH_ON = (0x004F, 0x0000)
     SWITCH_ON_DISABLED = (0x004F, 0x0040)
@@ -147,26 +75,108 @@ class Cia402State(enum.Enum):
 
     @property
     def mask(self) -> int:
+        """Statusword bits that identify this state (0x004F or 0x006F)."""
         return self.value[0]
 
     @property
     def pattern(self) -> int:
+        """The state's bits under :attr:`mask`."""
         return self.value[1]
 
     @property
     def label(self) -> str:
         return self.name.lower().replace("_", " ")
 
+    @classmethod
+    def from_statusword(cls, statusword: int) -> "Cia402State":
+        """The state a statusword reports; ValueError for a pattern the standard does not define."""
+        state = Statusword.state(statusword)
+        if state is None:
+            raise ValueError(f"statusword 0x{statusword:04X} matches no CiA 402 state")
+        return state
+
+
+class DeviceControlCommand(enum.IntEnum):
+    """CiA 402 device control commands, valued by the controlword a master writes for each (bits 0-3, 7).
+    A drive decodes any controlword into one of them with :meth:`Controlword.decode`."""
+
+    DISABLE_VOLTAGE = 0x0000  # 0xxx xx0x
+    QUICK_STOP = 0x0002  # 0xxx x01x
+    SHUTDOWN = 0x0006  # 0xxx x110
+    SWITCH_ON = 0x0007  # 0xxx 0111, also "disable operation"
+    DISABLE_OPERATION = 0x0007  # alias of SWITCH_ON
+    ENABLE_OPERATION = 0x000F  # 0xxx 1111, also "switch on + enable operation"
+    #: fault reset acts on the rising edge of bit 7: write 0x0000, then 0x0080
+    FAULT_RESET = 0x0080
+
+
+class ControlwordBit(enum.IntFlag):
+    """0x6040 controlword bits."""
+
+    SWITCH_ON = 1 << 0
+    ENABLE_VOLTAGE = 1 << 1
+    QUICK_STOP = 1 << 2  # active low: 0 = quick stop
+    ENABLE_OPERATION = 1 << 3
+    FAULT_RESET = 1 << 7  # rising edge
+    HALT = 1 << 8
+
+
+class Controlword:
+    """0x6040 controlword (UNSIGNED16). The command names are the values a master writes
+    (:class:`DeviceControlCommand`); the bits are :class:`ControlwordBit`."""
+
+    INDEX = 0x6040
+    BITS = 16
+    SHUTDOWN = DeviceControlCommand.SHUTDOWN
+    SWITCH_ON = DeviceControlCommand.SWITCH_ON
+    ENABLE_OPERATION = DeviceControlCommand.ENABLE_OPERATION
+    DISABLE_VOLTAGE = DeviceControlCommand.DISABLE_VOLTAGE
+    QUICK_STOP = DeviceControlCommand.QUICK_STOP
+    DISABLE_OPERATION = DeviceControlCommand.DISABLE_OPERATION
+    FAULT_RESET = DeviceControlCommand.FAULT_RESET
+
+    @staticmethod
+    def decode(value: int, previous: int) -> DeviceControlCommand:
+        """The command a controlword gives; ``previous`` is the last value, for the bit 7 edge."""
+        if value & ControlwordBit.FAULT_RESET and not previous & ControlwordBit.FAULT_RESET:
+            return DeviceControlCommand.FAULT_RESET
+        if not value & ControlwordBit.ENABLE_VOLTAGE:
+            return DeviceControlCommand.DISABLE_VOLTAGE
+        if not value & ControlwordBit.QUICK_STOP:
+            return DeviceControlCommand.QUICK_STOP
+        if not value & ControlwordBit.SWITCH_ON:
+            return DeviceControlCommand.SHUTDOWN
+        if value & ControlwordBit.ENABLE_OPERATION:
+            return DeviceControlCommand.ENABLE_OPERATION
+        return DeviceControlCommand.SWITCH_ON
+
+
+class StatuswordBit(enum.IntFlag):
+    """0x6041 statusword bits (besides the state pattern of :class:`Cia402State`)."""
+
+    READY_TO_SWITCH_ON = 1 << 0
+    SWITCHED_ON = 1 << 1
+    OPERATION_ENABLED = 1 << 2
+    FAULT = 1 << 3
+    VOLTAGE_ENABLED = 1 << 4
+    QUICK_STOP = 1 << 5  # 1 = quick stop NOT active
+    SWITCH_ON_DISABLED = 1 << 6
+    WARNING = 1 << 7
+    REMOTE = 1 << 9
+    TARGET_REACHED = 1 << 10
+    INTERNAL_LIMIT_ACTIVE = 1 << 11
+    CSP_FOLLOWING_TARGET = 1 << 12  # CSP: drive follows the command value
+    CSP_FOLLOWING_ERROR = 1 << 13  # CSP: following error
+
 
 class Statusword:
-    """0x6041 statusword (UNSIGNED16)."""
+    """0x6041 statusword (UNSIGNED16): its state (:class:`Cia402State`) and bits (:class:`StatuswordBit`)."""
 
     INDEX = 0x6041
     BITS = 16
-    FAULT_BIT = 1 << 3
-    WARNING_BIT = 1 << 7
-    #: in cyclic synchronous position mode, bit 13 is "following error"
-    FOLLOWING_ERROR_BIT = 1 << 13
+    FAULT_BIT = StatuswordBit.FAULT
+    WARNING_BIT = StatuswordBit.WARNING
+    FOLLOWING_ERROR_BIT = StatuswordBit.CSP_FOLLOWING_ERROR
 
     @staticmethod
     def state(statusword: int) -> Cia402State | None:
@@ -181,11 +191,28 @@ class Statusword:
         st = Statusword.state(statusword)
         return f"{st.label if st else 'undefined state'} (statusword 0x{statusword:04X})"
 
+    @staticmethod
+    def compose(state: Cia402State, *, voltage_enabled: bool = True, remote: bool = True,
+                target_reached: bool = False, internal_limit: bool = False,
+                following_target: bool = False, following_error: bool = False) -> int:
+        """The statusword a drive in ``state`` sends, with the given flag bits."""
+        word = state.pattern
+        flags = ((voltage_enabled and state is not Cia402State.NOT_READY_TO_SWITCH_ON, StatuswordBit.VOLTAGE_ENABLED),
+                 (remote, StatuswordBit.REMOTE), (target_reached, StatuswordBit.TARGET_REACHED),
+                 (internal_limit, StatuswordBit.INTERNAL_LIMIT_ACTIVE),
+                 (following_target, StatuswordBit.CSP_FOLLOWING_TARGET),
+                 (following_error, StatuswordBit.CSP_FOLLOWING_ERROR))
+        for on, bit in flags:
+            if on:
+                word |= bit
+        return int(word)
+
 
 class ModesOfOperation:
     """0x6060 modes of operation (INTEGER8); 0x6061 is its display."""
 
     INDEX = 0x6060
+    NO_MODE = 0
     CYCLIC_SYNCHRONOUS_POSITION = 8
 
 
@@ -200,8 +227,46 @@ class AbortConnectionOptionCode:
     (e.g. its consumer heartbeat 0x1016 times out): 0 none, 1 fault, 2 disable voltage, 3 quick stop."""
 
     INDEX = 0x6007
+    NO_ACTION = 0
     FAULT = 1
+    DISABLE_VOLTAGE = 2
     QUICK_STOP = 3
+
+
+class QuickStopOptionCode:
+    """0x605A quick stop option code (INTEGER16): 0 disable drive function, 1 slow down on the slow-down
+    ramp, 2 on the quick stop ramp 0x6085, 3 at the current limit, 4 at the voltage limit, each then
+    switch on disabled; 5-8 the same ramps, then stay in quick stop active."""
+
+    INDEX = 0x605A
+    DISABLE_DRIVE = 0
+    QUICK_STOP_RAMP = 2
+    QUICK_STOP_RAMP_HOLD = 6
+
+    @staticmethod
+    def holds(code: int) -> bool:
+        """True for the codes (5-8) after which the drive stays in quick stop active."""
+        return 5 <= code <= 8
+
+
+class FaultReactionOptionCode:
+    """0x605E fault reaction option code (INTEGER16): 0 disable drive function (coast), 1 slow down on
+    the slow-down ramp, 2 on the quick stop ramp 0x6085, 3 at the current limit, 4 at the voltage limit."""
+
+    INDEX = 0x605E
+    DISABLE_DRIVE = 0
+    QUICK_STOP_RAMP = 2
+
+
+class QuickStopDeceleration:
+    """0x6085 quick stop deceleration (UNSIGNED32, counts/s² on vsgate's servo)."""
+
+    INDEX = 0x6085
+    MAX = 0xFFFFFFFF
+
+    @staticmethod
+    def encode(deceleration_counts: float) -> int:
+        return int(max(1, min(QuickStopDeceleration.MAX, round(abs(deceleration_counts)))))
 
 
 class PositionActualValue:
@@ -212,9 +277,10 @@ class PositionActualValue:
 
 
 class FollowingErrorWindow:
-    """0x6065 following error window (UNSIGNED32, counts)."""
+    """0x6065 following error window (UNSIGNED32, counts); 0xFFFFFFFF switches the check off."""
 
     INDEX = 0x6065
+    OFF = 0xFFFFFFFF
 
     @staticmethod
     def encode(window_rad: float, counts_per_rad: float) -> int:
@@ -227,8 +293,13 @@ class TargetPosition:
 
     INDEX = 0x607A
     BITS = 32
-    MIN = -(2**31)
-    MAX = 2**31 - 1
+    MIN = INT32_MIN
+    MAX = INT32_MAX
+
+    @staticmethod
+    def clamp(counts: float) -> int:
+        """``counts`` rounded to the nearest count inside the INTEGER32 range."""
+        return int(max(INT32_MIN, min(INT32_MAX, round(counts))))
 
 
 class MaxProfileVelocity:

@@ -42,8 +42,6 @@ from drivers.cia402_objects import DEFAULT_EDS, GATEWAY_NODE_ID, Heartbeat, NmtS
 from vsgate.errors import DriveError
 from vsgate.profile import Profile
 
-#: EDS of vsgate's servo (the simulated drive); a real drive's EDS can be passed instead
-
 Clock = Callable[[], float]
 Sleep = Callable[[float], None]
 log = logging.getLogger(__name__)

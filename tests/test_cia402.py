@@ -82,42 +82,27 @@ import can  # noqa: E402
 
 from drivers.cia402 import Cia402Drive  # noqa: E402
 from drivers.master import Cia402Master  # noqa: E402
-from drivers.sim.state_machine import DriveState  # noqa: E402
-from drivers.sim.drive import ManualClock, SimArm  # noqa: E402
+from drivers.sim.arm import SimArm  # noqa: E402
+from drivers.sim.clock import Lockstep, ManualClock  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
 
 _channels = itertools.count()
 
 
-class Ticker:
-    """Injected sleep for the master: advances the shared manual clock and ticks drives and gateway."""
-
-    def __init__(self, clock):
-        self.clock, self.arm, self.master = clock, None, None
-
-    def __call__(self, dt):
-        time.sleep(0.0002)
-        self.clock.advance(dt)
-        if self.arm is not None:
-            self.arm.tick()
-        if self.master is not None:
-            self.master.tick()
-
-
 def open_pair(master_profile, sim_profile=None, *, start_arm=True, connect_first=True, timeout=5.0):
     channel = f"test-cia402-{next(_channels)}"
     clock = ManualClock(50.0)
-    ticker = Ticker(clock)
+    ticker = Lockstep(clock)  # the master's sleep: advances the shared clock, ticks drives and gateway
     arm = SimArm(sim_profile or master_profile, can.Bus(interface="virtual", channel=channel), clock=clock)
     arm.network.NOTIFIER_CYCLE = 0.1
     master = Cia402Master(can.Bus(interface="virtual", channel=channel), master_profile, clock=clock, sleep=ticker,
                           heartbeat="tick", timeout=timeout, sdo_timeout=1.0)
-    ticker.master = master
+    ticker.attach_master(master)
     if connect_first:
         master.connect()
     if start_arm:
         arm.start()
-        ticker.arm = arm
+        ticker.attach_arm(arm)
     master.connect()
     return clock, ticker, arm, master
 
@@ -247,16 +232,16 @@ def test_enable_walks_the_state_machine_and_resets_a_fault():
         master.enable()
         d = arm.drive(2)
         assert [t.number for t in d.transitions][-3:] == [2, 3, 4]
-        assert all(x.state is DriveState.OPERATION_ENABLED for x in arm.drives)
+        assert all(x.state is Cia402State.OPERATION_ENABLED for x in arm.drives)
         d.inject_fault(0x5530)
-        assert d.state is DriveState.FAULT
+        assert d.state is Cia402State.FAULT
         before = len(d.transitions)
         master.enable()
         # fault reset (15), shutdown (2), switch on (3), enable operation (4)
         assert [t.number for t in d.transitions][before:] == [15, 2, 3, 4]
-        assert d.state is DriveState.OPERATION_ENABLED and d.fault_code == 0
+        assert d.state is Cia402State.OPERATION_ENABLED and d.fault_code == 0
         master.disable()
-        assert all(x.state is DriveState.SWITCH_ON_DISABLED for x in arm.drives)
+        assert all(x.state is Cia402State.SWITCH_ON_DISABLED for x in arm.drives)
     finally:
         close_pair(arm, master)
 
@@ -276,7 +261,7 @@ def test_stuck_transition_names_node_state_and_statusword():
             master.network.send_message(0x80, b"")
         assert sim.wait_until(lambda s: s.sync_count >= 5, 2.0)
         sim.inject_fault(0x2310)
-        assert sim.state is DriveState.FAULT_REACTION_ACTIVE
+        assert sim.state is Cia402State.FAULT_REACTION_ACTIVE
         drive = Cia402Drive(master.drives[3].node, mapping, "wrist_1_joint", master.monitor.heartbeats[4], timeout=0.2)
         with pytest.raises(DriveError) as exc:
             drive.enable()

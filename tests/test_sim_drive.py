@@ -20,19 +20,16 @@ import pytest
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.bus import RemoteBusServer, open_bus
-from drivers.sim.state_machine import DriveState, Statusword
-from drivers.sim.drive import (
+from drivers.cia402_objects import (
     DEFAULT_EDS,
-    EMCY_FOLLOWING_ERROR,
-    EMCY_HEARTBEAT,
-    EMCY_PDO_LENGTH,
-    EMCY_REFERENCE_LIMIT,
-    EMCY_VELOCITY,
     GATEWAY_NODE_ID,
-    ManualClock,
-    SimArm,
-    interpolation_period_encoding,
+    Cia402State,
+    EmcyCode,
+    InterpolationTimePeriod,
+    StatuswordBit,
 )
+from drivers.sim.arm import SimArm
+from drivers.sim.clock import ManualClock
 from vsgate.profile import load_profile
 
 WAIT = 5.0  # s, generous upper bound for a frame to arrive
@@ -200,7 +197,7 @@ def test_every_drive_boots_pre_operational_at_home(rig, profile):
         assert rig.log.of(0x700 + i)[0] == b"\x00"  # boot-up
         drive = rig.arm.drive(i)
         assert drive.nmt_state == "PRE-OPERATIONAL"
-        assert drive.state is DriveState.SWITCH_ON_DISABLED
+        assert drive.state is Cia402State.SWITCH_ON_DISABLED
         n = rig.nodes[i]
         assert n.sdo[0x6041].raw == 0x0250
         assert n.sdo[0x6064].raw == int(mapping.to_counts(q))
@@ -267,9 +264,10 @@ def test_sdo_refuses_bad_values(rig):
 
 
 def test_interpolation_period_encoding():
-    assert interpolation_period_encoding(0.004) == (4, -3)
-    assert interpolation_period_encoding(0.0025) == (25, -4)
-    assert interpolation_period_encoding(0.001) == (1, -3)
+    encode = InterpolationTimePeriod.from_seconds
+    assert encode(0.004) == InterpolationTimePeriod(4, -3)
+    assert encode(0.0025) == InterpolationTimePeriod(25, -4)
+    assert encode(0.001) == InterpolationTimePeriod(1, -3)
 
 
 # ============================================================================ state machine
@@ -316,7 +314,7 @@ def test_state_machine_walks_every_transition(rig):
     numbers = [t.number for t in drive.transitions]
     assert set(numbers) >= {1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16}
     for sword in (0x0250, 0x0231, 0x0233, 0x1637, 0x0617, 0x021F, 0x0218):
-        assert DriveState.from_statusword(sword).value == sword & DriveState.from_statusword(sword).mask
+        assert Cia402State.from_statusword(sword).pattern == sword & Cia402State.from_statusword(sword).mask
 
 
 def test_fault_reset_bit_outside_fault_does_not_hide_the_command(rig):
@@ -330,12 +328,12 @@ def test_fault_reset_needs_a_rising_edge(rig):
     n, drive = rig.nodes[1], rig.arm.drive(1)
     n.sdo[0x6040].raw = 0x80
     drive.inject_fault(0x4310)
-    assert drive.state is DriveState.FAULT
+    assert drive.state is Cia402State.FAULT
     n.sdo[0x6040].raw = 0x80          # bit 7 still high: no edge
-    assert drive.state is DriveState.FAULT
+    assert drive.state is Cia402State.FAULT
     n.sdo[0x6040].raw = 0x00
     n.sdo[0x6040].raw = 0x80
-    assert drive.state is DriveState.SWITCH_ON_DISABLED
+    assert drive.state is Cia402State.SWITCH_ON_DISABLED
     codes = [c for c, _ in drive.emcy_log]
     assert codes == [0x4310, 0x0000]  # fault, then error reset
     got = [emcy_code(d) for d in rig.log.wait_count(0x81, 2)]
@@ -358,7 +356,7 @@ def test_csp_latches_every_target_and_answers_every_sync(rig):
     assert len(rig.log.of(0x181)) == 60 and drive.missed_setpoints == 0
     positions = [p for _, p in answers]
     for (word, p), target in zip(answers[:40], sent[:40]):
-        assert word & 0x6F == 0x27 and word & Statusword.CSP_FOLLOWING_TARGET
+        assert word & 0x6F == 0x27 and word & StatuswordBit.CSP_FOLLOWING_TARGET
         assert p0 < p < target  # actual trails a rising target
     assert all(b >= a for a, b in zip(positions, positions[1:]))  # no overshoot back and forth
     assert abs(positions[-1] - sent[-1]) < abs(positions[39] - sent[39])  # converging once held
@@ -424,7 +422,7 @@ def test_reads_from_another_thread_are_consistent(rig):
             log, word, pos = drive.latch_log, drive.statusword, drive.position_counts
             if len(log) < last or any(b.sync_count <= a.sync_count for a, b in zip(log, log[1:])):
                 problems.append(("latch log", len(log), last))
-            if DriveState.from_statusword(word) is not DriveState.OPERATION_ENABLED:
+            if Cia402State.from_statusword(word) is not Cia402State.OPERATION_ENABLED:
                 problems.append(("statusword", hex(word)))
             if not p0 <= pos <= p0 + 100 * 80:
                 problems.append(("position", pos))
@@ -453,19 +451,19 @@ def test_following_error_faults_with_emcy_8611(rig):
     p0 = drive.position_counts
     rig.send_target(1, p0 + 150)
     word, _ = tpdo1(rig.sync())
-    assert word & 0x6F == 0x27 and not word & Statusword.CSP_FOLLOWING_ERROR
+    assert word & 0x6F == 0x27 and not word & StatuswordBit.CSP_FOLLOWING_ERROR
     rig.send_target(1, p0 + 5000)  # step far beyond the window
     word, _ = tpdo1(rig.sync())
-    assert word & Statusword.CSP_FOLLOWING_ERROR
-    assert DriveState.from_statusword(word) in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+    assert word & StatuswordBit.CSP_FOLLOWING_ERROR
+    assert Cia402State.from_statusword(word) in (Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
     emcy = rig.log.wait_count(0x81, 1)[0]
-    assert emcy_code(emcy) == EMCY_FOLLOWING_ERROR and emcy[2] & 0x01
-    assert n.sdo[0x603F].raw == EMCY_FOLLOWING_ERROR
+    assert emcy_code(emcy) == EmcyCode.FOLLOWING_ERROR and emcy[2] & 0x01
+    assert n.sdo[0x603F].raw == EmcyCode.FOLLOWING_ERROR
     for _ in range(50):  # fault reaction ramps the axis to standstill
-        if drive.state is DriveState.FAULT:
+        if drive.state is Cia402State.FAULT:
             break
         rig.sync()
-    assert drive.state is DriveState.FAULT and drive.velocity_counts == 0.0
+    assert drive.state is Cia402State.FAULT and drive.velocity_counts == 0.0
     n.sdo[0x6040].raw = 0x00
     n.sdo[0x6040].raw = 0x80
     assert sw(n) == 0x0250  # bit 13 cleared with the fault
@@ -480,9 +478,9 @@ def test_following_error_time_out_delays_the_fault(rig):
     states = []
     for _ in range(4):
         rig.send_target(1, p0 + 100000)
-        states.append(DriveState.from_statusword(tpdo1(rig.sync())[0]))
-    assert states[:2] == [DriveState.OPERATION_ENABLED] * 2
-    assert states[2] in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+        states.append(Cia402State.from_statusword(tpdo1(rig.sync())[0]))
+    assert states[:2] == [Cia402State.OPERATION_ENABLED] * 2
+    assert states[2] in (Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
 
 
 def test_target_outside_software_limits_faults_and_does_not_move(rig):
@@ -495,13 +493,13 @@ def test_target_outside_software_limits_faults_and_does_not_move(rig):
     p1 = drive.position_counts
     rig.send_target(1, p0 + 600)
     word, p = tpdo1(rig.sync())
-    assert word & Statusword.INTERNAL_LIMIT_ACTIVE
-    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_REFERENCE_LIMIT
+    assert word & StatuswordBit.INTERNAL_LIMIT_ACTIVE
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EmcyCode.REFERENCE_LIMIT
     assert drive.refused_targets == [p0 + 600]
     assert drive.latched_targets == [p0 + 400]
     for _ in range(20):
         rig.sync()
-    assert drive.state is DriveState.FAULT
+    assert drive.state is Cia402State.FAULT
     assert drive.position_counts <= p0 + 500  # never went past the limit
     assert drive.position_counts >= p1
 
@@ -518,11 +516,11 @@ def test_target_step_faster_than_max_profile_velocity_faults(rig, profile):
     for t in targets:
         rig.send_target(1, t)
         rig.sync()
-    assert drive.latched_targets == targets and drive.state is DriveState.OPERATION_ENABLED
+    assert drive.latched_targets == targets and drive.state is Cia402State.OPERATION_ENABLED
     rig.send_target(1, targets[-1] + step + 2)  # 2 counts too far
     word, _ = tpdo1(rig.sync())
-    assert word & Statusword.INTERNAL_LIMIT_ACTIVE
-    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_VELOCITY
+    assert word & StatuswordBit.INTERNAL_LIMIT_ACTIVE
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EmcyCode.VELOCITY
     assert drive.speed_violations == [(targets[-1], targets[-1] + step + 2)]
     assert drive.latched_targets == targets
 
@@ -541,22 +539,22 @@ def test_heartbeat_loss_quick_stops_then_faults(rig):
         rig.clock.advance(0.02)
         rig.send_target(1, p0 + 20000 * (k + 1))
         rig.sync()
-    assert drive.state is DriveState.OPERATION_ENABLED
+    assert drive.state is Cia402State.OPERATION_ENABLED
     assert drive.velocity_counts > 0
     rig.clock.advance(0.3)   # about 0.4 s since the last heartbeat: still fine
     rig.arm.tick()
-    assert drive.state is DriveState.OPERATION_ENABLED
+    assert drive.state is Cia402State.OPERATION_ENABLED
     rig.clock.advance(0.2)   # about 0.6 s > 0.5 s
     rig.arm.tick()
-    assert drive.state is DriveState.FAULT_REACTION_ACTIVE  # quick stop ramp
-    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_HEARTBEAT
+    assert drive.state is Cia402State.FAULT_REACTION_ACTIVE  # quick stop ramp
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EmcyCode.HEARTBEAT
     velocities = [drive.velocity_counts]
     for _ in range(200):
-        if drive.state is DriveState.FAULT:
+        if drive.state is Cia402State.FAULT:
             break
         rig.sync()
         velocities.append(drive.velocity_counts)
-    assert drive.state is DriveState.FAULT and n.sdo[0x603F].raw == EMCY_HEARTBEAT
+    assert drive.state is Cia402State.FAULT and n.sdo[0x603F].raw == EmcyCode.HEARTBEAT
     assert all(b <= a for a, b in zip(velocities, velocities[1:])) and velocities[-1] == 0.0
     assert len(velocities) > 2  # it decelerated over several cycles, not at once
     assert n.sdo[0x1001].raw & 0x10  # communication error bit
@@ -574,11 +572,11 @@ def test_heartbeat_loss_without_syncs_is_seen_by_tick(rig):
     rig.barrier()  # heartbeat processed
     rig.clock.advance(0.3)
     rig.arm.tick()
-    assert drive.state in (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
+    assert drive.state in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED)
     rig.clock.advance(0.1)
     rig.arm.tick()
-    assert drive.state is DriveState.SWITCH_ON_DISABLED  # 0x605A = 2: quick stop ends disabled
-    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_HEARTBEAT
+    assert drive.state is Cia402State.SWITCH_ON_DISABLED  # 0x605A = 2: quick stop ends disabled
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EmcyCode.HEARTBEAT
 
 
 def test_heartbeat_queued_behind_syncs_is_not_taken_for_lost(rig):
@@ -591,16 +589,16 @@ def test_heartbeat_queued_behind_syncs_is_not_taken_for_lost(rig):
     rig.sync()
     rig.clock.advance(0.15)  # 0.6 s since the heartbeat by the clock, but a SYNC 0.15 s ago
     rig.arm.tick()
-    assert drive.state is DriveState.OPERATION_ENABLED
+    assert drive.state is Cia402State.OPERATION_ENABLED
     rig.master.send_message(0x700 + GATEWAY_NODE_ID, b"\x05")  # it was only late, e.g. queued
     rig.sync()
-    assert drive.state is DriveState.OPERATION_ENABLED
+    assert drive.state is Cia402State.OPERATION_ENABLED
     rig.clock.advance(0.3)   # SYNCs stopped for longer than half the consumer time: tick decides
     rig.arm.tick()
-    assert drive.state is DriveState.OPERATION_ENABLED  # 0.3 s since the heartbeat
+    assert drive.state is Cia402State.OPERATION_ENABLED  # 0.3 s since the heartbeat
     rig.clock.advance(0.25)
     rig.arm.tick()
-    assert drive.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+    assert drive.state in (Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
 
 
 def test_heartbeat_monitoring_starts_with_first_heartbeat(rig):
@@ -608,7 +606,7 @@ def test_heartbeat_monitoring_starts_with_first_heartbeat(rig):
     n.sdo[0x1016][1].raw = (GATEWAY_NODE_ID << 16) | 100
     rig.clock.advance(10.0)
     rig.arm.tick()
-    assert drive.state is DriveState.SWITCH_ON_DISABLED and drive.emcy_log == []
+    assert drive.state is Cia402State.SWITCH_ON_DISABLED and drive.emcy_log == []
 
 
 def test_heartbeat_producer_follows_0x1017_on_the_clock(rig):
@@ -635,9 +633,9 @@ def test_rpdo_length_error_is_reported_and_ignored(rig):
     p0 = drive.position_counts
     rig.master.send_message(0x201, b"\x0f\x00\x01")  # 3 bytes, mapping needs 6
     rig.sync()
-    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EMCY_PDO_LENGTH
+    assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == EmcyCode.PDO_LENGTH
     assert drive.latched_targets == [p0]  # held value, not a corrupted one
-    assert drive.state is DriveState.OPERATION_ENABLED
+    assert drive.state is Cia402State.OPERATION_ENABLED
 
 
 # ============================================================================ test hooks
@@ -808,14 +806,14 @@ def test_nmt_resets_restore_parameters_and_boot_again(rig, profile):
     n.nmt.send_command(0x81)  # reset node: application parameters back to commissioning values
     rig.log.wait_count(0x701, 3)
     assert n.sdo[0x6065].raw == window
-    assert drive.state is DriveState.SWITCH_ON_DISABLED
+    assert drive.state is Cia402State.SWITCH_ON_DISABLED
 
 
 def test_leaving_operational_while_enabled_faults(rig):
     n = rig.enable_csp(1)
     drive = rig.arm.drive(1)
     n.nmt.state = "PRE-OPERATIONAL"
-    assert drive.wait_until(lambda d: d.state is DriveState.FAULT)
+    assert drive.wait_until(lambda d: d.state is Cia402State.FAULT)
     assert emcy_code(rig.log.wait_count(0x81, 1)[0]) == 0x8100
 
 

@@ -20,22 +20,34 @@ changed while valid), 0x06040041 (object cannot be mapped), 0x06040042
 (mapping exceeds PDO length), 0x06090030 (value range of parameter exceeded).
 
 Inhibit time (sub 3) and SYNC start value (sub 6) are stored but not acted on.
+
+:class:`PdoService` is the drive side of the PDOs (a mixin of :class:`~drivers.sim.drive.SimDrive`):
+TPDOs of types 1-240 every n-th SYNC, 0 on SYNC when the data changed, 254/255 whenever the mapped
+data changes (and on the event timer, sub 5); RPDOs of types 0-240 buffered until the next SYNC,
+254/255 applied at once; an RPDO shorter / longer than its mapping → EMCY 0x8210 / 0x8220, ignored.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import logging
+import math
+
 from canopen import objectdictionary
 from canopen.sdo import SdoAbortedError
+
+from drivers.cia402_objects import EmcyCode, ErrorRegister, NmtState, SdoAbortCode
+
+logger = logging.getLogger("drivers.sim.drive")
 
 PDO_NOT_VALID = 1 << 31
 RTR_NOT_ALLOWED = 1 << 30
 EXTENDED_FRAME = 1 << 29
 
-ABORT_UNSUPPORTED_ACCESS = 0x06010000
-ABORT_CANNOT_MAP = 0x06040041
-ABORT_MAP_TOO_LONG = 0x06040042
-ABORT_VALUE_RANGE = 0x06090030
+ABORT_UNSUPPORTED_ACCESS = SdoAbortCode.UNSUPPORTED_ACCESS
+ABORT_CANNOT_MAP = SdoAbortCode.CANNOT_MAP
+ABORT_MAP_TOO_LONG = SdoAbortCode.MAP_TOO_LONG
+ABORT_VALUE_RANGE = SdoAbortCode.VALUE_RANGE
 
 RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP = 0x1400, 0x1600, 0x1800, 0x1A00
 
@@ -193,3 +205,111 @@ class PdoParameters:
             out.append((e, bytes(data[offset: offset + n])))
             offset += n
         return out
+
+
+class PdoService:
+    """Receiving RPDOs and sending TPDOs for :class:`~drivers.sim.drive.SimDrive` (a mixin sharing its
+    lock, node and NMT state). Every method runs with the drive's lock held."""
+
+    def _init_pdo_service(self) -> None:
+        self.pdo = PdoParameters(self.node)
+        self._rpdos: dict[int, PdoConfig] = {}
+        self._tpdos: list[PdoConfig] = []
+        self._event_tpdos: list[PdoConfig] = []
+        self._rpdo_pending: dict[int, bytes] = {}
+        self._tpdo_sync_counter: dict[int, int] = {}
+        self._tpdo_last: dict[int, tuple[bytes, float]] = {}
+        self._rejected_pdo_writes: list[tuple[int, int, int]] = []
+
+    @property
+    def rejected_pdo_writes(self) -> list[tuple[int, int, int]]:
+        """(index, subindex, abort code) of RPDO values the drive refused (e.g. 0x6060 = 3)."""
+        with self._lock:
+            return list(self._rejected_pdo_writes)
+
+    def _read_pdo_parameters(self) -> None:
+        """(Re)read the PDO parameters and subscribe to the active RPDOs."""
+        configs = self.pdo.read_all()
+        self._rpdos = {c.cob_id: c for c in configs["rpdo"] if c.active}
+        self._tpdos = [c for c in configs["tpdo"] if c.active]
+        self._event_tpdos = [c for c in self._tpdos if c.trans_type >= 254]
+        for cob in self._rpdos:
+            self._subscribe(cob, self._on_rpdo)
+        self._restart_pdos()
+
+    def _restart_pdos(self) -> None:
+        """Forget buffered RPDOs, SYNC counters and last TPDO payloads (new config, new NMT operational)."""
+        self._rpdo_pending = {}
+        self._tpdo_sync_counter = {}
+        self._tpdo_last = {}
+
+    def _receive_rpdo(self, can_id: int, data: bytes) -> bool | None:
+        """An RPDO frame: False when nothing changes before the next SYNC (buffered or ignored)."""
+        if self._nmt != NmtState.OPERATIONAL:
+            return False
+        cfg = self._rpdos.get(can_id)
+        if cfg is None:
+            return False
+        if len(data) != cfg.length_bytes:
+            code = EmcyCode.PDO_LENGTH if len(data) < cfg.length_bytes else EmcyCode.PDO_LENGTH_EXCEEDED
+            logger.warning("%s: RPDO%d with %d bytes, mapping needs %d: ignored (EMCY 0x%04X)",
+                           self.name, cfg.number, len(data), cfg.length_bytes, code)
+            self._send_emcy(code, ErrorRegister.for_code(code) | self._read(0x1001))
+            return None
+        self._rpdo_received(cfg)
+        if cfg.synchronous:
+            self._rpdo_pending[cfg.number] = data
+            return False
+        self._apply_rpdo(cfg, data)
+        return None
+
+    def _apply_pending_rpdos(self) -> None:
+        """On SYNC: the synchronous RPDOs received since the previous one, in PDO number order."""
+        pending, self._rpdo_pending = self._rpdo_pending, {}
+        by_number = {c.number: c for c in self._rpdos.values()}
+        for number in sorted(pending):
+            if number in by_number:
+                self._apply_rpdo(by_number[number], pending[number])
+
+    def _apply_rpdo(self, cfg: PdoConfig, data: bytes) -> None:
+        for entry, raw in self.pdo.split(cfg, data):
+            try:
+                self.node.set_data(entry.index, entry.subindex, raw)
+            except SdoAbortedError as exc:
+                logger.warning("%s: RPDO%d value for 0x%04X:%02X refused (0x%08X)",
+                               self.name, cfg.number, entry.index, entry.subindex, exc.code)
+                self._rejected_pdo_writes.append((entry.index, entry.subindex, exc.code))
+
+    def _send_sync_tpdos(self, now: float) -> None:
+        """On SYNC: type 0 TPDOs whose data changed, types 1-240 every n-th SYNC."""
+        for cfg in self._tpdos:
+            if cfg.trans_type == 0:
+                if self._tpdo_last.get(cfg.number, (None,))[0] != self.pdo.encode(cfg):
+                    self._send_tpdo(cfg, now)
+            elif cfg.trans_type <= 240:
+                n = self._tpdo_sync_counter.get(cfg.number, 0) + 1
+                if n >= cfg.trans_type:
+                    n = 0
+                    self._send_tpdo(cfg, now)
+                self._tpdo_sync_counter[cfg.number] = n
+
+    def _send_timer_tpdos(self, now: float) -> None:
+        """From tick: event-driven TPDOs whose event timer (sub 5, ms) has run out."""
+        for cfg in self._tpdos:
+            if cfg.trans_type >= 254 and cfg.event_timer_ms > 0:
+                _, last = self._tpdo_last.get(cfg.number, (b"", -math.inf))
+                if now - last >= cfg.event_timer_ms / 1000.0:
+                    self._send_tpdo(cfg, now)
+
+    def _send_tpdo(self, cfg: PdoConfig, now: float) -> None:
+        payload = self.pdo.encode(cfg)
+        self._tpdo_last[cfg.number] = (payload, now)
+        self._transmit(cfg.cob_id, payload)
+
+    def _send_event_tpdos(self, now: float) -> None:
+        """Event-driven TPDOs (type 254/255): sent whenever their mapped data changed."""
+        if self._nmt != NmtState.OPERATIONAL:
+            return
+        for cfg in self._event_tpdos:
+            if self._tpdo_last.get(cfg.number, (None,))[0] != self.pdo.encode(cfg):
+                self._send_tpdo(cfg, now)

@@ -60,7 +60,7 @@ def parse_initial(text: str, dof: int) -> list[float]:
 
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import RemoteBusServer, format_can_spec, open_bus, parse_can_spec
-    from drivers.sim.drive import SimArm
+    from drivers.sim.arm import SimArm
     from vsgate.profile import load_profile
 
     profile = load_profile(args.profile)

@@ -1,0 +1,177 @@
+"""The simulated drives of a profile on one ``canopen.Network`` (one bus, one notifier thread).
+
+Each joint's :class:`~drivers.sim.drive.SimDrive` gets the node id, counts mapping and limits of the
+profile as stored (commissioning) parameters. Time: the clock (injectable, default
+``time.monotonic``) is shared by all drives; tests pass a :class:`~drivers.sim.clock.ManualClock`
+(or pace with :class:`~drivers.sim.clock.Lockstep`) and call :meth:`SimArm.tick`; the CLI calls
+:meth:`SimArm.start_realtime`, a thread that ticks every few ms.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import can
+import canopen
+import numpy as np
+
+from drivers.cia402_objects import (
+    DEFAULT_EDS,
+    INT32_MAX,
+    INT32_MIN,
+    FollowingErrorWindow,
+    InterpolationTimePeriod,
+    MaxProfileVelocity,
+    QuickStopDeceleration,
+)
+from drivers.sim.drive import SimDrive
+from vsgate.errors import RequestError
+from vsgate.profile import DriveMapping, Profile
+
+logger = logging.getLogger(__name__)
+
+
+class SimArm:
+    """The simulated drives of a profile on one ``canopen.Network`` over ``bus``.
+
+    Each joint's drive gets the node id, counts mapping and limits of the
+    profile: 0x607D from the joint position limits, 0x6065 from
+    ``streaming.following_error_window``, 0x6085 from the joint acceleration
+    limit, 0x607F from the joint velocity limit, 0x60C2 from ``servo_period``
+    (all converted to counts), applied as
+    stored parameters. 0x1017 stays at the EDS default 0 unless
+    ``producer_heartbeat_ms`` is given; the master writes it anyway.
+
+    ``initial_positions`` (rad, per joint; default ``profile.home``) is where
+    the axes stand at power-on. ``clock`` is shared by all drives.
+    Use :meth:`start` (connects, boots every drive) and :meth:`close`, or
+    ``with SimArm(...) as arm:``.
+    """
+
+    def __init__(self, profile: Profile, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
+                 initial_positions: Sequence[float] | None = None, eds_path: str | Path = DEFAULT_EDS,
+                 tracking_bandwidth_hz: float = 25.0, producer_heartbeat_ms: int | None = None):
+        self.profile = profile
+        self.clock = clock
+        q0 = np.asarray(profile.home if initial_positions is None else initial_positions, dtype=float)
+        if q0.shape != (profile.dof,) or not np.all(np.isfinite(q0)):
+            raise RequestError(f"initial positions must be {profile.dof} finite numbers (rad), got {list(q0)}")
+        for i, (q, (lo, hi)) in enumerate(zip(q0, profile.position_limits)):
+            if not lo <= q <= hi:
+                raise RequestError(f"initial position of joint {profile.joint_names[i]} ({q} rad) outside its "
+                                   f"limits [{lo}, {hi}]")
+        self.network = canopen.Network(bus)
+        # notifier read timeout: bounds how long close() waits for the reader thread
+        self.network.NOTIFIER_CYCLE = 0.05
+        self.drives: list[SimDrive] = []
+        period = InterpolationTimePeriod.from_seconds(profile.servo_period)
+        for i, mapping in enumerate(profile.drives):
+            scale = abs(mapping.counts_per_rad)
+            limits = sorted(int(c) for c in mapping.to_counts(profile.position_limits[i]))
+            commissioning = {
+                (0x607D, 1): max(INT32_MIN, limits[0]),
+                (0x607D, 2): min(INT32_MAX, limits[1]),
+                (0x6065, 0): FollowingErrorWindow.encode(profile.streaming.following_error_window, scale),
+                (0x6085, 0): QuickStopDeceleration.encode(profile.acceleration_limits[i] * scale),
+                (0x607F, 0): int(min(MaxProfileVelocity.MAX, math.ceil(profile.velocity_limits[i] * scale))),
+                (0x60C2, 1): period.value,
+                (0x60C2, 2): period.exponent,
+            }
+            if producer_heartbeat_ms is not None:
+                commissioning[(0x1017, 0)] = int(producer_heartbeat_ms)
+            self.drives.append(SimDrive(
+                self.network, mapping.node_id, initial_counts=int(mapping.to_counts(q0[i])), clock=clock,
+                eds_path=eds_path, commissioning=commissioning, tracking_bandwidth_hz=tracking_bandwidth_hz,
+                rated_acceleration=profile.acceleration_limits[i] * scale, name=f"{profile.joint_names[i]} (node {mapping.node_id})",
+            ))
+        self._mappings = {m.node_id: m for m in profile.drives}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._connected = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "SimArm":
+        """Start the notifier and boot every drive (boot-up messages)."""
+        if not self._connected:
+            self.network.connect()
+            self._connected = True
+            for drive in self.drives:
+                drive.boot()
+        return self
+
+    def tick(self) -> None:
+        """Clock-driven services of every drive (see :meth:`SimDrive.tick`)."""
+        for drive in self.drives:
+            drive.tick()
+
+    def start_realtime(self, tick_period: float = 0.005,
+                       sleep: Callable[[float], object] | None = None) -> None:
+        """Background thread calling :meth:`tick` every ``tick_period`` s (for the CLI/demo)."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        wait = sleep or self._stop.wait
+
+        def run() -> None:
+            while not self._stop.is_set():
+                try:
+                    self.tick()
+                except Exception:
+                    logger.exception("sim arm tick failed")
+                wait(tick_period)
+
+        self._thread = threading.Thread(target=run, name="sim-arm-tick", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the tick thread and the notifier, shut the bus down."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+            self._thread = None
+        for drive in self.drives:
+            drive.detach()
+        bus = self.network.bus
+        try:
+            if self._connected:
+                self._connected = False
+                self.network.disconnect()  # stops the notifier, shuts the bus down
+            elif bus is not None:
+                bus.shutdown()
+        except Exception as exc:  # noqa: BLE001 - a broken bus (e.g. remote server gone) still closes
+            logger.warning("closing the CAN bus: %s: %s", type(exc).__name__, exc)
+            if bus is not None:
+                bus._is_shutdown = True  # python-can would retry in __del__ and fail the same way
+
+    def __enter__(self) -> "SimArm":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def bus_error(self) -> BaseException | None:
+        """The exception that stopped the notifier (bus closed or broken), if any."""
+        notifier = self.network.notifier
+        return notifier.exception if notifier is not None else None
+
+    # ------------------------------------------------------------------ access
+    def drive(self, node_id: int) -> SimDrive:
+        for d in self.drives:
+            if d.node_id == node_id:
+                return d
+        raise KeyError(f"no simulated drive with node id {node_id}")
+
+    def __iter__(self) -> Iterable[SimDrive]:
+        return iter(self.drives)
+
+    def positions(self) -> np.ndarray:
+        """Actual joint positions (rad), from 0x6064 through each drive's mapping."""
+        return np.array([float(self._mappings[d.node_id].to_rad(d.position_counts)) for d in self.drives])
+
+    def mapping(self, node_id: int) -> DriveMapping:
+        return self._mappings[node_id]

@@ -1,0 +1,219 @@
+"""Cyclic synchronous position (0x6060 = 8) of a simulated drive: the SYNC cycle.
+
+Units: counts, counts/s, counts/s² at the drive; s.
+
+On each SYNC in operation enabled the drive latches 0x607A (the last value received since the
+previous SYNC; if none arrived, the held value, counted in ``missed_setpoints``), checks it against
+0x607D and 0x607F, advances the motor model (:mod:`drivers.sim.motor`, a critically damped loop with
+natural frequency ``2π·tracking_bandwidth_hz``) by one interpolation period 0x60C2 and checks the
+following error; the drive then answers the SYNC with its synchronous TPDOs.
+
+Faults raised here (through :meth:`~drivers.sim.device_control.DeviceControl._fault`):
+
+* |demand − actual| > 0x6065 for longer than 0x6066 ms → EMCY 0x8611, statusword bit 13.
+  0x6065 = 0xFFFFFFFF switches the check off.
+* target outside 0x607D → EMCY 0x8612 (reference limit), statusword bit 11; the target is not
+  latched and the axis does not move towards it.
+* step between two consecutive latched targets faster than 0x607F max profile velocity (counts/s,
+  + 1 count for rounding; the first target after enabling is exempt) → EMCY 0x8400 (velocity),
+  bit 11, not latched; listed in ``speed_violations``.
+
+In quick stop active and fault reaction active the axis ramps to standstill with 0x6085 (0x605A /
+0x605E = 0: at once) on every SYNC, or from :meth:`SimDrive.tick` when SYNCs have stopped.
+"""
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass
+
+from drivers.cia402_objects import (
+    Cia402State,
+    EmcyCode,
+    FollowingErrorWindow,
+    ModesOfOperation,
+    QuickStopOptionCode,
+    Statusword,
+    TargetPosition,
+)
+from drivers.sim.state_machine import Transition
+
+logger = logging.getLogger("drivers.sim.drive")
+
+_U16, _I16, _I32 = struct.Struct("<H"), struct.Struct("<h"), struct.Struct("<i")
+
+
+@dataclass(frozen=True)
+class LatchedTarget:
+    """One 0x607A value latched at a SYNC: SYNC number (1-based), counts, whether it was new."""
+
+    sync_count: int
+    counts: int
+    fresh: bool
+
+
+class CspMotion:
+    """The CSP side of :class:`~drivers.sim.drive.SimDrive` (a mixin: it shares the drive's lock,
+    object dictionary and state machine). Every method runs with the drive's lock held."""
+
+    def _init_csp(self, initial_counts: int) -> None:
+        self._demand = float(initial_counts)
+        self._target_fresh = False
+        self._following_error = False
+        self._following_error_time = 0.0
+        self._internal_limit = False
+        self._latched: list[LatchedTarget] = []
+        self._refused_targets: list[int] = []
+        self._previous_target: int | None = None
+        self._speed_violations: list[tuple[int, int]] = []
+        self.missed_setpoints = 0
+
+    # ------------------------------------------------------------------ readouts
+    @property
+    def position_counts(self) -> int:
+        """0x6064 position actual value (counts)."""
+        with self._lock:
+            return TargetPosition.clamp(self.axis.state.position)
+
+    @property
+    def velocity_counts(self) -> float:
+        """Actual velocity (counts/s)."""
+        with self._lock:
+            return self.axis.state.velocity
+
+    @property
+    def demand_counts(self) -> int:
+        """0x6062 position demand value (counts)."""
+        with self._lock:
+            return TargetPosition.clamp(self._demand)
+
+    @property
+    def latched_targets(self) -> list[int]:
+        """Every 0x607A latched in operation enabled + CSP, one per SYNC, in counts."""
+        with self._lock:
+            return [t.counts for t in self._latched]
+
+    @property
+    def latch_log(self) -> list[LatchedTarget]:
+        with self._lock:
+            return list(self._latched)
+
+    @property
+    def refused_targets(self) -> list[int]:
+        """Targets (counts) refused because they were outside 0x607D."""
+        with self._lock:
+            return list(self._refused_targets)
+
+    @property
+    def speed_violations(self) -> list[tuple[int, int]]:
+        """(previous, refused) target pairs whose step exceeded 0x607F; the refused one was not latched."""
+        with self._lock:
+            return list(self._speed_violations)
+
+    @property
+    def interpolation_period(self) -> float:
+        """0x60C2 in s."""
+        with self._lock:
+            return self._read(0x60C2, 1) * 10.0 ** self._read(0x60C2, 2)
+
+    # ------------------------------------------------------------------ the cycle
+    def _cycle(self, now: float) -> None:
+        """One SYNC: latch, move, check (see module docstring)."""
+        period = self.interpolation_period
+        if self._state is Cia402State.OPERATION_ENABLED and self._read(0x6060) == ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION:
+            self._latch_and_track(period)
+        elif self._state in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.FAULT_REACTION_ACTIVE):
+            self._stopping_step(period)
+        else:
+            self.axis.hold()
+            self._demand = self.axis.state.position
+        self._last_motion_time = now
+
+    def _latch_and_track(self, period: float) -> None:
+        target = self._read(0x607A)
+        fresh, self._target_fresh = self._target_fresh, False
+        lo, hi = self._read(0x607D, 1), self._read(0x607D, 2)
+        if not lo <= target <= hi:
+            self._internal_limit = True
+            self._refused_targets.append(target)
+            logger.warning("%s: target %d outside software limits [%d, %d]", self.name, target, lo, hi)
+            self._fault(EmcyCode.REFERENCE_LIMIT)
+            self._stopping_step(period)
+        elif self._too_fast(target, period):
+            self._internal_limit = True
+            self._speed_violations.append((self._previous_target, target))
+            logger.warning("%s: target step %d -> %d exceeds 0x607F max profile velocity %d counts/s",
+                           self.name, self._previous_target, target, self._read(0x607F))
+            self._fault(EmcyCode.VELOCITY)
+            self._stopping_step(period)
+        else:
+            if not fresh:
+                self.missed_setpoints += 1
+            self._latched.append(LatchedTarget(self._sync_count, target, fresh))
+            self._previous_target = target
+            self._demand = float(target)
+            self.axis.track(self._demand, period)
+            self._check_following_error(period)
+
+    def _too_fast(self, target: int, period: float) -> bool:
+        """Step from the previous latched target faster than 0x607F (one count of rounding allowed).
+        The first target after enabling is not checked (it may differ from the actual position by the
+        master's start tolerance); the following error window bounds it."""
+        if self._previous_target is None:
+            return False
+        return abs(target - self._previous_target) > self._read(0x607F) * period + 1.0
+
+    def _check_following_error(self, period: float) -> None:
+        window = self._read(0x6065)
+        error = abs(self._demand - self.axis.state.position)
+        if window == FollowingErrorWindow.OFF or error <= window:
+            self._following_error_time = 0.0
+            self._following_error = False
+            return
+        self._following_error_time += period
+        if self._following_error_time * 1000.0 > self._read(0x6066) + 1e-9 or self._read(0x6066) == 0:
+            self._following_error = True
+            logger.warning("%s: following error %.0f counts > window %d", self.name, error, window)
+            self._fault(EmcyCode.FOLLOWING_ERROR)
+
+    def _stopping_step(self, dt: float) -> None:
+        """Quick stop / fault reaction ramp over ``dt`` s (on 0x6085; option code 0x605A / 0x605E = 0:
+        at once); leaves the state when at standstill."""
+        if self._state is Cia402State.QUICK_STOP_ACTIVE:
+            option = self._read(0x605A)
+            after = None if QuickStopOptionCode.holds(option) else (12, Cia402State.SWITCH_ON_DISABLED)
+        elif self._state is Cia402State.FAULT_REACTION_ACTIVE:
+            option = self._read(0x605E)
+            after = (14, Cia402State.FAULT)
+        else:
+            return
+        stopped = self.axis.decelerate(self._read(0x6085) if option != 0 else 0, dt)
+        self._demand = self.axis.state.position
+        if stopped:
+            self.axis.hold()
+            if after is not None:
+                self._enter_state(after[1], Transition(after[0], self._state, after[1]))
+
+    # ------------------------------------------------------------------ process values
+    def _statusword(self) -> int:
+        csp = self._read(0x6060) == ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION
+        enabled = self._state is Cia402State.OPERATION_ENABLED
+        if enabled:  # actual within the position window 0x6067 of the demand
+            reached = abs(self._demand - self.axis.state.position) <= self._read(0x6067)
+        else:  # quick stop active: the stop is finished
+            reached = self._state is Cia402State.QUICK_STOP_ACTIVE and self.axis.state.velocity == 0.0
+        return Statusword.compose(self._state, target_reached=reached, internal_limit=self._internal_limit,
+                                  following_target=enabled and csp, following_error=self._following_error)
+
+    def _update_process_values(self) -> None:
+        """Write statusword, positions, velocity, torque into the object dictionary."""
+        s = self.axis.state
+        ds = self.node.data_store
+        clamp = TargetPosition.clamp
+        ds.setdefault(0x6041, {})[0] = _U16.pack(self._statusword())
+        ds.setdefault(0x6064, {})[0] = _I32.pack(clamp(s.position))
+        ds.setdefault(0x6062, {})[0] = _I32.pack(clamp(self._demand))
+        ds.setdefault(0x60F4, {})[0] = _I32.pack(clamp(self._demand - s.position))
+        ds.setdefault(0x606C, {})[0] = _I32.pack(clamp(s.velocity))
+        torque = 1000.0 * s.acceleration / self._rated_acceleration if self._rated_acceleration else 0.0
+        ds.setdefault(0x6077, {})[0] = _I16.pack(int(max(-32768, min(32767, round(torque)))))

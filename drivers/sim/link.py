@@ -1,0 +1,110 @@
+"""A simulated drive's connection to the bus: the frames it receives and sends, and its local node.
+
+* :func:`frame_handler` wraps every receive callback of a :class:`~drivers.sim.drive.SimDrive`:
+  the drive's lock, the receive drop rules, one publish of the process values at the end, and a
+  logged exception instead of a dead notifier thread.
+* :class:`DriveLink` is what canopen's SDO server and EMCY producer see as their network, so every
+  frame the drive sends goes through :meth:`SimDrive._transmit` (silence, transmit drop rules).
+* :class:`DriveNode` is canopen's ``LocalNode`` with writes range-checked against the EDS, checked
+  by the drive before they are stored and acted on after.
+* :class:`DropRule` is one rule of :meth:`SimDrive.drop_frames`.
+"""
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
+
+from canopen import objectdictionary
+from canopen.node.local import LocalNode
+from canopen.sdo import SdoAbortedError
+
+from drivers.cia402_objects import SdoAbortCode
+
+if TYPE_CHECKING:
+    from drivers.sim.drive import SimDrive
+
+logger = logging.getLogger("drivers.sim.drive")
+
+#: a frame handler's return value: process values already updated, only notify
+VALUES_CURRENT = object()
+
+
+@dataclass
+class DropRule:
+    """Drop frames: the next ``remaining`` ones (predicate None) or all matching ``predicate``."""
+
+    predicate: Callable[[int, bytes], bool] | None
+    remaining: int | None
+
+    def take(self, can_id: int, data: bytes) -> bool:
+        if self.predicate is not None:
+            return bool(self.predicate(can_id, data))
+        if self.remaining:
+            self.remaining -= 1
+            return True
+        return False
+
+
+def frame_handler(fn: Callable) -> Callable:
+    """Make ``fn(drive, can_id, data, timestamp)`` a canopen subscriber of the drive (see module
+    docstring). ``fn`` returns False (nothing changed), :data:`VALUES_CURRENT` or None (publish)."""
+
+    @functools.wraps(fn)
+    def wrapped(self: "SimDrive", can_id: int, data, timestamp: float) -> None:
+        try:
+            with self._lock:
+                if self._rx_dropped(can_id, data):
+                    return
+                self._handling = True
+                try:
+                    publish = fn(self, can_id, bytes(data), timestamp)
+                finally:
+                    self._handling = False
+                if publish is not False:
+                    self._publish(update=publish is not VALUES_CURRENT)
+        except Exception:  # never let one bad frame kill the notifier silently
+            logger.exception("%s: error handling frame 0x%03X %s", self.name, can_id, bytes(data).hex())
+
+    return wrapped
+
+
+class DriveLink:
+    """The network the node's SDO server and EMCY producer send on: the drive's :meth:`_transmit`."""
+
+    def __init__(self, drive: "SimDrive"):
+        self._drive = drive
+
+    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+        self._drive._transmit(can_id, bytes(data), remote)
+
+
+class DriveNode(LocalNode):
+    """``LocalNode`` whose object dictionary accesses take the drive's lock and whose
+    writes are checked before and acted on after they are stored."""
+
+    def __init__(self, node_id: int, object_dictionary, drive: "SimDrive"):
+        self._drive = drive
+        super().__init__(node_id, object_dictionary)
+
+    def get_data(self, index: int, subindex: int, check_readable: bool = False) -> bytes:
+        with self._drive._lock:
+            return super().get_data(index, subindex, check_readable)
+
+    def set_data(self, index: int, subindex: int, data: bytes, check_writable: bool = False) -> None:
+        with self._drive._lock:
+            obj = self._find_object(index, subindex)
+            if check_writable and not obj.writable:
+                raise SdoAbortedError(SdoAbortCode.WRITE_READ_ONLY)
+            if obj.data_type in objectdictionary.NUMBER_TYPES and 8 * len(data) != len(obj):
+                raise SdoAbortedError(SdoAbortCode.LENGTH)
+            value = obj.decode_raw(bytes(data))
+            if obj.data_type in objectdictionary.NUMBER_TYPES:
+                if obj.min is not None and value < obj.min:
+                    raise SdoAbortedError(SdoAbortCode.VALUE_TOO_LOW)
+                if obj.max is not None and value > obj.max:
+                    raise SdoAbortedError(SdoAbortCode.VALUE_TOO_HIGH)
+            self._drive._before_write(index, subindex, value)
+            super().set_data(index, subindex, data, check_writable)
+            self._drive._after_write(index, subindex, value)
