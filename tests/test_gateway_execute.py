@@ -11,7 +11,7 @@ import pytest
 
 from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-from vsgate.gateway.streamer_motion import open_drive_side
+from vsgate.gateway.loop_motion import open_drive_side
 from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
 
@@ -96,13 +96,16 @@ def test_far_start_is_refused_with_an_offer_then_approached(rig):
     a = q0 + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
     b = a + np.array([0.0, 0.2, -0.2, 0.0, 0.0, 0.0])
     plan = client.plan(request_from(a, b))
-    syncs_before = motion.streamer.syncs_sent
+    before = [len(d.latched_targets) for d in motion.sim_arm.drives]
     with pytest.raises(GatewayError) as info:
         client.execute(plan_id=plan["plan_id"])
     assert info.value.code == "refused"
     assert info.value.body["approach_available"] is True
     assert info.value.body["distance"] == pytest.approx(0.3, abs=1e-3)
-    assert motion.streamer.syncs_sent == syncs_before  # nothing was sent
+    # nothing of the motion was sent: the loop went on holding every drive where it stood
+    for j, (d, n) in enumerate(zip(motion.sim_arm.drives, before)):
+        assert set(list(d.latched_targets)[n:]) <= {motion.loop.held[j]}
+    assert not motion.loop.busy
     end = client.execute_and_wait(plan_id=plan["plan_id"], approach=True)
     assert end["event"] == "finished"
     approach = end["accepted"]["approach"]
@@ -235,11 +238,12 @@ def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latche
 
     with make_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
         q0 = actual_q(client)
-        before = [list(d.latched_targets) for d in motion.sim_arm.drives]
         end = client.execute_and_wait(request=request_from(q0, q0 + np.array([0.3, -0.2, 0.2, 0.1, 0.2, -0.3])))
         assert end["event"] == "finished"
         rec = read_recording(end["recording"], profile)
-        latched = [list(d.latched_targets)[len(b):] for d, b in zip(motion.sim_arm.drives, before)]
+        first = motion._run.first_sync  # the loop held the arm before and after: the motion's own SYNCs
+        latched = [[e.counts for e in d.latch_log if first <= e.sync_count < first + rec.cycles.n_cycles]
+                   for d in motion.sim_arm.drives]
     n = end["statistics"]["samples_sent"]
     assert rec.trajectory.n_samples == n and rec.sidecar["complete"]
     # frame for frame: the targets in the log are the targets every drive latched, in order
@@ -257,18 +261,20 @@ def test_a_stop_during_a_slow_start_is_not_lost(profile):
 
     motion = open_drive_side(profile, f"virtual:gw-race-{secrets.token_hex(4)}", sim_drives=True)
     try:
-        q0 = np.asarray(motion.master.actual_positions())
+        q0 = np.asarray(motion.session.master.actual_positions())
         samples = vsgate.plan({"profile": "ur10", "grid": 200,
                                "path": {"kind": "joint", "waypoints": [q0.tolist(), (q0 + 0.3).tolist()]}}).samples
-        prepare = motion.streamer._prepare
+        from vsgate.streaming import servo_loop
+
+        prepare = servo_loop.prepare_motion
         preparing = threading.Event()
 
-        def slow_prepare(traj):
+        def slow_prepare(*args):
             preparing.set()
             time.sleep(0.2)
-            return prepare(traj)
+            return prepare(*args)
 
-        motion.streamer._prepare = slow_prepare
+        servo_loop.prepare_motion = slow_prepare
         starter = threading.Thread(target=motion.start, args=("exec-race", samples))
         starter.start()
         assert preparing.wait(10)
@@ -279,6 +285,7 @@ def test_a_stop_during_a_slow_start_is_not_lost(profile):
         assert result.cause is not None and result.cause.kind == "stop_requested"
         assert result.stats.samples_sent < len(samples.t) // 2
     finally:
+        servo_loop.prepare_motion = prepare
         motion.close()
 
 
@@ -293,7 +300,8 @@ def test_a_drive_that_stops_answering_while_idle_is_a_fault_and_blocks_execute(r
         while not faults and time.monotonic() < deadline:
             faults = [e for e in events.drain() if e["event"] == "fault"]
             time.sleep(0.05)
-    assert faults and faults[0]["kind"] == "no_answer" and faults[0]["node"] == drive.node_id
+    assert faults and faults[0]["kind"] == "feedback_lost" and faults[0]["node"] == drive.node_id
+    assert "execution_id" not in faults[0]
     state = client.next_state(5.0)
     assert state["enabled"] is False
     with pytest.raises(GatewayError):

@@ -21,7 +21,7 @@ import pytest
 from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statusword
 from drivers.master import Cia402Master
 from drivers.sim.clock import Lockstep, ManualClock
-from drivers.sim.drive import SimArm
+from drivers.sim.arm import SimArm
 from drivers.sim.state_machine import DriveState
 from vsgate.errors import DriveError, SafetyError
 from vsgate.planner.samples import SampledTrajectory

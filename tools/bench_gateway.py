@@ -202,7 +202,7 @@ def bench_streaming(profile, seconds: float) -> dict:
     8 clients plan at full rate, alternating twice."""
     import secrets
 
-    from vsgate.gateway.streamer_motion import open_drive_side
+    from vsgate.gateway.loop_motion import open_drive_side
 
     out: dict = {}
     port = free_port()

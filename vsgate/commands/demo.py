@@ -48,7 +48,7 @@ def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-    from vsgate.gateway.streamer_motion import open_drive_side
+    from vsgate.gateway.loop_motion import open_drive_side
     from vsgate.commands.progress import ProgressDisplay, format_result
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile

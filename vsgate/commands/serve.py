@@ -55,7 +55,7 @@ def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsgate.gateway.streamer_motion import open_drive_side
+    from vsgate.gateway.loop_motion import open_drive_side
     from vsgate.gateway.protocol import Keys
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile

@@ -1,7 +1,7 @@
 """What the gateway needs from the drive side, as one small interface.
 
-:class:`MotionController` is implemented by :class:`vsgate.gateway.streamer_motion.StreamerMotion`
-on top of ``drivers.cia402`` and ``vsgate.streaming.streamer``; the gateway itself never
+:class:`MotionController` is implemented by :class:`vsgate.gateway.loop_motion.LoopMotion`
+on top of the servo loop (``vsgate.streaming.servo_loop``); the gateway itself never
 touches CANopen. All positions are joint angles in rad (URDF joint order).
 """
 from __future__ import annotations
@@ -50,7 +50,8 @@ class MotionSnapshot:
 
 
 #: event callback: receives a JSON-ready dict with an ``"event"`` key
-#: (``started``, ``finished`` + ``statistics``, ``stopped``, ``fault`` + ``node``/``code``)
+#: (``started``, ``finished`` + ``statistics``, ``stopped``, ``fault`` + ``node``/``code``/``kind``, ``result``,
+#: ``bus_lost``, ``bus_restored``)
 EventSink = Callable[[dict[str, Any]], None]
 
 

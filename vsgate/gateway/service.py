@@ -14,9 +14,11 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
 - ``vsgate/ROBOT/enable`` (queryable): after a stop or a fault, fault reset + enable every drive,
   holding its actual position (refused while a motion runs).
 - ``vsgate/ROBOT/state`` (publisher, ~50 Hz, congestion control DROP): feedback ``q`` (rad), drive states,
-  running execution's progress.
+  running execution's progress, the servo loop's state (``loop``) and the cause of the last fault
+  (``cause``: node, kind, message; kept until ``enable``).
 - ``vsgate/ROBOT/events`` (publisher, reliable, BLOCK): ``started``, ``finished`` (with ``statistics``),
-  ``stopped``, ``fault`` (``node``, ``code``).
+  ``stopped``, ``fault`` (``node``, ``code``, ``kind``; at detection), ``result`` (a faulted execution's
+  statistics, once its stop is confirmed), ``bus_lost``, ``bus_restored``.
 - liveliness token ``vsgate/ROBOT/alive``.
 
 Threading: Zenoh callbacks only size-check a query and hand it to a bounded
@@ -431,11 +433,13 @@ class Gateway:
         """The body published on ``state``: q (rad), drive states, execution progress."""
         msg: dict[str, Any] = {"robot": self.options.robot, "t": self._clock()}
         if self.motion is None:
-            return {**msg, "q": None, "drives": [], "enabled": False, "fault": None, "execution": None}
+            return {**msg, "q": None, "drives": [], "enabled": False, "fault": None, "execution": None,
+                    "loop": None, "cause": None}
         snap = self.motion.snapshot()
         msg.update(q=None if snap.q is None else [float(x) for x in snap.q],
                    drives=[dataclasses.asdict(d) for d in snap.drives],
-                   enabled=snap.enabled, fault=snap.fault, execution=None)
+                   enabled=snap.enabled, fault=snap.fault, execution=None,
+                   loop=snap.extra.get("loop"), cause=snap.extra.get("cause"))
         if snap.execution is not None:
             e = snap.execution
             msg["execution"] = {"execution_id": e.execution_id, "elapsed": e.elapsed, "duration": e.duration,

@@ -107,9 +107,15 @@ class MotionRun:
             self.record(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
                                     data=bytes(msg.data), is_extended_id=False, is_rx=False))
 
-    def finish(self, *, cause: DriveFault | None, rx_after: int, peak: list[float], final: tuple[float, ...],
-               realtime: tuple[bool, str], stopped: tuple[int, ...] = (), unconfirmed: tuple[int, ...] = (),
-               send_errors: int = 0) -> ExecutionResult:
+    def finish(self, **figures) -> ExecutionResult:
+        """The run's result (see :meth:`outcome`), kept as :attr:`result`."""
+        self.result = self.outcome(**figures)
+        return self.result
+
+    def outcome(self, *, cause: DriveFault | None, rx_after: int, peak: list[float], final: tuple[float, ...],
+                realtime: tuple[bool, str], stopped: tuple[int, ...] = (), unconfirmed: tuple[int, ...] = (),
+                send_errors: int = 0) -> ExecutionResult:
+        """How the run stands: figures so far, cause, which drives confirmed a stop."""
         n = self.prepared.n_samples - self.first
         p50, p90, p99, pmax = lateness_percentiles(np.asarray(self.lateness))
         stats = RunStats(
@@ -119,9 +125,8 @@ class MotionRun:
             peak_following_error=tuple(peak), final_positions=final, realtime=realtime[0],
             realtime_note=realtime[1], period=self.prepared.trajectory.period,
             stop_cause=None if cause is None else cause.to_dict())
-        self.result = ExecutionResult(completed=cause is None and self.last_sample_sent, stats=stats, cause=cause,
-                                      stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
-        return self.result
+        return ExecutionResult(completed=cause is None and self.last_sample_sent, stats=stats, cause=cause,
+                               stopped_nodes=stopped, unconfirmed_nodes=unconfirmed)
 
     def close(self) -> None:
         self._done.set()

@@ -169,9 +169,9 @@ class ServoLoop:
 
     def close(self, timeout: float = 5.0) -> None:
         """Quick-stop a motion, end the loop thread (the drives then see the heartbeat and SYNC stop)."""
-        if self.state in ENABLED_STATES:
+        if self.busy:
             self.stop("the servo loop is shutting down")
-            self._wait_for(lambda: self.state not in ENABLED_STATES + (LoopState.STOPPING,), timeout)
+            self._wait_for(lambda: not self.busy and self.state is not LoopState.STOPPING, timeout)
         self._closing.set()
         if self._thread is not None and threading.get_ident() != self.thread_ident:
             self._thread.join(timeout)
@@ -235,9 +235,10 @@ class ServoLoop:
         self._wait_for(lambda: self.state not in (LoopState.HOLDING, LoopState.DISABLING), timeout)
 
     def stop(self, reason: str = "stop requested") -> bool:
-        """Quick stop at the start of the next cycle (thread-safe). False if nothing is enabled or moving."""
+        """Quick-stop the running motion at the start of the next cycle and drop the queued ones (thread-safe).
+        False (and nothing happens: the drives keep holding) if no motion runs or waits."""
         with self._cond:
-            if self.state not in ENABLED_STATES and not self._queue:
+            if self._motion is None and not self._queue:
                 return False
             self._stop_reason = reason
             return True
@@ -443,8 +444,9 @@ class ServoLoop:
         if cause.kind != "stop_requested":
             self._set_fault(cause)
         kind = "stopped" if cause.kind == "stop_requested" else "fault"
-        cycle = self._motion.cycles if self._motion is not None else 0
-        self._emit(self._motion, StreamEvent(kind, cycle, cause.message, cause))
+        run = self._motion
+        so_far = run.outcome(**self._figures(run, cause)) if run is not None else None
+        self._emit(run, StreamEvent(kind, run.cycles if run is not None else 0, cause.message, cause, so_far))
 
     # ------------------------------------------------------------------ 3. frames
     def _frames(self) -> list[can.Message]:
@@ -534,17 +536,21 @@ class ServoLoop:
         while self._queue:
             self._finish(self._queue.popleft(), cause)
 
+    def _figures(self, run: MotionRun, cause: DriveFault | None, stopped: tuple[int, ...] = (),
+                 unconfirmed: tuple[int, ...] = ()) -> dict:
+        final = tuple(float(d.to_rad(f.position)) if f.count else float("nan")
+                      for d, f in zip(self.profile.drives, self._watch.feedback))
+        note, rt = self.realtime_note
+        return dict(cause=cause, rx_after=self._rx_count() if run.started else run.rx_before,
+                    peak=list(self._watch.peak) if run.started else [0.0] * len(self.node_ids),
+                    final=final, realtime=(rt, note), stopped=stopped, unconfirmed=unconfirmed,
+                    send_errors=self.send_errors - run.send_errors_before if run.started else 0)
+
     def _finish(self, run: MotionRun, cause: DriveFault | None, stopped: tuple[int, ...] = (),
                 unconfirmed: tuple[int, ...] = ()) -> None:
         if run.recorder is not None and run.started:
             self.master.remove_listener(run.record)
-        final = tuple(float(d.to_rad(f.position)) if f.count else float("nan")
-                      for d, f in zip(self.profile.drives, self._watch.feedback))
-        note, rt = self.realtime_note
-        result = run.finish(cause=cause, rx_after=self._rx_count() if run.started else run.rx_before,
-                            peak=list(self._watch.peak) if run.started else [0.0] * len(self.node_ids),
-                            final=final, realtime=(rt, note), stopped=stopped, unconfirmed=unconfirmed,
-                            send_errors=self.send_errors - run.send_errors_before if run.started else 0)
+        result = run.finish(**self._figures(run, cause, stopped, unconfirmed))
         if self._motion is run:
             self._motion = None
         self._emit(run, StreamEvent("finished", run.cycles, "completed" if result.completed else cause.message,

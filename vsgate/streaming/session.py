@@ -18,6 +18,7 @@ from drivers.bus import format_can_spec, open_bus, parse_can_spec
 from drivers.master import Cia402Master
 from vsgate.errors import VsgateError
 from vsgate.profile import BusConfig, Profile
+from drivers.sim.arm import SimArm
 from vsgate.streaming.servo_loop import ServoLoop
 
 log = logging.getLogger(__name__)
@@ -83,33 +84,57 @@ class DriveSession:
         tb = self.timebase
         try:
             if self.sim_drives:
-                from drivers.sim.drive import SimArm
-
                 initial = None if self.sim_initial is None else list(self.sim_initial)
                 self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial)
                 self._closers.append(self.arm.close)
-            self.bus = open_bus(self.config)
-            self._closers.append(self.bus.shutdown)
-            self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep,
-                                       heartbeat=tb.heartbeat, timeout=self.boot_timeout,
-                                       sdo_timeout=self.sdo_timeout)
-            self._closers.append(self.master.close)
-            tb.attach_master(self.master)
-            self.master.connect()  # listening before the simulated drives send their boot-up messages
-            if self.arm is not None:
-                self.arm.start()
-                tb.attach_arm(self.arm)
-            self.master.boot()
-            options = {"clock": tb.clock, "sleep": tb.sleep, "realtime": tb.realtime, **self.streamer_options}
-            self.loop = ServoLoop(self.master, **options)
-            tb.attach_streamer(self.loop)
-            self._closers.append(self.loop.close)
-            self.loop.start()
+            self._open_drive_side(start_arm=True)
             self.loop.enable()
         except BaseException:
             self._release()
             raise
         return self
+
+    def _open_drive_side(self, start_arm: bool = False) -> None:
+        """Our bus, the master (listening, then booting every drive), the servo loop (started)."""
+        tb = self.timebase
+        self.bus = open_bus(self.config)
+        self._closers.append(self.bus.shutdown)
+        self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep, heartbeat=tb.heartbeat,
+                                   timeout=self.boot_timeout, sdo_timeout=self.sdo_timeout)
+        self._closers.append(self.master.close)
+        tb.attach_master(self.master)
+        self.master.connect()  # listening before the simulated drives send their boot-up messages
+        if start_arm and self.arm is not None:
+            self.arm.start()
+            tb.attach_arm(self.arm)
+        self.master.boot()
+        options = {"clock": tb.clock, "sleep": tb.sleep, "realtime": tb.realtime, **self.streamer_options}
+        self.loop = ServoLoop(self.master, **options)
+        tb.attach_streamer(self.loop)
+        self._closers.append(self.loop.close)
+        self.loop.start()
+
+    def reopen(self) -> None:
+        """After a lost bus (or a servo loop that died): close loop, master and our bus, then open the bus
+        again, boot the drives and start a new loop (state ``stopped``: enable to move). Raises the
+        DriveError of the bus or boot when the bus is not back yet (then nothing is left open)."""
+        keep = [self.arm.close] if self.arm is not None else []
+        for closer in reversed([c for c in self._closers if c not in keep]):
+            try:
+                closer()
+            except Exception:  # noqa: BLE001 - the old bus is broken: release what can be released
+                log.debug("closing %s while reopening", closer, exc_info=True)
+        self._closers = keep
+        try:
+            self._open_drive_side()
+        except BaseException:
+            for closer in reversed(self._closers[len(keep):]):
+                try:
+                    closer()
+                except Exception:  # noqa: BLE001
+                    log.debug("closing %s after a failed reopen", closer, exc_info=True)
+            self._closers = keep
+            raise
 
     def close(self, disable: bool = True) -> list[str]:
         """Disable the drives (unless ``disable`` is False, e.g. after a stop), then release everything."""
