@@ -46,12 +46,17 @@ def record_execution(directory, traj: SampledTrajectory, profile, label: str = "
                      sim_initial=traj.q[0]).open()
     try:
         store = RecordingStore(directory, keep=DEFAULT_KEEP)
-        rec = store.new(profile, n_samples=traj.n_samples, settle_cycles=side.streamer.settle_cycles, label=label,
+        rec = store.new(profile, n_samples=traj.n_samples, settle_cycles=side.loop.settle_cycles, label=label,
                         plan_summary={"duration": traj.duration})
-        side.streamer.recorder = rec
-        result = side.streamer.run(traj)
+        side.loop.recorder = rec
+        handle = side.loop.submit(traj)
+        side.loop.recorder = None
+        result = handle.wait(60.0)
         rec.finish(result)
-        latched = {d.node_id: list(d.latched_targets) for d in side.arm}
+        # the loop holds the arm before and after the motion: what the drives latched during its SYNCs
+        last = handle.first_sync + result.stats.cycles
+        latched = {d.node_id: [e.counts for e in d.latch_log if handle.first_sync <= e.sync_count < last]
+                   for d in side.arm}
     finally:
         side.close()
     return rec, result, latched

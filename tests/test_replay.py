@@ -314,7 +314,7 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10, sig, rea
 
     def ctrl_c():  # in the third loop; the cycle thread waits until the main thread's handler asked for the stop
         os.kill(os.getpid(), sig)
-        assert tb.streamer._stop.wait(10.0)
+        assert tb.loop._wait_for(lambda: tb.loop._stop_reason is not None or not tb.loop.busy, 10.0)
 
     tb.at(2 * per_loop + 40, ctrl_c)
     code, tb, out, err, frames = run([str(files["loop_npz"]), "--profile", "ur10", "--forever"], tb=tb,

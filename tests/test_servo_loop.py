@@ -337,7 +337,7 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
     assert 5 in result.unconfirmed_nodes
     rig.drive(5).go_silent(False)
     rig.lockstep.skip.clear()
-    rig.lockstep.attach_streamer(rig.loop)  # drive 5 answered fewer SYNCs than the others: count from here
+    rig.lockstep.attach_loop(rig.loop)  # drive 5 answered fewer SYNCs than the others: count from here
     rig.loop.enable()
     assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 

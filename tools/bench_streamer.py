@@ -44,7 +44,7 @@ def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.
 
 def bench_throughput(profile, cycles: int) -> dict:
     session = DriveSession(profile, "virtual:bench-streamer-throughput", Lockstep(0.0), sim_drives=True).open()
-    pacer, streamer = session.timebase, session.streamer
+    pacer, streamer = session.timebase, session.loop
     try:
         traj = trajectory(session.master.actual_positions(), profile.servo_period, cycles)
         cpu = {}
@@ -97,7 +97,7 @@ def bench_realtime(profile, cycles: int, realtime: bool) -> dict:
     with DriveSession(profile, "virtual:bench-streamer-realtime", RealTime(0.005), sim_drives=True,
                       streamer_options=options) as session:
         traj = trajectory(session.master.actual_positions(), profile.servo_period, cycles)
-        return {"result": session.streamer.run(traj)}
+        return {"result": session.loop.run(traj)}
 
 
 def main(argv=None) -> int:

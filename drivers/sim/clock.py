@@ -53,7 +53,7 @@ class Lockstep:
         self.feedback_timeout = feedback_timeout
         self.arm: Any = None
         self.master: Any = None
-        self.streamer: Any = None
+        self.loop: Any = None
         self.skip: set[int] = set()
         self.ticking = True
         self.cpu = 0.0
@@ -68,10 +68,10 @@ class Lockstep:
     def attach_master(self, master) -> None:
         self.master = master
 
-    def attach_streamer(self, loop) -> None:
+    def attach_loop(self, loop) -> None:
         """Pace ``loop`` (a :class:`vsgate.streaming.servo_loop.ServoLoop`): count SYNCs and TPDO1 answers
         from now on (call again after a drive answered fewer SYNCs than the others, e.g. back from silence)."""
-        self.streamer = loop
+        self.loop = loop
         self._last_syncs = loop.syncs_sent
         self._expected = {n: f.count for n, f in self.master.monitor.feedback.items()}
 
@@ -80,7 +80,7 @@ class Lockstep:
         self.hooks.setdefault(cycles, []).append(fn)
 
     def sleep(self, dt: float) -> None:
-        loop = self.streamer
+        loop = self.loop
         if loop is not None and loop.pacing and threading.get_ident() != loop.thread_ident:
             time.sleep(0.0002)  # only the loop thread moves time; the others wait for it
             return
@@ -94,7 +94,7 @@ class Lockstep:
 
     def _pace(self, dt: float, looping: bool) -> None:
         if looping:
-            loop = self.streamer
+            loop = self.loop
             syncs = loop.syncs_sent
             new, self._last_syncs = syncs - self._last_syncs, syncs
             for n, f in self.master.monitor.feedback.items():

@@ -27,9 +27,9 @@ lane, so a queue of plans never delays a stop). A full lane is answered
 ``busy`` at once. Every query is answered (reply or ``reply_err`` with
 ``{code, message}``) and then dropped, so no client waits for a timeout.
 Planning runs in spawned processes (:mod:`vsgate.gateway.planner_pool`) so it does
-not take the GIL from the servo thread. Motion events from the streamer go
+not take the GIL from the servo thread. Motion events from the servo loop go
 through a queue to a publisher thread: a congested Zenoh link never blocks the
-streamer. An execution belongs to the gateway, not to the client that asked
+servo loop. An execution belongs to the gateway, not to the client that asked
 for it: if that client disappears the trajectory (validated before it started)
 runs to its end, and its result is published on ``events``.
 """

@@ -83,7 +83,7 @@ def _log_channel(name: str) -> str:
 class Recorder(can.Listener):
     """Writes every frame it gets to a candump log and, on :meth:`finish`, completes the sidecar.
 
-    Hand it to :class:`vsgate.streaming.streamer.Streamer` as ``recorder`` (``streamer.recorder = rec``): the
+    Hand it to :class:`vsgate.streaming.servo_loop.ServoLoop` as ``recorder`` (``loop.recorder = rec``, before submitting): the
     streamer passes the frames it sends (streaming thread) and the master's notifier the frames received
     (notifier thread); both only enqueue, in arrival order, and a writer thread of the recorder does the
     file I/O. A write error (disk full) never reaches the

@@ -7,7 +7,7 @@ every joint listed with its distance), then stream every loop and return move th
 streamer (which repeats its own pre-motion checks before each run). Each run is recorded
 (:class:`vsgate.recording.writer.RecordingStore`; the replayed file is protected from retention).
 
-Ctrl-C or SIGTERM: the streamer quick-stops every drive. A fault: the streamer stops the arm. At the
+Ctrl-C or SIGTERM: the servo loop quick-stops every drive. A fault: the servo loop stops the arm. At the
 end the drives are disabled (switch on disabled) unless a run was stopped, so that the gateway heartbeat
 stopping does not trip their heartbeat consumer. Nothing here prints: what happened is the returned
 :class:`ReplayOutcome`, progress and ended runs go to :class:`ReplayHooks`.
@@ -69,7 +69,7 @@ class ReplayOutcome:
 
 
 class FrameTee:
-    """Fan-out recorder for the streamer: the recording file and, for --verify, a list of frames."""
+    """Fan-out recorder for the servo loop: the recording file and, for --verify, a list of frames."""
 
     def __init__(self, *sinks: Callable[[can.Message], Any] | None):
         self.sinks = [s for s in sinks if s is not None]
@@ -92,15 +92,15 @@ class _Interrupt:
 
 @contextmanager
 def _stop_on_signals(side: DriveSession, interrupt: _Interrupt) -> Iterator[None]:
-    """SIGINT and SIGTERM (kill, systemctl stop) request a quick stop through the streamer instead of
+    """SIGINT and SIGTERM (kill, systemctl stop) request a quick stop through the servo loop instead of
     raising, so the drives are never left holding a target with a velocity step until their heartbeat
     consumer trips. Only in the main thread (where Python delivers signals); handlers restored after."""
 
     def on_signal(signum, frame):  # noqa: ARG001
         interrupt.reason = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
         interrupt.event.set()
-        if side.streamer is not None:
-            side.streamer.stop(interrupt.reason)
+        if side.loop is not None:
+            side.loop.stop(interrupt.reason)
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -182,26 +182,26 @@ def _run_loops(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, sto
 def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
              traj: SampledTrajectory, kind: str, label: str, loop: int, hooks: ReplayHooks,
              verification: Verification | None, interrupt: _Interrupt):
-    """One streamer run of ``traj``, recorded, with progress; returns the ExecutionResult."""
-    streamer = side.streamer
+    """One servo-loop run of ``traj``, recorded, with progress; returns the ExecutionResult."""
+    servo = side.loop
     recorder = None
     if store is not None:
         summary = {"replay_of": str(options.file), "kind": kind, "loop": loop + 1, "rate": plan.rate,
                    "first_sample": plan.first_sample, "duration": traj.duration}
         cfg = side.config
-        recorder = store.new(plan.profile, n_samples=traj.n_samples, settle_cycles=streamer.settle_cycles,
+        recorder = store.new(plan.profile, n_samples=traj.n_samples, settle_cycles=servo.settle_cycles,
                              label=f"replay-{kind}", plan_summary=summary, bus=f"{cfg.interface}:{cfg.channel}",
                              channel=cfg.channel if cfg.interface in ("virtual", "socketcan") else cfg.interface)
     frames: list[can.Message] | None = [] if verification is not None else None
-    streamer.recorder = FrameTee(recorder, frames.append if frames is not None else None)
+    servo.recorder = FrameTee(recorder, frames.append if frames is not None else None)
     result = None
     try:
         try:
-            handle = streamer.start(traj)
+            handle = servo.submit(traj)
         except VsgateError as exc:  # refused before the first frame: say so in the recording
             result = {"completed": False, "refused": str(exc)}
             raise
-        if interrupt.is_set():  # Ctrl-C while the run was being prepared (start() clears earlier stop requests)
+        if interrupt.is_set():  # Ctrl-C while the run was being prepared (submit() does not see earlier stop requests)
             handle.stop(interrupt.reason)
         while True:
             result = handle.wait(0.1)
@@ -211,7 +211,7 @@ def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store
                 result = handle.wait()
                 break
     finally:
-        streamer.recorder = None
+        servo.recorder = None
         if recorder is not None:
             recorder.finish(result)
     if verification is not None and frames is not None:

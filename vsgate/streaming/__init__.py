@@ -1,1 +1,1 @@
-"""Streaming: the cyclic CSP streamer, its pre-motion checks, statistics and bus load."""
+"""Streaming: the always-on CSP servo loop, its pre-motion checks, statistics, bus load and the one bring-up."""

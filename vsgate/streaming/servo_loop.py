@@ -505,17 +505,18 @@ class ServoLoop:
         for j, f in enumerate(self._watch.feedback):
             ok = answered[j] and Statusword.state(f.statusword) in STOPPED_STATES
             (stopped if ok else unconfirmed).append(self.node_ids[j])
-        cause, run = self._stop_cause, self._motion
+        cause = self._stop_cause
+        runs = ([self._motion] if self._motion is not None else []) + list(self._queue)
         self._motion = None
-        self._cancel_queued(cause)
+        self._queue.clear()
         if not unconfirmed:
-            if run is not None:
+            for run in runs:
                 self._finish(run, cause, tuple(stopped), ())
             return
-        threading.Thread(target=self._clean_up, args=(run, cause, stopped, unconfirmed),
+        threading.Thread(target=self._clean_up, args=(runs, cause, stopped, unconfirmed),
                          name="vsgate-quick-stop-sdo", daemon=True).start()
 
-    def _clean_up(self, run: MotionRun | None, cause: DriveFault, stopped: list[int], unconfirmed: list[int]) -> None:
+    def _clean_up(self, runs: list[MotionRun], cause: DriveFault, stopped: list[int], unconfirmed: list[int]) -> None:
         still = []
         for drive in self.master.drives:
             if drive.node_id not in unconfirmed:
@@ -528,8 +529,8 @@ class ServoLoop:
             except Exception as exc:  # noqa: BLE001 - a dead drive or bus: report, try the others
                 log.error("quick stop by SDO: %s", exc)
             still.append(drive.node_id)
-        if run is not None:
-            with self._cond:
+        with self._cond:
+            for run in runs:
                 self._finish(run, cause, tuple(sorted(stopped)), tuple(still))
 
     def _cancel_queued(self, cause: DriveFault) -> None:

@@ -43,7 +43,7 @@ class RealTime:
     def attach_master(self, master) -> None:
         pass
 
-    def attach_streamer(self, streamer) -> None:
+    def attach_loop(self, streamer) -> None:
         pass
 
 
@@ -110,7 +110,7 @@ class DriveSession:
         self.master.boot()
         options = {"clock": tb.clock, "sleep": tb.sleep, "realtime": tb.realtime, **self.streamer_options}
         self.loop = ServoLoop(self.master, **options)
-        tb.attach_streamer(self.loop)
+        tb.attach_loop(self.loop)
         self._closers.append(self.loop.close)
         self.loop.start()
 
@@ -148,11 +148,6 @@ class DriveSession:
                 problems.append(f"disabling the drives: {exc}")
         self._release()
         return problems
-
-    @property
-    def streamer(self) -> ServoLoop | None:
-        """The servo loop under its former name (kept while replay moves to :attr:`loop`)."""
-        return self.loop
 
     def _release(self) -> None:
         # the loop first (silent from then on), master (notifier), then our bus, then the simulation

@@ -10,7 +10,7 @@ from drivers.cia402_monitor import DriveFault
 
 @dataclass(frozen=True)
 class RunStats:
-    """Figures of one run. Times in s (the streamer's clock), positions and errors in rad.
+    """Figures of one run. Times in s (the servo loop's clock), positions and errors in rad.
 
     cycles: servo cycles executed (each sent one RPDO1 per drive and one SYNC), incl. settle cycles.
     samples_sent: trajectory samples sent (never skipped; a late cycle sends the next one).
@@ -48,7 +48,7 @@ class RunStats:
 
 @dataclass(frozen=True)
 class ExecutionResult:
-    """Outcome of :meth:`vsgate.streaming.streamer.Streamer.run`.
+    """Outcome of :meth:`vsgate.streaming.servo_loop.ServoLoop.run`.
 
     completed: every sample was sent and no fault occurred.
     cause: why motion stopped early (fault or stop request), else None.
