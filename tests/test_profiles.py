@@ -183,6 +183,8 @@ BAD_CASES = {
     "limits wider than URDF": (_joint(2, "position", [-4.0, 4.0]), "joints[2].position: [-4.0, 4.0] rad exceeds the URDF"),
     "inverted limits": (_joint(0, "position", [1.0, -1.0]), "joints[0].position: lower 1.0 must be < upper -1.0"),
     "bad tool frame": (_set("tool_frame", "flange"), "tool_frame: frame 'flange' not in ur10.urdf"),
+    "negative jerk": (_joint(3, "jerk", -5.0), "joints[3].jerk: must be > 0"),
+    "infinite jerk": (_joint(3, "jerk", float("inf")), "joints[3].jerk: must be a finite number"),
     "heartbeat timeout": (lambda d: d["streaming"].update(heartbeat_timeout=0.05),
                           "streaming.heartbeat_timeout: must exceed streaming.heartbeat_period"),
 }
@@ -202,6 +204,14 @@ def test_valid_copy_loads(tmp_path):
     """The mutations above are the only thing wrong: the unmodified copy loads."""
     p = load_profile(_write(tmp_path, _ur10_data(), "ok.yaml"))
     assert p.name == "ur10" and p.dof == 6
+
+
+def test_jerk_limits_are_optional_per_joint(tmp_path):
+    assert load_profile(_write(tmp_path, _ur10_data(), "ok.yaml")).jerk_limits is None  # as shipped: second order
+    data = _ur10_data()
+    data["joints"][1]["jerk"] = 40.0
+    p = load_profile(_write(tmp_path, data, "jerk.yaml"))
+    assert p.jerk_limits[1] == 40.0 and np.isinf(np.delete(p.jerk_limits, 1)).all()
 
 
 def test_invalid_urdf_is_a_profile_error(tmp_path):

@@ -21,6 +21,7 @@ YAML layout (see ``profiles/README.md`` for the full reference)::
         velocity: 2.09              # rad/s
         acceleration: 8.0           # rad/s²
         torque: 330.0               # N·m
+        jerk: 80.0                  # rad/s³, optional (no jerk limit without it)
         coulomb_friction: 0.0       # N·m, optional
         viscous_friction: 0.0       # N·m·s/rad, optional
         drive: {node_id: 1, counts_per_rev: 524288, gear_ratio: 101.0,
@@ -131,6 +132,8 @@ class Profile:
     bus: BusConfig = field(default_factory=BusConfig)
     streaming: StreamingConfig = field(default_factory=StreamingConfig)
     description: str = ""
+    #: (dof,) rad/s³ or None: joint jerk limits (inf for a joint without one); None when no joint has one
+    jerk_limits: np.ndarray | None = None
 
     @property
     def dof(self) -> int:
@@ -230,6 +233,11 @@ class _ProfileReader:
             self.fail(key, f"must be >= 0, got {v!r}")
         return float(v)
 
+    def optional_limit(self, d: dict, key: str, where: str) -> float:
+        """A limit that may be absent: +inf then (no limit), else a finite number > 0."""
+        v = self.get(d, key, where, None)
+        return math.inf if v is None else self.number(v, f"{where}.{key}", positive=True)
+
     def integer(self, v: Any, key: str, lo: int | None = None, hi: int | None = None) -> int:
         if isinstance(v, bool) or not isinstance(v, int):
             self.fail(key, f"must be an integer, got {v!r}")
@@ -285,6 +293,7 @@ class _ProfileReader:
             bus=self.bus(self.get(data, "bus", "", {})),
             streaming=self.streaming(self.get(data, "streaming", "", {})),
             description=str(data.get("description", "")),
+            jerk_limits=(np.array([j.jerk for j in joints]) if any(np.isfinite(j.jerk) for j in joints) else None),
         )
 
     def joints(self, joints: Any) -> list["_JointSpec"]:
@@ -314,6 +323,7 @@ class _ProfileReader:
             velocity=self.number(self.get(j, "velocity", w), f"{w}.velocity", positive=True),
             acceleration=self.number(self.get(j, "acceleration", w), f"{w}.acceleration", positive=True),
             torque=self.number(self.get(j, "torque", w), f"{w}.torque", positive=True),
+            jerk=self.optional_limit(j, "jerk", w),
             coulomb=self.number(self.get(j, "coulomb_friction", w, 0.0), f"{w}.coulomb_friction", nonneg=True),
             viscous=self.number(self.get(j, "viscous_friction", w, 0.0), f"{w}.viscous_friction", nonneg=True),
             drive=self.drive(self.get(j, "drive", w), f"{w}.drive", lim))
@@ -371,6 +381,7 @@ class _JointSpec:
     velocity: float  # rad/s
     acceleration: float  # rad/s²
     torque: float  # N·m
+    jerk: float  # rad/s³, inf without a limit
     coulomb: float  # N·m
     viscous: float  # N·m·s/rad
     drive: DriveMapping

@@ -19,7 +19,8 @@ Construction (:class:`CartesianPath`):
    joint position limit exceeded (also checked at interval midpoints of the interpolant).
 5. Between samples q(s) is the piecewise quintic Hermite interpolant of (q, q', q'') at both ends of each
    interval, so the path is C2 and ``path(ss, 1)``, ``path(ss, 2)`` are the exact derivatives of
-   ``path(ss, 0)``. The interpolation error in tool pose is far below the IK tolerance-scale of 1e-6.
+   ``path(ss, 0)``; ``path(ss, 3)`` is q''' of the interpolant, which jumps at the IK samples
+   (``samples_s``). The interpolation error in tool pose is far below the IK tolerance-scale of 1e-6.
 """
 from __future__ import annotations
 
@@ -208,7 +209,10 @@ class CartesianPath(Path):
             return c[:, 0] + t * (c[:, 1] + t * (c[:, 2] + t * (c[:, 3] + t * (c[:, 4] + t * c[:, 5]))))
         if order == 1:
             return (c[:, 1] + t * (2 * c[:, 2] + t * (3 * c[:, 3] + t * (4 * c[:, 4] + t * 5 * c[:, 5])))) / h
-        return (2 * c[:, 2] + t * (6 * c[:, 3] + t * (12 * c[:, 4] + t * 20 * c[:, 5]))) / (h * h)
+        if order == 2:
+            return (2 * c[:, 2] + t * (6 * c[:, 3] + t * (12 * c[:, 4] + t * 20 * c[:, 5]))) / (h * h)
+        # the third derivative (jerk limits): continuous inside an IK sample interval, jumps at the samples
+        return (6 * c[:, 3] + t * (24 * c[:, 4] + t * 60 * c[:, 5])) / (h * h * h)
 
 
 class LinePath(CartesianPath):

@@ -1,7 +1,7 @@
 """Geometric paths q(s) in joint space, with the toppra path interface.
 
-Every path is a callable ``path(ss, order=0)`` returning q (order 0), q' (1) or
-q'' (2) at an array of path coordinates ``ss`` as an array of shape
+Every path is a callable ``path(ss, order=0)`` returning q (order 0), q' (1),
+q'' (2) or q''' (3, for jerk limits; piecewise, see each class) at an array of path coordinates ``ss`` as an array of shape
 ``(len(ss), dof)`` (or ``(dof,)`` for a scalar ``ss``), plus ``path_interval``
 (``np.array([s_start, s_end])``) and ``dof``. Joint angles are in rad, s is
 dimensionless unless a subclass says otherwise (Cartesian paths use arc length
@@ -24,8 +24,8 @@ class Path:
     path_interval: np.ndarray
 
     def __call__(self, ss, order: int = 0) -> np.ndarray:
-        if order not in (0, 1, 2):
-            raise ValueError(f"order must be 0, 1 or 2, got {order}")
+        if order not in (0, 1, 2, 3):
+            raise ValueError(f"order must be 0, 1, 2 or 3, got {order}")
         arr = np.asarray(ss, dtype=float)
         out = self._eval(np.atleast_1d(arr), order)
         return out[0] if arr.ndim == 0 else out
@@ -58,7 +58,9 @@ class JointSplinePath(Path):
     both ends) for 3 or more waypoints, which keeps the spline from
     overshooting at rest-to-rest ends; two waypoints give the straight segment.
     Consecutive duplicate waypoints are rejected (they would give a zero-length
-    knot interval).
+    knot interval). q''' (order 3) is constant between knots and jumps at them: at a knot
+    ``path(s, 3)`` is the value of the piece to its right (the jerk rows take each segment's own
+    side, see ``vsgate.planner.jerk``).
     """
 
     def __init__(self, waypoints: Sequence[Sequence[float]] | np.ndarray):
@@ -78,7 +80,7 @@ class JointSplinePath(Path):
         self.path_interval = np.array([0.0, self.knots[-1]])
         bc = "natural" if wp.shape[0] >= 3 else "not-a-knot"
         self._spline = CubicSpline(self.knots, wp, axis=0, bc_type=bc)
-        self._derivs = [self._spline, self._spline.derivative(1), self._spline.derivative(2)]
+        self._derivs = [self._spline] + [self._spline.derivative(k) for k in (1, 2, 3)]
 
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
         return self._derivs[order](ss)

@@ -7,6 +7,11 @@ joint position limits. The limit rows are imposed at grid points and at segment 
 every servo sample is then checked, and where one exceeds a limit the velocity cap of its
 segment's end points is lowered by the excess and the sinking re-run
 (``report["repair_rounds"]``).
+
+With jerk limits (a profile's ``jerk`` keys × the request's ``limits.jerk_scale``) the VS profile is the
+upper bound of the jerk stage (``vsgate.planner.jerk``), which makes the plan: continuous joint
+accelerations, |q⃛| ≤ J at every sample (checked by finite differences of the sampled q̈, limit kind
+"jerk"). Without them plans are second order, as before.
 """
 from __future__ import annotations
 
@@ -23,6 +28,7 @@ from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.trajectory import TimedProfile, resample
+from vsgate.planner.jerk import ThirdOrder
 from vsgate.planner.sinking import GridProfile, VelocitySinking
 
 #: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
@@ -59,6 +65,11 @@ class Problem:
     path: Path
     constraints: list
     grid: int
+    jerk: np.ndarray | None = None  # (dof,) rad/s³ (inf: no limit on that joint); None: second order
+
+    def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
+        """The jerk stage on the same rows, or None without jerk limits."""
+        return None if self.jerk is None else ThirdOrder(self.path, s, rows, mid, self.jerk)
 
     @property
     def torque(self) -> JointTorqueConstraint:
@@ -118,6 +129,17 @@ def build_constraints(request: PlanRequest, profile: Profile) -> list:
     ]
 
 
+def build_jerk(request: PlanRequest, profile: Profile) -> np.ndarray | None:
+    """The profile's joint jerk limits × the request's jerk_scale (rad/s³), None if it has none."""
+    return None if profile.jerk_limits is None else profile.jerk_limits * request.jerk_scale
+
+
+def jerk_utilization(samples: SampledTrajectory, jerk: np.ndarray) -> np.ndarray:
+    """|Δq̈ / period| / J per sample (n, dof): jerk by finite differences of the sampled q̈, 0 at sample 0."""
+    fd = np.abs(np.diff(samples.qdd, axis=0)) / samples.period
+    return np.vstack([np.zeros((1, samples.qdd.shape[1])), fd / jerk])
+
+
 def utilization(constraints: list, q, qd, qdd) -> dict[str, np.ndarray]:
     """Per limit kind, |value| / limit at each sample, (n, dof)."""
     return {c.limit: c.utilization(q, qd, qdd) for c in constraints}
@@ -131,6 +153,8 @@ def sample_utilization(problem: Problem, samples: SampledTrajectory) -> dict[str
             out[c.limit] = np.abs(samples.tau) / c.bounds()
         else:
             out[c.limit] = c.utilization(samples.q, samples.qd, samples.qdd)
+    if problem.jerk is not None:
+        out["jerk"] = jerk_utilization(samples, problem.jerk)
     return out
 
 
@@ -205,7 +229,7 @@ def plan(request: dict | str | bytes | PlanRequest) -> Plan:
     t_req = time.perf_counter()
     path = build_path(req, profile)
     t_path = time.perf_counter()
-    problem = Problem(profile, path, build_constraints(req, profile), req.grid)
+    problem = Problem(profile, path, build_constraints(req, profile), req.grid, build_jerk(req, profile))
     return solve_problem(problem, req, timings={"request": t_req - t0, "path": t_path - t_req}, t0=t0)
 
 
@@ -221,6 +245,11 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     algorithm = VelocitySinking(rows, s, req.method, mid_rows=mid_rows)
     grid = algorithm.run()
     timings["vs"] = time.perf_counter() - t
+    t = time.perf_counter()
+    third = problem.third_order(s, rows, mid_rows)
+    jerk = third.solve(grid.x) if third is not None else None
+    if third is not None:
+        timings["jerk"] = time.perf_counter() - t
 
     # between grid points the midpoint rows hold by construction; the servo samples are checked below
     cap = np.full(len(s), np.inf)
@@ -231,7 +260,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     t = time.perf_counter()
     period = req.servo_period or problem.profile.servo_period
     while True:
-        timed = TimedProfile(s, grid.x)
+        timed = jerk.timed if jerk is not None else TimedProfile(s, grid.x)
         samples = resample(timed, problem.path, period, problem.torque.values)
         util_by_limit = sample_utilization(problem, samples)
         util = np.max([u.max(axis=1) for u in util_by_limit.values()], axis=0)
@@ -243,6 +272,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
             raise InfeasibleError(f"servo samples exceed a limit near t = {samples.t[int(np.argmax(util))]:.4f} s "
                                   f"after {MAX_REPAIR_ROUNDS} repair rounds")
         grid = algorithm.run(cap)
+        jerk = third.solve(grid.x) if third is not None else None
     if isinstance(problem.path, JointSplinePath):  # the ends are the waypoints exactly, not to 1 ulp
         samples.q[0], samples.q[-1] = problem.path.waypoints[0], problem.path.waypoints[-1]
     _check_sample_positions(problem, samples)
@@ -255,7 +285,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "path_kind": req.path["kind"],
         "path_length": float(s[-1] - s[0]),
         "grid": problem.grid,
-        "grid_duration": grid.duration(),
+        "grid_duration": jerk.duration() if jerk is not None else grid.duration(),
         "duration": samples.duration,
         "samples": len(samples),
         "servo_period": period,
@@ -266,6 +296,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "sunk_points": grid.sunk_points,
         "repair_rounds": rounds,
         "compute_time": timings,
+        "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds},
         "peak_utilization": peaks,
         "peak": float(max(max(v) for v in peaks.values())),
     }
@@ -282,4 +313,4 @@ def _check_sample_positions(problem: Problem, samples: SampledTrajectory) -> Non
                         f"{samples.q[k, j]:.6g} rad outside its limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]")
 
 
-__all__ = ["plan", "Plan", "Problem", "solve_problem", "build_path", "build_constraints", "VsgateError"]
+__all__ = ["plan", "Plan", "Problem", "solve_problem", "build_path", "build_constraints", "build_jerk", "VsgateError"]

@@ -14,7 +14,7 @@ Schema (see README.md for examples)::
                "start_angle": 0.0, "sweep": 6.283}                     # rad
             # line/circle also take "orientation": [x, y, z, w] and "seed": [6 × rad]
       "grid": 1000,                                  # segments, 2 … 100000
-      "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0},
+      "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0, "jerk_scale": 1.0},
       "servo_period": 0.004,                         # s, default from the profile
       "friction": true,                              # use the profile's friction model
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
@@ -39,7 +39,7 @@ PATH_FIELDS = {
     "line": {"kind", "start", "end", "orientation", "seed"},
     "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
 }
-LIMIT_FIELDS = ("velocity_scale", "acceleration_scale", "torque_scale")
+LIMIT_FIELDS = ("velocity_scale", "acceleration_scale", "torque_scale", "jerk_scale")
 METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv"}
 
 
@@ -53,6 +53,7 @@ class PlanRequest:
     velocity_scale: float = 1.0
     acceleration_scale: float = 1.0
     torque_scale: float = 1.0
+    jerk_scale: float = 1.0  # of the profile's jerk limits (no effect on a profile without them)
     servo_period: float | None = None
     friction: bool = True
     method: VsOptions = field(default_factory=VsOptions)
@@ -64,7 +65,7 @@ class PlanRequest:
         return {
             "profile": self.profile, "path": self.path, "grid": self.grid,
             "limits": {"velocity_scale": self.velocity_scale, "acceleration_scale": self.acceleration_scale,
-                       "torque_scale": self.torque_scale},
+                       "torque_scale": self.torque_scale, "jerk_scale": self.jerk_scale},
             "servo_period": self.servo_period, "friction": self.friction,
             "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
                        "discretization": m.discretization, "pmv": m.pmv},

@@ -1,0 +1,227 @@
+"""Third order: joint jerk limits on top of the second-order velocity-sinking profile.
+
+Joint jerk along a path (ṡ ≥ 0)::
+
+    q⃛_j = q'_j·s⃛ + 3·q''_j·ṡ·s̈ + q'''_j·ṡ³,   |q⃛_j| ≤ J_j (rad/s³)
+
+The unknowns are x_i = ṡ² and u_i = s̈ at the grid points, with s̈ continuous and linear in s inside
+each interior segment and a constant path-jerk ramp from and to rest on the first and the last
+(``jerk_trajectory``). Then s⃛ = ṡ·(u_{i+1} − u_i)/Δ_i inside a segment, and every joint jerk is
+√x times a linear function L of (u, x).
+
+**The second-order VS profile bounds every jerk-limited one** (the paper's MVC argument one order
+up: a jerk-limited motion also satisfies every velocity, acceleration and torque row, and the VS
+profile is the greatest that does), so x ≤ x_VS is imposed and linearizes the viscous terms. The
+jerk rows ±L ≤ J/√x are linearized by the tangent of the convex J/√x at x0, which lies below it for
+every x: feasible wherever the LP puts x, exact where x = x0. The first round takes x0 = x_VS, i.e.
+it is exact where the profile stays on the MVC and conservative exactly where the paper's sinking
+would lower it (around the switches); the next round re-linearizes at the first round's x
+(sequential linear programming; every round is feasible, rounds stop when one gains less than
+``tolerance``). Each round is one LP (HiGHS) maximizing the linearized travel-time gain
+Σ w_i·x_i, w_i = Δ̄_i / x0_i^1.5, solved by cutting planes over the rows that can bind.
+
+Rows, per segment at its start, midpoint and end (the midpoint from the exact quadratic x(s) and
+linear s̈(s)): every second-order row (velocity, acceleration, torque; viscous e·ṡ by the tangent
+or chord of √x), the jerk rows of every joint with a limit, and x ≤ x_VS. q''' is taken inside each
+segment (a relative 1e-7 from its ends), so a cubic spline's jump of q''' at a knot is seen from
+both sides, never averaged; no C3 path is needed. The planner's sample check covers what lies
+between the three points.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import linprog
+
+from vsgate.errors import InfeasibleError
+from vsgate.planner.constraints import Rows
+from vsgate.planner.jerk_rows import PointMap, RowSet, jerk_rows, second_order_rows
+from vsgate.planner.jerk_trajectory import JerkTimedProfile
+
+#: fraction of a segment between an evaluation point and the segment's end (one-sided q''')
+_INSIDE = 1e-7
+#: share of the tightest joint's jerk limit the end ramps' path jerk takes (the rest: the ṡ terms)
+END_JERK_SHARE = 0.9
+#: chords of the end segments' reachable set (see ThirdOrder._rows_ends)
+END_CHORDS = 8
+#: a row within this relative distance of its bound at the reference state starts in the LP
+NEAR = 0.05
+#: relative excess over a bound that adds a row to the next LP
+CUT_TOLERANCE = 1e-7
+MAX_CUTTING_ROUNDS = 30
+#: segments on each side of a violated row whose rows join the next LP
+CUT_SPREAD = 25
+#: fractions along the segment where rows are imposed
+_POINTS = (0.0, 0.5, 1.0)
+
+
+@dataclass
+class JerkOptions:
+    """Rounds of the LP (see the module docstring)."""
+
+    rounds: int = 2  # LP rounds (re-linearizations); every round's result is feasible on its own
+    tolerance: float = 1e-3  # stop when a round gains less than this (relative duration)
+
+
+@dataclass
+class JerkProfile:
+    """The jerk-limited grid profile: x = ṡ², u = s̈ at the grid points, and its timing."""
+
+    s: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    timed: JerkTimedProfile
+    rounds: int
+
+    def duration(self) -> float:
+        return self.timed.duration
+
+
+class ThirdOrder:
+    """The LP of one problem: path derivatives and point maps built once, rows per x_ref.
+
+    Only the rows that can bind go into each LP (cutting planes): those within ``NEAR`` of their bound
+    at the reference state, then every row the LP's solution violates, until it violates none; the
+    result is the optimum of the LP with all rows.
+    """
+
+    def __init__(self, path, s: np.ndarray, rows: Rows, mid_rows: Rows, jerk: np.ndarray,
+                 options: JerkOptions | None = None):
+        self.s, self.rows, self.mid_rows = s, rows, mid_rows
+        self.jerk = np.asarray(jerk, dtype=float)
+        self.options = options or JerkOptions()
+        self.N = N = len(s) - 1
+        if N < 3:
+            raise InfeasibleError("jerk limits need a grid of at least 3 segments")
+        self.h = np.diff(s)
+        self.nv = 2 * (N - 1)  # u_1..u_{N-1}, then x_1..x_{N-1}
+        self.points = [PointMap.build(self.h, f) for f in _POINTS]
+        self.derivs = [self._derivatives(path, f) for f in _POINTS]
+        self.node_rows = Rows(*(arr[:-1] for arr in (rows.a, rows.b, rows.e, rows.lo, rows.hi)), rows.limit, rows.joint)
+        self.A_eq, self.b_eq = self._continuity()
+        self.j_end = self._end_jerk(path)
+        self.end_rows, self.end_bounds = self._rows_ends()
+
+    def _derivatives(self, path, f: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q', q'', q''' at fraction f of every segment, q''' from inside the segment (one-sided at knots)."""
+        g = min(max(f, _INSIDE), 1.0 - _INSIDE)
+        ss = self.s[:-1] + g * self.h
+        return path(ss, 1), path(ss, 2), path(ss, 3)
+
+    def _col(self, node: np.ndarray, which: str) -> np.ndarray:
+        return (node - 1) + (0 if which == "u" else self.N - 1)
+
+    def _continuity(self) -> tuple[sparse.csr_matrix, np.ndarray]:
+        """x_{i+1} − x_i = Δ_i·(u_i + u_{i+1}) on the interior segments (s̈ linear in s)."""
+        i = np.arange(1, self.N - 1)
+        r = np.repeat(np.arange(len(i)), 4)
+        c = np.stack([self._col(i + 1, "x"), self._col(i, "x"), self._col(i, "u"), self._col(i + 1, "u")], 1).ravel()
+        v = np.stack([np.ones(len(i)), -np.ones(len(i)), -self.h[i], -self.h[i]], 1).ravel()
+        return sparse.csr_matrix((v, (r, c)), shape=(len(i), self.nv)), np.zeros(len(i))
+
+    def _end_jerk(self, path) -> tuple[float, float]:
+        """The end ramps' largest path jerk j: END_JERK_SHARE of what the tightest joint allows at each end."""
+        dq = np.abs(path(self.s[[0, -1]], 1))
+        with np.errstate(divide="ignore"):
+            j = END_JERK_SHARE * np.min(np.where(dq > 0, self.jerk / dq, np.inf), axis=1)
+        return float(j[0]), float(j[1])
+
+    def _rows_ends(self) -> tuple[tuple, list]:
+        """1.5Δ·|u_e| ≤ x_e ≤ g(|u_e|), |u_e| ≤ u_cap: what a ramp of path jerk ≤ j then constant s̈ reaches.
+
+        g(u) = 2Δu − u⁴/(12j²) (see jerk_trajectory) is concave: x_e ≤ each chord line of its
+        piecewise-linear interpolant on [0, u_cap] keeps (u_e, x_e) inside the reachable set;
+        u_cap = (6Δj²)^(1/3) is where the whole segment is ramp.
+        """
+        parts, bounds = [], []
+        for node, h, j, sign in ((1, self.h[0], self.j_end[0], 1.0), (self.N - 1, self.h[-1], self.j_end[1], -1.0)):
+            u_cap = (6.0 * h * j * j) ** (1 / 3)
+            uu = np.linspace(0.0, u_cap, END_CHORDS + 1)
+            g = 2.0 * h * uu - uu ** 4 / (12.0 * j * j)
+            slope = np.diff(g) / np.diff(uu)
+            cu, cx = self._col(np.array([node]), "u")[0], self._col(np.array([node]), "x")[0]
+            vals = np.concatenate([[[1.5 * h * sign, -1.0]], np.stack([-slope * sign, np.ones(END_CHORDS)], 1)])
+            parts.append(RowSet(np.tile([cu, cx, cu, cx], (END_CHORDS + 1, 1)), np.hstack([vals, np.zeros_like(vals)]),
+                                np.concatenate([[0.0], g[:-1] - slope * uu[:-1]]), np.zeros(END_CHORDS + 1, int),
+                                np.arange(END_CHORDS + 1)))
+            bounds.append((cu, (0.0, u_cap) if sign > 0 else (-u_cap, 0.0)))
+        ends = RowSet.concat(parts)
+        return ends.matrix(np.ones(len(ends.rhs), bool), self.nv), bounds
+
+    def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowSet:
+        """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
+        xr = x_upper
+        node, mid = self.points[0], self.points[1]
+        seg = np.arange(self.N)
+        sets = [second_order_rows(self.node_rows, node, node.ref(xr), seg > 0),
+                second_order_rows(self.mid_rows, mid, mid.ref(xr), seg >= 0)]
+        one = np.ones((self.N, 1))
+        inside = ((seg > 0) & (seg < self.N - 1))[:, None]
+        sets.append(RowSet.of(mid, 0.0 * one, one, 0.0 * one, mid.ref(xr)[:, None], inside))  # x ≤ x_ref between nodes
+        for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
+            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk, p.ref(x0), self.j_end))
+        return RowSet.concat(sets)
+
+    def _reference(self, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+        """z of a reference state; without u, s̈ at a node = the mean of its two segments' (the VS profile)."""
+        if u is None:
+            seg_u = np.diff(x) / (2.0 * self.h)
+            u = np.concatenate([[0.0], 0.5 * (seg_u[:-1] + seg_u[1:]), [0.0]])
+        return np.concatenate([u[1:-1], x[1:-1]])
+
+    def _solve_once(self, x_upper: np.ndarray, x0: np.ndarray, z_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """The LP linearized at x0 by cutting planes; returns (x, u, number of LPs solved)."""
+        rows = self.candidates(x_upper, x0)
+        active = rows.excess(z_ref) > -NEAR
+        w = 0.5 * (self.h[:-1] + self.h[1:]) / np.maximum(x0[1:-1], 1e-300) ** 1.5
+        cost = np.concatenate([np.zeros(self.N - 1), -w / w.max()])
+        bounds = [(None, None)] * (self.N - 1) + [(0.0, float(v)) for v in x_upper[1:-1]]
+        for col, bound in self.end_bounds:
+            bounds[col] = bound
+        for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
+            A, b = rows.matrix(active, self.nv)
+            res = linprog(cost, A_ub=sparse.vstack([A, self.end_rows[0]]), b_ub=np.concatenate([b, self.end_rows[1]]),
+                          A_eq=self.A_eq, b_eq=self.b_eq, bounds=bounds, method="highs-ds",
+                          options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
+            if res.status != 0:
+                raise InfeasibleError(f"jerk-limited profile: the LP failed ({res.message})")
+            violated = (rows.excess(res.x) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
+            if not violated.any():
+                break
+            active |= self._spread(rows, violated)
+        z = res.x
+        return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
+                np.concatenate([[0.0], z[: self.N - 1], [0.0]]), n_lp)
+
+    def _spread(self, rows: RowSet, violated: np.ndarray) -> np.ndarray:
+        """The rows of each violated kind on the CUT_SPREAD segments either side: the dip below the MVC
+        that made them bind spreads along the same limit from there."""
+        n_kind = int(rows.kind.max()) + 1
+        near = np.zeros((n_kind, self.N))
+        near[rows.kind[violated], rows.seg[violated]] = 1.0
+        window = np.ones(2 * CUT_SPREAD + 1)
+        kinds = np.unique(rows.kind[violated])
+        for k in kinds:
+            near[k] = np.convolve(near[k], window, mode="same")
+        return near[rows.kind, rows.seg] > 0
+
+    def solve(self, x_upper: np.ndarray) -> JerkProfile:
+        """Rounds of the LP from x_ref = the second-order profile (the upper bound), see the module docstring."""
+        best: JerkProfile | None = None
+        x_upper = np.asarray(x_upper, dtype=float)
+        x0, z_ref = x_upper, self._reference(x_upper, None)
+        for r in range(1, self.options.rounds + 1):
+            x, u, _ = self._solve_once(x_upper, x0, z_ref)
+            try:
+                cand = JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), r)
+            except ValueError as exc:
+                raise InfeasibleError(f"jerk-limited profile: {exc}; use more grid segments") from None
+            gain = 1.0 if best is None else 1.0 - cand.duration() / best.duration()
+            if best is None or gain > 0:
+                best = cand
+            if gain < self.options.tolerance:
+                break
+            x0, z_ref = np.maximum(x, 1e-3 * x_upper), self._reference(x, u)
+        return best

@@ -1,0 +1,139 @@
+"""The linear rows of the jerk-limited LP (``vsgate.planner.jerk``), as flat arrays.
+
+Variables z = (u_1 … u_{N−1}, x_1 … x_{N−1}): s̈ and ṡ² at the inner grid points (u_0 = u_N = 0,
+x_0 = x_N = 0). At a fraction f of each segment, (s̈, ṡ², path-jerk factor k) are linear in at most
+four variables, u_i, u_{i+1}, x_i, x_{i+1} (``PointMap``). Every row is α·s̈ + β·ṡ² + γ·k ≤ rhs there,
+so a set of rows is (R, 4) column indices and (R, 4) coefficients (``RowSet``): built, evaluated at a
+candidate z and turned into a sparse matrix without a Python loop over rows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+from vsgate.planner.constraints import Rows
+
+
+@dataclass
+class PointMap:
+    """(s̈, ṡ², k) at fraction f of every segment i: coefficients (N, 4) on the variables ``cols`` (N, 4).
+
+    Interior segments: s̈ = (1−f)u_i + f·u_{i+1}, ṡ² = x_i + fΔ(2−f)·u_i + f²Δ·u_{i+1} (the exact quadratic),
+    k = (u_{i+1} − u_i)/Δ with path jerk s⃛ = ṡ·k. End segments: their inner node's (u_e, x_e), or rest at
+    the path's end (their path jerk is the ramp's, a constant: see ``jerk._rows_ends``).
+    """
+
+    f: float
+    cols: np.ndarray
+    U: np.ndarray
+    X: np.ndarray
+    K: np.ndarray
+    at_rest: np.ndarray  # (N,) bool: the point is the path's start or end (s̈ = ṡ = 0)
+
+    @classmethod
+    def build(cls, h: np.ndarray, f: float) -> "PointMap":
+        N = len(h)
+        n_in = N - 1  # inner nodes 1..N-1: u at columns 0..N-2, x at N-1..2N-3
+        i = np.arange(N)
+        node_a, node_b = np.clip(i, 1, N - 1), np.clip(i + 1, 1, N - 1)
+        cols = np.stack([node_a - 1, node_b - 1, n_in + node_a - 1, n_in + node_b - 1], 1)
+        U, X, K = (np.zeros((N, 4)) for _ in range(3))
+        U[:, 0], U[:, 1] = 1.0 - f, f
+        X[:, 0], X[:, 1], X[:, 2] = h * f * (2.0 - f), h * f * f, 1.0
+        K[:, 0], K[:, 1] = -1.0 / h, 1.0 / h
+        at_rest = np.zeros(N, bool)
+        for seg, rest in ((0, f == 0.0), (N - 1, f == 1.0)):  # the end segments: (u_e, x_e) at their inner node
+            w = 0.0 if rest else 1.0
+            U[seg], X[seg], K[seg] = (w, 0, 0, 0), (0, 0, w, 0), 0.0
+            cols[seg] = cols[seg, [0, 0, 2, 2]] if seg == 0 else cols[seg, [1, 1, 3, 3]]
+            at_rest[seg] = rest
+        return cls(f, cols, U, X, K, at_rest)
+
+    def ref(self, xr: np.ndarray) -> np.ndarray:
+        """x_ref (N,) at this point from x_ref at the grid points: linear inside, the inner node's at the ends."""
+        out = (1.0 - self.f) * xr[:-1] + self.f * xr[1:]
+        out[0], out[-1] = xr[1], xr[-2]
+        return np.where(self.at_rest, 0.0, out)
+
+
+@dataclass
+class RowSet:
+    """Rows Σ_k vals[r, k]·z[cols[r, k]] ≤ rhs[r], each on segment seg[r], of one kind (limit row, side, point)."""
+
+    cols: np.ndarray
+    vals: np.ndarray
+    rhs: np.ndarray
+    seg: np.ndarray
+    kind: np.ndarray
+
+    @staticmethod
+    def of(p: PointMap, alpha: np.ndarray, beta: np.ndarray, gamma: np.ndarray, rhs: np.ndarray,
+           keep: np.ndarray) -> "RowSet":
+        """Rows α·s̈ + β·ṡ² + γ·k ≤ rhs at point p; α…rhs, keep: (N, m), one column per limit row."""
+        vals = alpha[..., None] * p.U[:, None] + beta[..., None] * p.X[:, None] + gamma[..., None] * p.K[:, None]
+        cols = np.broadcast_to(p.cols[:, None], vals.shape)
+        seg = np.broadcast_to(np.arange(len(p.cols))[:, None], keep.shape)
+        kind = np.broadcast_to(np.arange(keep.shape[1])[None, :], keep.shape)
+        return RowSet(cols[keep], vals[keep], rhs[keep], seg[keep], kind[keep])
+
+    @staticmethod
+    def concat(sets: list["RowSet"]) -> "RowSet":
+        """One set; kinds renumbered so that rows of different sets never share one."""
+        kinds, offset = [], 0
+        for r in sets:
+            kinds.append(r.kind + offset)
+            offset += int(r.kind.max()) + 1 if len(r.kind) else 0
+        cols, vals, rhs, seg = (np.concatenate([getattr(r, a) for r in sets]) for a in ("cols", "vals", "rhs", "seg"))
+        return RowSet(cols, vals, rhs, seg, np.concatenate(kinds))
+
+    def excess(self, z: np.ndarray) -> np.ndarray:
+        """lhs − rhs at z, relative to max(|rhs|, 1e-9)."""
+        return ((self.vals * z[self.cols]).sum(1) - self.rhs) / np.maximum(np.abs(self.rhs), 1e-9)
+
+    def matrix(self, sel: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
+        n = int(sel.sum())
+        A = sparse.csr_matrix((self.vals[sel].ravel(), (np.repeat(np.arange(n), 4), self.cols[sel].ravel())),
+                              shape=(n, n_var))
+        return A, self.rhs[sel]
+
+
+def second_order_rows(rows: Rows, p: PointMap, xr: np.ndarray, keep_seg: np.ndarray) -> RowSet:
+    """lo ≤ a·s̈ + b·ṡ² + e·ṡ ≤ hi at point p (rows (N, m) there); e·ṡ by the tangent or chord of √x at x_ref.
+
+    √x ≤ (x + x_ref)/(2√x_ref) for every x, √x ≥ x/√x_ref for x ≤ x_ref (x_ref: the upper bound of x
+    there): each side takes the bound that makes the row harder, so the linear row implies the true one.
+    """
+    root = np.sqrt(np.maximum(xr, 1e-300))[:, None]
+    sets = []
+    for bound, sign in ((rows.hi, 1.0), (rows.lo, -1.0)):
+        se = sign * rows.e
+        tangent = se > 0
+        beta = sign * rows.b + np.where(tangent, se / (2.0 * root), se / root)
+        rhs = sign * np.where(np.isfinite(bound), bound, 0.0) - np.where(tangent, 0.5 * se * root, 0.0)
+        keep = np.isfinite(bound) & keep_seg[:, None]
+        sets.append(RowSet.of(p, sign * rows.a, beta, np.zeros_like(beta), rhs, keep))
+    return RowSet.concat(sets)
+
+
+def jerk_rows(p: PointMap, dq: np.ndarray, ddq: np.ndarray, dddq: np.ndarray, jerk: np.ndarray, x0: np.ndarray,
+              end_jerk: tuple[float, float]) -> RowSet:
+    """|√x·L| ≤ J per limited joint at point p, L = q'·k + 3q''·s̈ + q'''·ṡ² (q-derivatives (N, dof) there).
+
+    ±L ≤ J/√x is the hypograph of a convex function of x; its tangent at x0,
+    ±L ≤ 1.5·J/√x0 − J/(2·x0^1.5)·x, lies below it for every x > 0, so the linear row implies the
+    true one wherever x ends up, and is exact at x = x0 (rows scaled by √x0). On the end segments the
+    path jerk is the ramp's constant j (≤ ``end_jerk``): |q'|·j is taken off J there, and k has no
+    coefficient.
+    """
+    limited = np.isfinite(jerk)
+    J = np.broadcast_to(np.where(limited, jerk, 0.0), dq.shape).copy()
+    J[0] -= np.abs(dq[0]) * end_jerk[0]
+    J[-1] -= np.abs(dq[-1]) * end_jerk[1]
+    root = np.sqrt(np.maximum(x0, 1e-300))[:, None]
+    slope = J / (2.0 * root * root)
+    keep = np.broadcast_to(limited, dq.shape) & ~p.at_rest[:, None]
+    sets = [RowSet.of(p, sign * 3.0 * root * ddq, sign * root * dddq + slope, sign * root * dq, 1.5 * J, keep)
+            for sign in (1.0, -1.0)]
+    return RowSet.concat(sets)
