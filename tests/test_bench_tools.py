@@ -10,7 +10,7 @@ import math
 import matplotlib.image as mpimg
 import pytest
 
-from tools import bench_planner, paper_figures
+from tools import bench_planner, bench_third_order, paper_figures
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -18,7 +18,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
-    rc = bench_planner.main(["--quick", "--repeats", "1", "--random", "1", "--json", str(out)])
+    rc = bench_planner.main(["--quick", "--repeats", "1", "--random", "1", "--json", str(out)])  # with third order
     assert rc == 0
     return json.loads(out.read_text())
 
@@ -57,32 +57,46 @@ def test_bench_run_fields(bench):
             assert vs["iterations"] >= 0 and vs["repair_rounds"] >= 0
             assert vs["servo_duration"] >= vs["duration"] - 1e-9
             assert run["time_ratio"] == pytest.approx(vs["compute_time"] / tp["compute_time"])
+            cp = run["copp"]
+            if cp["ok"]:  # copp-py installed: the same problem, so the same duration as TOPP-RA within the grid
+                assert cp["duration"] > 0 and run["copp_ratio"] == pytest.approx(vs["compute_time"] / cp["compute_time"])
 
 
 def test_bench_summary_is_consistent(bench):
     s = bench["summary"]
-    assert set(s) == {"gap", "time_ratio", "utilization", "failures"}
-    assert s["failures"] == []
-    for key in ("gap", "time_ratio", "utilization"):
+    assert set(s) == {"copp_ratio_20", "time_ratio_20", "utilization_20", "failures"}
+    for key in ("copp_ratio_20", "time_ratio_20", "utilization_20"):
         t = s[key]
-        assert t["result"] == ("PASS" if t["worst"] <= t["bound"] else "MISS")
-    assert s["utilization"]["count"] == 3 and s["time_ratio"]["count"] == 3
+        assert t["result"] in ("PASS", "MISS") and t["count"] == 3
+        if not s["failures"]:
+            assert t["result"] == ("PASS" if t["worst"] <= t["bound"] else "MISS")
     worst_util = max(r["vs"]["peak_utilization"] for c in bench["cases"] for r in c["runs"])
-    assert s["utilization"]["worst"] == worst_util
+    assert s["utilization_20"]["worst"] == worst_util
+
+
+def test_bench_third_order_part(bench):
+    third = bench["third_order"]
+    assert third["n"] == 20 and len(third["results"]) == 3 * len(bench_third_order.JERK_FACTORS)
+    for r in third["results"]:
+        assert r["duration"] >= r["second_order"] * (1 - 1e-9)  # never faster than the second-order optimum
+        assert r["peak"] <= 1.001 and "jerk" in r["peak_by_limit"]
+    assert set(third["summary"]) == {"gap", "utilization", "ratio", "t3_over_t2"}
 
 
 def test_bench_prints_pass_or_miss_per_target(capsys):
-    out = {"sizes": [20], "reference_n": 200, "repeats": 1, "variant": "exact", "machine":
+    ok = {"ok": True, "peak_utilization": 1.01, "gap": 0.0}
+    out = {"sizes": [100], "reference_n": 200, "repeats": 1, "variant": "exact", "machine":
            bench_planner.machine_description(), "cases": [{"name": "x", "runs": [
-               {"n": 20, "time_ratio": 0.9, "vs": {"ok": True, "peak_utilization": 1.01, "gap": 0.0},
-                "toppra": {"ok": True}}]}]}
+               {"n": 100, "time_ratio": 0.9, "copp_ratio": 0.5, "gap_to_toppra": 1e-4, "vs": ok,
+                "toppra": {"ok": True}, "copp": {"ok": True}}]}]}
     out["summary"] = bench_planner.summarize(out)
     text = bench_planner.format_summary(out)
     lines = [ln.strip() for ln in text.splitlines() if ln.strip().startswith(("PASS", "MISS"))]
-    assert len(lines) == 3
-    assert lines[0].startswith("PASS")   # gap 0 <= 0.1 %
-    assert lines[1].startswith("MISS")   # 0.9 > 0.7
+    assert len(lines) == 4
+    assert lines[0].startswith("PASS")   # 0.5 <= 1.0 x COPP
+    assert lines[1].startswith("MISS")   # 0.9 > 0.3 x TOPP-RA
     assert lines[2].startswith("MISS")   # 1.01 > 1.001
+    assert lines[3].startswith("PASS")   # +0.01 % <= +0.02 % at N = 100
 
 
 def test_paper_figures_write_pngs_and_table(tmp_path):

@@ -1,4 +1,4 @@
-"""Planner benchmark: velocity sinking (vsgate) against TOPP-RA on the same path objects and limits.
+"""Planner benchmark: velocity sinking (vsgate) against TOPP-RA and COPP on the same path objects and limits.
 
 Cases: several random UR10 joint-space splines (seeded, 3–5 waypoints inside the position limits) and
 the paper's line and circle on ``paper-arm``. Every case is solved at each grid size N (segments) by
@@ -13,6 +13,10 @@ the paper's line and circle on ``paper-arm``. Every case is solved at each grid 
   same velocity/acceleration/torque limits as the profile (no friction: toppra has no viscous term, and
   the shipped profiles model none). Compute time = constructing the TOPPRA instance through
   ``compute_parameterization(0, 0)``.
+* **COPP**: copp-py's Rust TOPP2-RA (``tools/bench_copp.py``) with the same limits, torque through
+  Pinocchio RNEA; compute time = its robot + constraint buffer (dynamics included) + solve.
+* **Third order** (``tools/bench_third_order.py``, skipped with ``--no-jerk``): jerk limits of 10× and 50× the
+  acceleration limits at N = 1000, vsgate against COPP's TOPP3-LP.
 
 Compute times are the minimum over ``--repeats`` runs (wall clock, ``time.perf_counter``; VS and TOPP-RA
 alternate, so load from other processes hits both); they are
@@ -26,8 +30,9 @@ TOPP-RA its ``compute_trajectory()`` output sampled every period plus at its end
 
     .venv/bin/python tools/bench_planner.py [--repeats 5] [--quick] [--json out.json] [--variant exact]
 
-The targets (printed as PASS/MISS, never tuned): at N = 1000 VS within 0.1 % of the reference; VS compute
-time ≤ 0.7 × TOPP-RA's at every N; VS sampled utilization ≤ 1.001 everywhere.
+The targets of issue 11 (printed as PASS/MISS, never tuned): VS compute ≤ 1.0 × COPP's and ≤ 0.3 × TOPP-RA's
+(medians over the cases) at every N; VS duration ≤ TOPP-RA's + 0.02 % at N = 100 and within 0.01 % of it at
+N = 1000; VS sampled utilization ≤ 1.001 everywhere; the third-order targets in ``tools/bench_third_order.py``.
 """
 from __future__ import annotations
 
@@ -50,16 +55,19 @@ from vsgate.planner.planning import Plan, Problem, build_constraints, build_path
 from vsgate.profile import Profile  # noqa: E402
 from vsgate.planner.request import PlanRequest, parse_request  # noqa: E402
 from vsgate.planner.sinking import segment_durations  # noqa: E402
+from tools import bench_copp, bench_third_order  # noqa: E402
 
 #: the paper's line (m, paper-arm base frame)
 PAPER_LINE = {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]}
 #: the paper's circle: centre (m), radius (m), horizontal
 PAPER_CIRCLE = {"kind": "circle", "center": [0.80, 0.10, 0.36], "radius": 0.08}
-#: targets of the summary
-TARGET_GAP = 1e-3            # VS duration within 0.1 % of the reference at N = 1000
-TARGET_TIME_RATIO = 0.7      # VS compute time ≤ 0.7 × TOPP-RA's
+#: targets of the summary (issue 11)
+TARGET_COPP_RATIO = 1.0      # VS compute time ≤ 1.0 × COPP TOPP2-RA's, median over the cases, at every N
+TARGET_TIME_RATIO = 0.3      # VS compute time ≤ 0.3 × TOPP-RA's, median over the cases, at every N
 TARGET_UTILIZATION = 1.001   # VS sampled utilization
-GAP_N = 1000
+#: N -> (bound on (VS − TOPP-RA) / TOPP-RA duration at the same N, absolute?)
+TARGET_GAPS = {100: (2e-4, False), 1000: (1e-4, True)}
+GAP_N = 1000  # N of the third-order part
 
 
 @dataclass
@@ -269,24 +277,36 @@ def run_toppra(built: Built, n: int, repeats: int, period: float) -> tuple[Resul
                   peak_utilization=max(peaks.values()), peak_by_limit=peaks, samples=len(q)), (grid, sd, traj)
 
 
-def run_both(built: Built, n: int, repeats: int, variant: str, period: float) -> tuple[Result, Result]:
-    """VS and TOPP-RA alternately, ``repeats`` times each, so a load burst on the shared machine hits both;
+def run_copp(built: Built, n: int) -> Result:
+    """COPP TOPP2-RA once (``tools/bench_copp.py``); a missing copp-py is a failed run, named."""
+    if not bench_copp.available():
+        return Result("COPP", n, False, error="copp-py not installed (pip install copp-py)")
+    try:
+        r = bench_copp.topp2(built, n)
+    except Exception as exc:  # COPP raises its own errors: report, don't hide
+        return Result("COPP", n, False, error=f"{type(exc).__name__}: {exc}")
+    return Result("COPP", n, True, duration=r.duration, compute_time=r.compute_time, compute_times=[r.compute_time])
+
+
+def run_all(built: Built, n: int, repeats: int, variant: str, period: float) -> tuple[Result, Result, Result]:
+    """VS, TOPP-RA and COPP in turn, ``repeats`` times each, so a load burst on the shared machine hits all;
     the compute time of each is the minimum over its repeats."""
-    vs_times, tp_times, stage_acc = [], [], {}
+    times, stage_acc = {"VS": [], "TOPP-RA": [], "COPP": []}, {}
     for _ in range(repeats):
         vs, _ = run_vs(built, n, 1, variant)
         tp, _ = run_toppra(built, n, 1, period)
-        vs_times += vs.compute_times
-        tp_times += tp.compute_times
+        cp = run_copp(built, n)
+        for r in (vs, tp, cp):
+            times[r.solver] += r.compute_times
         for k, v in vs.stage_times.items():
             stage_acc.setdefault(k, []).extend(v)
-        if not (vs.ok and tp.ok):
+        if not (vs.ok and tp.ok and cp.ok):
             break
-    for r, times in ((vs, vs_times), (tp, tp_times)):
+    for r in (vs, tp, cp):
         if r.ok:
-            r.compute_times, r.compute_time = times, min(times)
+            r.compute_times, r.compute_time = times[r.solver], min(times[r.solver])
     vs.stage_times = stage_acc
-    return vs, tp
+    return vs, tp, cp
 
 
 def reference_duration(built: Built, n: int) -> float:
@@ -316,11 +336,13 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
                  "path_length": float(np.diff(built.path.path_interval)[0]), "reference_duration": ref,
                  "reference_error": ref_err, "servo_period": period, "runs": []}
         for n in sizes:
-            vs, tp = run_both(built, n, repeats, variant, period)
-            run = {"n": n, "vs": asdict(vs), "toppra": asdict(tp)}
-            for key, r in (("vs", vs), ("toppra", tp)):
+            vs, tp, cp = run_all(built, n, repeats, variant, period)
+            run = {"n": n, "vs": asdict(vs), "toppra": asdict(tp), "copp": asdict(cp)}
+            for key, r in (("vs", vs), ("toppra", tp), ("copp", cp)):
                 run[key]["gap"] = (r.duration - ref) / ref if r.ok and np.isfinite(ref) else float("nan")
             run["time_ratio"] = vs.compute_time / tp.compute_time if vs.ok and tp.ok else float("nan")
+            run["copp_ratio"] = vs.compute_time / cp.compute_time if vs.ok and cp.ok else float("nan")
+            run["gap_to_toppra"] = (vs.duration - tp.duration) / tp.duration if vs.ok and tp.ok else float("nan")
             entry["runs"].append(run)
             log(format_run(case.name, run))
         out["cases"].append(entry)
@@ -330,35 +352,49 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
 
 
 def summarize(out: dict) -> dict:
-    """PASS/MISS per target over all cases (a failed solve counts as a miss)."""
-    gap_n = GAP_N if GAP_N in out["sizes"] else max(out["sizes"])
-    gaps, ratios, utils, failures = [], [], [], []
+    """PASS/MISS per target (issue 11) over all cases (a failed solve counts as a miss)."""
+    per_n = {n: {"copp": [], "toppra": [], "gap": [], "util": []} for n in out["sizes"]}
+    failures = []
     for case in out["cases"]:
         for run in case["runs"]:
-            vs = run["vs"]
-            if not vs["ok"]:
-                failures.append(f"{case['name']} N={run['n']}: {vs['error']}")
+            vs, acc = run["vs"], per_n[run["n"]]
+            bad = [f"{case['name']} N={run['n']} {k}: {run[k]['error']}" for k in ("vs", "toppra", "copp")
+                   if not run[k]["ok"]]
+            failures += bad
+            if bad:
                 continue
-            utils.append((vs["peak_utilization"], case["name"], run["n"]))
-            ratios.append((run["time_ratio"], case["name"], run["n"]))
-            if run["n"] == gap_n:
-                gaps.append((vs["gap"], case["name"], run["n"]))
+            where = f"{case['name']} N={run['n']}"
+            acc["copp"].append((run["copp_ratio"], where))
+            acc["toppra"].append((run["time_ratio"], where))
+            acc["gap"].append((run["gap_to_toppra"], where))
+            acc["util"].append((vs["peak_utilization"], where))
 
-    def target(values, bound, label):
-        finite = [v for v in values if np.isfinite(v[0])]
-        worst = max(finite, default=(float("nan"), "", 0))
-        passed = bool(finite) and len(finite) == len(values) and not failures and worst[0] <= bound
-        return {"target": label, "bound": bound, "worst": worst[0], "worst_case": f"{worst[1]} N={worst[2]}",
-                "count": len(values), "result": "PASS" if passed else "MISS"}
+    def target(values, bound, label, how="worst", absolute=False):
+        vals = [v for v, _ in values if np.isfinite(v)]
+        if how == "median":
+            got, where = (float(np.median(vals)) if vals else float("nan")), "median of the cases"
+        else:
+            key = (lambda t: abs(t[0])) if absolute else (lambda t: t[0])
+            got, where = max(values, key=key, default=(float("nan"), ""))
+            got = abs(got) if absolute else got
+        passed = bool(vals) and len(vals) == len(values) and not failures and got <= bound
+        return {"target": label, "bound": bound, "worst": got, "worst_case": where, "count": len(values),
+                "result": "PASS" if passed else "MISS"}
 
-    return {
-        "gap": target(gaps, TARGET_GAP, f"VS duration within {TARGET_GAP:.1%} of TOPP-RA(N={out['reference_n']}) "
-                                        f"at N={gap_n}"),
-        "time_ratio": target(ratios, TARGET_TIME_RATIO, f"VS compute time <= {TARGET_TIME_RATIO} x TOPP-RA's, "
-                                                        f"every N"),
-        "utilization": target(utils, TARGET_UTILIZATION, f"VS sampled utilization <= {TARGET_UTILIZATION}"),
-        "failures": failures,
-    }
+    out_t = {}
+    for n, acc in per_n.items():
+        out_t[f"copp_ratio_{n}"] = target(acc["copp"], TARGET_COPP_RATIO, f"N={n}: VS compute <= "
+                                          f"{TARGET_COPP_RATIO} x COPP TOPP2-RA (median)", "median")
+        out_t[f"time_ratio_{n}"] = target(acc["toppra"], TARGET_TIME_RATIO, f"N={n}: VS compute <= "
+                                          f"{TARGET_TIME_RATIO} x TOPP-RA (median)", "median")
+        out_t[f"utilization_{n}"] = target(acc["util"], TARGET_UTILIZATION, f"N={n}: VS sampled utilization "
+                                           f"<= {TARGET_UTILIZATION}")
+        if n in TARGET_GAPS:
+            bound, absolute = TARGET_GAPS[n]
+            out_t[f"gap_{n}"] = target(acc["gap"], bound, f"N={n}: VS duration {'within' if absolute else '<='} "
+                                       f"{'±' if absolute else '+'}{bound:.2%} of TOPP-RA's", absolute=absolute)
+    out_t["failures"] = failures
+    return out_t
 
 
 def machine_description() -> dict:
@@ -373,7 +409,7 @@ def machine_description() -> dict:
     from importlib.metadata import version
 
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "toppra": version("toppra"), "numpy": np.__version__,
+            "toppra": version("toppra"), "copp": bench_copp.version(), "numpy": np.__version__,
             "load_average_1min": os.getloadavg()[0]}  # other processes' load while measuring
 
 
@@ -391,7 +427,7 @@ def _pct(v: float) -> str:
 def format_run(name: str, run: dict) -> str:
     vs, tp = run["vs"], run["toppra"]
     lines = [f"{name}  N={run['n']}"]
-    for label, r in (("VS", vs), ("TOPP-RA", tp)):
+    for label, r in (("VS", vs), ("TOPP-RA", tp), ("COPP", run["copp"])):
         if not r["ok"]:
             lines.append(f"  {label:8s} FAILED: {r['error']}")
             continue
@@ -399,10 +435,15 @@ def format_run(name: str, run: dict) -> str:
                  f"  (min per stage: " + ", ".join(f"{k} {min(v) * 1e3:.2f} ms" for k, v in r["stage_times"].items())
                  + f"; median of the sum {np.median(r['compute_times']) * 1e3:.2f} ms)"
                  if label == "VS" else f"  (median {np.median(r['compute_times']) * 1e3:.2f} ms)")
+        if label == "COPP":
+            lines.append(f"  {label:8s} duration {r['duration']:.6f} s  gap {_pct(r['gap'])}  compute "
+                         f"{_ms(r['compute_time'])} ms  (median {np.median(r['compute_times']) * 1e3:.2f} ms)")
+            continue
         lines.append(f"  {label:8s} duration {r['duration']:.6f} s  gap {_pct(r['gap'])}  compute {_ms(r['compute_time'])} ms"
                      f"  peak util {r['peak_utilization']:.5f} "
                      f"({', '.join(f'{k[:3]} {v:.4f}' for k, v in r['peak_by_limit'].items())}){extra}")
-    lines.append(f"  compute time ratio VS/TOPP-RA {run['time_ratio']:.3f}")
+    lines.append(f"  compute time ratio VS/TOPP-RA {run['time_ratio']:.3f}  VS/COPP {run['copp_ratio']:.3f}  "
+                 f"duration VS vs TOPP-RA {_pct(run['gap_to_toppra'])}")
     return "\n".join(lines)
 
 
@@ -411,9 +452,9 @@ def format_summary(out: dict) -> str:
     lines = ["", f"Summary ({len(out['cases'])} cases, N = {out['sizes']}, reference TOPP-RA N = {out['reference_n']}, "
                  f"compute times min of {out['repeats']}, VS variant {out['variant']}"
                  + (f", VS RNEA threads {out['rnea_threads']}" if out.get("rnea_threads") else "") + ")"]
-    for key, fmt in (("gap", lambda v: f"{v * 100:+.4f} %"), ("time_ratio", lambda v: f"{v:.3f}"),
-                     ("utilization", lambda v: f"{v:.5f}")):
+    for key in [k for k in s if k != "failures"]:
         t = s[key]
+        fmt = (lambda v: f"{v * 100:+.4f} %") if key.startswith("gap") else (lambda v: f"{v:.5f}")
         worst = fmt(t["worst"]) if np.isfinite(t["worst"]) else "n/a"
         lines.append(f"  {t['result']:4s}  {t['target']}: worst {worst} ({t['worst_case']}, {t['count']} runs)")
     for f in s["failures"]:
@@ -436,6 +477,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rnea-threads", type=int, default=None,
                     help="diagnostic: threads of VS's batched RNEA (default: the planner's own choice)")
     ap.add_argument("--json", type=FsPath, default=None, help="also write the results as JSON here")
+    ap.add_argument("--no-jerk", action="store_true", help="skip the third-order (jerk-limited) part")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be >= 1")
@@ -443,7 +485,12 @@ def main(argv: list[str] | None = None) -> int:
     n_random = args.random if args.random is not None else (2 if args.quick else 5)
     cases = random_joint_cases(n_random, args.seed) + paper_cases()
     out = run_benchmark(cases, sizes, args.repeats, ref_n, args.variant, rnea_threads=args.rnea_threads)
+    if not args.no_jerk:
+        print()
+        out["third_order"] = bench_third_order.run([build_case(c) for c in cases], max(sizes) if args.quick else GAP_N)
     print(format_summary(out))
+    if "third_order" in out:
+        print(bench_third_order.format_summary(out["third_order"]))
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1, default=float))
     return 0

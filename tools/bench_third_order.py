@@ -1,0 +1,104 @@
+"""Third-order part of the planner benchmark: jerk-limited VS plans against COPP's TOPP3-LP.
+
+Each case of ``tools/bench_planner.py`` with joint jerk limits J = k × the acceleration limits
+(k = 10 and 50, rad/s³), at one N. vsgate: ``solve_problem`` on a :class:`Problem` with ``jerk``, sampled
+every 1 ms; compute time = the report's ``constraints + vs + jerk`` (problem → jerk-limited grid
+profile); peak utilization over every 1 ms sample and every limit, jerk by finite differences of the
+analytic q̈. COPP: ``tools/bench_copp.topp3_lp`` (robot + constraints + its TOPP2-RA linearization +
+TOPP3-LP). Printed per case: both durations, T3/T2 (vsgate's own second-order duration), the gap to
+COPP, both compute times and their ratio. Targets (issue 11): duration within 1 % of COPP's, every
+sample within 1.001 of every limit, compute ≤ 0.1 × COPP's TOPP3-LP.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from tools import bench_copp
+from vsgate.errors import VsgateError
+from vsgate.planner.planning import Problem, solve_problem
+from vsgate.planner.request import parse_request
+
+JERK_FACTORS = (10.0, 50.0)
+SAMPLE_PERIOD = 1e-3  # s: the jerk check's sample period
+TARGET_GAP = 0.01  # VS duration ≤ (1 + this) × COPP TOPP3-LP's
+TARGET_UTILIZATION = 1.001
+TARGET_RATIO = 0.1  # VS compute ≤ this × COPP TOPP3-LP's
+STAGES = ("constraints", "vs", "jerk")
+
+
+def run_case(built, n: int, k: float) -> dict:
+    """One case at one N and jerk factor k: vsgate and COPP (JSON-able dict)."""
+    jerk = k * built.profile.acceleration_limits
+    req = parse_request(dict(built.case.request, grid=n, friction=False, servo_period=SAMPLE_PERIOD), built.profile)
+    out = {"name": built.case.name, "n": n, "k": k}
+    try:
+        plan = solve_problem(Problem(built.profile, built.path, built.constraints, n, jerk), req)
+    except VsgateError as exc:
+        out["error"] = f"vsgate {type(exc).__name__}: {exc}"
+        return out
+    rep = plan.report
+    out.update(duration=rep["grid_duration"], second_order=rep["third_order"]["second_order_duration"],
+               compute_time=sum(rep["compute_time"][s] for s in STAGES), peak=rep["peak"],
+               peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
+    if not bench_copp.available():
+        out["error"] = "copp-py not installed"
+        return out
+    try:
+        c = bench_copp.topp3_lp(built, n, jerk)
+    except Exception as exc:  # COPP's own errors: report them
+        out["error"] = f"COPP {type(exc).__name__}: {exc}"
+        return out
+    out.update(copp_duration=c.duration, copp_time=c.compute_time, copp_second_order=c.second_order_duration,
+               gap=out["duration"] / c.duration - 1.0, ratio=out["compute_time"] / c.compute_time)
+    return out
+
+
+def format_case(r: dict) -> str:
+    head = f"{r['name']}  N={r['n']}  J = {r['k']:g} x acceleration limits"
+    if "duration" not in r:
+        return f"{head}\n  FAILED: {r['error']}"
+    line = (f"{head}\n  VS   T3 {r['duration']:.6f} s  T3/T2 {r['duration'] / r['second_order']:.4f}  compute "
+            f"{r['compute_time'] * 1e3:.1f} ms  peak util {r['peak']:.5f} ("
+            + ", ".join(f"{k[:3]} {v:.4f}" for k, v in r["peak_by_limit"].items()) + ")")
+    if "copp_duration" not in r:
+        return f"{line}\n  COPP FAILED: {r['error']}"
+    return (f"{line}\n  COPP T3 {r['copp_duration']:.6f} s  T3/T2 {r['copp_duration'] / r['copp_second_order']:.4f}"
+            f"  compute {r['copp_time'] * 1e3:.1f} ms\n  VS vs COPP duration {r['gap'] * 100:+.3f} %, compute ratio "
+            f"VS/COPP {r['ratio']:.3f}")
+
+
+def summarize(results: list[dict]) -> dict:
+    """PASS/MISS per third-order target, worst case over the runs (a failed run is a miss)."""
+    ok = [r for r in results if "copp_duration" in r]
+    failed = len(ok) < len(results)
+
+    def target(key, bound, label):
+        worst = max(ok, key=lambda r: r[key], default=None)
+        value = worst[key] if worst else float("nan")
+        return {"target": label, "bound": bound, "worst": value, "count": len(ok),
+                "worst_case": f"{worst['name']} N={worst['n']} k={worst['k']:g}" if worst else "",
+                "result": "PASS" if worst and not failed and value <= bound else "MISS"}
+
+    return {"gap": target("gap", TARGET_GAP, f"third order: VS duration <= COPP TOPP3-LP + {TARGET_GAP:.0%}"),
+            "utilization": target("peak", TARGET_UTILIZATION, f"third order: every {SAMPLE_PERIOD * 1e3:g} ms sample "
+                                                               f"<= {TARGET_UTILIZATION} of every limit (jerk incl.)"),
+            "ratio": target("ratio", TARGET_RATIO, f"third order: VS compute <= {TARGET_RATIO} x COPP TOPP3-LP"),
+            "t3_over_t2": {f"{r['name']} k={r['k']:g}": r["duration"] / r["second_order"] for r in ok}}
+
+
+def run(builts: list, n: int, log=print) -> dict:
+    results = []
+    for built in builts:
+        for k in JERK_FACTORS:
+            results.append(run_case(built, n, k))
+            log(format_case(results[-1]))
+    return {"n": n, "results": results, "summary": summarize(results)}
+
+
+def format_summary(out: dict) -> str:
+    lines = [f"Third order (N = {out['n']}, J = {', '.join(f'{k:g}' for k in JERK_FACTORS)} x acceleration limits)"]
+    for key in ("gap", "utilization", "ratio"):
+        t = out["summary"][key]
+        worst = f"{t['worst']:.5f}" if np.isfinite(t["worst"]) else "n/a"
+        lines.append(f"  {t['result']:4s}  {t['target']}: worst {worst} ({t['worst_case']}, {t['count']} runs)")
+    return "\n".join(lines)
