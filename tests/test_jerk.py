@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st
 
 import vsgate
 from vsgate.planner import sinking as vs
+from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint
 from vsgate.planner.jerk import ThirdOrder
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 from vsgate.planner.paths import JointSplinePath
@@ -21,7 +22,8 @@ def jerk_limited(path, N, vmax, amax, jerk):
     s = np.linspace(*path.path_interval, N + 1)
     rows, mid = rows_for(path, s, vmax, amax), rows_for(path, 0.5 * (s[1:] + s[:-1]), vmax, amax)
     grid = vs.VelocitySinking(rows, s, vs.VsOptions(), mid_rows=mid).run()
-    return grid, ThirdOrder(path, s, rows, mid, np.asarray(jerk, float)).solve(grid.x)
+    kinematic = [JointVelocityConstraint(vmax), JointAccelerationConstraint(amax)]
+    return grid, ThirdOrder(path, s, rows, mid, np.asarray(jerk, float), kinematic=kinematic).solve(grid.x)
 
 
 def sampled_peaks(path, profile, period, vmax, amax, jerk) -> dict:

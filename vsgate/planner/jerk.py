@@ -36,7 +36,7 @@ from scipy import sparse
 from scipy.optimize import linprog
 
 from vsgate.errors import InfeasibleError
-from vsgate.planner.constraints import Rows
+from vsgate.planner.constraints import PathPoints, Rows
 from vsgate.planner.jerk_rows import PointMap, RowSet, jerk_rows, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 
@@ -44,6 +44,9 @@ from vsgate.planner.jerk_trajectory import JerkTimedProfile
 _INSIDE = 1e-7
 #: share of the tightest joint's jerk limit the end ramps' path jerk takes (the rest: the ṡ terms)
 END_JERK_SHARE = 0.9
+#: relative margin on every row's bound: the rows hold at three points of a segment, and s̈ linear in s
+#: with the quadratic ṡ² between them can bulge past a bound by up to about this (servo samples are checked)
+ROW_MARGIN = 1e-3
 #: chords of the end segments' reachable set (see ThirdOrder._rows_ends)
 END_CHORDS = 8
 #: a row within this relative distance of its bound at the reference state starts in the LP
@@ -54,7 +57,9 @@ MAX_CUTTING_ROUNDS = 30
 #: segments on each side of a violated row whose rows join the next LP
 CUT_SPREAD = 25
 #: fractions along the segment where rows are imposed
-_POINTS = (0.0, 0.5, 1.0)
+_POINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+#: of them, where the kinematic rows (velocity, acceleration: no dynamics needed) are added to the grid's
+_QUARTERS = (1, 3)
 
 
 @dataclass
@@ -88,7 +93,7 @@ class ThirdOrder:
     """
 
     def __init__(self, path, s: np.ndarray, rows: Rows, mid_rows: Rows, jerk: np.ndarray,
-                 options: JerkOptions | None = None):
+                 options: JerkOptions | None = None, kinematic: tuple = ()):
         self.s, self.rows, self.mid_rows = s, rows, mid_rows
         self.jerk = np.asarray(jerk, dtype=float)
         self.options = options or JerkOptions()
@@ -99,6 +104,11 @@ class ThirdOrder:
         self.nv = 2 * (N - 1)  # u_1..u_{N-1}, then x_1..x_{N-1}
         self.points = [PointMap.build(self.h, f) for f in _POINTS]
         self.derivs = [self._derivatives(path, f) for f in _POINTS]
+        # velocity/acceleration rows at the quarter points too: s̈ varies inside a segment now, and a
+        # fast change of s̈ (the LP may zig-zag where nothing binds) bulges ṡ² between the three points
+        self.quarter_rows = [Rows.stack([c.rows(PathPoints(self.s[:-1] + _POINTS[k] * self.h, self.derivs[k][0],
+                                                           self.derivs[k][0], self.derivs[k][1])) for c in kinematic])
+                             for k in _QUARTERS] if kinematic else []
         self.node_rows = Rows(*(arr[:-1] for arr in (rows.a, rows.b, rows.e, rows.lo, rows.hi)), rows.limit, rows.joint)
         self.A_eq, self.b_eq = self._continuity()
         self.j_end = self._end_jerk(path)
@@ -152,17 +162,21 @@ class ThirdOrder:
 
     def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowSet:
         """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
-        xr = x_upper
-        node, mid = self.points[0], self.points[1]
+        node, mid = self.points[0], self.points[2]
         seg = np.arange(self.N)
-        sets = [second_order_rows(self.node_rows, node, node.ref(xr), seg > 0),
-                second_order_rows(self.mid_rows, mid, mid.ref(xr), seg >= 0)]
+        sets = [second_order_rows(self.node_rows, node, node.ref(x_upper), seg > 0),
+                second_order_rows(self.mid_rows, mid, mid.ref(x_upper), seg >= 0)]
+        sets += [second_order_rows(r, self.points[k], self.points[k].ref(x_upper), seg >= 0)
+                 for r, k in zip(self.quarter_rows, _QUARTERS)]
+        n_second = sum(len(r.rhs) for r in sets)
         one = np.ones((self.N, 1))
         inside = ((seg > 0) & (seg < self.N - 1))[:, None]
-        sets.append(RowSet.of(mid, 0.0 * one, one, 0.0 * one, mid.ref(xr)[:, None], inside))  # x ≤ x_ref between nodes
+        sets.append(RowSet.of(mid, 0.0 * one, one, 0.0 * one, mid.ref(x_upper)[:, None], inside))  # x ≤ bound between nodes
         for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
-            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk, p.ref(x0), self.j_end))
-        return RowSet.concat(sets)
+            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end))
+        out = RowSet.concat(sets)
+        out.rhs[:n_second] -= ROW_MARGIN * np.abs(out.rhs[:n_second])
+        return out
 
     def _reference(self, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
         """z of a reference state; without u, s̈ at a node = the mean of its two segments' (the VS profile)."""
@@ -171,10 +185,13 @@ class ThirdOrder:
             u = np.concatenate([[0.0], 0.5 * (seg_u[:-1] + seg_u[1:]), [0.0]])
         return np.concatenate([u[1:-1], x[1:-1]])
 
-    def _solve_once(self, x_upper: np.ndarray, x0: np.ndarray, z_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """The LP linearized at x0 by cutting planes; returns (x, u, number of LPs solved)."""
+    def _solve_once(self, x_upper: np.ndarray, x0: np.ndarray, z_ref: np.ndarray,
+                    active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The LP linearized at x0 by cutting planes from the rows near binding at z_ref (plus ``active``,
+        the previous round's rows: the candidates keep their order); returns (x, u, the rows it used)."""
         rows = self.candidates(x_upper, x0)
-        active = rows.excess(z_ref) > -NEAR
+        near = rows.excess(z_ref) > -NEAR
+        active = near if active is None else near | active
         w = 0.5 * (self.h[:-1] + self.h[1:]) / np.maximum(x0[1:-1], 1e-300) ** 1.5
         cost = np.concatenate([np.zeros(self.N - 1), -w / w.max()])
         bounds = [(None, None)] * (self.N - 1) + [(0.0, float(v)) for v in x_upper[1:-1]]
@@ -193,7 +210,7 @@ class ThirdOrder:
             active |= self._spread(rows, violated)
         z = res.x
         return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
-                np.concatenate([[0.0], z[: self.N - 1], [0.0]]), n_lp)
+                np.concatenate([[0.0], z[: self.N - 1], [0.0]]), active)
 
     def _spread(self, rows: RowSet, violated: np.ndarray) -> np.ndarray:
         """The rows of each violated kind on the CUT_SPREAD segments either side: the dip below the MVC
@@ -204,16 +221,16 @@ class ThirdOrder:
         window = np.ones(2 * CUT_SPREAD + 1)
         kinds = np.unique(rows.kind[violated])
         for k in kinds:
-            near[k] = np.convolve(near[k], window, mode="same")
+            near[k] = np.convolve(near[k], window)[CUT_SPREAD:CUT_SPREAD + self.N]
         return near[rows.kind, rows.seg] > 0
 
     def solve(self, x_upper: np.ndarray) -> JerkProfile:
         """Rounds of the LP from x_ref = the second-order profile (the upper bound), see the module docstring."""
         best: JerkProfile | None = None
         x_upper = np.asarray(x_upper, dtype=float)
-        x0, z_ref = x_upper, self._reference(x_upper, None)
+        x0, z_ref, active = x_upper, self._reference(x_upper, None), None
         for r in range(1, self.options.rounds + 1):
-            x, u, _ = self._solve_once(x_upper, x0, z_ref)
+            x, u, active = self._solve_once(x_upper, x0, z_ref, active)
             try:
                 cand = JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), r)
             except ValueError as exc:

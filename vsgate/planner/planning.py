@@ -36,6 +36,9 @@ REPAIR_TOLERANCE = 1e-6
 MAX_REPAIR_ROUNDS = 12
 #: a sample may exceed a limit by at most this factor, or Plan.sample refuses
 SAMPLE_TOLERANCE = 1.001
+#: jerk samples repair only above this: the jerk rows hold exactly at three points of each segment and
+#: may be exceeded by a hair between them, which lowering the velocity caps cannot remove (well inside 1.001)
+JERK_SLACK = 1.0005
 
 
 _PROFILE_CACHE: dict[str, tuple[float, Profile]] = {}
@@ -69,7 +72,10 @@ class Problem:
 
     def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
         """The jerk stage on the same rows, or None without jerk limits."""
-        return None if self.jerk is None else ThirdOrder(self.path, s, rows, mid, self.jerk)
+        if self.jerk is None:
+            return None
+        kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
+        return ThirdOrder(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
 
     @property
     def torque(self) -> JointTorqueConstraint:
@@ -263,7 +269,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         timed = jerk.timed if jerk is not None else TimedProfile(s, grid.x)
         samples = resample(timed, problem.path, period, problem.torque.values)
         util_by_limit = sample_utilization(problem, samples)
-        util = np.max([u.max(axis=1) for u in util_by_limit.values()], axis=0)
+        util = np.max([u.max(axis=1) / (JERK_SLACK if k == "jerk" else 1.0) for k, u in util_by_limit.items()], axis=0)
         seg = np.clip(np.searchsorted(timed.s, samples.s, side="right") - 1, 0, len(timed.s) - 2)
         if lower_caps(cap, grid.x, seg, util, rounds) == 0:
             break
