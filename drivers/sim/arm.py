@@ -47,14 +47,16 @@ class SimArm:
     ``producer_heartbeat_ms`` is given; the master writes it anyway.
 
     ``initial_positions`` (rad, per joint; default ``profile.home``) is where
-    the axes stand at power-on. ``clock`` is shared by all drives.
+    the axes stand at power-on. ``clock`` is shared by all drives. ``sync_loss_window`` (s) is
+    every drive's SYNC supervision window instead of 1.5 × 0x1006 (see :mod:`drivers.sim.supervision`).
     Use :meth:`start` (connects, boots every drive) and :meth:`close`, or
     ``with SimArm(...) as arm:``.
     """
 
     def __init__(self, profile: Profile, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
                  initial_positions: Sequence[float] | None = None, eds_path: str | Path = DEFAULT_EDS,
-                 tracking_bandwidth_hz: float = 25.0, producer_heartbeat_ms: int | None = None):
+                 tracking_bandwidth_hz: float = 25.0, producer_heartbeat_ms: int | None = None,
+                 sync_loss_window: float | None = None):
         self.profile = profile
         self.clock = clock
         q0 = np.asarray(profile.home if initial_positions is None else initial_positions, dtype=float)
@@ -87,6 +89,7 @@ class SimArm:
                 self.network, mapping.node_id, initial_counts=int(mapping.to_counts(q0[i])), clock=clock,
                 eds_path=eds_path, commissioning=commissioning, tracking_bandwidth_hz=tracking_bandwidth_hz,
                 rated_acceleration=profile.acceleration_limits[i] * scale, name=f"{profile.joint_names[i]} (node {mapping.node_id})",
+                sync_loss_window=sync_loss_window,
             ))
         self._mappings = {m.node_id: m for m in profile.drives}
         self._thread: threading.Thread | None = None

@@ -9,7 +9,7 @@ plus everything ``LocalNode`` leaves out. Its services are one module each:
 :mod:`drivers.sim.pdo`                    PDO parameters, RPDO reception, TPDO transmission
 :mod:`drivers.sim.csp`                    the CSP cycle: SYNC latch, motion, following error
 :mod:`drivers.sim.device_control`         CiA 402 state machine actions, faults, quick stop
-:mod:`drivers.sim.supervision`            supervision of the master (heartbeat consumer)
+:mod:`drivers.sim.supervision`            supervision of the master: heartbeat, SYNC, RPDO
 :mod:`drivers.sim.state_machine`          the transition table (pure logic)
 :mod:`drivers.sim.motor`                  the axis model
 :mod:`drivers.sim.arm`                    :class:`~drivers.sim.arm.SimArm`, the drives of a profile
@@ -27,11 +27,11 @@ SDO server
     canopen's ``SdoServer``; writes are range-checked against the EDS limits and take effect:
     0x1005 (SYNC COB-ID), 0x1014 (EMCY COB-ID, bit 31 = disabled), 0x1016 (consumer heartbeat),
     0x1017, PDO parameters (:mod:`drivers.sim.pdo`), 0x6040, 0x6060 (0 or 8 only, else abort
-    0x06090030), 0x6065/0x6066/0x6067, 0x607D, 0x607F, 0x6085, 0x60C2.
+    0x06090030), 0x6065/0x6066/0x6067, 0x607D, 0x607F, 0x6085, 0x60C2; 0x1006, 0x1029, 0x605A,
+    0x605E and 0x1400 sub 5 are read when they act (:mod:`drivers.sim.supervision`).
 Not supported
     Node guarding (RTR), SDO block transfer (canopen's ``SdoServer`` aborts it), the SYNC counter
-    byte and SYNC start value, PDO inhibit times, LSS, modes other than CSP, the halt bit, 0x1029
-    error behaviour (a lost heartbeat does not change the NMT state).
+    byte and SYNC start value, PDO inhibit times, LSS, modes other than CSP, the halt bit.
 Time
     The SYNC is the drive's time base in CSP. The clock (injectable, default ``time.monotonic``)
     drives heartbeat production and monitoring and, if SYNCs stop arriving, the stopping ramp.
@@ -60,7 +60,14 @@ from canopen.sdo import SdoAbortedError
 
 from drivers.cia402_objects import (
     DEFAULT_EDS,
+    AbortConnectionOptionCode,
     Cia402State,
+    CommunicationCyclePeriod,
+    FaultReactionOptionCode,
+    FollowingErrorWindow,
+    MaxProfileVelocity,
+    QuickStopDeceleration,
+    QuickStopOptionCode,
     EmcyCode,
     Heartbeat,
     ModesOfOperation,
@@ -72,7 +79,7 @@ from drivers.cia402_objects import (
 )
 from drivers.sim.csp import CspMotion, LatchedTarget  # noqa: F401  (LatchedTarget: part of the readouts)
 from drivers.sim.device_control import DeviceControl
-from drivers.sim.link import VALUES_CURRENT, DriveLink, DriveNode, DropRule, frame_handler
+from drivers.sim.link import VALUES_CURRENT, DriveLink, DriveNode, DropRule, FrameFaults, frame_handler
 from drivers.sim.motor import TrackingAxis
 from drivers.sim.pdo import PdoService, pdo_of
 from drivers.sim.state_machine import Transition
@@ -81,6 +88,21 @@ from vsgate.errors import RequestError
 
 #: the old name of :class:`Cia402State`, kept for tests/test_replay.py (not owned by drivers)
 DriveState = Cia402State
+
+#: what the drive does without these optional objects in its EDS (CiA 402 lets a drive leave them
+#: out): quick stop and fault reaction on the quick stop ramp (0x6085 absent: the rated acceleration),
+#: fault on a lost master, no velocity or following error check, no SYNC supervision
+BUILT_IN: dict[tuple[int, int], int] = {
+    (QuickStopOptionCode.INDEX, 0): QuickStopOptionCode.QUICK_STOP_RAMP,
+    (FaultReactionOptionCode.INDEX, 0): FaultReactionOptionCode.QUICK_STOP_RAMP,
+    (QuickStopDeceleration.INDEX, 0): 0,  # placeholder: _read answers the rated acceleration
+    (AbortConnectionOptionCode.INDEX, 0): AbortConnectionOptionCode.FAULT,
+    (MaxProfileVelocity.INDEX, 0): MaxProfileVelocity.MAX,
+    (FollowingErrorWindow.INDEX, 0): FollowingErrorWindow.OFF,
+    (0x6066, 0): 0,  # following error time out (ms)
+    (0x6067, 0): 0,  # position window (counts)
+    (CommunicationCyclePeriod.INDEX, 0): 0,
+}
 
 #: longest a simulated drive waits to put one frame on the bus (s)
 SEND_TIMEOUT = 0.05
@@ -97,7 +119,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
+class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
     """One simulated CiA 402 servo drive (CSP) on a ``canopen.Network``.
 
     Built by :class:`~drivers.sim.arm.SimArm`; construct directly only for a single drive.
@@ -105,13 +127,15 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
     ((index, subindex) -> value) are applied over the EDS defaults at power-on and after reset node,
     like stored parameters. ``rated_acceleration`` (counts/s²) scales 0x6077 torque actual (per
     mille). ``tracking_bandwidth_hz`` (Hz) is the position loop's natural frequency / 2π.
+    ``sync_loss_window`` (s) replaces 1.5 × 0x1006 as the SYNC supervision window
+    (:mod:`drivers.sim.supervision`), for a master whose host stalls longer than that.
     """
 
     def __init__(self, network: canopen.Network, node_id: int, *, initial_counts: int = 0,
                  clock: Callable[[], float] = time.monotonic, eds_path: str | Path = DEFAULT_EDS,
                  commissioning: dict[tuple[int, int], int] | None = None,
                  tracking_bandwidth_hz: float = 25.0, rated_acceleration: float = 1.0e6,
-                 name: str = ""):
+                 name: str = "", sync_loss_window: float | None = None):
         if not 1 <= node_id <= 127:
             raise RequestError(f"node id {node_id} must be in [1, 127]")
         self._lock = threading.RLock()
@@ -145,7 +169,7 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
         self._subscriptions: list[tuple[int, Callable]] = []
         self._init_csp(self._initial_counts)
         self._init_device_control()
-        self._init_supervision()
+        self._init_supervision(sync_loss_window)
         self._init_pdo_service()
         self._attach(network)
 
@@ -214,31 +238,6 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
             self._fault(code)
             self._publish()
 
-    def go_silent(self, silent: bool = True) -> None:
-        """Stop (or resume) every frame this drive sends: heartbeat, TPDO, SDO answers, EMCY.
-        It keeps receiving and running."""
-        with self._lock:
-            self._silent = bool(silent)
-
-    def drop_frames(self, what: int | Callable[[int, bytes], bool], direction: str = "tx") -> None:
-        """Drop frames: ``what`` = n drops the next n frames, a predicate
-        ``(can_id, data) -> bool`` drops every matching frame until :meth:`clear_drops`.
-        ``direction`` "tx" = frames this drive sends, "rx" = frames it would process."""
-        if direction not in ("tx", "rx"):
-            raise RequestError(f"drop_frames direction {direction!r} must be 'tx' or 'rx'")
-        if callable(what):
-            rule = DropRule(what, None)
-        elif isinstance(what, int) and not isinstance(what, bool) and what >= 0:
-            rule = DropRule(None, what)
-        else:
-            raise RequestError(f"drop_frames needs a frame count >= 0 or a predicate, got {what!r}")
-        with self._lock:
-            self._drops[direction].append(rule)
-
-    def clear_drops(self) -> None:
-        with self._lock:
-            self._drops = {"tx": [], "rx": []}
-
     def wait_until(self, predicate: Callable[["SimDrive"], bool], timeout: float = 5.0) -> bool:
         """Block (real time, at most ``timeout`` s) until ``predicate(self)`` holds (checked whenever
         the drive changes)."""
@@ -275,6 +274,14 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
             return self._read(index, subindex)
 
     # ================================================================== object dictionary
+    def _has_object(self, index: int, subindex: int = 0) -> bool:
+        """Whether the EDS has this object (sub-index of a record / array, or a variable)."""
+        od = self.node.object_dictionary
+        if index not in od:
+            return False
+        obj = od[index]
+        return isinstance(obj, objectdictionary.ODVariable) or subindex in obj
+
     def _var(self, index: int, subindex: int):
         key = (index, subindex)
         var = self._vars.get(key)
@@ -285,7 +292,12 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
         return var
 
     def _read(self, index: int, subindex: int = 0):
-        """Stored value, else the EDS default (what an SDO upload would return), decoded."""
+        """Stored value, else the EDS default (what an SDO upload would return), decoded; for an
+        optional object the EDS lacks, the drive's built-in behaviour (:data:`BUILT_IN`)."""
+        if (index, subindex) in BUILT_IN and not self._has_object(index, subindex):
+            if (index, subindex) == (QuickStopDeceleration.INDEX, 0):
+                return int(round(self._rated_acceleration))  # stops as hard as it is rated to
+            return BUILT_IN[(index, subindex)]
         var = self._var(index, subindex)
         raw = self.node.data_store.get(index, {}).get(subindex)
         if raw is None:
@@ -293,7 +305,10 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
         return var.decode_raw(raw)
 
     def _store(self, index: int, subindex: int, value) -> None:
-        """Write a process value straight into the data store (no write hooks)."""
+        """Write a process value straight into the data store (no write hooks); an object the EDS
+        lacks is skipped: the drive has nowhere to show it."""
+        if not self._has_object(index, subindex):
+            return
         self.node.data_store.setdefault(index, {})[subindex] = self._var(index, subindex).encode_raw(value)
 
     def _power_on_parameters(self, keep_position: bool = False) -> None:
@@ -414,20 +429,6 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService):
                 if self.send_errors == 1 or self.send_errors % 1000 == 0:
                     logger.error("%s: cannot send frame 0x%03X (%d send errors): %s: %s", self.name, can_id,
                                  self.send_errors, type(exc).__name__, exc)
-
-    def _rx_dropped(self, can_id: int, data: bytes) -> bool:
-        if self._take_drop("rx", can_id, bytes(data)):
-            self.frames_dropped += 1
-            return True
-        return False
-
-    def _take_drop(self, direction: str, can_id: int, data: bytes) -> bool:
-        rules = self._drops[direction]
-        if not rules:
-            return False
-        taken = any(rule.take(can_id, data) for rule in rules)
-        self._drops[direction] = [r for r in rules if r.predicate is not None or r.remaining]
-        return taken
 
     def _send_emcy(self, code: int, register: int) -> None:
         self._emcy_log.append((int(code), register))

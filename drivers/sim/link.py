@@ -7,7 +7,8 @@
   frame the drive sends goes through :meth:`SimDrive._transmit` (silence, transmit drop rules).
 * :class:`DriveNode` is canopen's ``LocalNode`` with writes range-checked against the EDS, checked
   by the drive before they are stored and acted on after.
-* :class:`DropRule` is one rule of :meth:`SimDrive.drop_frames`.
+* :class:`FrameFaults` (a mixin of the drive) injects bus faults: silence and dropped frames;
+  :class:`DropRule` is one rule of :meth:`FrameFaults.drop_frames`.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from canopen.node.local import LocalNode
 from canopen.sdo import SdoAbortedError
 
 from drivers.cia402_objects import SdoAbortCode
+from vsgate.errors import RequestError
 
 if TYPE_CHECKING:
     from drivers.sim.drive import SimDrive
@@ -108,3 +110,46 @@ class DriveNode(LocalNode):
             self._drive._before_write(index, subindex, value)
             super().set_data(index, subindex, data, check_writable)
             self._drive._after_write(index, subindex, value)
+
+
+class FrameFaults:
+    """Test hooks of :class:`~drivers.sim.drive.SimDrive` for a bad bus: silence, dropped frames."""
+
+    def go_silent(self, silent: bool = True) -> None:
+        """Stop (or resume) every frame this drive sends: heartbeat, TPDO, SDO answers, EMCY.
+        It keeps receiving and running."""
+        with self._lock:
+            self._silent = bool(silent)
+
+    def drop_frames(self, what: int | Callable[[int, bytes], bool], direction: str = "tx") -> None:
+        """Drop frames: ``what`` = n drops the next n frames, a predicate
+        ``(can_id, data) -> bool`` drops every matching frame until :meth:`clear_drops`.
+        ``direction`` "tx" = frames this drive sends, "rx" = frames it would process."""
+        if direction not in ("tx", "rx"):
+            raise RequestError(f"drop_frames direction {direction!r} must be 'tx' or 'rx'")
+        if callable(what):
+            rule = DropRule(what, None)
+        elif isinstance(what, int) and not isinstance(what, bool) and what >= 0:
+            rule = DropRule(None, what)
+        else:
+            raise RequestError(f"drop_frames needs a frame count >= 0 or a predicate, got {what!r}")
+        with self._lock:
+            self._drops[direction].append(rule)
+
+    def clear_drops(self) -> None:
+        with self._lock:
+            self._drops = {"tx": [], "rx": []}
+
+    def _rx_dropped(self, can_id: int, data: bytes) -> bool:
+        if self._take_drop("rx", can_id, bytes(data)):
+            self.frames_dropped += 1
+            return True
+        return False
+
+    def _take_drop(self, direction: str, can_id: int, data: bytes) -> bool:
+        rules = self._drops[direction]
+        if not rules:
+            return False
+        taken = any(rule.take(can_id, data) for rule in rules)
+        self._drops[direction] = [r for r in rules if r.predicate is not None or r.remaining]
+        return taken
