@@ -23,6 +23,12 @@ from drivers.cia402_monitor import HeartbeatConsumer
 from drivers.cia402_objects import (
     GATEWAY_NODE_ID,
     AbortConnectionOptionCode,
+    CommunicationCyclePeriod,
+    ErrorBehaviour,
+    FaultReactionOptionCode,
+    QuickStopDeceleration,
+    QuickStopOptionCode,
+    RpdoCommunication,
     RPDO1_MAPPING,
     TPDO1_MAPPING,
     Cia402State,
@@ -70,6 +76,9 @@ class DriveSettings:
     heartbeat_period: s -> 0x1017 (drive's producer heartbeat).
     heartbeat_timeout: s -> 0x1016 sub 1 (drive watches the gateway, node 127).
     max_velocity_counts: counts/s -> 0x607F max profile velocity (None: leave the drive's value).
+    quick_stop_deceleration_counts: counts/s² -> 0x6085 quick stop deceleration (None: leave it).
+    sync_timeout: s -> 0x1400 sub 5 RPDO1 event timer (deadline) and, with it, 0x1006 communication
+        cycle period = servo_period (µs); None writes both 0: no SYNC or RPDO supervision.
     """
 
     position_limits: tuple[float, float]
@@ -78,6 +87,8 @@ class DriveSettings:
     heartbeat_period: float
     heartbeat_timeout: float
     max_velocity_counts: int | None = None
+    quick_stop_deceleration_counts: int | None = None
+    sync_timeout: float | None = None
 
 
 class Cia402Drive:
@@ -86,12 +97,15 @@ class Cia402Drive:
     ``timeout`` (s, real time) bounds each state-machine transition and each
     wait; every failure raises :class:`DriveError` naming the node, the joint,
     the state it is stuck in and the statusword. ``sleep`` is called between
-    polls (inject one to drive a manual clock in tests).
+    polls (inject one to drive a manual clock in tests). ``tick`` (the master's
+    :meth:`~drivers.master.Cia402Master.tick`) is called before every SDO access and
+    every poll, so a master busy booting or enabling keeps its heartbeat alive.
     """
 
     def __init__(self, node: canopen.RemoteNode, mapping: DriveMapping, joint_name: str,
                  heartbeat: HeartbeatConsumer, timeout: float = 2.0,
-                 sleep: Sleep = time.sleep, poll_interval: float = 0.002):
+                 sleep: Sleep = time.sleep, poll_interval: float = 0.002,
+                 tick: Callable[[], None] | None = None):
         if node.id != mapping.node_id:
             raise ValueError(f"node id {node.id} does not match the mapping's {mapping.node_id}")
         self.node = node
@@ -100,9 +114,10 @@ class Cia402Drive:
         self.heartbeat = heartbeat
         self.timeout = timeout
         self._sleep = sleep
+        self._tick = tick or (lambda: None)
         self._poll = poll_interval
-        # heartbeat waits block on a condition unless a sleep was injected (which may drive a manual clock)
-        self._hb_sleep = None if sleep is time.sleep else sleep
+        # heartbeat waits poll through _pause, so that they tick (an injected sleep may drive a manual clock)
+        self._hb_sleep = self._pause
 
     @property
     def node_id(self) -> int:
@@ -117,7 +132,13 @@ class Cia402Drive:
 
     # ------------------------------------------------------------------ SDO helpers
 
+    def _pause(self, dt: float) -> None:
+        """One poll interval of a wait: the master's clock-driven services, then ``sleep(dt)``."""
+        self._tick()
+        self._sleep(dt)
+
     def _sdo_write(self, index: int, subindex: int | None, value: int, what: str) -> None:
+        self._tick()
         try:
             obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
             obj.raw = value
@@ -126,6 +147,7 @@ class Cia402Drive:
             raise DriveError(f"{self.who}: writing {what} ({where} = {value}) failed: {exc}", node_id=self.node_id) from None
 
     def _sdo_read(self, index: int, subindex: int | None, what: str) -> int:
+        self._tick()
         try:
             obj = self.node.sdo[index] if subindex is None else self.node.sdo[index][subindex]
             return int(obj.raw)
@@ -183,27 +205,69 @@ class Cia402Drive:
                         "interpolation time period value")
         self._sdo_write(InterpolationTimePeriod.INDEX, InterpolationTimePeriod.EXPONENT_SUB, itp.exponent,
                         "interpolation time index")
-        self._sdo_write(FollowingErrorWindow.INDEX, None,
-                        FollowingErrorWindow.encode(settings.following_error_window, self.mapping.counts_per_rad),
-                        "following error window")
+        self._write_optional(FollowingErrorWindow.INDEX, None,
+                             FollowingErrorWindow.encode(settings.following_error_window, self.mapping.counts_per_rad),
+                             "following error window", "the drive does not check the following error")
         lo, hi = self.software_limits_counts(settings.position_limits)
         self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MIN_SUB, lo, "min position limit")
         self._sdo_write(SoftwarePositionLimit.INDEX, SoftwarePositionLimit.MAX_SUB, hi, "max position limit")
         if settings.max_velocity_counts is not None:
-            self._sdo_write(MaxProfileVelocity.INDEX, None, min(int(settings.max_velocity_counts), MaxProfileVelocity.MAX),
-                            "max profile velocity")
+            self._write_optional(MaxProfileVelocity.INDEX, None,
+                                 min(int(settings.max_velocity_counts), MaxProfileVelocity.MAX), "max profile velocity",
+                                 "the drive does not refuse setpoint steps faster than the joint velocity limit")
         self._sdo_write(ProducerHeartbeatTime.INDEX, None, ProducerHeartbeatTime.encode(settings.heartbeat_period),
                         "producer heartbeat time")
         self._sdo_write(ConsumerHeartbeatTime.INDEX, 1,
                         ConsumerHeartbeatTime.encode(GATEWAY_NODE_ID, settings.heartbeat_timeout),
                         "consumer heartbeat time (watching the gateway, node 127)")
-        if AbortConnectionOptionCode.INDEX in self.node.object_dictionary:
-            # losing the gateway = fault: the drive ramps down (0x605E) and stays faulted until a conscious reset
-            self._sdo_write(AbortConnectionOptionCode.INDEX, None, AbortConnectionOptionCode.FAULT,
-                            "abort connection option code (fault)")
-        else:
-            log.warning("%s: the object dictionary has no 0x6007 abort connection option code: what the drive "
-                        "does when the gateway's heartbeat stops is its vendor default", self.who)
+        self._configure_supervision(settings)
+
+    def _configure_supervision(self, settings: DriveSettings) -> None:
+        """How the drive reacts when it loses the master (heartbeat, SYNC, RPDO1), and how it stops.
+        Each object only where the drive has it; otherwise a warning naming it and what is unsupervised."""
+        # losing the gateway = fault: the drive ramps down (0x605E) and stays faulted until a conscious reset
+        self._write_optional(AbortConnectionOptionCode.INDEX, None, AbortConnectionOptionCode.FAULT,
+                             "abort connection option code (fault)",
+                             "what the drive does when the gateway's heartbeat stops is its vendor default")
+        # communication error -> pre-operational: the drive stops acting on PDOs (a stale or zombie master
+        # cannot move it) but still answers SDO and sends EMCY and heartbeat, so the master can read the fault
+        self._write_optional(ErrorBehaviour.INDEX, ErrorBehaviour.COMMUNICATION_ERROR_SUB, ErrorBehaviour.PRE_OPERATIONAL,
+                             "error behaviour (communication error: pre-operational)",
+                             "the drive's NMT state after a lost heartbeat is its vendor default")
+        # 2: slow down on the quick stop ramp, then switch on disabled (quick stop active is reported
+        # during the ramp; the streamer and the gateway accept both states as stopped)
+        self._write_optional(QuickStopOptionCode.INDEX, None, QuickStopOptionCode.QUICK_STOP_RAMP,
+                             "quick stop option code (quick stop ramp)", "how the drive quick-stops is its vendor default")
+        self._write_optional(FaultReactionOptionCode.INDEX, None, FaultReactionOptionCode.QUICK_STOP_RAMP,
+                             "fault reaction option code (quick stop ramp)",
+                             "how the drive stops on a fault is its vendor default")
+        if settings.quick_stop_deceleration_counts is not None:
+            self._write_optional(QuickStopDeceleration.INDEX, None,
+                                 QuickStopDeceleration.encode(settings.quick_stop_deceleration_counts),
+                                 "quick stop deceleration", "the quick stop ramp is the drive's vendor default")
+        supervised = settings.sync_timeout is not None
+        # without a sync_timeout both are written 0 (off): SYNC may pause between motions
+        self._write_optional(CommunicationCyclePeriod.INDEX, None,
+                             CommunicationCyclePeriod.encode(settings.servo_period) if supervised else 0,
+                             "communication cycle period", "the drive does not notice when SYNC stops",
+                             warn=supervised)
+        self._write_optional(RpdoCommunication.INDEX, RpdoCommunication.EVENT_TIMER_SUB,
+                             RpdoCommunication.event_timer(settings.sync_timeout) if supervised else 0,
+                             "RPDO1 event timer (deadline)", "the drive does not notice when RPDO1 stops",
+                             warn=supervised)
+
+    def _write_optional(self, index: int, subindex: int | None, value: int, what: str, consequence: str,
+                        warn: bool = True) -> bool:
+        """Write an object the drive may lack; without it, log a warning naming the object and the
+        ``consequence`` (when ``warn``). True if written."""
+        od = self.node.object_dictionary
+        present = index in od and (subindex is None or subindex in od[index])
+        if present:
+            self._sdo_write(index, subindex, value, what)
+        elif warn:
+            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+            log.warning("%s: the object dictionary has no %s %s: %s", self.who, where, what, consequence)
+        return present
 
     def software_limits_counts(self, position_limits: tuple[float, float]) -> tuple[int, int]:
         """0x607D (min, max) in counts for joint limits (rad); with direction -1 the lower joint limit
@@ -253,7 +317,7 @@ class Cia402Drive:
         while not predicate():
             if time.monotonic() > deadline:
                 raise DriveError(f"{self.who}: timed out after {timeout:g} s waiting for {what}", node_id=self.node_id)
-            self._sleep(self._poll)
+            self._pause(self._poll)
 
     def _await_state(self, targets: tuple[Cia402State, ...], command: str) -> int:
         deadline = time.monotonic() + self.timeout
@@ -265,7 +329,7 @@ class Cia402Drive:
                 want = " or ".join(t.label for t in targets)
                 raise DriveError(f"{self.who}: '{command}' did not reach {want} within {self.timeout:g} s; "
                                  f"stuck in {Statusword.describe(sw)}", node_id=self.node_id)
-            self._sleep(self._poll)
+            self._pause(self._poll)
 
     def fault_reset(self) -> None:
         """Fault reset: rising edge of controlword bit 7 (0x0000 then 0x0080); waits to leave FAULT."""

@@ -14,20 +14,33 @@ Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
    position limits (counts, ordered for the drive's direction); 0x607F max
    profile velocity (the joint velocity limit × (1 + 1e-3), counts/s); 0x1017 producer
    heartbeat; 0x1016 sub 1 consumer heartbeat watching node 127 (the gateway);
-   0x6007 abort connection option = 1 (fault) if the drive has it, so a drive that
-   loses the gateway stops by itself even when no quick stop can reach it,
+   and the supervision of the master, each only where the drive has the object (else a
+   warning naming it): 0x6007 abort connection option = 1 (fault), 0x1029 sub 1 error behaviour
+   = 0 (communication error → pre-operational: no more PDOs, SDO and EMCY still answer),
+   0x605A quick stop option = 2 and 0x605E fault reaction option = 2 (both on the quick stop
+   ramp), 0x6085 quick stop deceleration = the joint acceleration limit (counts/s²); with a
+   ``sync_timeout`` 0x1006 communication cycle period = servo period (µs) and 0x1400 sub 5
+   RPDO1 event timer = ``sync_timeout`` (ms), without one both 0 (unsupervised),
 4. NMT operational (confirmed by a heartbeat that shows state 0x05).
 
-The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state
-OPERATIONAL, every ``profile.streaming.heartbeat_period`` from :meth:`connect`
-until :meth:`close`: by default with the bus's periodic-send task (real time);
-with ``heartbeat="tick"`` only when :meth:`Cia402Master.tick` is called and the
-injected clock says one is due (for tests on a manual clock shared with the
-simulated drives, whose consumer heartbeat runs on that clock).
+The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state OPERATIONAL, every
+``profile.streaming.heartbeat_period`` of the injected clock, **only** from :meth:`Cia402Master.tick`:
+never as a periodic task of the bus, the bus server (python-can-remote) or the kernel (SocketCAN),
+which would outlive a dead or hung master. The servo loop calls :meth:`~Cia402Master.tick` every
+period, and the master's own waits (boot, enable, every SDO access) call it too, so a master that
+works keeps the heartbeat alive and one that stalls, hangs or dies goes silent on the bus, and the
+drives' consumer heartbeat (0x1016) stops them.
+
+``heartbeat="tick"``: nothing but the caller's :meth:`~Cia402Master.tick` sends it (the servo loop's
+mode). ``heartbeat="periodic"`` (transitional, for callers whose loop does not tick yet): a daemon
+thread of this process calls :meth:`~Cia402Master.tick` every quarter period from :meth:`connect`
+to :meth:`close`; it dies with the process (a SIGKILLed gateway goes silent, unlike a bus or
+bus-server periodic task), but it does not notice a hung servo loop, so callers switch to "tick".
 """
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -48,34 +61,36 @@ log = logging.getLogger(__name__)
 
 
 class GatewayHeartbeat:
-    """Producer heartbeat of the gateway (COB-ID 0x700 + 127, one byte: NMT state OPERATIONAL).
-
-    mode "periodic": python-can periodic-send task at ``period`` s (real time).
-    mode "tick": :meth:`tick` sends one whenever ``clock`` has advanced a period since the last.
+    """Producer heartbeat of the gateway (COB-ID 0x700 + 127, one byte: NMT state OPERATIONAL),
+    sent by :meth:`tick` whenever ``clock`` has advanced ``period`` s since the last one, and by
+    nothing else (see the module docstring for ``mode``).
     """
 
-    def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "periodic"):
-        if mode not in ("periodic", "tick"):
-            raise ValueError(f"heartbeat mode {mode!r} must be 'periodic' or 'tick'")
+    MODES = ("periodic", "tick")
+
+    def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "tick"):
+        if mode not in self.MODES:
+            raise ValueError(f"heartbeat mode {mode!r} must be 'periodic' or 'tick' (both: sent by tick())")
         self.network = network
         self.period = period
         self.clock = clock
         self.mode = mode
         self.cob_id = Heartbeat.cob_id(GATEWAY_NODE_ID)
         self.data = bytes([NmtState.OPERATIONAL])
-        self._task = None
+        self._running = False
         self._last: float | None = None
         self.errors = 0
+        self.sent = 0
 
     def start(self) -> None:
-        if self.mode == "periodic" and self._task is None:
-            self._task = self.network.send_periodic(self.cob_id, self.data, self.period)
-        elif self.mode == "tick":
-            self._last = None
-            self.tick()
+        """Send the first heartbeat now; :meth:`tick` sends the next ones."""
+        self._running = True
+        self._last = None
+        self.tick()
 
     def tick(self) -> None:
-        if self.mode != "tick":
+        """Send a heartbeat if one is due by the clock; a late tick sends one, not a burst."""
+        if not self._running:
             return
         now = self.clock()
         if self._last is not None and now - self._last < self.period:
@@ -83,14 +98,13 @@ class GatewayHeartbeat:
         self._last = now if self._last is None or now - self._last >= 2 * self.period else self._last + self.period
         try:
             self.network.send_message(self.cob_id, self.data)
+            self.sent += 1
         except can.CanError as exc:
             self.errors += 1
             log.error("gateway heartbeat not sent: %s", exc)
 
     def stop(self) -> None:
-        if self._task is not None:
-            self._task.stop()
-            self._task = None
+        self._running = False
 
 
 class Cia402Master:
@@ -102,7 +116,10 @@ class Cia402Master:
     ``sleep`` is called between polls during those waits (inject one that
     advances a manual clock and ticks simulated drives in tests). ``sdo_timeout``
     (s) is the wait for each SDO answer (canopen retries once). The master does not
-    own the bus: :meth:`close` stops the notifier and heartbeat, not the bus.
+    own the bus: :meth:`close` stops the notifier and heartbeat, not the bus. ``heartbeat`` is
+    "periodic" or "tick", both tick-driven (module docstring). ``sync_timeout`` (s): the drives'
+    deadline for RPDO1 (0x1400 sub 5) and the switch for their SYNC supervision (0x1006 = servo
+    period); None (default) leaves both off, for a servo loop that pauses SYNC between motions.
     """
 
     #: s to listen for boot-ups / heartbeats before resetting the communication of silent drives
@@ -110,12 +127,15 @@ class Cia402Master:
 
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
                  clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
-                 heartbeat: str = "periodic", sdo_timeout: float = 0.5):
+                 heartbeat: str = "periodic", sdo_timeout: float = 0.5, sync_timeout: float | None = None):
+        if sync_timeout is not None and not sync_timeout > 0:
+            raise DriveError(f"sync_timeout: {sync_timeout} s must be > 0 (or None: no SYNC/RPDO supervision)")
         self.bus = bus
         self.profile = profile
         self.eds = str(eds)
         self.clock = clock
         self.timeout = timeout
+        self.sync_timeout = sync_timeout
         self.network = canopen.Network(bus)
         # the notifier thread polls the bus with this timeout; short, so that close() returns promptly
         self.network.NOTIFIER_CYCLE = 0.1
@@ -129,9 +149,12 @@ class Cia402Master:
             nodes.append(node)
         self.monitor.subscribe(self.network)  # EMCY through each RemoteNode's canopen EMCY consumer
         self.drives: tuple[Cia402Drive, ...] = tuple(
-            Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id], timeout=timeout, sleep=sleep)
+            Cia402Drive(node, mapping, name, self.monitor.heartbeats[mapping.node_id], timeout=timeout, sleep=sleep,
+                        tick=self.tick)
             for node, mapping, name in zip(nodes, profile.drives, profile.joint_names))
         self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat)
+        self._keeper: threading.Thread | None = None
+        self._keeper_stop = threading.Event()
         self._connected = False
 
     # ------------------------------------------------------------------ connection
@@ -143,10 +166,20 @@ class Cia402Master:
         self.network.connect()
         self._connected = True
         self.heartbeat.start()
+        if self.heartbeat.mode == "periodic":
+            self._keeper_stop.clear()
+            self._keeper = threading.Thread(target=self._keep_ticking, name="gateway-heartbeat", daemon=True)
+            self._keeper.start()
         return self
 
+    def _keep_ticking(self) -> None:
+        """heartbeat="periodic": tick from this process's own thread (see module docstring)."""
+        while not self._keeper_stop.wait(self.heartbeat.period / 4):
+            self.tick()
+
     def tick(self) -> None:
-        """Clock-driven services (the gateway heartbeat in "tick" mode); cheap, call as often as you like."""
+        """Clock-driven services (the gateway heartbeat 0x77F when due); cheap, call as often as you like.
+        The servo loop calls it every period: the heartbeat lives only as long as the caller does."""
         self.heartbeat.tick()
 
     def add_listener(self, listener: can.Listener | Callable[[can.Message], None]) -> None:
@@ -162,6 +195,10 @@ class Cia402Master:
     def close(self) -> None:
         """Stop the gateway heartbeat and the notifier. Drives keep their state; their consumer heartbeat
         (0x1016) will notice the gateway is gone."""
+        self._keeper_stop.set()
+        if self._keeper is not None:
+            self._keeper.join(2.0)
+            self._keeper = None
         self.heartbeat.stop()
         if self._connected:
             self.network.notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)
@@ -182,7 +219,10 @@ class Cia402Master:
         return DriveSettings(position_limits=(float(lo), float(hi)), following_error_window=st.following_error_window,
                              servo_period=self.profile.servo_period, heartbeat_period=st.heartbeat_period,
                              heartbeat_timeout=st.heartbeat_timeout,
-                             max_velocity_counts=int(self.profile.max_velocity_counts()[joint]))
+                             max_velocity_counts=int(self.profile.max_velocity_counts()[joint]),
+                             quick_stop_deceleration_counts=int(round(
+                                 self.profile.acceleration_limits[joint] * abs(self.profile.drives[joint].counts_per_rad))),
+                             sync_timeout=self.sync_timeout)
 
     def boot(self, timeout: float | None = None) -> None:
         """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""

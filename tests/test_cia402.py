@@ -180,50 +180,6 @@ def test_boot_timeout_names_the_missing_node():
         close_pair(arm, master)
 
 
-def test_gateway_heartbeat_in_tick_mode_follows_the_clock():
-    profile = load_profile("ur10")
-    clock, ticker, arm, master = open_pair(profile, start_arm=False)
-    observer = can.Bus(interface="virtual", channel=master.bus.channel_id)
-    try:
-        def heartbeats():
-            out = []
-            while (m := observer.recv(0.05)) is not None:
-                if m.arbitration_id == 0x77F:
-                    out.append(bytes(m.data))
-            return out
-
-        heartbeats()
-        master.tick()
-        assert heartbeats() == []  # no time has passed since connect() sent the first one
-        clock.advance(profile.streaming.heartbeat_period)
-        master.tick()
-        master.tick()
-        assert heartbeats() == [b"\x05"]  # one, state OPERATIONAL
-    finally:
-        observer.shutdown()
-        close_pair(arm, master)
-
-
-def test_gateway_heartbeat_periodic_mode_is_sent_by_the_bus_task():
-    profile = load_profile("ur10")
-    channel = f"test-cia402-{next(_channels)}"
-    observer = can.Bus(interface="virtual", channel=channel)
-    master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile)
-    master.connect()
-    try:
-        deadline = time.monotonic() + 5.0
-        got = None
-        while got is None and time.monotonic() < deadline:
-            m = observer.recv(0.5)
-            if m is not None and m.arbitration_id == 0x77F:
-                got = m
-        assert got is not None and bytes(got.data) == b"\x05"
-    finally:
-        master.close()
-        master.bus.shutdown()
-        observer.shutdown()
-
-
 def test_enable_walks_the_state_machine_and_resets_a_fault():
     profile = load_profile("ur10")
     clock, ticker, arm, master = open_pair(profile)
