@@ -1,7 +1,8 @@
 """Gateway benchmark on loopback: every figure is reported beside a baseline measured in the same run.
 
 1. Plan-request latency over Zenoh (median, p99) vs. a bare Zenoh echo queryable, and vs. the same
-   request planned locally with ``vsgate.plan`` (so the gateway's own overhead is visible).
+   request planned locally with ``vsgate.plan``, alternating with it (so the gateway's own overhead is
+   visible; target: at most 1 ms at the median, printed PASS/MISS).
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
    lateness with no clients: (a) the real CSP streamer's own statistics, streaming to the profile's
@@ -27,6 +28,9 @@ from vsgate.gateway.client import Client
 from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
 from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
+
+#: issue 11: a plan over Zenoh costs at most this much more than in-process (median, ms)
+OVERHEAD_TARGET_MS = 1.0
 
 
 def joint_request(profile, k: int = 0) -> dict:
@@ -150,10 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     echo_q.undeclare()
     echo.close()
 
-    # -- local planning cost of the same requests
     time_calls(lambda i: vsgate.plan(joint_request(profile, i)), 5)  # warm-up: profile load, imports
-    local = time_calls(lambda i: vsgate.plan(joint_request(profile, i)), args.n)
-    results["local_plan"] = percentiles(local)
 
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
@@ -161,11 +162,18 @@ def main(argv: list[str] | None = None) -> int:
         with Client("bench", connect=[endpoint], timeout=60) as c:
             c.wait_alive()
             time_calls(lambda i: c.plan(joint_request(profile, i)), 5)  # warm the planner processes
-            results["gateway_plan"] = percentiles(time_calls(lambda i: c.plan(joint_request(profile, i)), args.n))
-        results["gateway_plan"]["ratio_median_vs_echo"] = (results["gateway_plan"]["median_ms"]
-                                                           / results["echo"]["median_ms"])
-        results["gateway_plan"]["overhead_median_ms_vs_local"] = (results["gateway_plan"]["median_ms"]
-                                                                  - results["local_plan"]["median_ms"])
+            # the same requests planned locally (vsgate.plan in this process) and over Zenoh, alternately,
+            # so drift in the shared machine's load hits both
+            local, remote = [], []
+            for i in range(args.n):
+                local += time_calls(lambda _: vsgate.plan(joint_request(profile, i)), 1)
+                remote += time_calls(lambda _: c.plan(joint_request(profile, i)), 1)
+            results["local_plan"], results["gateway_plan"] = percentiles(local), percentiles(remote)
+        gp = results["gateway_plan"]
+        gp["ratio_median_vs_echo"] = gp["median_ms"] / results["echo"]["median_ms"]
+        gp["overhead_median_ms_vs_local"] = gp["median_ms"] - results["local_plan"]["median_ms"]
+        gp["overhead_target_ms"] = OVERHEAD_TARGET_MS
+        gp["overhead_result"] = "PASS" if gp["overhead_median_ms_vs_local"] <= OVERHEAD_TARGET_MS else "MISS"
         results["throughput_1"] = run_clients(endpoint, "bench", profile, 1, args.seconds)
         results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
         results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
