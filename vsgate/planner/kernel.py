@@ -136,7 +136,9 @@ class CBackend:
             mid_ptrs = [None] * 5
         ds, ds_ptr = _ptr(np.diff(s))
         mmv_arr, mmv_ptr = _ptr(mmv)
-        capacity = 4 * N + 64  # coupled entries are few (near zero crossings of q'_j, midpoint velocity rows)
+        # coupled entries: near zero crossings of q'_j and on midpoint velocity rows, up to ~N·K/10 on a
+        # long multi-joint spline; room for them at once (a second call to vs_build costs a whole build)
+        capacity = N * K // 8 + 64
         while True:
             out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
             upper = np.empty(K, dtype=np.uint8)

@@ -21,13 +21,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
-                                PathPoints, Rows)
+                                Rows)
 from vsgate.errors import InfeasibleError, PathError, VsgateError
 from vsgate.planner.paths import JointSplinePath, Path
 from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.trajectory import TimedProfile, resample
+from vsgate.planner.grid_rows import grid_rows
 from vsgate.planner.jerk import ThirdOrder
 from vsgate.planner.sinking import GridProfile, VelocitySinking
 
@@ -82,15 +83,8 @@ class Problem:
         return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
 
     def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
-        """(s, rows at the N+1 grid points, rows at the N segment midpoints), evaluated in one batch."""
-        s = np.linspace(*self.path.path_interval, self.grid + 1)
-        s2 = np.linspace(s[0], s[-1], 2 * self.grid + 1)
-        s2[::2] = s  # even entries grid points, odd entries midpoints
-        pts = PathPoints.of(self.path, s2)
-        both = Rows.stack([c.rows(pts) for c in self.constraints])
-        rows = Rows(*(arr[::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
-        mid = Rows(*(arr[1::2] for arr in (both.a, both.b, both.e, both.lo, both.hi)), both.limit, both.joint)
-        return s, rows, mid
+        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``."""
+        return grid_rows(self.path, self.constraints, self.grid)
 
     def algorithm(self, method) -> VelocitySinking:
         """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""

@@ -1,0 +1,63 @@
+"""vsgate.planner.grid_rows: rows at grid points and midpoints, torque midpoints only where they can bind."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsgate.planner.constraints import JointTorqueConstraint, PathPoints, Rows
+from vsgate.planner.grid_rows import _state_bounds, grid_rows
+from vsgate.planner.planning import build_constraints, build_path, cached_profile
+from vsgate.planner.request import parse_request
+
+CASES = {
+    "ur10 joint": {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
+                                                                             [1, -1, 1, 0.5, 1, 0.5]]}},
+    "paper line": {"profile": "paper-arm", "path": {"kind": "line", "start": [1.4507, 0.2558, 0.4899],
+                                                    "end": [-0.3334, -0.9160, -0.1551]}},
+}
+
+
+def problem(name, grid=200):
+    req = parse_request(dict(CASES[name], grid=grid), cached_profile(CASES[name]["profile"]))
+    profile = cached_profile(req.profile)
+    return build_path(req, profile), build_constraints(req, profile)
+
+
+def full_rows(path, constraints, s):
+    return Rows.stack([c.rows(PathPoints.of(path, s)) for c in constraints])
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_grid_point_rows_are_the_full_rows(name):
+    path, constraints = problem(name)
+    s, rows, mid = grid_rows(path, constraints, 200)
+    ref = full_rows(path, constraints, s)
+    for a, b in zip((rows.a, rows.b, rows.e, rows.lo, rows.hi), (ref.a, ref.b, ref.e, ref.lo, ref.hi)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert rows.limit == ref.limit and mid.limit == ref.limit and mid.a.shape == (200, len(ref.limit))
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_left_out_midpoint_torque_rows_cannot_bind(name):
+    path, constraints = problem(name)
+    s, rows, mid = grid_rows(path, constraints, 200)
+    ref = full_rows(path, constraints, 0.5 * (s[1:] + s[:-1]))
+    torque = np.array([lim == "torque" for lim in ref.limit])
+    computed = np.isfinite(mid.hi[:, torque])
+    np.testing.assert_allclose(mid.hi[:, torque][computed], ref.hi[:, torque][computed], rtol=1e-12)
+    # where left out: at the midpoint itself every admissible state keeps the row inside its bound
+    kin = Rows(*(arr[:, ~torque] for arr in (ref.a, ref.b, ref.e, ref.lo, ref.hi)),
+               tuple(lim for lim, t in zip(ref.limit, torque) if not t), tuple(j for j, t in zip(ref.joint, torque) if not t))
+    x_max, u_max = _state_bounds(kin)
+    a, b, e = ref.a[:, torque], ref.b[:, torque], ref.e[:, torque]
+    reach = np.abs(a) * u_max[:, None] + np.abs(b) * x_max[:, None] + np.abs(e) * np.sqrt(x_max)[:, None]
+    room = np.minimum(ref.hi[:, torque], -ref.lo[:, torque])
+    assert np.all(reach[~computed] < room[~computed])
+
+
+def test_torque_limited_paths_keep_their_midpoint_rows():
+    path, constraints = problem("paper line")
+    _, _, mid = grid_rows(path, constraints, 200)
+    torque = np.array([lim == "torque" for lim in mid.limit])
+    assert np.isfinite(mid.hi[:, torque]).any()  # the paper's line is torque-limited: rows are kept there
+    assert any(isinstance(c, JointTorqueConstraint) for c in constraints)
