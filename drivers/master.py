@@ -31,16 +31,10 @@ period, and the master's own waits (boot, enable, every SDO access) call it too,
 works keeps the heartbeat alive and one that stalls, hangs or dies goes silent on the bus, and the
 drives' consumer heartbeat (0x1016) stops them.
 
-``heartbeat="tick"``: nothing but the caller's :meth:`~Cia402Master.tick` sends it (the servo loop's
-mode). ``heartbeat="periodic"`` (transitional, for callers whose loop does not tick yet): a daemon
-thread of this process calls :meth:`~Cia402Master.tick` every quarter period from :meth:`connect`
-to :meth:`close`; it dies with the process (a SIGKILLed gateway goes silent, unlike a bus or
-bus-server periodic task), but it does not notice a hung servo loop, so callers switch to "tick".
 """
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -66,11 +60,11 @@ class GatewayHeartbeat:
     nothing else (see the module docstring for ``mode``).
     """
 
-    MODES = ("periodic", "tick")
+    MODES = ("tick",)
 
     def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "tick"):
         if mode not in self.MODES:
-            raise ValueError(f"heartbeat mode {mode!r} must be 'periodic' or 'tick' (both: sent by tick())")
+            raise ValueError(f"heartbeat mode {mode!r} must be 'tick': the heartbeat is sent by tick() only")
         self.network = network
         self.period = period
         self.clock = clock
@@ -117,9 +111,9 @@ class Cia402Master:
     advances a manual clock and ticks simulated drives in tests). ``sdo_timeout``
     (s) is the wait for each SDO answer (canopen retries once). The master does not
     own the bus: :meth:`close` stops the notifier and heartbeat, not the bus. ``heartbeat`` is
-    "periodic" or "tick", both tick-driven (module docstring). ``sync_timeout`` (s): the drives'
+    "tick" (the only mode: module docstring). ``sync_timeout`` (s): the drives'
     deadline for RPDO1 (0x1400 sub 5) and the switch for their SYNC supervision (0x1006 = servo
-    period); None (default) leaves both off, for a servo loop that pauses SYNC between motions.
+    period); None (default) leaves both off (drives on a bench without the servo loop).
     """
 
     #: s to listen for boot-ups / heartbeats before resetting the communication of silent drives
@@ -127,7 +121,7 @@ class Cia402Master:
 
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
                  clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
-                 heartbeat: str = "periodic", sdo_timeout: float = 0.5, sync_timeout: float | None = None):
+                 heartbeat: str = "tick", sdo_timeout: float = 0.5, sync_timeout: float | None = None):
         if sync_timeout is not None and not sync_timeout > 0:
             raise DriveError(f"sync_timeout: {sync_timeout} s must be > 0 (or None: no SYNC/RPDO supervision)")
         self.bus = bus
@@ -153,8 +147,6 @@ class Cia402Master:
                         tick=self.tick)
             for node, mapping, name in zip(nodes, profile.drives, profile.joint_names))
         self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat)
-        self._keeper: threading.Thread | None = None
-        self._keeper_stop = threading.Event()
         self._connected = False
 
     # ------------------------------------------------------------------ connection
@@ -166,16 +158,7 @@ class Cia402Master:
         self.network.connect()
         self._connected = True
         self.heartbeat.start()
-        if self.heartbeat.mode == "periodic":
-            self._keeper_stop.clear()
-            self._keeper = threading.Thread(target=self._keep_ticking, name="gateway-heartbeat", daemon=True)
-            self._keeper.start()
         return self
-
-    def _keep_ticking(self) -> None:
-        """heartbeat="periodic": tick from this process's own thread (see module docstring)."""
-        while not self._keeper_stop.wait(self.heartbeat.period / 4):
-            self.tick()
 
     def tick(self) -> None:
         """Clock-driven services (the gateway heartbeat 0x77F when due); cheap, call as often as you like.
@@ -195,10 +178,6 @@ class Cia402Master:
     def close(self) -> None:
         """Stop the gateway heartbeat and the notifier. Drives keep their state; their consumer heartbeat
         (0x1016) will notice the gateway is gone."""
-        self._keeper_stop.set()
-        if self._keeper is not None:
-            self._keeper.join(2.0)
-            self._keeper = None
         self.heartbeat.stop()
         if self._connected:
             self.network.notifier.stop(self.network.NOTIFIER_SHUTDOWN_TIMEOUT)

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, Sync
-from drivers.sim.drive import DriveState
+from drivers.cia402_objects import Cia402State as DriveState
 from drivers.sim.clock import Lockstep
 from vsgate.commands.replay import main
 from vsgate.errors import SafetyError
@@ -87,7 +87,10 @@ def run(argv, tb: Lockstep | None = None, listen: bool = False):
 
 
 def latched(tb: Lockstep) -> dict[int, list[int]]:
-    return {d.node_id: list(d.latched_targets) for d in tb.arm}
+    """What every drive latched during the motions (the servo loop holds the arm between them)."""
+    ranges = [(first, first + cycles) for first, cycles in tb.loop.recent_motions]
+    return {d.node_id: [e.counts for e in d.latch_log if any(a <= e.sync_count < b for a, b in ranges)]
+            for d in tb.arm}
 
 
 def motion_frames(frames) -> list:
@@ -239,7 +242,11 @@ def test_start_far_from_the_actual_positions_is_refused_naming_every_joint(files
     assert "first setpoint is not where the arm stands" in err
     assert "joint 1 (shoulder_lift_joint): 0.05 rad TOO FAR" in err
     assert "joint 4 (wrist_2_joint): 0.2 rad TOO FAR" in err and "joint 0 (shoulder_pan_joint): 0 rad;" in err
-    assert motion_frames(frames) == []  # booted (NMT/SDO/heartbeats), but no setpoint and no SYNC
+    # booted and held by the servo loop where the arm stood, but not one setpoint of the refused motion
+    for d in ur10.drives:
+        targets = {RPDO1_STRUCT.unpack(bytes(m.data))[1] for m in motion_frames(frames)
+                   if m.arbitration_id == 0x200 + d.node_id}
+        assert targets == {int(d.to_counts(start[d.node_id - 1]))}
     assert all(latched(tb)[d.node_id] == [] for d in ur10.drives)
 
 
@@ -328,7 +335,11 @@ def test_ctrl_c_quick_stops_the_drives_of_a_forever_replay(files, ur10, sig, rea
     rpdos = [m for m in frames if 0x201 <= m.arbitration_id <= 0x27F]
     cws = [RPDO1_STRUCT.unpack(bytes(m.data))[0] for m in rpdos]
     first_stop = cws.index(0x0002)
-    assert first_stop == (2 * per_loop + 40) * ur10.dof  # the very next cycle after Ctrl-C is the quick stop
+    # the very next cycle after Ctrl-C is the quick stop: the cycle before it carried sample 39 of loop 3
+    # (the servo loop held the arm between the loops, so count from the stop backwards)
+    last = [RPDO1_STRUCT.unpack(bytes(m.data))[1] for m in rpdos[first_stop - ur10.dof:first_stop]]
+    assert last == [int(d.to_counts(files["loop_q"][39, j])) for j, d in enumerate(ur10.drives)]
+    assert all(cw == 0x000F for cw in cws[first_stop - ur10.dof:first_stop])
     assert all(cw == 0x0002 for cw in cws[first_stop:])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL

@@ -22,7 +22,7 @@ from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statu
 from drivers.master import Cia402Master
 from drivers.sim.clock import Lockstep, ManualClock
 from drivers.sim.arm import SimArm
-from drivers.sim.state_machine import DriveState
+from drivers.cia402_objects import Cia402State as DriveState
 from vsgate.errors import DriveError, SafetyError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import load_profile

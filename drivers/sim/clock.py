@@ -11,6 +11,11 @@ import time
 from typing import Any, Callable
 
 
+#: real seconds the loop thread yields per idle cycle under :class:`Lockstep` (caps idle holding at ~2000
+#: cycles per real second, so a test that waits for something else does not starve the machine)
+IDLE_YIELD = 0.0005
+
+
 class ManualClock:
     """A clock tests advance by hand: ``clock()`` returns the time in s."""
 
@@ -36,8 +41,9 @@ class Lockstep:
     Only the loop thread moves time: while the attached loop runs (``loop.pacing``), its ``sleep(dt)``
     first waits (real time, bounded by ``feedback_timeout``) until every drive not in ``skip`` has
     answered every SYNC sent so far with its TPDO1 (a drive that did not answer in time is waited for
-    only briefly until it answers again, and its count starts afresh), runs the hooks registered with ``at(k, fn)`` once
-    the running motion has sent k cycles, then advances the clock by ``dt`` and ticks the simulated
+    only briefly until it answers again, and its count starts afresh), runs the hooks registered with
+    ``at(k, fn)`` once the loop has sent k cycles of motion setpoints since it was attached (idle
+    holding between motions does not count), then advances the clock by ``dt`` and ticks the simulated
     drives' clock-driven services (heartbeat production and consumption, supervision) unless
     ``ticking`` is off. Any other thread's sleep (the master's waits for an SDO answer or a state)
     just yields. Before a loop runs (boot), every sleep advances the clock, ticks drives and master,
@@ -61,6 +67,7 @@ class Lockstep:
         self._expected: dict[int, int] = {}
         self._lagging: set[int] = set()
         self._last_syncs = 0
+        self._motion_base = 0
 
     def attach_arm(self, arm) -> None:
         self.arm = arm
@@ -73,10 +80,11 @@ class Lockstep:
         from now on (call again after a drive answered fewer SYNCs than the others, e.g. back from silence)."""
         self.loop = loop
         self._last_syncs = loop.syncs_sent
+        self._motion_base = loop.motion_cycles
         self._expected = {n: f.count for n, f in self.master.monitor.feedback.items()}
 
     def at(self, cycles: int, fn: Callable[[], None]) -> None:
-        """Run ``fn`` once the running motion has sent ``cycles`` cycles, before its next cycle."""
+        """Run ``fn`` once ``cycles`` cycles of motion have gone out since attaching, before the next cycle."""
         self.hooks.setdefault(cycles, []).append(fn)
 
     def sleep(self, dt: float) -> None:
@@ -109,10 +117,11 @@ class Lockstep:
                 else:  # silent or behind: count afresh from what it has answered
                     self._expected[n] = f.count
                     self._lagging.add(n)
-            progress = loop.progress
-            if progress.running:
-                for fn in self.hooks.pop(progress.cycle, []):
+            if loop.progress.running:
+                for fn in self.hooks.pop(loop.motion_cycles - self._motion_base, []):
                     fn()
+            else:
+                time.sleep(IDLE_YIELD)  # holding: no need to spin the CPU (and the clock) flat out
         else:
             time.sleep(0.0002)  # boot / enable: let the SDO answers through
         self.clock.advance(max(0.0, dt))

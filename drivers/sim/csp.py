@@ -23,6 +23,8 @@ In quick stop active and fault reaction active the axis ramps to standstill with
 """
 from __future__ import annotations
 
+from collections import deque
+
 import logging
 import struct
 from dataclasses import dataclass
@@ -37,6 +39,9 @@ from drivers.cia402_objects import (
     TargetPosition,
 )
 from drivers.sim.state_machine import Transition
+
+#: latched targets kept per drive (the newest; about 13 min at 4 ms)
+LATCH_LOG_LENGTH = 200_000
 
 logger = logging.getLogger("drivers.sim.drive")
 
@@ -62,7 +67,8 @@ class CspMotion:
         self._following_error = False
         self._following_error_time = 0.0
         self._internal_limit = False
-        self._latched: list[LatchedTarget] = []
+        # bounded: an always-on servo loop latches a target every period for as long as it runs
+        self._latched: deque[LatchedTarget] = deque(maxlen=LATCH_LOG_LENGTH)
         self._refused_targets: list[int] = []
         self._previous_target: int | None = None
         self._speed_violations: list[tuple[int, int]] = []

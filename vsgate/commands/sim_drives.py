@@ -96,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         if server is not None:
             server.start()
-        arm = SimArm(profile, open_bus(config), initial_positions=initial, producer_heartbeat_ms=args.heartbeat_ms)
+        arm = SimArm(profile, open_bus(config), initial_positions=initial, producer_heartbeat_ms=args.heartbeat_ms,
+                     sync_loss_window=profile.streaming.feedback_timeout)  # this host stalls; see session.py
         arm.start()
         arm.start_realtime(args.tick)
         nodes = ",".join(str(d.node_id) for d in arm.drives)

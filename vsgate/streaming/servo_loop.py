@@ -128,6 +128,8 @@ class ServoLoop:
         self.fault: DriveFault | None = None
         self.held: list[int] = []
         self.syncs_sent = 0
+        #: cycles that carried a motion's setpoints, over the loop's life
+        self.motion_cycles = 0
         #: frames whose send raised, over the loop's life
         self.send_errors = 0
         self._failed_cycles = 0
@@ -150,6 +152,8 @@ class ServoLoop:
         self._lost_reported: set[int] = set()
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
+        #: (first SYNC number, cycles) of the latest motions, newest last: which SYNCs carried which motion
+        self.recent_motions: deque[tuple[int, int]] = deque(maxlen=100)
 
     # ================================================================== lifecycle
     @property
@@ -241,6 +245,7 @@ class ServoLoop:
             if self._motion is None and not self._queue:
                 return False
             self._stop_reason = reason
+            self._cond.notify_all()
             return True
 
     def check(self, trajectory: SampledTrajectory) -> SampledTrajectory:
@@ -330,6 +335,7 @@ class ServoLoop:
             return
         self._take_requests(now)
         self._supervise(now)
+        self._complete_motion()
         frames = self._frames()
         error = self._send_cycle(frames, every_frame=self.state not in ENABLED_STATES)
         if error is not None:
@@ -473,7 +479,9 @@ class ServoLoop:
     def _after_send(self, frames: list[can.Message], late: float, overrun: bool) -> None:
         run = self._motion
         if run is not None and self.state in (LoopState.MOVING, LoopState.STOPPING):
-            run.cycles += 1 if self.state is LoopState.MOVING else 0
+            moving = int(self.state is LoopState.MOVING)
+            run.cycles += moving
+            self.motion_cycles += moving
             run.frames_sent += len(frames) + 1 - self._cycle_errors
             run.lateness.append(late)
             run.overruns += int(overrun)
@@ -486,14 +494,22 @@ class ServoLoop:
                 self._countdown -= 1
                 if self._countdown <= 0:
                     self._set_state(LoopState.STOPPED)
-            elif self.state is LoopState.MOVING and run.last_sample_sent:
-                if self._queue or run.cycles >= run.total:
-                    self._finish(run, None)
-                    self._set_state(LoopState.HOLDING)
-                    if self._queue:
-                        nxt = self._queue.popleft()
-                        nxt.follow_on(self.held)
-                        self._begin_motion(nxt)
+
+    def _complete_motion(self) -> None:
+        """A motion whose last sample is out ends once the answers to its last SYNC passed supervision:
+        after its settle cycles, or right away when the next motion is waiting (which then takes over in
+        this very cycle, without a gap)."""
+        run = self._motion
+        if self.state is not LoopState.MOVING or not run.last_sample_sent:
+            return
+        with self._cond:
+            if self._queue or run.cycles >= run.total:
+                self._finish(run, None)
+                self._set_state(LoopState.HOLDING)
+                if self._queue:
+                    nxt = self._queue.popleft()
+                    nxt.follow_on(self.held)
+                    self._begin_motion(nxt)
 
     # ------------------------------------------------------------------ ending motions
     def _confirm_stop(self) -> None:
@@ -554,6 +570,8 @@ class ServoLoop:
         result = run.finish(**self._figures(run, cause, stopped, unconfirmed))
         if self._motion is run:
             self._motion = None
+        if run.started:
+            self.recent_motions.append((run.first_sync, run.cycles))
         self._emit(run, StreamEvent("finished", run.cycles, "completed" if result.completed else cause.message,
                                     cause, result))
         run.close()

@@ -85,7 +85,10 @@ class DriveSession:
         try:
             if self.sim_drives:
                 initial = None if self.sim_initial is None else list(self.sim_initial)
-                self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial)
+                # the drives' SYNC window: the profile's feedback window, not 1.5 periods: a stalling host
+                # (up to 60 ms here) must not trip it, and it is what the master supervises from its side too
+                self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial,
+                                  sync_loss_window=self.profile.streaming.feedback_timeout)
                 self._closers.append(self.arm.close)
             self._open_drive_side(start_arm=True)
             self.loop.enable()
@@ -99,8 +102,10 @@ class DriveSession:
         tb = self.timebase
         self.bus = open_bus(self.config)
         self._closers.append(self.bus.shutdown)
+        # SYNC comes every period from the loop: the drives supervise it (RPDO deadline, SYNC window)
         self.master = Cia402Master(self.bus, self.profile, clock=tb.clock, sleep=tb.sleep, heartbeat=tb.heartbeat,
-                                   timeout=self.boot_timeout, sdo_timeout=self.sdo_timeout)
+                                   timeout=self.boot_timeout, sdo_timeout=self.sdo_timeout,
+                                   sync_timeout=self.profile.streaming.feedback_timeout)
         self._closers.append(self.master.close)
         tb.attach_master(self.master)
         self.master.connect()  # listening before the simulated drives send their boot-up messages
