@@ -19,8 +19,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers.cia402_objects import RPDO1_STRUCT, Sync
-from drivers.cia402_objects import Cia402State as DriveState
+from drivers.cia402_objects import Cia402State, RPDO1_STRUCT, Sync
 from drivers.sim.clock import Lockstep
 from vsgate.commands.replay import main
 from vsgate.errors import SafetyError
@@ -32,8 +31,8 @@ from vsgate.planner.samples import SampledTrajectory
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])
 SETTLE = 5  # the streamer's settle cycles
-STOPPED = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED, DriveState.FAULT_REACTION_ACTIVE,
-           DriveState.FAULT)
+STOPPED = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT_REACTION_ACTIVE,
+           Cia402State.FAULT)
 
 
 def quintic(q0, delta, period: float, duration: float = 0.4) -> np.ndarray:

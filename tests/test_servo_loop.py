@@ -22,7 +22,6 @@ from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statu
 from drivers.master import Cia402Master
 from drivers.sim.clock import Lockstep, ManualClock
 from drivers.sim.arm import SimArm
-from drivers.cia402_objects import Cia402State as DriveState
 from vsgate.errors import DriveError, SafetyError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import load_profile
@@ -30,8 +29,8 @@ from vsgate.streaming.servo_loop import LoopState, ServoLoop
 from vsgate.streaming.session import DriveSession
 
 _channels = itertools.count()
-STOPPED_SIM_STATES = (DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED,
-                      DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT)
+STOPPED_SIM_STATES = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED,
+                      Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
 
 
 @dataclasses.dataclass
@@ -161,7 +160,7 @@ def test_the_loop_runs_motion_after_motion_and_the_drives_stay_enabled(rig):
     r1 = rig.run(rig.quintic([0.1] * 6, duration=0.2))
     r2 = rig.run(rig.quintic([-0.1] * 6, duration=0.2))
     assert r1.completed and r2.completed
-    assert all(d.state is DriveState.OPERATION_ENABLED for d in rig.arm)
+    assert all(d.state is Cia402State.OPERATION_ENABLED for d in rig.arm)
 
 
 def test_overrun_counts_and_never_skips_a_sample(rig):
@@ -254,10 +253,10 @@ def test_emcy_quick_stops_all_drives_within_one_cycle_and_reset_recovers(rig):
     assert_all_stopped(rig, result)
     for node in rig.loop.node_ids:
         assert len(rig.latched(node)) == 20  # nothing latched after the fault
-    assert rig.drive(3).state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+    assert rig.drive(3).state in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE)
     # recovery: fault reset + re-enable, then a new trajectory runs
     rig.loop.enable()
-    assert all(d.state is DriveState.OPERATION_ENABLED for d in rig.arm)
+    assert all(d.state is Cia402State.OPERATION_ENABLED for d in rig.arm)
     assert rig.run(rig.quintic([-0.1] * 6, duration=0.2)).completed
 
 
@@ -400,7 +399,7 @@ def test_dead_bus_is_reported_and_the_drives_stop_by_their_heartbeat_consumer(ri
         rig.clock.advance(0.01)
         rig.arm.tick()
     for d in rig.arm:
-        assert d.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT), d.state
+        assert d.state in (Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT), d.state
         assert any(code == 0x8130 for code, _ in d.emcy_log)  # EMCY heartbeat lost
     for node in rig.loop.node_ids:
         assert len(rig.latched(node)) == 10

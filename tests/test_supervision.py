@@ -108,30 +108,19 @@ def _heartbeats(observer: can.BusABC, window: float = 0.2) -> list[bytes]:
 
 # --------------------------------------------------------------------------- liveness that dies with the loop
 
-@pytest.mark.parametrize("mode", ["tick", "periodic"])
-def test_gateway_heartbeat_is_sent_only_by_tick(ur10, mode):
+def test_gateway_heartbeat_is_sent_only_by_tick(ur10):
     channel = f"test-supervision-{next(_channels)}"
     clock = ManualClock(0.0)
     observer = can.Bus(interface="virtual", channel=channel)
-    master = Cia402Master(can.Bus(interface="virtual", channel=channel), ur10, clock=clock, heartbeat=mode)
+    master = Cia402Master(can.Bus(interface="virtual", channel=channel), ur10, clock=clock)
     try:
         master.connect()
         assert _heartbeats(observer) == [b"\x05"]  # connect sends the first one, state OPERATIONAL
-        if mode == "tick":
-            clock.advance(20 * ur10.streaming.heartbeat_period)  # due many times over, but nobody ticks
-            assert _heartbeats(observer, 0.5) == []
-            master.tick()
-            master.tick()
-            assert _heartbeats(observer) == [b"\x05"]  # one when due, not a burst for the missed ones
-        else:
-            # "periodic" is the master's own thread calling tick(): on a clock that stands still, nothing is due
-            assert _heartbeats(observer, 0.5) == []
-            clock.advance(ur10.streaming.heartbeat_period)
-            deadline = time.monotonic() + WAIT
-            got = []
-            while not got and time.monotonic() < deadline:
-                got = _heartbeats(observer, 0.05)
-            assert got == [b"\x05"]
+        clock.advance(20 * ur10.streaming.heartbeat_period)  # due many times over, but nobody ticks
+        assert _heartbeats(observer, 0.5) == []
+        master.tick()
+        master.tick()
+        assert _heartbeats(observer) == [b"\x05"]  # one when due, not a burst for the missed ones
         assert master.network.bus._periodic_tasks == []  # never a task of the bus
         master.close()
         clock.advance(20 * ur10.streaming.heartbeat_period)
@@ -143,12 +132,23 @@ def test_gateway_heartbeat_is_sent_only_by_tick(ur10, mode):
         observer.shutdown()
 
 
+def test_periodic_heartbeat_mode_is_refused(ur10):
+    bus = can.Bus(interface="virtual", channel=f"test-supervision-{next(_channels)}")
+    try:
+        with pytest.raises(ValueError, match="tick"):
+            Cia402Master(bus, ur10, heartbeat="periodic")
+    finally:
+        bus.shutdown()
+
+
 _GATEWAY = textwrap.dedent("""
     import sys, time
     from drivers.bus import open_bus
     from drivers.master import Cia402Master
     from vsgate.profile import load_profile
-    master = Cia402Master(open_bus(sys.argv[1]), load_profile("ur10"), heartbeat="periodic").connect()
+    from vsgate.streaming.servo_loop import ServoLoop
+    master = Cia402Master(open_bus(sys.argv[1]), load_profile("ur10")).connect()
+    loop = ServoLoop(master, realtime=False).start()  # stopped (no drives): SYNC and heartbeat only
     print("up", flush=True)
     time.sleep(60)
 """)
@@ -156,7 +156,8 @@ _GATEWAY = textwrap.dedent("""
 
 def test_a_killed_gateway_goes_silent_on_a_remote_bus():
     """The measured bug: with the heartbeat a python-can periodic task, python-can-remote kept sending
-    0x77F after the gateway was SIGKILLed, so the drives never noticed."""
+    0x77F after the gateway was SIGKILLed, so the drives never noticed. Now the servo loop sends SYNC and
+    the heartbeat: both stop with the process."""
     with RemoteBusServer(f"killed-{next(_channels)}") as server:
         observer = open_bus(server.spec)
         proc = subprocess.Popen([sys.executable, "-c", _GATEWAY, server.spec], stdout=subprocess.PIPE, text=True)
@@ -171,7 +172,13 @@ def test_a_killed_gateway_goes_silent_on_a_remote_bus():
             proc.send_signal(signal.SIGKILL)
             proc.wait(10)
             _heartbeats(observer, 0.3)  # what was on its way
-            assert _heartbeats(observer, 1.5) == []  # 15 heartbeat periods: none
+            silent = []
+            end = time.monotonic() + 1.5  # 15 heartbeat periods, 375 servo periods
+            while time.monotonic() < end:
+                m = observer.recv(0.1)
+                if m is not None and m.arbitration_id in (0x77F, 0x80):
+                    silent.append(m)
+            assert silent == []  # no heartbeat, no SYNC
         finally:
             if proc.poll() is None:
                 proc.kill()

@@ -86,9 +86,6 @@ from drivers.sim.state_machine import Transition
 from drivers.sim.supervision import Supervision
 from vsgate.errors import RequestError
 
-#: the old name of :class:`Cia402State`, kept for tests/test_replay.py (not owned by drivers)
-DriveState = Cia402State
-
 #: what the drive does without these optional objects in its EDS (CiA 402 lets a drive leave them
 #: out): quick stop and fault reaction on the quick stop ramp (0x6085 absent: the rated acceleration),
 #: fault on a lost master, no velocity or following error check, no SYNC supervision
@@ -110,13 +107,6 @@ SEND_TIMEOUT = 0.05
 logger = logging.getLogger(__name__)
 
 
-def __getattr__(name: str):
-    # SimArm moved to drivers.sim.arm; importable from here (lazily: arm imports this module) until
-    # vsgate/streaming/session.py and tests/test_streamer.py, not owned by drivers, import it from there
-    if name == "SimArm":
-        from drivers.sim.arm import SimArm
-        return SimArm
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):

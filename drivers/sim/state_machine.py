@@ -12,9 +12,6 @@ from dataclasses import dataclass
 
 from drivers.cia402_objects import Cia402State, DeviceControlCommand, QuickStopOptionCode
 
-#: the old name of :class:`Cia402State`, kept for tests/test_streamer.py (not owned by drivers)
-DriveState = Cia402State
-
 
 @dataclass(frozen=True)
 class Transition:
