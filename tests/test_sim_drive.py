@@ -859,20 +859,42 @@ def test_sim_drives_command_serves_its_own_loopback_bus(profile):
         assert proc.wait(10) == 0
 
 
-def test_sim_drives_command_exits_with_an_error_when_its_bus_dies():
-    server = RemoteBusServer(f"dies-{uuid.uuid4().hex[:8]}").start()
+def test_sim_drives_command_survives_its_bus_server_dying_and_comes_back_on_a_new_one(profile):
+    """The remote bus server dies: `vsgate sim-drives` says so once, keeps running, reconnects to a new
+    server on the same port and its drives answer there (boot-up, heartbeat, SDO)."""
+    channel = f"dies-{uuid.uuid4().hex[:8]}"
+    server = RemoteBusServer(channel).start()
     proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", "ur10",
-                             "--can", server.spec], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--can", server.spec, "--heartbeat-ms", "50"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    replacement = None
     try:
         assert proc.stdout.readline().startswith("vsgate sim-drives: ready")
-    finally:
         server.stop()
-    try:
-        assert proc.wait(20) == 6  # DriveError
+        lost = proc.stdout.readline()
+        assert lost.startswith(f"vsgate sim-drives: bus lost: {server.spec}"), lost
+        assert proc.poll() is None
+        replacement = RemoteBusServer(channel, port=server.port).start()
+        master = canopen.Network(open_bus(replacement.spec))
+        master.NOTIFIER_CYCLE = 0.05
+        master.connect()
+        try:
+            n = master.add_node(6, str(DEFAULT_EDS))
+            # boot-up ("INITIALISING" to canopen) or, if that came before we listened, the 50 ms heartbeat
+            assert n.nmt.wait_for_heartbeat(30.0) in ("INITIALISING", "PRE-OPERATIONAL")
+            assert n.sdo[0x6064].raw == int(profile.drives[5].to_counts(profile.home[5]))
+        finally:
+            master.disconnect()
+        assert proc.stdout.readline().strip() == f"vsgate sim-drives: bus back: {server.spec}"
     finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert f"error: CAN bus {server.spec} failed" in proc.stderr.read()
+        proc.terminate()
+        try:
+            assert proc.wait(10) == 0, proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            if replacement is not None:
+                replacement.stop()
 
 
 # ============================================================================ across processes

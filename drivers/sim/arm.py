@@ -150,6 +150,33 @@ class SimArm:
             if bus is not None:
                 bus._is_shutdown = True  # python-can would retry in __del__ and fail the same way
 
+    def reconnect(self, bus: can.BusABC) -> None:
+        """Put the drives on ``bus`` in place of the one that failed (server gone, bus error).
+
+        The old notifier and bus are shut down (errors logged: the old bus is broken), a new
+        notifier reads ``bus``, and every drive resets its communication (boot-up message,
+        PRE-OPERATIONAL) as a drive does when its CAN controller comes back from bus-off.
+        While the bus was gone the drives ran on: without SYNC and heartbeat their own
+        supervision stopped them, and that fault stays for the master to see and reset.
+        """
+        network = self.network
+        old_bus, old_notifier = network.bus, network.notifier
+        try:
+            if old_notifier is not None:
+                old_notifier.stop(network.NOTIFIER_SHUTDOWN_TIMEOUT)
+            if old_bus is not None:
+                old_bus.shutdown()
+        except Exception as exc:  # noqa: BLE001 - the old bus is broken; it is dropped all the same
+            logger.warning("closing the failed CAN bus: %s: %s", type(exc).__name__, exc)
+            if old_bus is not None:
+                old_bus._is_shutdown = True
+        with network.send_lock:
+            network.bus = bus
+        network.notifier = can.Notifier(bus, network.listeners, network.NOTIFIER_CYCLE)
+        self._connected = True
+        for drive in self.drives:
+            drive.reset_communication()
+
     def __enter__(self) -> "SimArm":
         return self.start()
 

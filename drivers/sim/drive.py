@@ -208,6 +208,15 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
                 self._send_timer_tpdos(now)
             self._publish()
 
+    def reset_communication(self) -> None:
+        """NMT reset communication from the drive's side (e.g. back on a bus after losing it):
+        communication objects to their defaults, boot-up message, PRE-OPERATIONAL; the CiA 402
+        state (a fault raised while the bus was gone) stays."""
+        with self._lock:
+            self._set_nmt(NmtState.INITIALISING)
+            self._reset_communication()
+            self._publish()
+
     def detach(self) -> None:
         """Remove this drive from its network (unsubscribe everything)."""
         with self._lock:

@@ -58,6 +58,34 @@ def parse_initial(text: str, dof: int) -> list[float]:
     return values
 
 
+#: how often a lost bus is tried again (s)
+RECONNECT_PERIOD = 1.0
+
+
+def _ride_out_bus_loss(arm, config, server, stop: threading.Event) -> None:
+    """The bus failed: the drives run on as powered drives with the cable pulled (their own
+    supervision stops them without SYNC/heartbeat) while the bus is re-opened every
+    :data:`RECONNECT_PERIOD` s (our own ``--serve-bus`` server restarted if it died); then the
+    drives go on the new bus and send their boot-up. One line when lost, one when back."""
+    from drivers.bus import format_can_spec, open_bus
+
+    spec = format_can_spec(config)
+    error = arm.bus_error
+    print(f"vsgate sim-drives: bus lost: {spec}: {type(error).__name__}: {error}; "
+          f"reconnecting every {RECONNECT_PERIOD:g} s", flush=True)
+    while not stop.wait(RECONNECT_PERIOD):
+        try:
+            if server is not None and server.process is not None and server.process.poll() is not None:
+                server.process = None  # our server died: start it again on the same port
+                server.start()
+            bus = open_bus(config)
+        except DriveError:
+            continue
+        arm.reconnect(bus)
+        print(f"vsgate sim-drives: bus back: {spec}", flush=True)
+        return
+
+
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import RemoteBusServer, format_can_spec, open_bus, parse_can_spec
     from drivers.sim.arm import SimArm
@@ -104,8 +132,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"vsgate sim-drives: ready: {profile.name} drives {nodes} on {format_can_spec(config)}", flush=True)
         while not stop.wait(0.2):
             if arm.bus_error is not None:
-                raise DriveError(f"CAN bus {format_can_spec(config)} failed: "
-                                 f"{type(arm.bus_error).__name__}: {arm.bus_error}")
+                _ride_out_bus_loss(arm, config, server, stop)
         print("vsgate sim-drives: stopping", flush=True)
     finally:
         if arm is not None:
