@@ -765,3 +765,88 @@ def test_check_without_bus_traffic_refuses_what_run_would(rig):
     with pytest.raises(SafetyError, match="sample 50 .*joint 4"):
         rig.loop.check(SampledTrajectory(q, traj.period))
     _assert_nothing_sent(rig)
+
+
+# --------------------------------------------------------------------------- never wedged
+
+@pytest.mark.parametrize("error", [can.CanOperationError("bus off"), BrokenPipeError(32, "Broken pipe"),
+                                   ConnectionResetError(104, "reset by peer"), OSError(19, "No such device")])
+def test_any_send_error_is_a_fault_event_then_bus_lost_and_the_session_comes_back(error):
+    """Whatever the transport raises on send (python-can's CanError, a remote bus's BrokenPipeError, an OSError
+    of a vanished adapter): the motion ends as a bus_error fault, published at once; after stop_cycles failed
+    cycles the loop is bus_lost and silent; reopening the session boots the drives again and enable + a motion
+    work, without a new process."""
+    rig = make_rig()
+    events = []
+    try:
+        rig.loop.on_event = lambda e: events.append((e.kind, None if e.fault is None else e.fault.kind))
+        real_send = rig.master.bus.send
+
+        def broken(msg, timeout=None):
+            raise error
+
+        rig.lockstep.at(15, lambda: setattr(rig.master.bus, "send", broken))
+        result = rig.run(rig.quintic([0.2] * 6))
+        assert result.cause.kind == "bus_error" and type(error).__name__ in result.cause.message
+        assert result.stats.samples_sent == 15 and set(result.unconfirmed_nodes) == set(rig.loop.node_ids)
+        assert ("fault", "bus_error") in events and ("bus_lost", "bus_error") in events
+        assert events.index(("fault", "bus_error")) < events.index(("bus_lost", "bus_error"))
+        assert rig.loop.state is LoopState.BUS_LOST and rig.loop.fault.kind == "bus_error"
+        with pytest.raises(DriveError, match="bus_lost"):
+            rig.loop.enable()
+        rig.master.bus.send = real_send
+        rig.session.reopen()  # a new bus, master and loop; the drives (which saw the master go silent) reboot
+        loop = rig.session.loop
+        assert loop is not rig.loop and loop.state is LoopState.STOPPED
+        loop.enable()
+        rig.loop, rig.master = loop, rig.session.master
+        assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
+    finally:
+        close_rig(rig)
+
+
+def test_holding_between_motions_sends_the_held_target_every_period(rig):
+    """Idle: every period one RPDO1 per drive with 'enable operation' and the last target, then SYNC, and the
+    drives latch it (fresh) on every SYNC: supervised, never a jump."""
+    traj = rig.quintic([0.1, -0.1, 0.05, 0.1, -0.1, 0.1], duration=0.2)
+    assert rig.run(traj).completed
+    held = rig.expected_counts(traj)[-1]
+    assert rig.loop.held == held.tolist() and rig.loop.state is LoopState.HOLDING
+    syncs = rig.loop.syncs_sent
+    assert _wait(lambda: rig.loop.syncs_sent >= syncs + 30, 30.0)
+    for j, node in enumerate(rig.loop.node_ids):
+        log = [e for e in rig.drive(node).latch_log if e.sync_count > syncs]
+        assert len(log) >= 25 and all(e.counts == held[j] and e.fresh for e in log)
+        numbers = [e.sync_count for e in log]
+        assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # one latch per SYNC, none missed
+    assert all(d.state is Cia402State.OPERATION_ENABLED for d in rig.arm)
+
+
+def test_the_heartbeat_and_sync_come_from_the_loop_and_stop_with_it(rig):
+    observer = can.Bus(interface="virtual", channel=rig.master.bus.channel_id)
+    try:
+        assert _wait(lambda: rig.loop.syncs_sent > 50, 30.0)
+        seen = set()
+        deadline = time.monotonic() + 10
+        while seen != {0x77F, 0x80} and time.monotonic() < deadline:
+            m = observer.recv(0.1)
+            if m is not None:
+                seen.add(m.arbitration_id) if m.arbitration_id in (0x77F, 0x80) else None
+        assert seen == {0x77F, 0x80}
+        assert rig.master.network.bus._periodic_tasks == []  # neither is a periodic task of the bus
+        rig.loop.close()  # the loop ends (as if it hung or died): nothing more, although the master is alive
+        while observer.recv(0) is not None:
+            pass
+        for _ in range(200):
+            rig.clock.advance(rig.profile.servo_period)
+            rig.arm.tick()
+            rig.master.tick()  # a master that still ticks is not enough for the drives: SYNC and RPDO stop
+        frames = []
+        while (m := observer.recv(0)) is not None:
+            frames.append(m.arbitration_id)
+        assert 0x80 not in frames and not any(0x201 <= f <= 0x27F for f in frames)
+        for d in rig.arm:  # the drives' own supervision (RPDO deadline / SYNC window) stopped them
+            assert d.state in STOPPED_SIM_STATES, d.state
+            assert {code for code, _ in d.emcy_log} & {0x8250, 0x8700}
+    finally:
+        observer.shutdown()
