@@ -262,12 +262,20 @@ class Cia402Drive:
         ``consequence`` (when ``warn``). True if written."""
         od = self.node.object_dictionary
         present = index in od and (subindex is None or subindex in od[index])
-        if present:
+        where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
+        if not present:
+            if warn:
+                log.warning("%s: the object dictionary has no %s %s: %s", self.who, where, what, consequence)
+            return False
+        obj = od[index] if subindex is None else od[index][subindex]
+        if getattr(obj, "writable", True):
             self._sdo_write(index, subindex, value, what)
-        elif warn:
-            where = f"0x{index:04X}" + ("" if subindex is None else f" sub {subindex}")
-            log.warning("%s: the object dictionary has no %s %s: %s", self.who, where, what, consequence)
-        return present
+            return True
+        # a drive may fix an option read-only (e.g. 0x605E); fine if it already holds what we want
+        actual = self._sdo_read(index, subindex, what)
+        if actual != value and warn:
+            log.warning("%s: %s %s is read-only at %d, not %d: %s", self.who, where, what, actual, value, consequence)
+        return actual == value
 
     def software_limits_counts(self, position_limits: tuple[float, float]) -> tuple[int, int]:
         """0x607D (min, max) in counts for joint limits (rad); with direction -1 the lower joint limit

@@ -42,6 +42,9 @@ from vsgate.profile import GATEWAY_NODE_ID, INT32_MAX, INT32_MIN  # noqa: F401
 
 #: The object dictionary of vsgate's servo drive, which the master and the simulated drives default to.
 DEFAULT_EDS = Path(__file__).resolve().parent / "vsgate_servo.eds"
+#: a CiA 402 EDS written by another project (ROS-Industrial's ros2_canopen, Apache-2.0; see
+#: drivers/eds/README.md): CSP essentials without 0x607F, 0x6007, 0x1006, 0x60F4, 0x6077
+FOREIGN_EDS = Path(__file__).resolve().parent / "eds" / "ros2_canopen_cia402_slave.eds"
 
 
 # --------------------------------------------------------------------------- CiA 402 drive objects

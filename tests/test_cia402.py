@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 
 from drivers.cia402_objects import (
+    DEFAULT_EDS,
+    FOREIGN_EDS,
     GATEWAY_NODE_ID,
     RPDO1_STRUCT,
     RPDO1_MAPPING,
@@ -89,14 +91,16 @@ from vsgate.profile import load_profile  # noqa: E402
 _channels = itertools.count()
 
 
-def open_pair(master_profile, sim_profile=None, *, start_arm=True, connect_first=True, timeout=5.0):
+def open_pair(master_profile, sim_profile=None, *, start_arm=True, connect_first=True, timeout=5.0,
+              eds=DEFAULT_EDS, sync_timeout=None):
     channel = f"test-cia402-{next(_channels)}"
     clock = ManualClock(50.0)
     ticker = Lockstep(clock)  # the master's sleep: advances the shared clock, ticks drives and gateway
-    arm = SimArm(sim_profile or master_profile, can.Bus(interface="virtual", channel=channel), clock=clock)
+    arm = SimArm(sim_profile or master_profile, can.Bus(interface="virtual", channel=channel), clock=clock,
+                 eds_path=eds)
     arm.network.NOTIFIER_CYCLE = 0.1
-    master = Cia402Master(can.Bus(interface="virtual", channel=channel), master_profile, clock=clock, sleep=ticker,
-                          heartbeat="tick", timeout=timeout, sdo_timeout=1.0)
+    master = Cia402Master(can.Bus(interface="virtual", channel=channel), master_profile, eds=eds, clock=clock,
+                          sleep=ticker, heartbeat="tick", timeout=timeout, sdo_timeout=1.0, sync_timeout=sync_timeout)
     ticker.attach_master(master)
     if connect_first:
         master.connect()
@@ -224,6 +228,42 @@ def test_stuck_transition_names_node_state_and_statusword():
         msg = str(exc.value)
         assert "node 4 (wrist_1_joint)" in msg and "stuck in fault reaction active" in msg
         assert f"statusword 0x{sim.statusword:04X}" in msg
+    finally:
+        close_pair(arm, master)
+
+
+
+def test_foreign_eds_on_master_and_simulator_boot_enable_and_csp_motion(caplog):
+    """ros2_canopen's CiA 402 example EDS (drivers/eds/, written by ROS-Industrial, not derived from
+    ours) on both sides: it lacks 0x607F, 0x6007, 0x1006, 0x60F4, 0x6077 and RPDO sub 5 and has
+    0x605E read-only. The master warns once per object and drive, naming it; boot, enable and a
+    CSP ramp work."""
+    profile = load_profile("ur10")
+    clock, ticker, arm, master = open_pair(profile, eds=FOREIGN_EDS, sync_timeout=0.1)
+    try:
+        with caplog.at_level("WARNING", logger="drivers.cia402"):
+            master.boot()
+        warned = caplog.text
+        for missing in ("0x607F max profile velocity", "0x6007 abort connection option code",
+                        "0x1006 communication cycle period", "0x1400 sub 5 RPDO1 event timer"):
+            assert warned.count(f"the object dictionary has no {missing}") == profile.dof, missing
+        assert "0x605E" not in warned  # read-only, but already the quick stop ramp we ask for
+        assert all(d.nmt_state == "OPERATIONAL" for d in arm.drives)
+        master.enable()
+        assert all(d.state is Cia402State.OPERATION_ENABLED for d in arm.drives)
+        sim, node = arm.drive(3), 3
+        start = sim.position_counts
+        targets = [start + 2000 * k for k in range(1, 31)]
+        for k, target in enumerate(targets, start=1):
+            syncs = sim.sync_count
+            master.network.send_message(0x200 + node, RPDO1_STRUCT.pack(0x0F, target))
+            master.network.send_message(0x80, b"")
+            assert sim.wait_until(lambda s: s.sync_count > syncs, 2.0)
+            clock.advance(profile.servo_period)
+        assert sim.latched_targets[-len(targets):] == targets
+        assert master.monitor.feedback[node].count >= len(targets)  # TPDO1 answers every SYNC
+        assert start + 2000 * 20 < master.drives[node - 1].position_actual() <= targets[-1]
+        assert sim.state is Cia402State.OPERATION_ENABLED
     finally:
         close_pair(arm, master)
 
