@@ -1,16 +1,16 @@
-"""Benchmark of the CSP streamer with six simulated drives on the in-process virtual bus.
+"""Benchmark of the CSP servo loop with six simulated drives on the in-process virtual bus.
 
 Three measurements, all in one run so that they share the machine's state:
 
-1. throughput: the streamer paced only by the drives' answers (manual clock; after each SYNC it waits for
-   the six TPDO1, then goes on): cycles/s and CAN frames/s (sent + received) it sustains, and the streamer
-   thread's CPU time per cycle (``time.thread_time``, minus the time spent in the pacing sleep);
+1. throughput: the loop paced only by the drives' answers (manual clock; after each SYNC it waits for
+   the six TPDO1, then goes on): cycles/s and CAN frames/s (sent + received) it sustains, and the loop
+   thread's CPU time per cycle (its thread CPU clock, minus the time spent in the pacing sleep);
 2. baseline: a bare absolute-deadline timing loop (``time.monotonic`` + ``time.sleep``) at the servo
    period: lateness of each wake-up;
-3. streamer in real time at the same period (real clock, real sleep, drives ticked by their own thread):
-   cycle lateness, overruns.
+3. the servo loop in real time at the same period (real clock, real sleep, drives ticked by their own
+   thread): cycle lateness, overruns of one motion.
 
-The ratio of (3) to (2) is printed: lateness the streamer adds beyond what the OS timer gives any loop.
+The ratio of (3) to (2) is printed: lateness the loop adds beyond what the OS timer gives any loop.
 Absolute numbers vary with the machine; compare ratios. Usage::
 
     python tools/bench_streamer.py [--profile ur10] [--cycles 1000] [--period 0.004]
@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -43,24 +42,18 @@ def trajectory(q0: np.ndarray, period: float, cycles: int, amplitude: float = 0.
 
 
 def bench_throughput(profile, cycles: int) -> dict:
+    """The servo loop paced only by the drives' answers (lock-step clock): cycles/s, frames/s, and the loop
+    thread's CPU per cycle (its thread CPU clock, minus what it spent inside the pacing sleep)."""
     session = DriveSession(profile, "virtual:bench-streamer-throughput", Lockstep(0.0), sim_drives=True).open()
-    pacer, streamer = session.timebase, session.loop
+    pacer, loop = session.timebase, session.loop
     try:
         traj = trajectory(session.master.actual_positions(), profile.servo_period, cycles)
-        cpu = {}
-
-        def run():
-            t0 = time.thread_time()
-            pacer.cpu = 0.0
-            cpu["result"] = streamer.run(traj)
-            cpu["cpu"] = time.thread_time() - t0 - pacer.cpu  # the streamer's own CPU, without the pacing
-
+        cpu_clock = time.pthread_getcpuclockid(loop.thread_ident)
         wall0 = time.perf_counter()
-        t = threading.Thread(target=run)
-        t.start()
-        t.join()
+        cpu0, pacer.cpu = time.clock_gettime(cpu_clock), 0.0
+        r = loop.run(traj)
+        cpu = time.clock_gettime(cpu_clock) - cpu0 - pacer.cpu
         wall = time.perf_counter() - wall0
-        r = cpu["result"]
         st = r.stats
         return {
             "completed": r.completed,
@@ -70,7 +63,7 @@ def bench_throughput(profile, cycles: int) -> dict:
             "frames_per_s": (st.frames_sent + st.frames_received) / wall,
             "frames_sent": st.frames_sent,
             "frames_received": st.frames_received,
-            "cpu_per_cycle_us": cpu["cpu"] / st.cycles * 1e6,
+            "cpu_per_cycle_us": cpu / st.cycles * 1e6,
         }
     finally:
         session.close(disable=False)
