@@ -2,7 +2,6 @@
 (python-can virtual bus, real canopen stack) and real Zenoh sessions on loopback."""
 from __future__ import annotations
 
-import contextlib
 import secrets
 import time
 
@@ -10,9 +9,8 @@ import numpy as np
 import pytest
 
 from vsgate.gateway.client import Client, GatewayError
-from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
+from vsgate.gateway.config import loopback_endpoint
 from vsgate.gateway.loop_motion import open_drive_side
-from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
 
 END_KINDS = ("finished", "stopped", "fault")
@@ -23,26 +21,9 @@ def profile():
     return load_profile("ur10")
 
 
-@contextlib.contextmanager
-def make_rig(profile, **drive_side):
-    """(gateway, client, motion) with simulated drives on a fresh virtual bus; everything closed afterwards."""
-    motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True, **drive_side)
-    port = free_port()
-    gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
-                 profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
-    gw.start()
-    client = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
-    try:
-        client.wait_alive()
-        yield gw, client, motion
-    finally:
-        client.close()
-        gw.close()
-
-
 @pytest.fixture
-def rig(profile):
-    with make_rig(profile) as r:
+def rig(profile, make_gateway_rig):
+    with make_gateway_rig(profile) as r:
         yield r
 
 
@@ -232,11 +213,12 @@ def test_a_plan_at_another_servo_period_is_streamed_at_the_drives_period(rig, pr
     np.testing.assert_allclose(end["statistics"]["final_positions"], target, atol=2e-3)
 
 
-def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path):
+def test_every_execution_is_recorded_and_the_recording_is_what_the_drives_latched(profile, tmp_path,
+                                                                                   make_gateway_rig):
     from vsgate.recording.reader import read_recording
     from vsgate.recording.writer import RecordingStore
 
-    with make_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
+    with make_gateway_rig(profile, recordings=RecordingStore(tmp_path, keep=5)) as (gw, client, motion):
         q0 = actual_q(client)
         end = client.execute_and_wait(request=request_from(q0, q0 + np.array([0.3, -0.2, 0.2, 0.1, 0.2, -0.3])))
         assert end["event"] == "finished"

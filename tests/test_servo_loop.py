@@ -19,13 +19,11 @@ import numpy as np
 import pytest
 
 from drivers.cia402_objects import RPDO1_STRUCT, Cia402State, Controlword, Statusword
-from drivers.master import Cia402Master
-from drivers.sim.clock import Lockstep, ManualClock
-from drivers.sim.arm import SimArm
+from drivers.sim.clock import Lockstep
 from vsgate.errors import DriveError, SafetyError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import load_profile
-from vsgate.streaming.servo_loop import LoopState, ServoLoop
+from vsgate.streaming.servo_loop import LoopState
 from vsgate.streaming.session import DriveSession
 
 _channels = itertools.count()
@@ -33,89 +31,18 @@ STOPPED_SIM_STATES = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISAB
                       Cia402State.FAULT_REACTION_ACTIVE, Cia402State.FAULT)
 
 
-@dataclasses.dataclass
-class Rig:
-    profile: object
-    clock: ManualClock
-    lockstep: Lockstep
-    arm: SimArm
-    master: Cia402Master
-    loop: ServoLoop
-    sent: list
-    session: DriveSession
-    marks: dict = dataclasses.field(default_factory=dict)
-
-    def drive(self, node_id: int):
-        return self.arm.drive(node_id)
-
-    def quintic(self, delta, duration: float = 0.4, start=None) -> SampledTrajectory:
-        """Rest-to-rest quintic from where the loop holds the arm (or ``start``) by ``delta`` (rad per joint)."""
-        q0 = self.held_q() if start is None else np.asarray(start, dtype=float)
-        period = self.profile.servo_period
-        n = int(round(duration / period)) + 1
-        s = np.linspace(0.0, 1.0, n)
-        s = 10 * s**3 - 15 * s**4 + 6 * s**5
-        return SampledTrajectory(q0 + np.outer(s, np.broadcast_to(delta, (self.profile.dof,))), period)
-
-    def held_q(self) -> np.ndarray:
-        return np.array([d.to_rad(c) for d, c in zip(self.profile.drives, self.loop.held)])
-
-    def expected_counts(self, traj: SampledTrajectory) -> np.ndarray:
-        return np.stack([d.to_counts(traj.q[:, j]) for j, d in enumerate(self.profile.drives)], axis=1)
-
-    def mark(self) -> None:
-        """From the next SYNC on, :meth:`latched` and :meth:`latch_log` count (the loop held the arm before)."""
-        self.marks = {"sync": self.loop.syncs_sent + 1}
-
-    def latch_log(self, node_id: int) -> list:
-        """What the drive latched from the mark (or from the start of the last motion handed over) on."""
-        handle = self.marks.get("handle")
-        first = handle.first_sync if handle is not None and handle.first_sync else self.marks.get("sync", 0)
-        return [e for e in self.drive(node_id).latch_log if e.sync_count >= first]
-
-    def latched(self, node_id: int) -> list[int]:
-        return [e.counts for e in self.latch_log(node_id)]
-
-    def run(self, traj: SampledTrajectory):
-        return self.submit(traj).wait(60.0)
-
-    def submit(self, traj: SampledTrajectory):
-        self.mark()
-        handle = self.loop.submit(traj)
-        self.marks["handle"] = handle
-        return handle
-
-    def sent_frames(self) -> list[can.Message]:
-        return [m for m in self.sent if not m.is_rx]
-
-
-def make_rig(profile=None, **loop_options) -> Rig:
-    profile = profile or load_profile("ur10")
-    lockstep = Lockstep(1000.0)
-    sent: list = []
-    session = DriveSession(profile, f"virtual:test-loop-{next(_channels)}", lockstep, sim_drives=True,
-                           sdo_timeout=1.0, streamer_options={"recorder": sent.append, **loop_options}).open()
-    return Rig(profile, lockstep.clock, lockstep, session.arm, session.master, session.loop, sent, session)
-
-
-def close_rig(rig: Rig) -> None:
-    rig.session.close(disable=False)
-
-
 @pytest.fixture
-def rig():
-    r = make_rig()
-    yield r
-    close_rig(r)
+def rig(loop_rig):
+    return loop_rig
 
 
-def assert_all_stopped(rig: Rig, result) -> None:
+def assert_all_stopped(rig, result) -> None:
     for d in rig.arm:
         assert d.state in STOPPED_SIM_STATES, f"node {d.node_id} still {d.state}"
     assert set(result.stopped_nodes) | set(result.unconfirmed_nodes) == set(rig.loop.node_ids)
 
 
-def assert_quick_stop_follows(rig: Rig, setpoint_cycles: int) -> None:
+def assert_quick_stop_follows(rig, setpoint_cycles: int) -> None:
     """After exactly ``setpoint_cycles`` cycles of setpoints (6 RPDO1 + SYNC each), the next frames are a quick stop
     (controlword 0x0002) to every drive, then SYNC; no setpoint with controlword 0x000F follows."""
     sent = rig.sent_frames()
@@ -275,22 +202,19 @@ def test_statusword_fault_bit_without_emcy_stops_the_arm(rig):
     assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 
 
-def test_following_error_bit_stops_the_arm():
+def test_following_error_bit_stops_the_arm(make_loop_rig):
     base = load_profile("ur10")
     profile = dataclasses.replace(base, streaming=dataclasses.replace(base.streaming, following_error_window=0.002))
-    rig = make_rig(profile)
-    try:
-        rig.drive(3).drop_frames(lambda cid, data: cid == 0x83)  # keep the EMCY 0x8611 away: bit 13 must do it
-        delta = np.zeros(6)
-        delta[2] = 0.3  # only the elbow (node 3) moves
-        result = rig.run(rig.quintic(delta))
-        assert result.cause.kind == "following_error" and result.cause.node_id == 3
-        assert result.cause.code & Statusword.FOLLOWING_ERROR_BIT
-        assert 0 < result.stats.samples_sent < 101
-        assert_quick_stop_follows(rig, result.stats.samples_sent)
-        assert_all_stopped(rig, result)
-    finally:
-        close_rig(rig)
+    rig = make_loop_rig(profile)
+    rig.drive(3).drop_frames(lambda cid, data: cid == 0x83)  # keep the EMCY 0x8611 away: bit 13 must do it
+    delta = np.zeros(6)
+    delta[2] = 0.3  # only the elbow (node 3) moves
+    result = rig.run(rig.quintic(delta))
+    assert result.cause.kind == "following_error" and result.cause.node_id == 3
+    assert result.cause.code & Statusword.FOLLOWING_ERROR_BIT
+    assert 0 < result.stats.samples_sent < 101
+    assert_quick_stop_follows(rig, result.stats.samples_sent)
+    assert_all_stopped(rig, result)
 
 
 def test_drive_leaving_operation_enabled_without_emcy_stops_the_arm(rig):
@@ -495,7 +419,7 @@ def test_stop_from_another_thread_in_a_background_run(rig):
 
 # --------------------------------------------------------------------------- refused before the first frame
 
-def _assert_nothing_sent(rig: Rig) -> None:
+def _assert_nothing_sent(rig) -> None:
     """Refused before its first frame: nothing recorded, every drive latched only the held target since."""
     assert rig.sent_frames() == []
     assert rig.loop.state is LoopState.HOLDING and not rig.loop.busy
@@ -664,22 +588,19 @@ def test_cross_process_stream_and_stop_over_remote_loopback_bus():
                 sim.wait(5)
 
 
-def test_realtime_scheduling_is_requested_reported_and_restored():
+def test_realtime_scheduling_is_requested_reported_and_restored(make_loop_rig):
     import os
 
     policy = os.sched_getscheduler(0)
-    rig = make_rig(realtime=True)
-    try:
-        result = rig.run(rig.quintic([0.05] * 6, duration=0.1))
-        assert result.completed
-        note = result.stats.realtime_note
-        if result.stats.realtime:
-            assert note.startswith("SCHED_FIFO priority 80")
-        else:  # the OS refused: said so, and the loop went on with normal scheduling
-            assert "refused" in note or "not available" in note
-        assert os.sched_getscheduler(0) == policy  # only the loop thread asked for it
-    finally:
-        close_rig(rig)
+    rig = make_loop_rig(realtime=True)
+    result = rig.run(rig.quintic([0.05] * 6, duration=0.1))
+    assert result.completed
+    note = result.stats.realtime_note
+    if result.stats.realtime:
+        assert note.startswith("SCHED_FIFO priority 80")
+    else:  # the OS refused: said so, and the loop went on with normal scheduling
+        assert "refused" in note or "not available" in note
+    assert os.sched_getscheduler(0) == policy  # only the loop thread asked for it
 
 
 def test_recorder_gets_every_frame_sent_and_received(rig):
@@ -771,38 +692,35 @@ def test_check_without_bus_traffic_refuses_what_run_would(rig):
 
 @pytest.mark.parametrize("error", [can.CanOperationError("bus off"), BrokenPipeError(32, "Broken pipe"),
                                    ConnectionResetError(104, "reset by peer"), OSError(19, "No such device")])
-def test_any_send_error_is_a_fault_event_then_bus_lost_and_the_session_comes_back(error):
+def test_any_send_error_is_a_fault_event_then_bus_lost_and_the_session_comes_back(error, make_loop_rig):
     """Whatever the transport raises on send (python-can's CanError, a remote bus's BrokenPipeError, an OSError
     of a vanished adapter): the motion ends as a bus_error fault, published at once; after stop_cycles failed
     cycles the loop is bus_lost and silent; reopening the session boots the drives again and enable + a motion
     work, without a new process."""
-    rig = make_rig()
+    rig = make_loop_rig()
     events = []
-    try:
-        rig.loop.on_event = lambda e: events.append((e.kind, None if e.fault is None else e.fault.kind))
-        real_send = rig.master.bus.send
+    rig.loop.on_event = lambda e: events.append((e.kind, None if e.fault is None else e.fault.kind))
+    real_send = rig.master.bus.send
 
-        def broken(msg, timeout=None):
-            raise error
+    def broken(msg, timeout=None):
+        raise error
 
-        rig.lockstep.at(15, lambda: setattr(rig.master.bus, "send", broken))
-        result = rig.run(rig.quintic([0.2] * 6))
-        assert result.cause.kind == "bus_error" and type(error).__name__ in result.cause.message
-        assert result.stats.samples_sent == 15 and set(result.unconfirmed_nodes) == set(rig.loop.node_ids)
-        assert ("fault", "bus_error") in events and ("bus_lost", "bus_error") in events
-        assert events.index(("fault", "bus_error")) < events.index(("bus_lost", "bus_error"))
-        assert rig.loop.state is LoopState.BUS_LOST and rig.loop.fault.kind == "bus_error"
-        with pytest.raises(DriveError, match="bus_lost"):
-            rig.loop.enable()
-        rig.master.bus.send = real_send
-        rig.session.reopen()  # a new bus, master and loop; the drives (which saw the master go silent) reboot
-        loop = rig.session.loop
-        assert loop is not rig.loop and loop.state is LoopState.STOPPED
-        loop.enable()
-        rig.loop, rig.master = loop, rig.session.master
-        assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
-    finally:
-        close_rig(rig)
+    rig.lockstep.at(15, lambda: setattr(rig.master.bus, "send", broken))
+    result = rig.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "bus_error" and type(error).__name__ in result.cause.message
+    assert result.stats.samples_sent == 15 and set(result.unconfirmed_nodes) == set(rig.loop.node_ids)
+    assert ("fault", "bus_error") in events and ("bus_lost", "bus_error") in events
+    assert events.index(("fault", "bus_error")) < events.index(("bus_lost", "bus_error"))
+    assert rig.loop.state is LoopState.BUS_LOST and rig.loop.fault.kind == "bus_error"
+    with pytest.raises(DriveError, match="bus_lost"):
+        rig.loop.enable()
+    rig.master.bus.send = real_send
+    rig.session.reopen()  # a new bus, master and loop; the drives (which saw the master go silent) reboot
+    loop = rig.session.loop
+    assert loop is not rig.loop and loop.state is LoopState.STOPPED
+    loop.enable()
+    rig.loop, rig.master = loop, rig.session.master
+    assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 
 
 def test_holding_between_motions_sends_the_held_target_every_period(rig):
