@@ -29,10 +29,15 @@ from drivers.cia402_objects import (
     QuickStopDeceleration,
 )
 from drivers.sim.drive import SimDrive
+from drivers.sim.twin import ArmTwin, TwinOptions, twin_for_profile
 from vsgate.errors import RequestError
 from vsgate.profile import DriveMapping, Profile
 
 logger = logging.getLogger(__name__)
+
+#: axis models: "kinematic" (each axis a 25 Hz tracking loop, :mod:`drivers.sim.motor`) and "twin"
+#: (the profile's rigid-body arm behind CSP servo cascades, :mod:`drivers.sim.twin`)
+MODELS = ("kinematic", "twin")
 
 
 class SimArm:
@@ -46,6 +51,8 @@ class SimArm:
     stored parameters. 0x1017 stays at the EDS default 0 unless
     ``producer_heartbeat_ms`` is given; the master writes it anyway.
 
+    ``model`` "kinematic" (default; fast, for tests of CiA 402 behaviour) or "twin" (the arm's
+    dynamics behind CSP servo cascades, options ``twin``: :class:`~drivers.sim.twin.TwinOptions`).
     ``initial_positions`` (rad, per joint; default ``profile.home``) is where
     the axes stand at power-on. ``clock`` is shared by all drives. ``sync_loss_window`` (s) is
     every drive's SYNC supervision window instead of 1.5 × 0x1006 (see :mod:`drivers.sim.supervision`).
@@ -56,7 +63,8 @@ class SimArm:
     def __init__(self, profile: Profile, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
                  initial_positions: Sequence[float] | None = None, eds_path: str | Path = DEFAULT_EDS,
                  tracking_bandwidth_hz: float = 25.0, producer_heartbeat_ms: int | None = None,
-                 sync_loss_window: float | None = None):
+                 sync_loss_window: float | None = None, model: str = "kinematic",
+                 twin: TwinOptions | None = None):
         self.profile = profile
         self.clock = clock
         q0 = np.asarray(profile.home if initial_positions is None else initial_positions, dtype=float)
@@ -66,6 +74,11 @@ class SimArm:
             if not lo <= q <= hi:
                 raise RequestError(f"initial position of joint {profile.joint_names[i]} ({q} rad) outside its "
                                    f"limits [{lo}, {hi}]")
+        if model not in MODELS:
+            raise RequestError(f"sim arm model {model!r} must be one of {', '.join(MODELS)}")
+        self.model = model
+        #: the physical twin (model "twin"), None for the kinematic axes
+        self.twin: ArmTwin | None = twin_for_profile(profile, q0, twin) if model == "twin" else None
         self.network = canopen.Network(bus)
         # notifier read timeout: bounds how long close() waits for the reader thread
         self.network.NOTIFIER_CYCLE = 0.05
@@ -90,6 +103,7 @@ class SimArm:
                 eds_path=eds_path, commissioning=commissioning, tracking_bandwidth_hz=tracking_bandwidth_hz,
                 rated_acceleration=profile.acceleration_limits[i] * scale, name=f"{profile.joint_names[i]} (node {mapping.node_id})",
                 sync_loss_window=sync_loss_window,
+                axis_factory=None if self.twin is None else (lambda counts, axis=self.twin.axis(i): axis),
             ))
         self._mappings = {m.node_id: m for m in profile.drives}
         self._thread: threading.Thread | None = None

@@ -171,7 +171,7 @@ class CspMotion:
 
     def _check_following_error(self, period: float) -> None:
         window = self._read(0x6065)
-        error = abs(self._demand - self.axis.state.position)
+        error = abs(self.axis.interpolated_demand(self._demand) - self.axis.state.position)
         if window == FollowingErrorWindow.OFF or error <= window:
             self._following_error_time = 0.0
             self._following_error = False
@@ -218,8 +218,9 @@ class CspMotion:
         clamp = TargetPosition.clamp
         ds.setdefault(0x6041, {})[0] = _U16.pack(self._statusword())
         ds.setdefault(0x6064, {})[0] = _I32.pack(clamp(s.position))
-        ds.setdefault(0x6062, {})[0] = _I32.pack(clamp(self._demand))
-        ds.setdefault(0x60F4, {})[0] = _I32.pack(clamp(self._demand - s.position))
+        demand = self.axis.interpolated_demand(self._demand)
+        ds.setdefault(0x6062, {})[0] = _I32.pack(clamp(demand))
+        ds.setdefault(0x60F4, {})[0] = _I32.pack(clamp(demand - s.position))
         ds.setdefault(0x606C, {})[0] = _I32.pack(clamp(s.velocity))
-        torque = 1000.0 * s.acceleration / self._rated_acceleration if self._rated_acceleration else 0.0
+        torque = self.axis.torque_per_mille(self._rated_acceleration)
         ds.setdefault(0x6077, {})[0] = _I16.pack(int(max(-32768, min(32767, round(torque)))))

@@ -119,13 +119,16 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
     mille). ``tracking_bandwidth_hz`` (Hz) is the position loop's natural frequency / 2π.
     ``sync_loss_window`` (s) replaces 1.5 × 0x1006 as the SYNC supervision window
     (:mod:`drivers.sim.supervision`), for a master whose host stalls longer than that.
+    ``axis_factory(position_counts)`` makes the axis model (default the kinematic
+    :class:`~drivers.sim.motor.TrackingAxis`; :mod:`drivers.sim.twin` for the physical twin).
     """
 
     def __init__(self, network: canopen.Network, node_id: int, *, initial_counts: int = 0,
                  clock: Callable[[], float] = time.monotonic, eds_path: str | Path = DEFAULT_EDS,
                  commissioning: dict[tuple[int, int], int] | None = None,
                  tracking_bandwidth_hz: float = 25.0, rated_acceleration: float = 1.0e6,
-                 name: str = "", sync_loss_window: float | None = None):
+                 name: str = "", sync_loss_window: float | None = None,
+                 axis_factory: Callable[[float], TrackingAxis] | None = None):
         if not 1 <= node_id <= 127:
             raise RequestError(f"node id {node_id} must be in [1, 127]")
         self._lock = threading.RLock()
@@ -142,7 +145,9 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
         self._rated_acceleration = float(rated_acceleration)
         self._omega = 2.0 * math.pi * float(tracking_bandwidth_hz)
         self._initial_counts = int(initial_counts)
-        self.axis = TrackingAxis(self._initial_counts, self._omega)
+        # the axis model: kinematic tracking loop by default; SimArm's twin hands one joint of the arm
+        self._axis_factory = axis_factory or (lambda counts: TrackingAxis(counts, self._omega))
+        self.axis = self._axis_factory(float(self._initial_counts))
         # runtime state (all under self._lock)
         self._nmt = NmtState.INITIALISING
         self._sync_count = 0
@@ -316,7 +321,7 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
         self.node.data_store.clear()
         self._apply_commissioning(lambda index: True)
         position = self.axis.state.position if keep_position else float(self._initial_counts)
-        self.axis = TrackingAxis(position, self._omega)
+        self.axis = self._axis_factory(position)
         self._demand = position
         self._store(0x607A, 0, TargetPosition.clamp(position))
 

@@ -79,6 +79,15 @@ class TrackingAxis:
         self.state = AxisState(x, v - sign * deceleration * dt, -sign * deceleration)
         return False
 
+    def interpolated_demand(self, latched: float) -> float:
+        """The position demand (counts) the following error is measured from: the latched target
+        (this model holds it over the period)."""
+        return latched
+
+    def torque_per_mille(self, rated_acceleration: float) -> float:
+        """0x6077: the acceleration in per mille of the rated one (this model has no torque)."""
+        return 1000.0 * self.state.acceleration / rated_acceleration if rated_acceleration else 0.0
+
     def hold(self) -> None:
         """Standstill at the current position (brake / disabled axis)."""
         self.state = AxisState(self.state.position, 0.0, 0.0)

@@ -37,6 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="preset producer heartbeat 0x1017 (ms) before the master writes it (default: EDS, 0)")
     parser.add_argument("--tick", type=float, default=0.005, metavar="S",
                         help="period of the heartbeat/timer thread in s (default 0.005)")
+    parser.add_argument("--model", choices=("twin", "kinematic"), default="twin",
+                        help="axis model: twin = the profile's rigid-body arm behind CSP servo cascades "
+                             "(default), kinematic = a 25 Hz tracking loop per axis (fast)")
+    parser.add_argument("--payload", type=float, default=0.0, metavar="KG",
+                        help="twin: point payload at the tool frame origin in kg (default 0)")
+    parser.add_argument("--motor-torque-scale", type=float, default=1.0, metavar="F",
+                        help="twin: motor torque limits as a fraction of the profile's (default 1)")
     parser.add_argument("-v", "--verbose", action="store_true",
                         help="log drive events at INFO level (default: warnings: faults, EMCY causes, lost heartbeats)")
 
@@ -98,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
     if args.heartbeat_ms is not None and not 0 <= args.heartbeat_ms <= 0xFFFF:
         raise RequestError(f"--heartbeat-ms: {args.heartbeat_ms} must be in [0, 65535]")
 
+    twin = None
+    if args.model == "twin":
+        from drivers.sim.twin import Payload, TwinOptions
+        twin = TwinOptions(payload=Payload(args.payload) if args.payload else None,
+                           motor_torque_scale=args.motor_torque_scale)
+    elif args.payload or args.motor_torque_scale != 1.0:
+        raise RequestError("--payload and --motor-torque-scale need --model twin")
     server = None
     if args.serve_bus is not None:
         if not 1 <= args.serve_bus <= 65535:
@@ -125,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.start()
         arm = SimArm(profile, open_bus(config), initial_positions=initial, producer_heartbeat_ms=args.heartbeat_ms,
-                     sync_loss_window=profile.streaming.feedback_timeout)  # this host stalls; see session.py
+                     sync_loss_window=profile.streaming.feedback_timeout,  # this host stalls; see session.py
+                     model=args.model, twin=twin)
         arm.start()
         arm.start_realtime(args.tick)
         nodes = ",".join(str(d.node_id) for d in arm.drives)
