@@ -97,9 +97,12 @@ class StreamingConfig:
     heartbeat_period: producer heartbeat 0x1017 of drives and gateway (s).
     heartbeat_timeout: consumer heartbeat 0x1016 timeout (s).
     max_bus_load: refuse a servo period whose worst-case bus load exceeds this fraction.
-    feedback_timeout: time without a drive's TPDO1 answer before the streamer counts its feedback as
-        lost and stops the arm (s). 0.1 s suits a shared, non-real-time host (this project's CI stalls
-        for up to 60 ms); on a real-time controller set it to about 3 servo periods.
+    feedback_timeout: the supervision window of the servo loop, both ways (s): a drive without a TPDO1
+        answer this long counts as lost and the arm stops, and the master writes it to the drives as
+        their RPDO1 deadline (0x1400 sub 5; the simulated drives use it as their SYNC window too). The
+        loop runs from boot to shutdown, so the window is watched while idle as well: 0.2 s suits a
+        shared, non-real-time host (this project's CI stalls for up to 60 ms, more under load); on a
+        real-time controller set it to about 3 servo periods.
     """
 
     start_tolerance: float = 0.01
@@ -107,7 +110,7 @@ class StreamingConfig:
     heartbeat_period: float = 0.1
     heartbeat_timeout: float = 0.5
     max_bus_load: float = 0.7
-    feedback_timeout: float = 0.1
+    feedback_timeout: float = 0.2
 
 
 @dataclass(frozen=True)
