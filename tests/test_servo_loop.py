@@ -768,3 +768,16 @@ def test_the_heartbeat_and_sync_come_from_the_loop_and_stop_with_it(rig):
             assert {code for code, _ in d.emcy_log} & {0x8250, 0x8700}
     finally:
         observer.shutdown()
+
+
+def test_when_every_drive_goes_silent_the_fault_names_them_all(rig):
+    def silence():
+        for d in rig.arm:
+            d.go_silent()
+        rig.lockstep.skip.update(rig.loop.node_ids)
+
+    rig.lockstep.at(10, silence)
+    result = rig.run(rig.quintic([0.2] * 6))
+    assert result.cause.kind == "feedback_lost" and result.cause.message.startswith("nodes 1, 2, 3, 4, 5, 6:")
+    assert rig.loop.silent_nodes() == list(rig.loop.node_ids)
+    assert set(result.unconfirmed_nodes) == set(rig.loop.node_ids)  # nobody could confirm, SDO neither

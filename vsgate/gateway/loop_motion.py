@@ -111,7 +111,8 @@ class LoopMotion:
                                               cycles=p.cycle)
             else:  # accepted, not yet cycling: the previous run's counters must not show
                 execution = ExecutionProgress(exec_id, elapsed=0.0, duration=self._planned_duration, cycles=0)
-        extra = {"loop": loop.state.value, "cause": None if cause is None else fault_body(cause)}
+        extra = {"loop": loop.state.value, "cause": None if cause is None else fault_body(cause),
+                 "silent_nodes": loop.silent_nodes()}
         return MotionSnapshot(q=loop.positions(), drives=drives, enabled=enabled, fault=fault, execution=execution,
                               extra=extra)
 

@@ -14,8 +14,9 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
 - ``vsgate/ROBOT/enable`` (queryable): after a stop or a fault, fault reset + enable every drive,
   holding its actual position (refused while a motion runs).
 - ``vsgate/ROBOT/state`` (publisher, ~50 Hz, congestion control DROP): feedback ``q`` (rad), drive states,
-  running execution's progress, the servo loop's state (``loop``) and the cause of the last fault
-  (``cause``: node, kind, message; kept until ``enable``).
+  running execution's progress, the servo loop's state (``loop``), the cause of the last fault
+  (``cause``: node, kind, message; kept until ``enable``) and the drives whose feedback is missing
+  (``silent_nodes``).
 - ``vsgate/ROBOT/events`` (publisher, reliable, BLOCK): ``started``, ``finished`` (with ``statistics``),
   ``stopped``, ``fault`` (``node``, ``code``, ``kind``; at detection), ``result`` (a faulted execution's
   statistics, once its stop is confirmed), ``bus_lost``, ``bus_restored``.
@@ -434,12 +435,13 @@ class Gateway:
         msg: dict[str, Any] = {"robot": self.options.robot, "t": self._clock()}
         if self.motion is None:
             return {**msg, "q": None, "drives": [], "enabled": False, "fault": None, "execution": None,
-                    "loop": None, "cause": None}
+                    "loop": None, "cause": None, "silent_nodes": []}
         snap = self.motion.snapshot()
         msg.update(q=None if snap.q is None else [float(x) for x in snap.q],
                    drives=[dataclasses.asdict(d) for d in snap.drives],
                    enabled=snap.enabled, fault=snap.fault, execution=None,
-                   loop=snap.extra.get("loop"), cause=snap.extra.get("cause"))
+                   loop=snap.extra.get("loop"), cause=snap.extra.get("cause"),
+                   silent_nodes=snap.extra.get("silent_nodes", []))
         if snap.execution is not None:
             e = snap.execution
             msg["execution"] = {"execution_id": e.execution_id, "elapsed": e.elapsed, "duration": e.duration,

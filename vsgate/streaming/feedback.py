@@ -47,13 +47,13 @@ class FeedbackWatch:
         enabled: the drives should be in operation enabled (holding or moving)."""
         judge = enabled and self.grace == 0
         self.grace = max(0, self.grace - 1)
+        lost = None
         for j, f in enumerate(self.feedback):
             c = f.count
             if c == self.seen[j]:
                 self.missing[j] += 1
-                if self.missing[j] >= self.limit:
-                    return DriveFault("feedback_lost", self.node_ids[j], None,
-                                      f"{self._who(j)}: no TPDO1 for {self.missing[j]} SYNCs", now)
+                if self.missing[j] >= self.limit and lost is None:
+                    lost = j
                 continue
             self.seen[j] = c
             self.missing[j] = 0
@@ -62,10 +62,19 @@ class FeedbackWatch:
                 if err > self.peak[j]:
                     self.peak[j] = err
             sw = f.statusword
-            if judge and sw & ENABLED_MASK != ENABLED_PATTERN:
+            if judge and sw & ENABLED_MASK != ENABLED_PATTERN and lost is None:
                 return DriveFault("not_enabled", self.node_ids[j], sw,
                                   f"{self._who(j)} left operation enabled: {Statusword.describe(sw)}", now)
-        return None
+        if lost is None:
+            return None
+        silent = self.silent_nodes()
+        who = self._who(lost) if len(silent) == 1 else "nodes " + ", ".join(str(n) for n in silent)
+        return DriveFault("feedback_lost", self.node_ids[lost], None,
+                          f"{who}: no TPDO1 for {self.missing[lost]} SYNCs", now)
+
+    def silent_nodes(self) -> list[int]:
+        """Nodes whose TPDO1 has been missing for the whole window, in joint order."""
+        return [n for n, m in zip(self.node_ids, self.missing) if m >= self.limit]
 
     def positions(self) -> list[int]:
         """Latest position actual value of every drive (counts)."""

@@ -263,6 +263,10 @@ class ServoLoop(LoopCycle):
             return None
         return np.array([d.to_rad(c) for d, c in zip(self.profile.drives, self._watch.positions())])
 
+    def silent_nodes(self) -> list[int]:
+        """Drives whose TPDO1 answers are missing for the whole feedback window (dead, unplugged)."""
+        return self._watch.silent_nodes()
+
     def statuswords(self) -> dict[int, int | None]:
         return {f.node_id: (f.statusword if f.count else None) for f in self._watch.feedback}
 
