@@ -1,4 +1,4 @@
-"""Cartesian tool paths with fixed orientation, as joint paths q(s) for toppra.
+"""Cartesian tool paths (fixed orientation, or an orientation law along s), as joint paths q(s) for toppra.
 
 The path coordinate s is the arc length of the tool point (origin of the profile's ``tool_frame``) in
 metres, s ∈ [0, L]. Positions are in the robot base frame (URDF root) in metres; the tool orientation is
@@ -32,6 +32,7 @@ import pinocchio as pin
 
 from vsgate.errors import PathError
 from vsgate.planner.ik import IKOptions, ToolKinematics
+from vsgate.planner.orientation import FixedOrientation
 from vsgate.planner.paths import Path
 from vsgate.profile import Profile
 
@@ -74,6 +75,9 @@ def _fmt_point(p: np.ndarray) -> str:
 class CartesianPath(Path):
     """Base class: a tool-point curve p(s) (arc length s in m) at fixed orientation, solved by IK.
 
+    ``orientation_law`` (``vsgate.planner.orientation``) replaces the fixed orientation: R(s) with its
+    angular rate ω(s) and ω'(s), which enter the twist of the exact derivatives (J q' = (p', ω)).
+
     Subclasses define ``length`` before calling ``__init__`` and implement :meth:`points`
     (p, p', p'' for an array of s). Attributes after construction: ``samples_s`` (n,), ``samples_q``,
     ``samples_dq``, ``samples_ddq`` (n, dof) in rad, rad/m, rad/m²; ``min_singular_value`` (smallest σ_min
@@ -83,7 +87,7 @@ class CartesianPath(Path):
     length: float
 
     def __init__(self, profile: Profile, orientation=None, seed=None, *, ik_options: IKOptions | None = None,
-                 max_sample_spacing: float = MAX_SAMPLE_SPACING):
+                 max_sample_spacing: float = MAX_SAMPLE_SPACING, orientation_law=None):
         self.profile = profile
         self.dof = profile.dof
         if self.dof != 6:
@@ -92,7 +96,12 @@ class CartesianPath(Path):
             raise PathError(f"path length must be > 0 m, got {self.length!r} m")
         if not (max_sample_spacing > 0):
             raise PathError(f"max_sample_spacing must be > 0 m, got {max_sample_spacing!r}")
-        self.rotation = quaternion_to_rotation(profile.tool_orientation if orientation is None else orientation)
+        # orientation_law (vsgate.planner.orientation) turns the tool along the path; else it stays fixed
+        if orientation_law is None:
+            orientation_law = FixedOrientation(
+                quaternion_to_rotation(profile.tool_orientation if orientation is None else orientation))
+        self.orientation_law = orientation_law
+        self.rotation = orientation_law.at(np.zeros(1))[0][0]  # at s = 0
         seed_q = profile.home if seed is None else _finite_vector(seed, self.dof, "seed", "rad")
         self.ik_options = ik_options or IKOptions()
         self.path_interval = np.array([0.0, float(self.length)])
@@ -111,7 +120,7 @@ class CartesianPath(Path):
     def target_pose(self, s: float) -> pin.SE3:
         """Commanded tool pose at path coordinate s (m), base frame."""
         p, _, _ = self.points(np.array([float(s)]))
-        return pin.SE3(self.rotation, p[0])
+        return pin.SE3(np.array(self.orientation_law.at(np.array([float(s)]))[0][0]), p[0])
 
     # ------------------------------------------------------------------ construction
     def _fail(self, s: float, point: np.ndarray, msg: str):
@@ -122,12 +131,12 @@ class CartesianPath(Path):
         opts = self.ik_options
         ss = self.samples_s
         pts, dpts, ddpts = self.points(ss)
+        rots, omega, domega = self.orientation_law.at(ss)
         n, dof = len(ss), self.dof
         qs, dqs, ddqs = np.empty((n, dof)), np.empty((n, dof)), np.empty((n, dof))
         sigma_min = np.empty(n)
         lower, upper = self.profile.position_limits[:, 0], self.profile.position_limits[:, 1]
         names = self.profile.joint_names
-        zeros3 = np.zeros(3)
         for k in range(n):
             s, p = float(ss[k]), pts[k]
             if k == 0:
@@ -135,7 +144,7 @@ class CartesianPath(Path):
             else:
                 h = ss[k] - ss[k - 1]
                 guess = qs[k - 1] + h * dqs[k - 1] + 0.5 * h * h * ddqs[k - 1]
-            res = self._kin.solve(pin.SE3(self.rotation, p), guess, opts)
+            res = self._kin.solve(pin.SE3(np.array(rots[k]), p), guess, opts)
             if not res.converged:
                 where = "from the seed" if k == 0 else f"continuing from s = {ss[k - 1]:.4f} m"
                 self._fail(s, p, f"IK did not converge {where} (position error {res.position_error:.3g} m, "
@@ -150,8 +159,8 @@ class CartesianPath(Path):
                                      f"s = {ss[k - 1]:.4f} m, {jump[j]:.3g} rad off the continuous prediction "
                                      f"(tolerance {BRANCH_JUMP_TOLERANCE} rad); the path passes a singularity "
                                      f"or switches IK branch")
-            dq, ddq, sigma = self._kin.path_derivatives(q, np.concatenate([dpts[k], zeros3]),
-                                                        np.concatenate([ddpts[k], zeros3]))
+            dq, ddq, sigma = self._kin.path_derivatives(q, np.concatenate([dpts[k], omega[k]]),
+                                                        np.concatenate([ddpts[k], domega[k]]))
             sigma_min[k] = sigma[-1]
             if sigma[-1] < opts.min_singular_value:
                 self._fail(s, p, f"singular pose: smallest singular value of the tool Jacobian "

@@ -20,16 +20,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
-                                Rows)
+from vsgate.planner.constraints import JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint
 from vsgate.errors import InfeasibleError, PathError, VsgateError
 from vsgate.planner.paths import JointSplinePath, Path
 from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.trajectory import TimedProfile, resample
-from vsgate.planner.grid_rows import grid_rows
-from vsgate.planner.jerk import ThirdOrder
+from vsgate.planner.problem import Problem
+from vsgate.planner.program_problem import program_problem
 from vsgate.planner.sinking import GridProfile, VelocitySinking
 
 #: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
@@ -59,37 +58,6 @@ def cached_profile(name: str) -> Profile:
     p.model  # build (and check) the Pinocchio model once
     _PROFILE_CACHE[name] = (p.source.stat().st_mtime + p.urdf_path.stat().st_mtime, p)
     return p
-
-
-@dataclass
-class Problem:
-    """A path with its limits: the planner's input after parsing (SI units, scaled limits)."""
-
-    profile: Profile
-    path: Path
-    constraints: list
-    grid: int
-    jerk: np.ndarray | None = None  # (dof,) rad/s³ (inf: no limit on that joint); None: second order
-
-    def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
-        """The jerk stage on the same rows, or None without jerk limits."""
-        if self.jerk is None:
-            return None
-        kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
-        return ThirdOrder(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
-
-    @property
-    def torque(self) -> JointTorqueConstraint:
-        return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
-
-    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
-        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``."""
-        return grid_rows(self.path, self.constraints, self.grid)
-
-    def algorithm(self, method) -> VelocitySinking:
-        """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""
-        s, rows, mid = self.grid_rows()
-        return VelocitySinking(rows, s, method, mid_rows=mid)
 
 
 def build_path(request: PlanRequest, profile: Profile) -> Path:
@@ -149,10 +117,12 @@ def sample_utilization(problem: Problem, samples: SampledTrajectory) -> dict[str
     """Like :func:`utilization`, reusing the samples' torques (τ incl. friction) instead of recomputing them."""
     out = {}
     for c in problem.constraints:
+        factor = problem.bound_factor(c.limit, samples.s)  # a program's per-move scales
+        factor = factor[:, None] if isinstance(factor, np.ndarray) else factor
         if isinstance(c, JointTorqueConstraint):
-            out[c.limit] = np.abs(samples.tau) / c.bounds()
+            out[c.limit] = np.abs(samples.tau) / c.bounds() / factor
         else:
-            out[c.limit] = c.utilization(samples.q, samples.qd, samples.qdd)
+            out[c.limit] = c.utilization(samples.q, samples.qd, samples.qdd) / factor
     if problem.jerk is not None:
         out["jerk"] = jerk_utilization(samples, problem.jerk)
     return out
@@ -227,9 +197,12 @@ def plan(request: dict | str | bytes | PlanRequest) -> Plan:
         profile = cached_profile(d["profile"])
         req = parse_request(d, profile)
     t_req = time.perf_counter()
-    path = build_path(req, profile)
+    if req.path["kind"] == "program":
+        problem = program_problem(req, profile)
+    else:
+        path = build_path(req, profile)
+        problem = Problem(profile, path, build_constraints(req, profile), req.grid, build_jerk(req, profile))
     t_path = time.perf_counter()
-    problem = Problem(profile, path, build_constraints(req, profile), req.grid, build_jerk(req, profile))
     return solve_problem(problem, req, timings={"request": t_req - t0, "path": t_path - t_req}, t0=t0)
 
 
@@ -242,7 +215,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     timings["constraints"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    algorithm = VelocitySinking(rows, s, req.method, mid_rows=mid_rows)
+    algorithm = VelocitySinking(rows, s, req.method, mid_rows=mid_rows, rest_points=problem.rest_points)
     grid = algorithm.run()
     timings["vs"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -299,6 +272,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds},
         "peak_utilization": peaks,
         "peak": float(max(max(v) for v in peaks.values())),
+        **problem.describe(timed, samples),
     }
     return Plan(request=req, profile=problem.profile, path=problem.path, grid=grid, timed=timed, samples=samples,
                 report=report, problem=problem)

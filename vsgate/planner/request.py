@@ -13,6 +13,7 @@ Schema (see README.md for examples)::
             | {"kind": "circle", "center": [x, y, z], "radius": r, "normal": [0, 0, 1],
                "start_angle": 0.0, "sweep": 6.283}                     # rad
             # line/circle also take "orientation": [x, y, z, w] and "seed": [6 × rad]
+            | {"kind": "program", "start": [6 × rad], "moves": [...]}  # see vsgate.planner.program_request
       "grid": 1000,                                  # segments, 2 … 100000
       "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0, "jerk_scale": 1.0},
       "servo_period": 0.004,                         # s, default from the profile
@@ -30,6 +31,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from vsgate.errors import RequestError
+from vsgate.planner.fields import LIMIT_FIELDS, check_fields, fail, jsonable, limit_scales, number, vector
+from vsgate.planner.program_request import PROGRAM_FIELDS, parse_program
 from vsgate.planner.sinking import VsOptions
 
 MAX_GRID = 100_000
@@ -38,8 +41,8 @@ PATH_FIELDS = {
     "joint": {"kind", "waypoints"},
     "line": {"kind", "start", "end", "orientation", "seed"},
     "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
+    "program": PROGRAM_FIELDS,
 }
-LIMIT_FIELDS = ("velocity_scale", "acceleration_scale", "torque_scale", "jerk_scale")
 METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv"}
 
 
@@ -73,38 +76,8 @@ class PlanRequest:
         }
 
 
-def _fail(where: str, msg: str):
-    raise RequestError(f"{where}: {msg}")
-
-
-def _number(v: Any, where: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _fail(where, f"must be a number, got {json.dumps(v) if _jsonable(v) else repr(v)}")
-    if not math.isfinite(v):
-        _fail(where, f"must be finite, got {v}")
-    return float(v)
-
-
-def _jsonable(v) -> bool:
-    try:
-        json.dumps(v)
-        return True
-    except (TypeError, ValueError):
-        return False
-
-
-def _vector(v: Any, n: int | None, where: str) -> list[float]:
-    if not isinstance(v, (list, tuple)):
-        _fail(where, f"must be a list of {n if n else 'some'} numbers")
-    if n is not None and len(v) != n:
-        _fail(where, f"must have {n} numbers, got {len(v)}")
-    return [_number(x, f"{where}[{i}]") for i, x in enumerate(v)]
-
-
-def _check_fields(d: dict, allowed: set, where: str):
-    for k in d:
-        if k not in allowed:
-            _fail(f"{where}{k}", f"unknown field (allowed: {', '.join(sorted(allowed))})")
+# the field helpers live in vsgate.planner.fields (shared with the program validator)
+_fail, _number, _vector, _check_fields, _jsonable = fail, number, vector, check_fields, jsonable
 
 
 def decode(payload: str | bytes | dict) -> dict:
@@ -139,24 +112,14 @@ def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
         _fail("profile", "must be a profile name")
     if "path" not in d:
         _fail("path", "missing")
-    path = _parse_path(d["path"], profile)
+    scales = limit_scales(d.get("limits", {}), "limits", dict.fromkeys(LIMIT_FIELDS, 1.0))
+    path = _parse_path(d["path"], profile, scales)
 
     grid = d.get("grid", 1000)
     if isinstance(grid, bool) or not isinstance(grid, int):
         _fail("grid", f"must be an integer number of segments, got {grid!r}")
     if not 2 <= grid <= MAX_GRID:
         _fail("grid", f"must be in [2, {MAX_GRID}], got {grid}")
-
-    limits = d.get("limits", {})
-    if not isinstance(limits, dict):
-        _fail("limits", "must be an object")
-    _check_fields(limits, set(LIMIT_FIELDS), "limits.")
-    scales = {}
-    for k in LIMIT_FIELDS:
-        v = _number(limits.get(k, 1.0), f"limits.{k}")
-        if not 0 < v <= 1:
-            _fail(f"limits.{k}", f"must be in (0, 1] (a fraction of the profile's limit), got {v}")
-        scales[k] = v
 
     period = d.get("servo_period")
     if period is not None:
@@ -206,12 +169,14 @@ def _parse_method(m: Any) -> VsOptions:
     return opts
 
 
-def _parse_path(p: Any, profile) -> dict:
+def _parse_path(p: Any, profile, scales: dict[str, float]) -> dict:
     if not isinstance(p, dict):
         _fail("path", "must be an object with a \"kind\"")
     kind = p.get("kind")
     if kind not in PATH_FIELDS:
         _fail("path.kind", f"must be one of {', '.join(PATH_FIELDS)}, got {kind!r}")
+    if kind == "program":
+        return parse_program(p, profile, scales)
     _check_fields(p, PATH_FIELDS[kind], "path.")
     dof = profile.dof if profile is not None else None
     out: dict = {"kind": kind}

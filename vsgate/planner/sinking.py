@@ -106,9 +106,12 @@ class VelocitySinking:
     """
 
     def __init__(self, rows: Rows, s: np.ndarray, options: VsOptions, x_start: float = 0.0, x_end: float = 0.0,
-                 mid_rows: Rows | None = None):
+                 mid_rows: Rows | None = None, rest_points: np.ndarray | None = None):
         self.rows, self.s, self.options = rows, s, options
         self.x_start, self.x_end = x_start, x_end
+        # interior grid indices where the path is meant to be at rest (a program's exact stops): ṡ = 0 is
+        # forced there by a cap of 0 and is not a degenerate result
+        self.rest_points = np.zeros(0, dtype=int) if rest_points is None else np.asarray(rest_points, dtype=int)
         static_feasibility(rows, s)
         if mid_rows is not None:
             static_feasibility(mid_rows, 0.5 * (s[:-1] + s[1:]))
@@ -136,6 +139,9 @@ class VelocitySinking:
         next solution is at least as fast: the rounds only ever gain (``refine_rounds``).
         """
         base = self.mmv if cap is None else np.minimum(self.mmv, cap)
+        if self.rest_points.size:
+            base = base.copy()
+            base[self.rest_points] = 0.0
         best = self._run(np.minimum(base, self.seg_rows.caps), keep_history)
         if not self.seg_rows.has_coupled:
             return best
@@ -160,9 +166,13 @@ class VelocitySinking:
     def _check_moving(self, g: GridProfile) -> GridProfile:
         """Refuse a profile that stops inside the path (a degenerate result of a coarse grid)."""
         inner = g.x[1:-1]
+        if self.rest_points.size:
+            keep = np.ones(len(g.x), bool)
+            keep[self.rest_points] = False
+            inner = g.x[keep][1:-1]
         scale = max(float(np.max(g.x)), 1e-300)
         if inner.size and (np.min(inner) <= 1e-12 * scale or not np.isfinite(g.duration())):
-            i = int(np.argmin(inner)) + 1
+            i = int(np.argmin(np.where(np.isin(np.arange(len(g.x)), self.rest_points), np.inf, g.x)[1:-1])) + 1
             raise InfeasibleError(f"the velocity profile comes to rest inside the path at s = {self.s[i]:.6g} "
                                   f"(ṡ = {np.sqrt(max(g.x[i], 0.0)):.3g}); the grid is too coarse for these limits "
                                   f"there: use more grid segments")

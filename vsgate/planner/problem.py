@@ -1,0 +1,62 @@
+"""The planner's input after parsing: a path with its limits on a grid (SI units, scaled limits).
+
+``Problem`` is one path with one set of limits; ``vsgate.planner.program_problem.ProgramProblem`` is a
+robot program (per-move limits, exact stops as interior rest points) with the same interface, which
+``vsgate.planner.planning.solve_problem`` runs unchanged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vsgate.planner.constraints import JointTorqueConstraint, Rows
+from vsgate.planner.grid_rows import grid_rows
+from vsgate.planner.jerk import ThirdOrder
+from vsgate.planner.paths import Path
+from vsgate.planner.sinking import VelocitySinking
+from vsgate.profile import Profile
+
+
+@dataclass
+class Problem:
+    """A path with its limits: the planner's input after parsing (SI units, scaled limits)."""
+
+    profile: Profile
+    path: Path
+    constraints: list
+    grid: int
+    jerk: np.ndarray | None = None  # (dof,) rad/s³ (inf: no limit on that joint); None: second order
+
+    def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
+        """The jerk stage on the same rows, or None without jerk limits."""
+        if self.jerk is None:
+            return None
+        kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
+        return ThirdOrder(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
+
+    @property
+    def torque(self) -> JointTorqueConstraint:
+        return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
+
+    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
+        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``."""
+        return grid_rows(self.path, self.constraints, self.grid)
+
+    def algorithm(self, method) -> VelocitySinking:
+        """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""
+        s, rows, mid = self.grid_rows()
+        return VelocitySinking(rows, s, method, mid_rows=mid, rest_points=self.rest_points)
+
+    @property
+    def rest_points(self) -> np.ndarray:
+        """Grid indices inside the path where the plan must be at rest (none on a single path)."""
+        return np.zeros(0, dtype=int)
+
+    def bound_factor(self, limit: str, s: np.ndarray) -> np.ndarray | float:
+        """Factor on the constraints' bounds at path coordinates s, per limit kind (1: they are the bounds)."""
+        return 1.0
+
+    def describe(self, timed, samples) -> dict:
+        """What the plan report adds for this problem (nothing on a single path)."""
+        return {}

@@ -1,0 +1,116 @@
+"""A robot program as one planning problem: one path, per-move limits, exact stops as rest points.
+
+Rows: every piece (``vsgate.planner.program``) gets its own grid of ``piece.grid`` segments and its
+own constraint rows with its move's limit scales, so the work grows linearly with the program. The
+grids are laid end to end (at a boundary the rows of the piece starting there), and one VS run solves
+the whole program: the exact stops are grid points with a velocity cap of 0 (``rest_points``), the
+blends are ordinary stretches of the path. The servo-sample check divides by the scales of the move
+each sample is on (``bound_factor``). The report adds per-move and per-blend s and t (``describe``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vsgate.errors import RequestError
+from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
+                                        Rows)
+from vsgate.planner.dynamics import InverseDynamics
+from vsgate.planner.grid_rows import grid_rows
+from vsgate.planner.problem import Problem
+from vsgate.planner.program_build import Program, build_program
+
+
+def limit_constraints(profile, scales: dict, friction: bool, dynamics: InverseDynamics | None = None) -> list:
+    """Velocity, acceleration and torque constraints at the given scales (fractions of the profile's)."""
+    return [
+        JointVelocityConstraint(profile.velocity_limits * scales["velocity_scale"]),
+        JointAccelerationConstraint(profile.acceleration_limits * scales["acceleration_scale"]),
+        JointTorqueConstraint(profile.model, profile.torque_limits * scales["torque_scale"],
+                              coulomb=profile.coulomb_friction if friction else None,
+                              viscous=profile.viscous_friction if friction else None, inverse_dynamics=dynamics),
+    ]
+
+
+class ProgramProblem(Problem):
+    """``Problem`` over a ``Program``; ``constraints`` are the profile's unscaled limits (the per-move scales
+    enter through the rows and ``bound_factor``)."""
+
+    def __init__(self, profile, program: Program, moves: list[dict], friction: bool):
+        self.program, self.moves, self.friction = program, moves, friction
+        self._dynamics = InverseDynamics(profile.model)
+        unit = dict.fromkeys(("velocity_scale", "acceleration_scale", "torque_scale"), 1.0)
+        super().__init__(profile, program.path, limit_constraints(profile, unit, friction, self._dynamics),
+                         sum(p.grid for p in program.path.pieces), None)
+        self._rest = np.zeros(0, dtype=int)
+        self._s: np.ndarray | None = None
+
+    @property
+    def rest_points(self) -> np.ndarray:
+        return self._rest
+
+    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
+        parts_s, parts_rows, parts_mid = [], [], []
+        pieces = self.path.pieces
+        cache: dict[tuple, list] = {}
+        for i, piece in enumerate(pieces):
+            key = tuple(sorted(piece.limits.items()))
+            if key not in cache:
+                cache[key] = limit_constraints(self.profile, piece.limits, self.friction, self._dynamics)
+            s, rows, mid = grid_rows(piece.path, cache[key], piece.grid)
+            last = i == len(pieces) - 1
+            keep = slice(None) if last else slice(0, -1)  # the boundary point belongs to the next piece
+            parts_s.append(s[keep] + piece.start)
+            parts_rows.append(_take(rows, keep))
+            parts_mid.append(mid)
+        s = np.concatenate(parts_s)
+        self._s = s
+        self._rest = np.searchsorted(s, np.asarray(self.path.stops, float) - 1e-12)
+        return s, _concat(parts_rows), _concat(parts_mid)
+
+    def bound_factor(self, limit: str, s: np.ndarray) -> np.ndarray:
+        key = f"{limit}_scale"
+        if key not in self.path.pieces[0].limits:
+            return np.ones(len(s))
+        per_piece = np.array([p.limits[key] for p in self.path.pieces])
+        return per_piece[self.path.piece_index(s)]
+
+    def describe(self, timed, samples) -> dict:
+        """Per move and per blend: s (path units) and t (s, on the servo samples' time axis)."""
+        scale = samples.duration / timed.duration if timed.duration > 0 else 1.0
+
+        def t_at(s: float) -> float:
+            return float(np.interp(s, timed.s, timed.t) * scale)
+
+        moves = []
+        for k, (a, b) in enumerate(self.program.move_spans):
+            moves.append({"move": k, "kind": self.moves[k]["kind"], "s_start": a, "s_end": b,
+                          "t_start": t_at(a), "t_end": t_at(b), "duration": t_at(b) - t_at(a),
+                          "end": _end_kind(k, self.program, len(self.moves))})
+        blends = [{**b, "t_start": t_at(b["s_start"]), "t_end": t_at(b["s_end"])} for b in self.program.blends]
+        return {"program": {"moves": moves, "blends": blends, "stops": list(self.path.stops),
+                            "pieces": len(self.path.pieces)}}
+
+
+def _end_kind(k: int, program: Program, n: int) -> str:
+    if k == n - 1:
+        return "end"
+    return "blend" if any(b["after_move"] == k for b in program.blends) else "stop"
+
+
+def _take(rows: Rows, sel) -> Rows:
+    return Rows(rows.a[sel], rows.b[sel], rows.e[sel], rows.lo[sel], rows.hi[sel], rows.limit, rows.joint)
+
+
+def _concat(parts: list[Rows]) -> Rows:
+    first = parts[0]
+    return Rows(*(np.ascontiguousarray(np.vstack([getattr(p, f) for p in parts])) for f in ("a", "b", "e", "lo", "hi")),
+                first.limit, first.joint)
+
+
+def program_problem(req, profile) -> ProgramProblem:
+    """Build the program of a validated request (``req.path["kind"] == "program"``)."""
+    if profile.jerk_limits is not None:
+        raise RequestError(f"path.kind: programs are planned second order; profile {profile.name} has jerk "
+                           f"limits, which programs do not support yet")
+    program = build_program(req.path, profile, req.grid)
+    return ProgramProblem(profile, program, req.path["moves"], req.friction)
