@@ -68,6 +68,20 @@ def quaternion_to_rotation(quat_xyzw) -> np.ndarray:
     return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
 
+def _sample_points(length: float, spacing: float, breaks=()) -> np.ndarray:
+    """IK sample coordinates: at least MIN_SAMPLES, at most ``spacing`` apart, and every s in ``breaks``
+    among them (where the third derivative jumps, e.g. where a slerp starts, or where a program cuts the
+    path for a blend: the interpolant equals the IK solution exactly there)."""
+    inner = sorted(float(b) for b in breaks if 1e-9 < b < length - 1e-9)
+    knots = [0.0, *inner, float(length)]
+    n_total = max(MIN_SAMPLES, int(math.ceil(length / spacing)) + 1)
+    parts = []
+    for a, b in zip(knots[:-1], knots[1:]):
+        n = max(2, int(math.ceil((b - a) / length * (n_total - 1))) + 1)
+        parts.append(np.linspace(a, b, n)[:-1])
+    return np.concatenate([*parts, [float(length)]])
+
+
 def _fmt_point(p: np.ndarray) -> str:
     return "(" + ", ".join(f"{v:.4f}" for v in p) + ") m"
 
@@ -87,7 +101,7 @@ class CartesianPath(Path):
     length: float
 
     def __init__(self, profile: Profile, orientation=None, seed=None, *, ik_options: IKOptions | None = None,
-                 max_sample_spacing: float = MAX_SAMPLE_SPACING, orientation_law=None):
+                 max_sample_spacing: float = MAX_SAMPLE_SPACING, orientation_law=None, breaks=()):
         self.profile = profile
         self.dof = profile.dof
         if self.dof != 6:
@@ -105,8 +119,7 @@ class CartesianPath(Path):
         seed_q = profile.home if seed is None else _finite_vector(seed, self.dof, "seed", "rad")
         self.ik_options = ik_options or IKOptions()
         self.path_interval = np.array([0.0, float(self.length)])
-        n = max(MIN_SAMPLES, int(math.ceil(self.length / max_sample_spacing)) + 1)
-        self.samples_s = np.linspace(0.0, self.length, n)
+        self.samples_s = _sample_points(self.length, max_sample_spacing, breaks)
         self._kin = ToolKinematics(profile.model, profile.tool_frame)
         self._solve_samples(np.asarray(seed_q, dtype=float))
         self._build_interpolant()

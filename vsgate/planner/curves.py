@@ -83,10 +83,11 @@ class CurvePath(CartesianPath):
     """A curve followed by the tool point, with an orientation law (``vsgate.planner.orientation``),
     solved by IK from ``seed`` (rad): joint path q(s) with exact q', q'' (see ``vsgate.planner.cartesian``)."""
 
-    def __init__(self, profile, curve, orientation_law, seed, **kwargs):
+    def __init__(self, profile, curve, orientation_law, seed, breaks=(), **kwargs):
         self.curve = curve
         self.length = float(curve.length)
-        super().__init__(profile, seed=seed, orientation_law=orientation_law, **kwargs)
+        breaks = (*breaks, *getattr(orientation_law, "breaks", ()))
+        super().__init__(profile, seed=seed, orientation_law=orientation_law, breaks=breaks, **kwargs)
 
     def points(self, ss):
         return self.curve.points(ss)

@@ -46,6 +46,7 @@ class SlerpOrientation:
         self.angle = float(np.linalg.norm(rotvec))
         self.axis = rotvec / self.angle if self.angle > 1e-12 else np.array([0.0, 0.0, 1.0])
         self.axis_base = self.r0 @ self.axis  # Exp(aθ) fixes a, so the base-frame axis is constant
+        self.breaks = (self.s0, self.s1)  # σ‴ jumps here: the IK samples belong on them
 
     def at(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         width = self.s1 - self.s0

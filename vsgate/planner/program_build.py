@@ -127,7 +127,7 @@ def _build_move(k, m, q, kin, profile, r_start, r_end, built) -> BuiltMove:
             raise PathError(f"{where}.orientation: no room to turn the tool: the blends take the whole move")
         law = SlerpOrientation(r0, r1, ts, curve.length - te)
     try:
-        path = CurvePath(profile, curve, law, seed=q)
+        path = CurvePath(profile, curve, law, seed=q, breaks=(ts, curve.length - te))
     except PathError as exc:
         raise PathError(f"{where} ({m['kind']}): {exc}") from None
     return BuiltMove(k, "cartesian", path, curve.length, ts, te, room)
