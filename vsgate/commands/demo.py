@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-dir", metavar="DIR",
                         help="record the executions here (default $VSGATE_RECORDINGS or ./recordings)")
     parser.add_argument("--no-record", action="store_true", help="do not record the executions")
+    parser.add_argument("--sim-model", choices=("twin", "kinematic"), default="twin",
+                        help="simulated drives: the physical twin (default) or the fast kinematic model")
 
 
 def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
@@ -62,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         from vsgate.recording.writer import RecordingStore
 
         recordings = RecordingStore(args.record_dir)
-    motion = open_drive_side(profile, bus, sim_drives=True, recordings=recordings)
+    motion = open_drive_side(profile, bus, sim_drives=True, sim_model=args.sim_model, recordings=recordings)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     ok = True
     with Gateway(config, profile, motion, GatewayOptions(robot=profile.name)) as gateway, \

@@ -24,6 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="CAN bus: virtual:NAME, remote:ws://127.0.0.1:PORT or socketcan:can0")
     parser.add_argument("--sim-drives", action="store_true",
                         help="run the profile's simulated CiA 402 drives in-process on this bus")
+    parser.add_argument("--sim-model", choices=("twin", "kinematic"), default="twin",
+                        help="simulated drives: the physical twin (arm dynamics behind CSP cascades; default) or "
+                             "the fast kinematic model")
     add_zenoh_arguments(parser, default_mode=None)
     parser.add_argument("--name", help="ROBOT in the key expressions vsgate/ROBOT/* (default: the profile name)")
     parser.add_argument("--plan-processes", type=int, default=1, help="planner worker processes (default 1)")
@@ -85,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
             from vsgate.recording.writer import RecordingStore
 
             recordings = RecordingStore(args.record_dir, args.keep)
-        motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives, recordings=recordings)
+        motion = open_drive_side(profile, args.can, sim_drives=args.sim_drives, sim_model=args.sim_model,
+                                 recordings=recordings)
         try:
             gateway = Gateway(config, profile, motion,
                               GatewayOptions(robot=robot, plan_processes=args.plan_processes,

@@ -277,12 +277,12 @@ class LoopMotion:
             log.warning("on close: %s", problem)
 
 
-def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False,
+def open_drive_side(profile: Profile, can_spec: str, *, sim_drives: bool = False, sim_model: str = "kinematic",
                     boot_timeout: float = 5.0, sim_tick: float = 0.005, recordings=None) -> LoopMotion:
     """Open the bus ``can_spec``, optionally start the profile's simulated drives on it, boot the drives,
     start the servo loop and enable them (:class:`DriveSession`), and return the gateway's MotionController.
     Raises DriveError/RequestError naming the problem (everything opened so far is closed again)."""
-    session = DriveSession(profile, can_spec, RealTime(sim_tick), sim_drives=sim_drives,
+    session = DriveSession(profile, can_spec, RealTime(sim_tick), sim_drives=sim_drives, sim_model=sim_model,
                            boot_timeout=boot_timeout).open()
     try:
         return LoopMotion(session, recordings=recordings, bus_spec=can_spec)

@@ -52,15 +52,18 @@ class DriveSession:
 
     ``bus``: a CAN spec (``virtual:arm``, ``remote:ws://127.0.0.1:PORT/``, ``socketcan:can0``), a
     :class:`BusConfig`, or None for the profile's bus. ``sim_initial``: joint angles (rad) the simulated
-    drives start at (default the profile's home). ``streamer_options`` go to the loop's constructor.
+    drives start at (default the profile's home); ``sim_model`` is "kinematic" (fast, for tests that need
+    CiA 402 behaviour only) or "twin" (rigid-body dynamics behind CSP cascades, :mod:`drivers.sim.twin`).
+    ``streamer_options`` go to the loop's constructor.
     :meth:`open` unwinds everything it opened when any step fails; :meth:`close` disables the drives
     (unless told not to), then releases master, buses and simulation, and returns the problems met.
     """
 
     def __init__(self, profile: Profile, bus: str | BusConfig | None = None, timebase: Any = None, *,
                  sim_drives: bool = False, sim_initial: np.ndarray | None = None, boot_timeout: float = 5.0,
-                 sdo_timeout: float = 0.5, streamer_options: dict | None = None):
+                 sdo_timeout: float = 0.5, streamer_options: dict | None = None, sim_model: str = "kinematic"):
         self.profile = profile
+        self.sim_model = sim_model
         if isinstance(bus, str):
             bus = parse_can_spec(bus, profile.bus.bitrate)
         self.config: BusConfig = bus or profile.bus
@@ -88,7 +91,7 @@ class DriveSession:
                 # the drives' SYNC window: the profile's feedback window, not 1.5 periods: a stalling host
                 # (up to 60 ms here) must not trip it, and it is what the master supervises from its side too
                 self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial,
-                                  sync_loss_window=self.profile.streaming.feedback_timeout)
+                                  sync_loss_window=self.profile.streaming.feedback_timeout, model=self.sim_model)
                 self._closers.append(self.arm.close)
             self._open_drive_side(start_arm=True)
             self.loop.enable()
