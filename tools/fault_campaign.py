@@ -306,6 +306,9 @@ def nodes_named(state: dict | None) -> list[int]:
 
     text = json.dumps(state.get("cause")) + " " + str(state.get("fault") or "")
     named = {int(n) for n in re.findall(r"node (\d+)", text)}
+    for group in re.findall(r"nodes ((?:\d+(?:, | and )?)+)", text):
+        named |= {int(n) for n in re.findall(r"\d+", group)}
+    named |= {int(n) for n in state.get("silent_nodes") or []}
     named |= {d["node_id"] for d in state.get("drives", []) if d.get("state") not in ("operation_enabled",)
               and d.get("state") in ("unknown", "lost", "fault", "fault_reaction_active", "undefined")}
     return sorted(named)
@@ -451,7 +454,8 @@ def answers_while_bus_down(rig: Rig) -> dict[str, str]:
 # --------------------------------------------------------------------------- the campaign
 RUNNERS: dict[str, tuple[Callable, dict]] = {
     "stop": (case_stop, {}),
-    "following_error": (case_following_error, {}),
+    # the kinematic axis model (a 25 Hz tracking loop) lags a fast move by several mrad: a 2 mrad window trips
+    "following_error": (case_following_error, {"sim_args": ("--model", "kinematic")}),
     "flood": (case_flood, {}),
     "bad_inputs": (case_bad_inputs, {}),
     "client_gone": (case_client_gone, {}),
@@ -469,7 +473,7 @@ def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> Ca
     for i in range(runs):
         saved = PROFILE
         tmp = None
-        if case == "following_error":  # a tiny window so the drives' lag trips it
+        if case == "following_error":  # a tiny following error window (0x6065) so the drives' lag trips it
             tmp = tempfile.TemporaryDirectory(prefix="vsgate-fc-profile-")
             PROFILE = str(profile_copy("ur10", Path(tmp.name), following_error_window=0.002))
         try:

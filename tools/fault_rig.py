@@ -240,8 +240,8 @@ class Sniffer:
         self._thread.join(2)
         try:
             self.bus.shutdown()
-        except Exception:  # noqa: BLE001
-            pass
+        except Exception:  # noqa: BLE001 - the server is gone; python-can must not retry in __del__
+            self.bus._is_shutdown = True
 
 
 def is_gateway_frame(f: Frame) -> bool:
@@ -438,9 +438,12 @@ class Rig:
             self.known.setdefault(pid, (st[1], what))
 
     def track(self) -> None:
-        """Remember every descendant of this process (planner workers, resource tracker, bus server child...)."""
-        for pid, start in descendants(os.getpid()).items():
-            self.known.setdefault(pid, (start, proc_cmdline(pid)[:80]))
+        """Remember every living descendant of this rig's processes (the gateway's planner workers and
+        resource tracker, ...); other rigs of the same caller are not this rig's business."""
+        roots = [pid for pid, (start, _) in list(self.known.items()) if alive(pid, start)]
+        for root in roots:
+            for pid, start in descendants(root).items():
+                self.known.setdefault(pid, (start, proc_cmdline(pid)[:80]))
 
     # ------------------------------------------------------------------ motion helpers
     def start_slow_motion(self, scale: float = 0.1) -> tuple[str, float]:
