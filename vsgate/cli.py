@@ -16,6 +16,7 @@ from vsgate.errors import VsgateError
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("vsgate.commands.plan", "plan a time-optimal trajectory from a JSON request"),
+    "schema": ("vsgate.commands.schema", "print the plan request schema as a JSON Schema document"),
     "sim-drives": ("vsgate.commands.sim_drives", "run a profile's simulated CiA 402 drives on a CAN bus"),
     "serve": ("vsgate.commands.serve", "run the gateway: plan/execute/stop/state over Zenoh"),
     "client": ("vsgate.commands.client", "talk to a running gateway over Zenoh"),
