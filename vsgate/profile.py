@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from vsgate.errors import ProfileError
+from vsgate.errors import ProfileError, RequestError
 
 #: CANopen node id of the gateway itself (heartbeat producer); drives must not use it
 GATEWAY_NODE_ID = 127
@@ -388,3 +388,20 @@ class _JointSpec:
     coulomb: float  # N·m
     viscous: float  # N·m·s/rad
     drive: DriveMapping
+
+
+def parse_joint_positions(text: str, dof: int, name: str) -> list[float]:
+    """``"0,-1.9,..."`` -> ``dof`` finite floats (rad); errors name ``name`` and the bad entry."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != dof:
+        raise RequestError(f"{name}: expected {dof} comma-separated joint positions (rad), got {len(parts)}")
+    values = []
+    for i, p in enumerate(parts):
+        try:
+            v = float(p)
+        except ValueError:
+            raise RequestError(f"{name}[{i}]: {p!r} is not a number") from None
+        if not math.isfinite(v):
+            raise RequestError(f"{name}[{i}]: {p!r} is not a finite number")
+        values.append(v)
+    return values

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
 import threading
@@ -48,23 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="log drive events at INFO level (default: warnings: faults, EMCY causes, lost heartbeats)")
 
 
-def parse_initial(text: str, dof: int) -> list[float]:
-    """``"0,-1.9,..."`` -> list of ``dof`` finite floats (rad); errors name the bad entry."""
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) != dof:
-        raise RequestError(f"--initial: expected {dof} comma-separated joint positions (rad), got {len(parts)}")
-    values = []
-    for i, p in enumerate(parts):
-        try:
-            v = float(p)
-        except ValueError:
-            raise RequestError(f"--initial[{i}]: {p!r} is not a number") from None
-        if not math.isfinite(v):
-            raise RequestError(f"--initial[{i}]: {p!r} is not a finite number")
-        values.append(v)
-    return values
-
-
 #: how often a lost bus is tried again (s)
 RECONNECT_PERIOD = 1.0
 
@@ -96,10 +78,10 @@ def _ride_out_bus_loss(arm, config, server, stop: threading.Event) -> None:
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import RemoteBusServer, format_can_spec, open_bus, parse_can_spec
     from drivers.sim.arm import SimArm
-    from vsgate.profile import load_profile
+    from vsgate.profile import load_profile, parse_joint_positions
 
     profile = load_profile(args.profile)
-    initial = parse_initial(args.initial, profile.dof) if args.initial is not None else None
+    initial = parse_joint_positions(args.initial, profile.dof, "--initial") if args.initial is not None else None
     if args.tick is None or not 0 < args.tick <= 0.05:
         raise RequestError(f"--tick: {args.tick} must be in (0, 0.05] s")
     if args.heartbeat_ms is not None and not 0 <= args.heartbeat_ms <= 0xFFFF:

@@ -26,7 +26,8 @@ import numpy as np
 from vsgate.errors import VsgateError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.recording.writer import RecordingStore
-from vsgate.replay.options import ReplayOptions, parse_joint_positions
+from vsgate.profile import parse_joint_positions
+from vsgate.replay.options import ReplayOptions
 from vsgate.replay.prepare import ReplayPlan
 from vsgate.replay.verify import Verification, verify_run
 from vsgate.streaming.checks import check_start, sent_positions, to_counts
@@ -117,7 +118,7 @@ def sim_start(plan: ReplayPlan, options: ReplayOptions) -> np.ndarray | None:
     if not options.sim_drives:
         return None
     if options.sim_initial is not None:
-        return np.array(parse_joint_positions(options.sim_initial, plan.profile.dof))
+        return np.array(parse_joint_positions(options.sim_initial, plan.profile.dof, "--sim-initial"))
     first = SampledTrajectory(q=plan.trajectory.q[:1], period=plan.trajectory.period)
     return sent_positions(first, plan.profile)[0]
 

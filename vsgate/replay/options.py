@@ -48,18 +48,3 @@ class ReplayOptions:
         return self
 
 
-def parse_joint_positions(text: str, dof: int, name: str = "--sim-initial") -> list[float]:
-    """``"0,-1.9,..."`` -> ``dof`` finite floats (rad); errors name ``name`` and the bad entry."""
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) != dof:
-        raise RequestError(f"{name}: expected {dof} comma-separated joint positions (rad), got {len(parts)}")
-    values = []
-    for i, p in enumerate(parts):
-        try:
-            v = float(p)
-        except ValueError:
-            raise RequestError(f"{name}[{i}]: {p!r} is not a number") from None
-        if not math.isfinite(v):
-            raise RequestError(f"{name}[{i}]: {p!r} is not a finite number")
-        values.append(v)
-    return values
