@@ -1,6 +1,6 @@
 """CAN bus factory: one place that turns a bus selection into a python-can bus.
 
-Everything above this module (drivers, streamer, simulated drives) takes a
+Everything above this module (drivers, servo loop, simulated drives) takes a
 ``can.BusABC`` and never asks which kind it is.
 
 Bus selections, as ``--can INTERFACE:CHANNEL`` strings or a profile's

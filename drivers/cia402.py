@@ -2,7 +2,7 @@
 
 One :class:`Cia402Drive` wraps one ``canopen.RemoteNode``. Everything here is
 acyclic (SDO and NMT); the cyclic traffic (RPDO1 + SYNC out, TPDO1 in) belongs
-to :mod:`vsgate.streaming.streamer` and :mod:`drivers.cia402_monitor`.
+to the servo loop (:mod:`vsgate.streaming.servo_loop`) and :mod:`drivers.cia402_monitor`.
 
 Units: the drive works in counts (0x607A, 0x6064, 0x607D, 0x6065); this class
 converts from the joint's SI values (rad) with the profile's
@@ -235,7 +235,7 @@ class Cia402Drive:
                              "error behaviour (communication error: pre-operational)",
                              "the drive's NMT state after a lost heartbeat is its vendor default")
         # 2: slow down on the quick stop ramp, then switch on disabled (quick stop active is reported
-        # during the ramp; the streamer and the gateway accept both states as stopped)
+        # during the ramp; the servo loop and the gateway accept both states as stopped)
         self._write_optional(QuickStopOptionCode.INDEX, None, QuickStopOptionCode.QUICK_STOP_RAMP,
                              "quick stop option code (quick stop ramp)", "how the drive quick-stops is its vendor default")
         self._write_optional(FaultReactionOptionCode.INDEX, None, FaultReactionOptionCode.QUICK_STOP_RAMP,

@@ -2,7 +2,7 @@
 
 Each consumer is subscribed to the canopen ``Network`` and runs its callback
 in the python-can notifier thread. Callbacks only store values and set flags
-(no bus traffic, no locks held for long); the streamer's cycle calls
+(no bus traffic, no locks held for long); the servo loop's cycle calls
 :meth:`FaultMonitor.check` once per servo cycle, so a fault frame received at
 any time is acted on at the next cycle start, i.e. within one servo period.
 

@@ -105,7 +105,7 @@ class Cia402Master:
     """Master of ``profile``'s drives on ``bus`` (any python-can bus; see :mod:`drivers.bus`).
 
     ``clock`` (monotonic seconds) stamps supervision events (heartbeat, EMCY,
-    TPDO1 arrival) and must be the streamer's clock; ``timeout`` (s) bounds
+    TPDO1 arrival) and must be the servo loop's clock; ``timeout`` (s) bounds
     every boot wait and state-machine transition, measured in real time;
     ``sleep`` is called between polls during those waits (inject one that
     advances a manual clock and ticks simulated drives in tests). ``sdo_timeout``

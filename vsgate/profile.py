@@ -45,7 +45,7 @@ from vsgate.errors import ProfileError, RequestError
 GATEWAY_NODE_ID = 127
 INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 #: relative slack on velocity limits for finite differences of setpoints; the master writes the drives'
-#: 0x607F max profile velocity with the same slack, so a step the streamer accepts is one the drive accepts
+#: 0x607F max profile velocity with the same slack, so a step the servo loop accepts is one the drive accepts
 VELOCITY_TOLERANCE = 1e-3
 
 PROFILES_DIR = Path(os.environ.get("VSGATE_PROFILES", Path(__file__).resolve().parent.parent / "profiles"))

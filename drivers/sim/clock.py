@@ -1,6 +1,6 @@
 """Deterministic time for simulated drives: a manual clock and the one lock-step pacer.
 
-Tests, replay and the streamer benchmark share :class:`Lockstep`: it is the ``sleep`` injected into
+Tests, replay and the servo-loop benchmark share :class:`Lockstep`: it is the ``sleep`` injected into
 the master and the servo loop, so every cycle runs as fast as the CPU allows and no wall-clock figure
 means anything under it. Times are in seconds.
 """

@@ -12,7 +12,7 @@ the drive feedback per joint, from the recording's feedback (recordings replayed
 setpoints.
 
 Exit codes: 0 done; those of :mod:`vsgate.errors` for a refusal before motion (2 bad file or option,
-7 a safety check, ...); 6 a fault stopped the arm; 130 Ctrl-C or SIGTERM (the streamer quick-stopped
+7 a safety check, ...); 6 a fault stopped the arm; 130 Ctrl-C or SIGTERM (the servo loop quick-stopped
 every drive). Time: :func:`main` takes a ``timebase`` (clock, sleep) so tests run in lockstep with a
 manual clock; the default is real time.
 """
@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The parser of the ``vsgate-replay`` console script."""
     p = argparse.ArgumentParser(prog=PROG, description="Replay a recorded execution or a plan file cyclically "
-                                                       "through vsgate's streamer and safety checks.")
+                                                       "through vsgate's servo loop and safety checks.")
     add_arguments(p)
     return p
 

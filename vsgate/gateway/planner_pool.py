@@ -1,6 +1,6 @@
 """Planning off the servo thread: ``vsgate.plan`` in worker processes.
 
-The CSP streamer is a Python thread; a planner running in the same interpreter
+The servo loop is a Python thread; a planner running in the same interpreter
 competes with it for the GIL and shows up as servo-cycle lateness. The gateway
 therefore plans in a small pool of *spawned* processes (never forked: the
 parent holds Zenoh and CAN threads). ``processes=0`` plans in the calling

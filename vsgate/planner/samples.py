@@ -1,6 +1,6 @@
 """The one trajectory type: joint setpoints sampled every servo period.
 
-The planner produces it (:func:`vsgate.planner.trajectory.resample`), the streamer checks and sends it,
+The planner produces it (:func:`vsgate.planner.trajectory.resample`), the servo loop checks and sends it,
 the recorder writes it and replay reads it back. Sample k is at t = k·period (s). Joint arrays are
 (n_samples, dof) in URDF joint order: q rad, qd rad/s, qdd rad/s², tau N·m. Path quantities s, sd, sdd
 (path coordinate and its first two time derivatives, in the path's own unit: rad of joint-space chord

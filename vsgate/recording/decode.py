@@ -1,10 +1,10 @@
 """Frames to servo cycles: :func:`decode_cycles` and the numbered candump reader :func:`numbered_log`.
 
-A servo cycle is the RPDO1 frames the streamer sends (controlword + 0x607A target position, one per
+A servo cycle is the RPDO1 frames the servo loop sends (controlword + 0x607A target position, one per
 drive) followed by the SYNC that makes the drives latch them; TPDO1 frames (statusword + 0x6064
 position actual value) after that SYNC are the drives' answer to it (a drive's second answer while the
 next cycle's RPDO1 are pending belongs to the next SYNC: the notifier thread can log it before the
-streamer has logged its copy of that SYNC). Sent frames are stamped by the streamer, received ones by
+servo loop has logged its copy of that SYNC). Sent frames are stamped by the servo loop, received ones by
 the bus backend, so timestamps are checked per direction. Every inconsistency (unknown node, two RPDO1
 to one node in a cycle, a SYNC without every drive's RPDO1, timestamps going back, RPDO1 after the last
 SYNC) is a :class:`vsgate.errors.RequestError` naming the file, line and node.
@@ -73,7 +73,7 @@ class _CycleDecoder:
         self.pending_line: int | None = None
 
     def check_order(self, msg: can.Message, where: str) -> None:
-        """Sent frames are stamped by the streamer, received ones by the bus: each direction is monotonic,
+        """Sent frames are stamped by the servo loop, received ones by the bus: each direction is monotonic,
         the two interleave with small inversions."""
         ts = msg.timestamp
         prev = self.last_ts.get(msg.is_rx)
@@ -124,7 +124,7 @@ class _CycleDecoder:
         sw, pos = TPDO1_STRUCT.unpack(bytes(msg.data))
         if not math.isnan(self.fb[-1][j]) and any(t is not None for t in self.pending_t):
             # the answer to the SYNC about to be logged (the notifier thread logged it before the
-            # streamer logged its copy of that SYNC)
+            # servo loop logged its copy of that SYNC)
             self.pending_fb[j], self.pending_sw[j] = float(pos), sw
         else:
             self.fb[-1][j], self.sws[-1][j] = float(pos), sw

@@ -3,7 +3,7 @@
 A recording is two files with the same stem in a recordings directory:
 
 ``<stem>.log``
-    every CAN frame the streamer sent (direction ``T``) and received during
+    every CAN frame the servo loop sent (direction ``T``) and received during
     the run (direction ``R``), in the candump ``-L`` text format
     (``(1765560000.123456) vsgate 201#0F00A0860100 T``), written and read with
     python-can's ``can.Logger`` / ``can.LogReader``. Why candump ``.log``: it

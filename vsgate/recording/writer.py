@@ -84,10 +84,10 @@ class Recorder(can.Listener):
     """Writes every frame it gets to a candump log and, on :meth:`finish`, completes the sidecar.
 
     Hand it to :class:`vsgate.streaming.servo_loop.ServoLoop` as ``recorder`` (``loop.recorder = rec``, before submitting): the
-    streamer passes the frames it sends (streaming thread) and the master's notifier the frames received
+    servo loop passes the frames it sends (its thread) and the master's notifier the frames received
     (notifier thread); both only enqueue, in arrival order, and a writer thread of the recorder does the
     file I/O. A write error (disk full) never reaches the
-    streamer: it is counted, logged and written to the sidecar (``write_errors``, ``write_error``).
+    servo loop: it is counted, logged and written to the sidecar (``write_errors``, ``write_error``).
     """
 
     def __init__(self, log_path: Path, sidecar_path: Path, sidecar: dict, channel: str = LOG_CHANNEL):

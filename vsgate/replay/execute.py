@@ -4,7 +4,7 @@ Open the bus (with ``sim_drives``: the profile's simulated drives in this proces
 setpoint unless ``sim_initial``), boot and enable the drives (:class:`vsgate.streaming.session.DriveSession`),
 refuse a first setpoint too far from the actual positions (:func:`vsgate.streaming.checks.check_start`,
 every joint listed with its distance), then stream every loop and return move through the session's
-streamer (which repeats its own pre-motion checks before each run). Each run is recorded
+servo loop (which repeats its own pre-motion checks before each run). Each run is recorded
 (:class:`vsgate.recording.writer.RecordingStore`; the replayed file is protected from retention).
 
 Ctrl-C or SIGTERM: the servo loop quick-stops every drive. A fault: the servo loop stops the arm. At the

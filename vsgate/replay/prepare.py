@@ -83,7 +83,7 @@ def retime(traj: SampledTrajectory, rate: float) -> tuple[SampledTrajectory, flo
 
 
 def check_replayable(traj: SampledTrajectory, profile: Profile) -> tuple[BusLoad, np.ndarray, np.ndarray]:
-    """The streamer's checks (shape, period, position and velocity limits in counts, bus load) plus the
+    """The servo loop's checks (shape, period, position and velocity limits in counts, bus load) plus the
     acceleration check. Returns (bus load, peak |velocity|, peak |acceleration|) per joint."""
     check_shape(traj, profile)
     counts = to_counts(traj, profile)
@@ -103,7 +103,7 @@ def loop_gap(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
 def seam_limit(profile: Profile, period: float) -> np.ndarray:
     """Largest per-joint jump (rad) between the end of one loop and the start of the next that stays within
     the acceleration limit: from rest, one step d and back to rest is a finite-difference acceleration of
-    d / period² (plus count rounding). Tighter than the streamer's start tolerance, which bounds a jump
+    d / period² (plus count rounding). Tighter than the servo loop's start tolerance, which bounds a jump
     by the velocity limit only."""
     return (profile.acceleration_limits * (1.0 + ACCELERATION_TOLERANCE) + rounding_acceleration(profile, period)) \
         * period ** 2

@@ -1,4 +1,4 @@
-"""Checks a sampled trajectory must pass before its first frame is sent: all of them, the streamer's
+"""Checks a sampled trajectory must pass before its first frame is sent: all of them, the servo loop's
 (shape, position and velocity limits, start position) and those only replay applies (finite-difference
 acceleration and joint torque of setpoints that were re-timed or cropped); the bus load is
 :mod:`vsgate.streaming.busload`.

@@ -1,6 +1,6 @@
 """One bring-up of the drive side: bus, optional simulated arm, master booted, servo loop, drives enabled.
 
-The gateway, replay, the streamer benchmark and the tests all open the drives through
+The gateway, replay, the servo-loop benchmark and the tests all open the drives through
 :class:`DriveSession`, on one time base: :class:`RealTime` (monotonic clock, ``time.sleep``,
 SCHED_FIFO where allowed) or :class:`drivers.sim.clock.Lockstep` (a manual clock paced by the
 simulated drives' answers, for deterministic tests).
