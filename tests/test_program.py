@@ -224,3 +224,37 @@ def test_cli_names_the_move_on_bad_input(tmp_path):
                           timeout=60, cwd=ROOT)
     assert proc.returncode == 2
     assert "path.moves[1].kind: must be one of" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_the_gateway_plan_path_takes_programs_unchanged():
+    """The gateway's planner workers call ``planner_pool.plan_request``: a program goes through as it is."""
+    from vsgate.gateway.planner_pool import plan_request
+
+    res = plan_request(program([{"kind": "joint", "target": A, "blend": 0.1}, {"kind": "joint", "target": B}]))
+    assert res.report["path_kind"] == "program" and len(res.report["program"]["blends"]) == 1
+    json.dumps(res.report)  # the reply carries the report as JSON
+    np.testing.assert_allclose(res.samples.q[-1], B, atol=1e-9)
+
+
+def test_exact_stops_make_the_program_the_moves_end_to_end(home_point):
+    """At a stop the arriving and the leaving segment each see their own move's limits (the stop row):
+    with every corner a stop, each move takes exactly as long as planned alone from its start."""
+    moves = [{"kind": "linear", "target": (home_point + [-0.15, 0.0, 0.0]).tolist()},
+             {"kind": "joint", "target": A},
+             {"kind": "linear", "target": "next", "limits": {"acceleration_scale": 0.5}},
+             {"kind": "joint", "target": HOME}]
+    p0 = vsgate.plan(program(moves[:2], grid=50))
+    a_point = ToolKinematics(p0.profile.model, p0.profile.tool_frame).pose(np.array(A)).translation
+    moves[2]["target"] = (a_point + [0.0, 0.0, -0.1]).tolist()
+    p = vsgate.plan(program(moves, grid=50))
+    from vsgate.planner.trajectory import TimedProfile
+
+    timed = TimedProfile(p.grid.s, p.grid.x)
+    spans = p.report["program"]["moves"]
+    for k, (m, span) in enumerate(zip(moves, spans)):
+        start = p.path(np.array([span["s_start"]]))[0].tolist()
+        alone = vsgate.plan({"profile": "ur10", "grid": 50,
+                             "path": {"kind": "program", "start": start, "moves": [m]}})
+        t = np.interp([span["s_start"], span["s_end"]], timed.s, timed.t)
+        assert t[1] - t[0] == pytest.approx(alone.report["grid_duration"], rel=1e-9), k
+    assert p.report["repair_rounds"] == 0

@@ -52,13 +52,18 @@ class ProgramProblem(Problem):
         parts_s, parts_rows, parts_mid = [], [], []
         pieces = self.path.pieces
         cache: dict[tuple, list] = {}
+        stops = {round(x, 12) for x in self.path.stops}
+        left_end = None  # rows of the previous piece at its last point
         for i, piece in enumerate(pieces):
             key = tuple(sorted(piece.limits.items()))
             if key not in cache:
                 cache[key] = limit_constraints(self.profile, piece.limits, self.friction, self._dynamics)
             s, rows, mid = grid_rows(piece.path, cache[key], piece.grid)
+            if left_end is not None and round(piece.start, 12) in stops:
+                rows = _with_stop_row(left_end, rows)
             last = i == len(pieces) - 1
             keep = slice(None) if last else slice(0, -1)  # the boundary point belongs to the next piece
+            left_end = _take(rows, slice(-1, None))
             parts_s.append(s[keep] + piece.start)
             parts_rows.append(_take(rows, keep))
             parts_mid.append(mid)
@@ -95,6 +100,39 @@ def _end_kind(k: int, program: Program, n: int) -> str:
     if k == n - 1:
         return "end"
     return "blend" if any(b["after_move"] == k for b in program.blends) else "stop"
+
+
+def _with_stop_row(left: Rows, right: Rows) -> Rows:
+    """``right`` with its first point's rows made right for both segments at an exact stop.
+
+    At a stop x = ṡ² = 0, so a row there reads lo ≤ a·s̈ ≤ hi, with the left piece's (a, lo, hi) for the
+    segment that arrives (s̈ ≤ 0: only its lower end L binds) and the right piece's for the one that
+    leaves (s̈ ≥ 0: only its upper end U binds). The single row L_left ≤ s̈ ≤ U_right is exact for both,
+    as L ≤ 0 ≤ U (the path can rest there). Velocity rows (x only) hold at x = 0 whichever side they are.
+    """
+    a, b, e, lo, hi = (np.array(arr, dtype=float) for arr in (right.a, right.b, right.e, right.lo, right.hi))
+    kin = ~right.velocity_mask
+    up = _u_bounds(right, upper=True)
+    down = _u_bounds(left, upper=False)
+    both_free = ~np.isfinite(up) & ~np.isfinite(down)
+    sel = kin & ~both_free
+    a[0, sel], b[0, kin], e[0, kin] = 1.0, 0.0, 0.0
+    lo[0, sel], hi[0, sel] = down[sel], up[sel]
+    free = kin & both_free  # no bound on s̈ from either side: a neutral row that holds for every s̈
+    a[0, free], lo[0, free], hi[0, free] = 0.0, -1.0, 1.0
+    return Rows(a, b, e, lo, hi, right.limit, right.joint)
+
+
+def _u_bounds(rows: Rows, upper: bool) -> np.ndarray:
+    """Per row at the first point of ``rows`` (at x = 0): the upper (or lower) end of its s̈ interval."""
+    a, lo, hi = rows.a[0], rows.lo[0], rows.hi[0]
+    eps = 1e-12 * max(1.0, float(np.abs(a).max()))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if upper:
+            out = np.where(a > eps, hi / a, np.where(a < -eps, lo / a, np.inf))
+        else:
+            out = np.where(a > eps, lo / a, np.where(a < -eps, hi / a, -np.inf))
+    return np.where(np.isnan(out), np.inf if upper else -np.inf, out)
 
 
 def _take(rows: Rows, sel) -> Rows:
