@@ -12,6 +12,11 @@ With jerk limits (a profile's ``jerk`` keys × the request's ``limits.jerk_scale
 upper bound of the jerk stage (``vsgate.planner.jerk``), which makes the plan: continuous joint
 accelerations, |q⃛| ≤ J at every sample (checked by finite differences of the sampled q̈, limit kind
 "jerk"). Without them plans are second order, as before.
+
+Robot programs (``"path": {"kind": "program"}``) are one ``ProgramProblem``
+(``vsgate.planner.program_problem``) through the same ``solve_problem``: exact stops are rest points of
+the one VS run, per-move limits are in the rows and in the sample check (``Problem.bound_factor``), and
+the report gains a ``"program"`` entry (``Problem.describe``).
 """
 from __future__ import annotations
 

@@ -8,10 +8,12 @@ move with an ``orientation`` turns the tool by slerp over its part between the b
 (``SlerpOrientation``); without one the tool keeps the orientation it starts with.
 
 Corners: move k blends into move k+1 when its ``blend`` > 0 and both are joint moves or both are
-Cartesian (linear/circular); every other corner is an exact stop. Room: a blend takes r of path
-coordinate from each neighbour; on a move the blend at its start is served first, so blend k fits when
-r_k ≤ L_k − r_(k−1) and r_k ≤ L_(k+1) (the error names the move, the field and the largest radius that
-fits). Errors are PathError (geometry: zero length, room, reach, limits) naming ``path.moves[k].field``.
+Cartesian (linear/circular); every other corner is an exact stop. Room: each neighbour is cut where it
+is at distance r from the corner (``blend.distance_cut``: tool point in m, joint vector in rad); on a
+move the blend at its start is served first, so blend k must find its cut on move k after that blend's
+cut, and on move k+1 anywhere. Two blends may meet (nothing of the move is left between them). Errors
+are PathError (geometry: zero length, room, reach, limits) naming ``path.moves[k].field``; a blend that
+does not fit names the largest radius that does.
 """
 from __future__ import annotations
 
