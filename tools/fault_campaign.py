@@ -47,6 +47,8 @@ class RunResult:
     figures: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     details: dict[str, Any] = field(default_factory=dict)
+    #: checks of the same run reported on their own row (row name -> result)
+    sub: dict[str, "RunResult"] = field(default_factory=dict)
 
     def check(self, ok: bool, note: str) -> bool:
         if not ok:
@@ -88,6 +90,7 @@ def finish_rig(rig: Rig, res: RunResult) -> None:
     td = rig.teardown()
     res.details["sigterm_exit"] = td.sigterm_exit
     res.details["orphans"] = td.orphans
+    res.figures["orphans"] = len(td.orphans)
     res.check(not td.orphans, f"processes left behind: {td.orphans}")
     needed_kill = [n for n, rc in td.sigterm_exit.items() if rc is None]
     res.check(not needed_kill, f"did not exit on SIGTERM: {needed_kill}")
@@ -376,11 +379,12 @@ def case_sigstop(rig: Rig, res: RunResult) -> None:
     finally:
         rig.gateway.signal(signal.SIGCONT)
     t_cont = time.time()
+    after = res.sub["sigstop_resume"] = RunResult()
     fault = rig.watcher.wait_event(lambda e: e.get("event") == "fault", 10, mark)
-    res.details["fault_after_cont"] = fault and fault[1]
-    if res.check(fault is not None, "no fault event after SIGCONT"):
-        res.figures["SIGCONT→fault event ms"] = (fault[0] - t_cont) * 1000
-    recover(rig, res)
+    after.details["fault_after_cont"] = fault and fault[1]
+    if after.check(fault is not None, "no fault event after SIGCONT"):
+        after.figures["SIGCONT→fault event ms"] = (fault[0] - t_cont) * 1000
+    recover(rig, after)
 
 
 def recover(rig: Rig, res: RunResult) -> None:
@@ -466,7 +470,7 @@ RUNNERS: dict[str, tuple[Callable, dict]] = {
 }
 
 
-def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> CaseResult:
+def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> list[CaseResult]:
     fn, kwargs = RUNNERS[case]
     global PROFILE
     results = []
@@ -485,7 +489,12 @@ def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> Ca
         results.append(r)
         log(f"  {case} run {i + 1}/{runs}: {'PASS' if r.passed else 'MISS'} "
             + " ".join(f"{k}={v:.1f}" for k, v in r.figures.items()) + ("" if r.passed else f" ({'; '.join(r.notes)})"))
-    return CaseResult(case, results)
+        for name, sub in r.sub.items():
+            log(f"    {name}: {'PASS' if sub.passed else 'MISS'} " + " ".join(f"{k}={v:.1f}" for k, v in sub.figures.items())
+                + ("" if sub.passed else f" ({'; '.join(sub.notes)})"))
+    subs = list(dict.fromkeys(name for r in results for name in r.sub))
+    return [CaseResult(case, results)] + [CaseResult(name, [r.sub[name] for r in results if name in r.sub])
+                                          for name in subs]
 
 
 def summarize(figures: list[float]) -> str:
@@ -507,7 +516,8 @@ def table(results: list[CaseResult]) -> str:
         "client_gone": "motion runs to its end",
         "drives_killed": f"fault event ≤ {ms(t['drives_killed'])} ms after last TPDO1, nodes named",
         "sigkill": f"all drives out ≤ {ms(t['dead_gateway'])} ms after last frame",
-        "sigstop": f"all out ≤ {ms(t['dead_gateway'])} ms; fault + enable/execute after SIGCONT",
+        "sigstop": f"all drives out ≤ {ms(t['dead_gateway'])} ms after last frame",
+        "sigstop_resume": "after SIGCONT: fault event, enable + execute",
         "bus_killed": f"fault ≤ {ms(2 * t['period'])} ms, answers, recovery",
     }
     rows = [("case", "runs", "result", "target", "figures (min/median/max)")]
@@ -542,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for case in args.case or CASES:
         log(f"{case}:")
-        results.append(run(case, repeated if case in ("sigkill", "sigstop") else 1, log))
+        results += run(case, repeated if case in ("sigkill", "sigstop") else 1, log)
     print(table(results), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([{"case": c.case, "passed": c.passed,
