@@ -28,7 +28,7 @@ from typing import Any, Callable
 import zenoh
 
 from drivers.bus import RemoteBusServer, free_loopback_port, open_bus
-from vsgate.gateway.client import Client
+from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import LOOPBACK_ENV, free_port, loopback_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +57,16 @@ def proc_cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace").strip()
     except OSError:
         return ""
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of ``pid`` so far (0 when it is gone)."""
+    try:
+        raw = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return 0.0
+    rest = raw[raw.rfind(")") + 2:].split()
+    return (int(rest[11]) + int(rest[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def all_pids() -> list[int]:
@@ -452,16 +462,39 @@ class Rig:
         self.settle()
         q0 = self.current_q()
         mark = len(w.events)
-        accepted = w.query("execute", {"request": slow_move(q0, scale)}, timeout=30)
+        try:
+            accepted = w.query("execute", {"request": slow_move(q0, scale)}, timeout=30)
+        except GatewayError as exc:  # a fault between settle and execute: recorded, cleared, once more
+            if exc.code != "refused" or "fault" not in str(exc):
+                raise
+            self.idle_faults.append(str(exc))
+            w.query("enable", timeout=20)
+            q0 = self.current_q()
+            accepted = w.query("execute", {"request": slow_move(q0, scale)}, timeout=30)
         exec_id = accepted["execution_id"]
         got = w.wait_event(lambda e: e.get("event") == "started" and e.get("execution_id") == exec_id, 15, mark)
         if got is None:
             raise RuntimeError(f"execution {exec_id} never reported started")
         return exec_id, got[0]
 
+    def wait_workers_idle(self, timeout: float = 10.0) -> None:
+        """Wait until the gateway's planner workers finished warming up (no CPU for 0.3 s): on a 2-core
+        machine their start competes with the drives' simulation."""
+        if self.gateway is None:
+            return
+        deadline = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < deadline:
+            used = sum(cpu_seconds(pid) for pid in descendants(self.gateway.pid))
+            if last is not None and used - last < 0.02:
+                return
+            last = used
+            time.sleep(0.3)
+
     def settle(self) -> None:
         """Before a motion: a fault that came while idle (not asked for) is recorded in ``idle_faults``
         and cleared by ``enable``, so the case can go on; the campaign reports it."""
+        self.wait_workers_idle()
         st = self.watcher.wait_state(lambda s: self.watcher.state_time > time.time() - 0.1, 5)
         if st is not None and (st.get("cause") is not None or not st.get("enabled")):
             self.idle_faults.append(st.get("cause") or st.get("fault") or "not enabled")
