@@ -2,7 +2,7 @@
 # One entry point for a fresh machine: makes .venv, installs vsgate with its extras, runs a job.
 #   ./dev.sh demo    gateway + simulated drives on a virtual CAN bus + loopback Zenoh client
 #   ./dev.sh test    the whole test suite
-#   ./dev.sh bench   the benchmarks under tools/ (planner, streamer, gateway)
+#   ./dev.sh bench   the benchmarks under tools/ (planner, streamer, gateway, program)
 set -euo pipefail
 cd "$(dirname "$0")"
 VENV=${VSGATE_VENV:-.venv}
@@ -25,14 +25,14 @@ shift || true
 case "$job" in
   demo)  exec "$VENV/bin/vsgate" demo "$@" ;;
   test)  exec "$VENV/bin/python" -m pytest -q "$@" ;;
-  bench)  # ./dev.sh bench [planner|streamer|gateway] [args]: one benchmark, or all three in turn
+  bench)  # ./dev.sh bench [planner|streamer|gateway|program] [args]: one benchmark, or all in turn
     which=${1:-all}
-    case "$which" in planner|streamer|gateway) shift ;; *) which=all ;; esac
-    for b in planner streamer gateway; do
+    case "$which" in planner|streamer|gateway|program) shift ;; *) which=all ;; esac
+    for b in planner streamer gateway program; do
       if [ "$which" = all ] || [ "$which" = "$b" ]; then
         echo "== tools/bench_$b.py" >&2
         "$VENV/bin/python" "tools/bench_$b.py" "$@"
       fi
     done ;;
-  *) echo "usage: ./dev.sh demo|test|bench [planner|streamer|gateway] [args]" >&2; exit 2 ;;
+  *) echo "usage: ./dev.sh demo|test|bench [planner|streamer|gateway|program] [args]" >&2; exit 2 ;;
 esac
