@@ -223,7 +223,13 @@ class Cia402Master:
             drive.start(timeout)
 
     def enable(self) -> None:
-        """All drives to OPERATION ENABLED (fault reset where needed), holding their actual positions."""
+        """All drives to OPERATION ENABLED (fault reset where needed), holding their actual positions.
+        A drive that left NMT operational (e.g. its error behaviour 0x1029 after a lost gateway heartbeat
+        put it in pre-operational, where no PDO flows) is started again first; its configuration is kept."""
+        for drive in self.drives:
+            if drive.heartbeat.state != NmtState.OPERATIONAL:
+                log.info("%s: NMT state %r, starting it again before enabling", drive.who, drive.heartbeat.state)
+                drive.start(self.timeout)
         for drive in self.drives:
             drive.enable()
 

@@ -781,3 +781,18 @@ def test_when_every_drive_goes_silent_the_fault_names_them_all(rig):
     assert result.cause.kind == "feedback_lost" and result.cause.message.startswith("nodes 1, 2, 3, 4, 5, 6:")
     assert rig.loop.silent_nodes() == list(rig.loop.node_ids)
     assert set(result.unconfirmed_nodes) == set(rig.loop.node_ids)  # nobody could confirm, SDO neither
+
+
+def test_enable_starts_drives_that_fell_to_pre_operational(rig):
+    """A lost gateway heartbeat makes a drive's error behaviour (0x1029) drop it to NMT pre-operational, where
+    no PDO flows: enable must start it again (NMT start) before the state machine, not fail forever."""
+    from drivers.cia402_objects import NmtCommand, NmtState
+
+    rig.master.network.nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)  # broadcast to every drive
+    assert rig.loop._wait_for(lambda: rig.loop.state is LoopState.STOPPED, 30.0)
+    assert rig.loop.fault is not None and rig.loop.fault.kind in ("emcy", "nmt_state", "feedback_lost")
+    assert all(d.nmt_state != "OPERATIONAL" for d in rig.arm)
+    rig.loop.enable()
+    assert all(h.state == NmtState.OPERATIONAL for h in rig.master.monitor.heartbeats.values())
+    assert rig.loop.state is LoopState.HOLDING and rig.loop.fault is None
+    assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed

@@ -11,6 +11,9 @@ import time
 from typing import Any, Callable
 
 
+#: NMT state byte of OPERATIONAL in a heartbeat (CiA 301): only then does a drive answer SYNC with TPDO1
+NMT_OPERATIONAL = 0x05
+
 #: real seconds the loop thread yields per idle cycle under :class:`Lockstep` (caps idle holding at ~2000
 #: cycles per real second, so a test that waits for something else does not starve the machine)
 IDLE_YIELD = 0.0005
@@ -105,9 +108,11 @@ class Lockstep:
             loop = self.loop
             syncs = loop.syncs_sent
             new, self._last_syncs = syncs - self._last_syncs, syncs
+            heartbeats = self.master.monitor.heartbeats
             for n, f in self.master.monitor.feedback.items():
-                if n in self.skip:
-                    self._expected[n] = f.count
+                state = heartbeats[n].state
+                if n in self.skip or (state is not None and state != NMT_OPERATIONAL):
+                    self._expected[n] = f.count  # skipped, or no PDO at all in its NMT state: nothing to wait for
                     continue
                 want = self._expected.get(n, f.count) + new
                 timeout = 0.05 if n in self._lagging else self.feedback_timeout

@@ -191,7 +191,9 @@ class ServoLoop(LoopCycle):
             self._hold_request = [int(c) for c in actual]
         self._wait_for(lambda: self._hold_request is None or not self.pacing, timeout)
         if self.state not in ENABLED_STATES:
-            raise DriveError(f"the servo loop did not take over the enabled drives (state {self.state.value})")
+            why = f": {self.fault.message}" if self.fault else ""
+            raise DriveError(f"the servo loop did not take over the enabled drives (state {self.state.value}{why})",
+                             node_id=self.fault.node_id if self.fault else None)
 
     def _await_heartbeats(self, timeout: float) -> None:
         """Every drive's heartbeat younger than the consumer timeout (clock time) before supervision starts:
