@@ -18,10 +18,6 @@ from tools.fault_rig import (GATEWAY_HB_ID, ROOT, SYNC_ID, Rig, alive, controlwo
 NODES = list(range(1, 7))
 DEAD_GATEWAY_CODES = (0x8250, 0x8700)  # RPDO deadline or SYNC window: whichever runs out first
 HEARTBEAT_LOST = 0x8130
-ENABLE_AFTER_PREOP = ("product bug: after a heartbeat loss the drives' 0x1029 error behaviour puts them NMT "
-                      "pre-operational (heartbeat 0x7F) and enable (Cia402Master.enable) never sends NMT start, so "
-                      "no PDO flows, feedback is lost and enable fails 'the servo loop did not take over the enabled "
-                      "drives (state stopping)'")
 
 
 def emcys_after(rig: Rig, t: float) -> dict[int, list[int]]:
@@ -123,7 +119,6 @@ class TestGatewaySigstop:
     def test_drives_stop_then_the_gateway_reports_the_fault(self, sigstopped):
         check_sigstopped(sigstopped)
 
-    @pytest.mark.xfail(strict=True, reason=ENABLE_AFTER_PREOP)
     def test_then_enable_and_execute_work_without_a_restart(self, sigstopped):
         res = fc.RunResult()
         fc.recover(sigstopped["rig"], res)
