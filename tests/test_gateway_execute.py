@@ -286,6 +286,10 @@ def test_a_drive_that_stops_answering_while_idle_is_a_fault_and_blocks_execute(r
     assert "execution_id" not in faults[0]
     state = client.next_state(5.0)
     assert state["enabled"] is False
+    # the state says which drive is silent, and does not show its last (stale) statusword as if it answered
+    assert state["silent_nodes"] == [drive.node_id]
+    assert {d["node_id"]: d["state"] for d in state["drives"]}[drive.node_id] == "no_answer"
+    assert state["cause"]["kind"] == "feedback_lost" and state["cause"]["node"] == drive.node_id
     with pytest.raises(GatewayError):
         client.execute(request=request_from(q, q + 0.1))
     drive.go_silent(False)

@@ -25,7 +25,7 @@ import threading
 from typing import Any
 
 from drivers.cia402_monitor import DriveFault
-from drivers.cia402_objects import Statusword
+from drivers.cia402_objects import NmtState, Statusword
 from vsgate.errors import SafetyError, VsgateError
 from vsgate.gateway.motion import DriveStatus, EventSink, ExecutionProgress, MotionSnapshot
 from vsgate.planner.samples import SampledTrajectory
@@ -93,8 +93,9 @@ class LoopMotion:
     def snapshot(self) -> MotionSnapshot:
         loop = self.loop
         statuswords = loop.statuswords()
-        emcys = self.session.master.monitor.emcys
-        drives = [DriveStatus(node_id=n, state=state_name(sw), fault_code=emcys[n].code)
+        monitor = self.session.master.monitor
+        silent = set(loop.silent_nodes())
+        drives = [DriveStatus(node_id=n, state=self._drive_state(n, sw, n in silent), fault_code=monitor.emcys[n].code)
                   for n, sw in statuswords.items()]
         enabled = loop.state in ENABLED_STATES
         cause = loop.fault
@@ -115,6 +116,17 @@ class LoopMotion:
                  "silent_nodes": loop.silent_nodes()}
         return MotionSnapshot(q=loop.positions(), drives=drives, enabled=enabled, fault=fault, execution=execution,
                               extra=extra)
+
+    def _drive_state(self, node: int, statusword: int | None, silent: bool) -> str:
+        """The CiA 402 state of the last TPDO1, unless that is stale: a drive that no longer answers is
+        ``no_answer``, one outside NMT operational (which sends no PDO) shows its NMT state."""
+        if silent:
+            return "no_answer"
+        nmt = self.session.master.monitor.heartbeats[node].state
+        if nmt is not None and nmt != NmtState.OPERATIONAL:
+            return f"nmt_{NmtState(nmt).label.lower().replace('-', '_')}" if nmt in NmtState._value2member_map_ \
+                else f"nmt_0x{nmt:02X}"
+        return state_name(statusword)
 
     # ------------------------------------------------------------------ motion
     def set_event_sink(self, sink: EventSink) -> None:
