@@ -34,8 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="virtual channel the --serve-bus server serves (default: vsgate)")
     parser.add_argument("--heartbeat-ms", type=int, metavar="MS",
                         help="preset producer heartbeat 0x1017 (ms) before the master writes it (default: EDS, 0)")
-    parser.add_argument("--tick", type=float, default=0.005, metavar="S",
-                        help="period of the heartbeat/timer thread in s (default 0.005)")
+    parser.add_argument("--tick", type=float, default=0.002, metavar="S",
+                        help="period of the heartbeat/timer thread in s (default 0.002: the resolution of the drives' "
+                             "own supervision windows, SYNC, RPDO deadline, heartbeat)")
     parser.add_argument("--model", choices=("twin", "kinematic"), default="twin",
                         help="axis model: twin = the profile's rigid-body arm behind CSP servo cascades "
                              "(default), kinematic = a 25 Hz tracking loop per axis (fast)")
