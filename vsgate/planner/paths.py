@@ -84,3 +84,15 @@ class JointSplinePath(Path):
 
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
         return self._derivs[order](ss)
+
+
+def position_limit_excursion(path: JointSplinePath, position_limits: np.ndarray) -> tuple[float, int, float] | None:
+    """(s, joint index, q in rad) of the first place where the spline leaves ``position_limits`` (dof, 2)
+    between its waypoints, checked densely (a spline may overshoot them); None if it never does."""
+    s = np.linspace(*path.path_interval, max(200, 20 * len(path.waypoints)))
+    q = path(s)
+    bad = (q < position_limits[:, 0]) | (q > position_limits[:, 1])
+    if not bad.any():
+        return None
+    k, j = np.argwhere(bad)[0]
+    return float(s[k]), int(j), float(q[k, j])

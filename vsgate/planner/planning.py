@@ -27,7 +27,7 @@ import numpy as np
 
 from vsgate.planner.constraints import JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint
 from vsgate.errors import InfeasibleError, PathError, VsgateError
-from vsgate.planner.paths import JointSplinePath, Path
+from vsgate.planner.paths import JointSplinePath, Path, position_limit_excursion
 from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
 from vsgate.planner.samples import SampledTrajectory
@@ -82,14 +82,12 @@ def build_path(request: PlanRequest, profile: Profile) -> Path:
 
 def _check_spline_limits(path: JointSplinePath, profile: Profile) -> None:
     """The spline may overshoot between waypoints: check it densely against the position limits."""
-    s = np.linspace(*path.path_interval, max(200, 20 * len(path.waypoints)))
-    q = path(s)
-    lo, hi = profile.position_limits[:, 0], profile.position_limits[:, 1]
-    bad = (q < lo) | (q > hi)
-    if bad.any():
-        k, j = np.argwhere(bad)[0]
+    out = position_limit_excursion(path, profile.position_limits)
+    if out is not None:
+        s, j, q = out
+        lo, hi = profile.position_limits[j]
         raise PathError(f"joint path leaves joint {j + 1} ({profile.joint_names[j]}) limits "
-                        f"[{lo[j]:.6g}, {hi[j]:.6g}] at s = {s[k]:.6g} (q = {q[k, j]:.6g} rad) between waypoints")
+                        f"[{lo:.6g}, {hi:.6g}] at s = {s:.6g} (q = {q:.6g} rad) between waypoints")
 
 
 def build_constraints(request: PlanRequest, profile: Profile) -> list:

@@ -27,7 +27,7 @@ from vsgate.planner.cartesian import quaternion_to_rotation
 from vsgate.planner.curves import CurvePath, LineCurve, arc_about, arc_through
 from vsgate.planner.ik import ToolKinematics
 from vsgate.planner.orientation import FixedOrientation, SlerpOrientation
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.paths import JointSplinePath, position_limit_excursion
 from vsgate.planner.program import Piece, ProgramPath, SubPath
 
 #: a move shorter than this (m or rad) is a zero-length move
@@ -160,14 +160,12 @@ def _joint_move(where: str, m: dict, q: np.ndarray, profile) -> JointSplinePath:
             name = f"{where}.target" if field == "target" else f"{where}.waypoints[{i - 1}]"
             raise PathError(f"{name}: a zero-length move (equals the configuration before it)")
     path = JointSplinePath(wps)
-    s = np.linspace(*path.path_interval, max(200, 20 * len(wps)))
-    qs = path(s)
-    lo, hi = profile.position_limits[:, 0], profile.position_limits[:, 1]
-    bad = (qs < lo) | (qs > hi)
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
+    out = position_limit_excursion(path, profile.position_limits)
+    if out is not None:
+        _, j, q = out
+        lo, hi = profile.position_limits[j]
         raise PathError(f"{where}.{field}: the spline leaves joint {j + 1} ({profile.joint_names[j]}) limits "
-                        f"[{lo[j]:.6g}, {hi[j]:.6g}] between waypoints (q = {qs[i, j]:.6g} rad)")
+                        f"[{lo:.6g}, {hi:.6g}] between waypoints (q = {q:.6g} rad)")
     return path
 
 
