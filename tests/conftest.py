@@ -1,7 +1,7 @@
 """Shared test settings, rig builders and fixtures.
 
 Hypothesis runs derandomized in CI so a run is reproducible from its commit. ``ur10`` is the shipped UR10
-profile (module-scoped). ``loop_rig`` is a servo loop holding six simulated drives on a fresh virtual bus,
+profile and ``kin`` its tool kinematics (module-scoped). ``loop_rig`` is a servo loop holding six simulated drives on a fresh virtual bus,
 all on one manual clock paced by :class:`drivers.sim.clock.Lockstep` (``make_loop_rig(profile, **options)``
 builds more, each closed at the end of the test). ``make_gateway_rig(profile, **drive_side)`` is a context
 manager giving (gateway, client, motion) on simulated drives and loopback Zenoh.
@@ -35,6 +35,14 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 @pytest.fixture(scope="module")
 def ur10():
     return load_profile("ur10")
+
+
+@pytest.fixture(scope="module")
+def kin(ur10):
+    """The UR10's tool kinematics (pose and Jacobian of its tool frame)."""
+    from vsgate.planner.ik import ToolKinematics
+
+    return ToolKinematics(ur10.model, ur10.tool_frame)
 
 
 # --------------------------------------------------------------------------- the servo loop rig

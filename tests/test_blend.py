@@ -7,16 +7,10 @@ import pytest
 import vsgate
 from vsgate.errors import PathError
 from vsgate.planner.blend import QuinticHermite, distance_cut
-from vsgate.planner.ik import ToolKinematics
 
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]
 A = [0.8, -1.6, 1.6, -1.5708, -1.5708, 0.4]
 B = [1.2, -1.9, 1.9, -1.2, -1.5708, 0.8]
-
-
-@pytest.fixture(scope="module")
-def kin(ur10):
-    return ToolKinematics(ur10.model, ur10.tool_frame)
 
 
 @pytest.fixture(scope="module")

@@ -28,11 +28,6 @@ def program(moves, grid=200, **kw):
 
 
 @pytest.fixture(scope="module")
-def kin(ur10):
-    return ToolKinematics(ur10.model, ur10.tool_frame)
-
-
-@pytest.fixture(scope="module")
 def home_point(kin):
     return kin.pose(np.array(HOME)).translation.copy()
 
