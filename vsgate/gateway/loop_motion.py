@@ -124,8 +124,10 @@ class LoopMotion:
             return "no_answer"
         nmt = self.session.master.monitor.heartbeats[node].state
         if nmt is not None and nmt != NmtState.OPERATIONAL:
-            return f"nmt_{NmtState(nmt).label.lower().replace('-', '_')}" if nmt in NmtState._value2member_map_ \
-                else f"nmt_0x{nmt:02X}"
+            try:
+                return "nmt_" + NmtState(nmt).label.lower().replace("-", "_")
+            except ValueError:  # a state byte outside CiA 301's four
+                return f"nmt_0x{nmt:02X}"
         return state_name(statusword)
 
     # ------------------------------------------------------------------ motion
