@@ -309,8 +309,17 @@ class Cia402Drive:
 
     def start(self, timeout: float) -> None:
         """NMT start remote node; wait for a heartbeat that shows OPERATIONAL."""
+        self.await_operational(self.send_start(), timeout)
+
+    def send_start(self) -> int:
+        """NMT start remote node (a no-op for a node already operational); returns the heartbeat count
+        before it, for :meth:`await_operational`."""
         before = self.heartbeat.count
         self.node.nmt.send_command(NmtCommand.START_REMOTE_NODE)
+        return before
+
+    def await_operational(self, before: int, timeout: float) -> None:
+        """Wait for a heartbeat after ``before`` that shows OPERATIONAL (the last one seen may be stale)."""
         ok = self.heartbeat.wait(lambda h: h.count > before and h.state == NmtState.OPERATIONAL, timeout,
                                  self._hb_sleep)
         if not ok:

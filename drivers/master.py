@@ -224,12 +224,13 @@ class Cia402Master:
 
     def enable(self) -> None:
         """All drives to OPERATION ENABLED (fault reset where needed), holding their actual positions.
-        A drive that left NMT operational (e.g. its error behaviour 0x1029 after a lost gateway heartbeat
-        put it in pre-operational, where no PDO flows) is started again first; its configuration is kept."""
+        Every drive is NMT-started first and must confirm OPERATIONAL in a fresh heartbeat: one that left
+        NMT operational (e.g. its error behaviour 0x1029 after a lost gateway heartbeat put it in
+        pre-operational, where no PDO flows) is started again, its configuration kept, even when the last
+        heartbeat seen predates the change; for one already operational the start is a no-op."""
+        before = {drive.node_id: drive.send_start() for drive in self.drives}
         for drive in self.drives:
-            if drive.heartbeat.state != NmtState.OPERATIONAL:
-                log.info("%s: NMT state %r, starting it again before enabling", drive.who, drive.heartbeat.state)
-                drive.start(self.timeout)
+            drive.await_operational(before[drive.node_id], self.timeout)
         for drive in self.drives:
             drive.enable()
 

@@ -71,6 +71,7 @@ class Lockstep:
         self._lagging: set[int] = set()
         self._last_syncs = 0
         self._motion_base = 0
+        self._resync = False
 
     def attach_arm(self, arm) -> None:
         self.arm = arm
@@ -81,6 +82,9 @@ class Lockstep:
     def attach_loop(self, loop) -> None:
         """Pace ``loop`` (a :class:`vsgate.streaming.servo_loop.ServoLoop`): count SYNCs and TPDO1 answers
         from now on (call again after a drive answered fewer SYNCs than the others, e.g. back from silence)."""
+        if self.loop is loop and loop.pacing and threading.get_ident() != loop.thread_ident:
+            self._resync = True  # counted afresh by the loop thread itself, between two of its cycles
+            return
         self.loop = loop
         self._last_syncs = loop.syncs_sent
         self._motion_base = loop.motion_cycles
@@ -106,6 +110,11 @@ class Lockstep:
     def _pace(self, dt: float, looping: bool) -> None:
         if looping:
             loop = self.loop
+            if self._resync:  # (from another thread: the answers to the SYNC just sent may still be on the way)
+                self._resync = False
+                self._last_syncs = loop.syncs_sent
+                self._expected = {n: f.count for n, f in self.master.monitor.feedback.items()}
+                self._lagging.clear()
             syncs = loop.syncs_sent
             new, self._last_syncs = syncs - self._last_syncs, syncs
             heartbeats = self.master.monitor.heartbeats
@@ -113,6 +122,7 @@ class Lockstep:
                 state = heartbeats[n].state
                 if n in self.skip or (state is not None and state != NMT_OPERATIONAL):
                     self._expected[n] = f.count  # skipped, or no PDO at all in its NMT state: nothing to wait for
+                    self._lagging.add(n)  # and when it is back, only briefly until it answers again
                     continue
                 want = self._expected.get(n, f.count) + new
                 timeout = 0.05 if n in self._lagging else self.feedback_timeout

@@ -277,9 +277,12 @@ class LoopCycle:
         if not unconfirmed:
             for run in runs:
                 self._finish(run, cause, tuple(stopped), ())
+            self._cond.notify_all()
             return
-        threading.Thread(target=self._clean_up, args=(runs, cause, stopped, unconfirmed),
-                         name="vsgate-quick-stop-sdo", daemon=True).start()
+        self._cleanup = threading.Thread(target=self._clean_up, args=(runs, cause, stopped, unconfirmed),
+                                         name="vsgate-quick-stop-sdo", daemon=True)
+        self._cleanup.start()
+        self._cond.notify_all()
 
     def _clean_up(self, runs: list[MotionRun], cause: DriveFault, stopped: list[int], unconfirmed: list[int]) -> None:
         still = []

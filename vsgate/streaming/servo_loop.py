@@ -132,6 +132,8 @@ class ServoLoop(LoopCycle):
         self._lost_reported: set[int] = set()
         self._closing = threading.Event()
         self._thread: threading.Thread | None = None
+        #: the clean-up thread of the last stop (SDO quick stop to drives that did not confirm it)
+        self._cleanup: threading.Thread | None = None
         #: (first SYNC number, cycles) of the latest motions, newest last: which SYNCs carried which motion
         self.recent_motions: deque[tuple[int, int]] = deque(maxlen=100)
 
@@ -178,9 +180,14 @@ class ServoLoop(LoopCycle):
     def enable(self, timeout: float = 10.0) -> None:
         """Drives to operation enabled by SDO (fault reset where needed) while the loop sends SYNC only,
         then hold them at their actual positions. Clears :attr:`fault`. Idempotent while enabled."""
-        self._wait_for(lambda: self.state not in (LoopState.STOPPING, LoopState.DISABLING), timeout)
+        # a stop is over once its confirmation ran (it may hand slow SDO to a clean-up thread)
+        self._wait_for(lambda: self.state not in (LoopState.STOPPING, LoopState.DISABLING)
+                       and self._stop_answers is None, timeout)
         if self.state in ENABLED_STATES:
             return
+        cleanup = self._cleanup
+        if cleanup is not None and cleanup is not threading.current_thread():
+            cleanup.join(timeout)  # the quick stop by SDO to drives that did not confirm: one SDO user at a time
         if self.state in (LoopState.BUS_LOST, LoopState.CLOSED) or not self.pacing:
             raise DriveError(f"cannot enable: the servo loop is {self.state.value}"
                              + (f" ({self.fault.message})" if self.fault else ""))
@@ -207,7 +214,10 @@ class ServoLoop(LoopCycle):
             if not stale:
                 return
             if time.monotonic() > deadline:
-                raise DriveError(f"cannot enable: no heartbeat from node(s) {stale}", node_id=stale[0])
+                ages = ", ".join(f"node {n}: " + ("never" if monitor.heartbeats[n].last_seen is None else
+                                                  f"{now - monitor.heartbeats[n].last_seen:.3f} s ago") for n in stale)
+                raise DriveError(f"cannot enable: no recent heartbeat (consumer timeout "
+                                 f"{monitor.heartbeat_timeout:g} s; last seen {ages})", node_id=stale[0])
             time.sleep(0.001)
 
     def disable(self, timeout: float = 5.0) -> None:
