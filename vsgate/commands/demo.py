@@ -1,9 +1,14 @@
 """`vsgate demo`: a gateway with simulated drives on a virtual CAN bus and a client, all on loopback.
 
-The client plans and executes the velocity-sinking paper's line and circle on ``paper-arm`` (default), or
-two joint paths on ``ur10``, printing each plan's summary, a progress bar while it runs, and the result
-(duration, peak following error, cycles, overruns). The first motion starts with a time-optimal
-approach move from where the simulated arm stands to the path's start.
+The client plans and executes one robot program over Zenoh: on ``paper-arm`` (default) the
+velocity-sinking paper's line followed by its circle (a linear move back to the circle's start, blended
+into the circle), on ``ur10`` a blended pick-and-place (the program of ``examples/ur10-pick-place.json``),
+on any other profile joint moves between three configurations with blended corners. For each program it
+prints the plan's summary, every move's duration and how it ends, where each blend starts and ends (s and
+t), a progress bar while the simulated arm moves, and the result (duration, peak following error, cycles,
+overruns); it writes two PNGs into ``--figures`` (the tool path in 3-D with the blends marked, and ṡ(s)
+with the move boundaries) and prints their paths. Execution starts with a time-optimal approach move from
+where the simulated arm stands to the program's start.
 """
 from __future__ import annotations
 
@@ -19,39 +24,137 @@ PAPER_PATHS = {
     "line": {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]},
     "circle": {"kind": "circle", "center": [0.80, 0.10, 0.36], "radius": 0.08, "normal": [0.0, 0.0, 1.0]},
 }
+#: blend radius (m) of the paper-arm program's corner between the return move and the circle
+PAPER_BLEND = 0.05
+#: ur10 pick and place (tool point, m, base frame; start rad): approach, pick, lift, transfer over an
+#: arc, place with a tool turn, retreat; the three transfer corners blended at 5 cm
+PICK_AND_PLACE = {
+    "kind": "program",
+    "start": [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0],
+    "moves": [
+        {"kind": "linear", "target": [-0.4901, -0.1639, 0.4142], "limits": {"velocity_scale": 0.5}},
+        {"kind": "linear", "target": [-0.4901, -0.1639, 0.6142], "blend": 0.05},
+        {"kind": "linear", "target": [-0.7901, -0.1639, 0.6142], "blend": 0.05},
+        {"kind": "circular", "via": [-0.9401, -0.0139, 0.6142], "end": [-0.7901, 0.1361, 0.6142], "blend": 0.05},
+        {"kind": "linear", "target": [-0.7901, 0.1361, 0.4142], "orientation": [1.0, 0.0, 0.0, 0.0],
+         "limits": {"velocity_scale": 0.5}},
+        {"kind": "linear", "target": [-0.7901, 0.1361, 0.6142]},
+    ],
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--profile", default="paper-arm", help="paper-arm (line + circle) or ur10 (joint paths)")
-    parser.add_argument("--grid", type=int, default=1000, help="planner grid points")
+    parser.add_argument("--profile", default="paper-arm",
+                        help="paper-arm (the paper's line then circle) or ur10 (pick and place)")
+    parser.add_argument("--grid", type=int, default=1000, help="planner grid segments per move")
     parser.add_argument("--port", type=int, default=0, help="Zenoh port on 127.0.0.1 (default: a free one)")
     parser.add_argument("--record-dir", metavar="DIR",
                         help="record the executions here (default $VSGATE_RECORDINGS or ./recordings)")
     parser.add_argument("--no-record", action="store_true", help="do not record the executions")
     parser.add_argument("--sim-model", choices=("twin", "kinematic"), default="twin",
                         help="simulated drives: the physical twin (default) or the fast kinematic model")
+    parser.add_argument("--figures", metavar="DIR", default="demo-figures",
+                        help="write each program's tool-path and ṡ(s) PNGs here (default ./demo-figures)")
+    parser.add_argument("--no-figures", action="store_true", help="do not write figures")
 
 
-def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
-    """(label, plan request) pairs for ``profile``."""
-    if profile.name == "paper-arm":
-        return [(name, {"profile": profile.name, "path": path, "grid": grid}) for name, path in PAPER_PATHS.items()]
+def paper_program(profile) -> dict:
+    """The paper's line, then a linear move back to the start of the paper's circle (blended into it), then
+    the full circle; starting at rest at the line's start (IK from ``home`` with the profile's tool
+    orientation)."""
+    import pinocchio as pin
+
+    from vsgate.planner.ik import ToolKinematics
+
+    line, circle = PAPER_PATHS["line"], PAPER_PATHS["circle"]
+    x, y, z, w = (float(v) for v in profile.tool_orientation)
+    target = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(line["start"], float))
+    start = ToolKinematics(profile.model, profile.tool_frame).solve(target, np.asarray(profile.home, float))
+    if not start.converged:
+        raise RuntimeError(f"IK of the paper's line start failed on {profile.name} "
+                           f"(position error {start.position_error:.3g} m)")
+    circle_start = (np.asarray(circle["center"]) + [circle["radius"], 0.0, 0.0]).tolist()  # start angle 0
+    return {"kind": "program", "start": start.q.tolist(), "moves": [
+        {"kind": "linear", "target": line["end"]},
+        {"kind": "linear", "target": circle_start, "blend": PAPER_BLEND},
+        {"kind": "circular", "center": circle["center"], "normal": circle["normal"], "sweep": 2 * np.pi}]}
+
+
+def joint_program(profile) -> dict:
+    """Joint moves home → A → B → home (A, B offsets from home inside the joint limits), corners blended."""
     home = np.asarray(profile.home, dtype=float)
     lo, hi = profile.position_limits[:, 0] + 0.1, profile.position_limits[:, 1] - 0.1
     a = np.clip(home + np.array([0.8, -0.3, 0.4, -0.5, 0.6, 0.9])[: profile.dof], lo, hi)
     b = np.clip(home + np.array([-0.6, 0.2, -0.3, 0.4, -0.5, -0.8])[: profile.dof], lo, hi)
-    return [("joint path home -> A -> B", {"profile": profile.name, "grid": grid,
-                                          "path": {"kind": "joint", "waypoints": [home.tolist(), a.tolist(),
-                                                                                   b.tolist()]}}),
-            ("joint path B -> home", {"profile": profile.name, "grid": grid,
-                                      "path": {"kind": "joint", "waypoints": [b.tolist(), home.tolist()]}})]
+    return {"kind": "program", "start": home.tolist(), "moves": [
+        {"kind": "joint", "target": a.tolist(), "blend": 0.2}, {"kind": "joint", "target": b.tolist(), "blend": 0.2},
+        {"kind": "joint", "target": home.tolist()}]}
+
+
+def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
+    """(label, plan request) pairs for ``profile``: one program each."""
+    if profile.name == "paper-arm":
+        label, path = "paper-arm line then circle", paper_program(profile)
+    elif profile.name == "ur10":
+        label, path = "ur10 pick and place", PICK_AND_PLACE
+    else:
+        label, path = f"{profile.name} joint moves", joint_program(profile)
+    return [(label, {"profile": profile.name, "grid": grid, "label": label, "path": path})]
+
+
+def program_lines(program: dict) -> list[str]:
+    """Text lines for a plan report's ``program`` entry: one per move (kind, duration s, t and s range,
+    how it ends), one per blend (s and t where it starts and ends), the sum of the move durations."""
+    lines = []
+    for m in program["moves"]:
+        unit = "rad" if m["kind"] == "joint" else "m"
+        lines.append(f"  move {m['move']} {m['kind']:<9} {m['duration']:8.4f} s   t {m['t_start']:7.4f} .. "
+                     f"{m['t_end']:7.4f} s   s {m['s_start']:7.4f} .. {m['s_end']:7.4f} {unit}   ends: {m['end']}")
+    for b in program["blends"]:
+        lines.append(f"  blend after move {b['after_move']} (r = {b['radius']:g}): t {b['t_start']:.4f} .. "
+                     f"{b['t_end']:.4f} s, s {b['s_start']:.4f} .. {b['s_end']:.4f}")
+    total = sum(m["duration"] for m in program["moves"])
+    lines.append(f"  sum of move durations: {total:.4f} s")
+    return lines
+
+
+def show_plan(plan: dict) -> None:
+    summary = {k: plan["summary"][k] for k in plan["summary"] if k != "samples"}
+    print("plan", plan["plan_id"], json.dumps(summary))
+    for line in program_lines(plan["report"]["program"]):
+        print(line)
+
+
+def write_program_figures(plan: dict, request: dict, profile, label: str, directory: str) -> None:
+    from vsgate.commands.program_figures import figure_data, stem_of, write_figures
+
+    data = figure_data(plan, request, profile, label=label)
+    for path in write_figures(data, directory, stem_of(label)):
+        print(f"figure: {path}")
+
+
+def execute(client, plan: dict) -> bool:
+    """Execute ``plan`` (approach move first), with a progress bar; print the result; True if it finished."""
+    from vsgate.commands.progress import ProgressDisplay, format_result
+
+    bar = ProgressDisplay(sys.stdout)
+    try:
+        event = client.execute_and_wait(plan_id=plan["plan_id"], approach=True, on_progress=bar.on_state)
+    except BaseException:
+        bar.finish()
+        raise
+    bar.finish(completed=event.get("event") == "finished", duration=event.get("duration"))
+    approach = event["accepted"].get("approach")
+    if approach:
+        print(f"approach move first: {approach['duration']:.3f} s over {approach['distance']:.3f} rad")
+    print(format_result(event))
+    return event.get("event") == "finished"
 
 
 def run(args: argparse.Namespace) -> int:
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
     from vsgate.gateway.loop_motion import open_drive_side
-    from vsgate.commands.progress import ProgressDisplay, format_result
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
 
@@ -64,28 +167,20 @@ def run(args: argparse.Namespace) -> int:
         from vsgate.recording.writer import RecordingStore
 
         recordings = RecordingStore(args.record_dir)
+    requests = demo_requests(profile, args.grid)
     motion = open_drive_side(profile, bus, sim_drives=True, sim_model=args.sim_model, recordings=recordings)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     ok = True
     with Gateway(config, profile, motion, GatewayOptions(robot=profile.name)) as gateway, \
             Client(profile.name, connect=[endpoint], timeout=120) as client:
         client.wait_alive()
-        for label, request in demo_requests(profile, args.grid):
+        for label, request in requests:
             print(f"\n== {label}")
-            plan = client.plan(request)
-            print("plan", plan["plan_id"], json.dumps(plan["summary"], indent=2))
-            bar = ProgressDisplay(sys.stdout)
-            try:
-                event = client.execute_and_wait(plan_id=plan["plan_id"], approach=True, on_progress=bar.on_state)
-            except BaseException:
-                bar.finish()
-                raise
-            bar.finish(completed=event.get("event") == "finished", duration=event.get("duration"))
-            approach = event["accepted"].get("approach")
-            if approach:
-                print(f"approach move first: {approach['duration']:.3f} s over {approach['distance']:.3f} rad")
-            print(format_result(event))
-            ok = ok and event.get("event") == "finished"
+            plan = client.plan(request, return_samples=True)
+            show_plan(plan)
+            if not args.no_figures:
+                write_program_figures(plan, request, profile, label, args.figures)
+            ok = execute(client, plan) and ok
         state = gateway.state_message()
         print("\nfinal joint positions (rad):", [round(x, 4) for x in (state["q"] or [])])
     return 0 if ok else 1
