@@ -81,3 +81,23 @@ def test_sink_matches():
     np.testing.assert_allclose(xc, xp, rtol=1e-12, atol=1e-15)
     assert (itc, nc) == (itp, np_) and itc > 0
     np.testing.assert_array_equal(start[1:-1], cap[1:-1])  # the input is not modified
+
+
+@pytest.mark.parametrize("case", ["multi", "viscous"])
+def test_whole_solve_in_one_call_matches_the_stage_by_stage_reference(case):
+    """vs_solve (passes, sinking, re-splits of the coupled caps) against VelocitySinking.run on the reference."""
+    if case == "multi":
+        _, s, rows = multi_joint_rows(120)
+        mid = None
+    else:
+        s, rows, mid = viscous_rows(80)
+    cap = np.full(len(s), np.inf)
+    cap[len(s) // 3] = 0.3  # a lowered cap, as in a repair round
+    a = vs.VelocitySinking(rows, s, vs.VsOptions(backend="python"), mid_rows=mid).run(cap)
+    alg = vs.VelocitySinking(rows, s, vs.VsOptions(backend="c"), mid_rows=mid)
+    assert alg.seg_rows.has_coupled or case == "multi"
+    b = alg.run(cap)
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(b.pmv, a.pmv, rtol=1e-11, atol=1e-14)
+    np.testing.assert_allclose(b.mmv, a.mmv, rtol=1e-11, atol=1e-14)
+    assert (b.iterations, b.sunk_points, b.refine_rounds) == (a.iterations, a.sunk_points, a.refine_rounds)

@@ -278,6 +278,202 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
     return 0;
 }
 
+/* Duration of a grid profile, constant s-acceleration per segment: sum 2*ds / (sqrt(x_i) + sqrt(x_{i+1})). */
+static double grid_duration(int N, const double *ds, const double *x) {
+    double t = 0.0;
+    for (int i = 0; i < N; i++) {
+        double d = sqrt(x[i] > 0 ? x[i] : 0.0) + sqrt(x[i + 1] > 0 ? x[i + 1] : 0.0);
+        if (!(d > 0)) return INFINITY;
+        t += 2.0 * ds[i] / d;
+    }
+    return t;
+}
+
+/* The caps replacing the coupled entries, split in the ratio of the profile x (SegmentRows.refined_caps). */
+static void refined_caps(int N, int nc, const int *c_seg, const double *c_W, const double *c_p2, const double *c_q2,
+                         const double *c_p1, const double *c_q1, const double *x, double *caps) {
+    for (int p = 0; p <= N; p++) caps[p] = INFINITY;
+    for (int c = 0; c < nc; c++) {
+        int i = c_seg[c];
+        double Mi = x[i], Mj = x[i + 1];
+        double lam = max_x(c_W[c], c_p2[c] * Mi + c_q2[c] * Mj, c_p1[c] * sqrt(Mi) + c_q1[c] * sqrt(Mj));
+        double ci = Mi > 0 ? lam * Mi : 0.0, cj = Mj > 0 ? lam * Mj : 0.0;
+        if (ci < caps[i]) caps[i] = ci;
+        if (cj < caps[i + 1]) caps[i + 1] = cj;
+    }
+}
+
+/* Refuse a profile at rest inside the path (VelocitySinking._check_moving); rest: interior rest points. */
+static int is_moving(int N, const double *x, const unsigned char *rest, double duration) {
+    double scale = 1e-300, lo = INFINITY;
+    for (int p = 0; p <= N; p++) if (x[p] > scale) scale = x[p];
+    for (int p = 1; p < N; p++) if (!(rest && rest[p]) && x[p] < lo) lo = x[p];
+    return !(lo <= 1e-12 * scale) && isfinite(duration);
+}
+
+/* One run: V1, V2 from the cap mmv, PMV = min(mmv, V1, V2), exact sinking; x and pmv out (N+1). */
+static int run_once(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+                    const double *W, const unsigned char *upper, int viscous, const double *mmv, double x_start,
+                    double x_end, int stop_at_cap, int max_iter, double *x, double *pmv, double *work, int *info) {
+    double *v2 = work;
+    memcpy(x, mmv, sizeof(double) * (size_t)(N + 1));
+    memcpy(v2, mmv, sizeof(double) * (size_t)(N + 1));
+    if (x_start < x[0]) x[0] = x_start;
+    if (x_end < v2[N]) v2[N] = x_end;
+    vs_forward_pass(N, K, p2, p1, q2, q1, W, viscous, x, stop_at_cap);
+    vs_backward_pass(N, K, p2, p1, q2, q1, W, viscous, v2, stop_at_cap);
+    for (int p = 0; p <= N; p++) {
+        double v = mmv[p];
+        if (x[p] < v) v = x[p];
+        if (v2[p] < v) v = v2[p];
+        x[p] = pmv[p] = v;
+    }
+    return vs_sink(N, K, p2, p1, q2, q1, W, upper, viscous, x, max_iter, info, info + 1, info + 3, info + 4);
+}
+
+/* The whole solve of VelocitySinking.run (exact sinking): a run from min(base, caps), then re-splits of the
+ * coupled caps by the solution while they gain (refine_rounds, refine_tol). Outputs the best x, its pmv and cap;
+ * info = [iterations, sunk points, refine rounds, stuck segment, stuck row]. Returns vs_sink's status, or 4
+ * if a run comes to rest inside the path (x holds that run, for the caller's message), 3 on no memory. */
+int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1, const double *W,
+             const unsigned char *upper, int viscous, const double *ds, const double *base, const double *caps,
+             const unsigned char *rest, double x_start, double x_end, int stop_at_cap, int max_iter, int nc,
+             const int *c_seg, const double *c_W, const double *c_p2, const double *c_q2, const double *c_p1,
+             const double *c_q1, int refine_rounds, double refine_tol, double *x, double *pmv, double *cap_out, int *info) {
+    size_t n1 = (size_t)(N + 1);
+    double *buf = malloc(sizeof(double) * n1 * 4), t_best;
+    double *cap = buf, *cx = buf + n1, *cpmv = buf + 2 * n1, *work = buf + 3 * n1;
+    int status, cinfo[5];
+    if (!buf) return 3;
+    for (size_t p = 0; p < n1; p++) cap[p] = caps[p] < base[p] ? caps[p] : base[p];
+    info[2] = 0;
+    status = run_once(N, K, p2, p1, q2, q1, W, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, x, pmv,
+                      work, info);
+    memcpy(cap_out, cap, sizeof(double) * n1);
+    t_best = status ? INFINITY : grid_duration(N, ds, x);
+    if (!status && !is_moving(N, x, rest, t_best)) status = 4;
+    for (int r = 1; !status && nc > 0 && r <= refine_rounds; r++) {
+        double t, gain;
+        refined_caps(N, nc, c_seg, c_W, c_p2, c_q2, c_p1, c_q1, x, cap);
+        for (size_t p = 0; p < n1; p++) if (base[p] < cap[p]) cap[p] = base[p];
+        status = run_once(N, K, p2, p1, q2, q1, W, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter,
+                          cx, cpmv, work, cinfo);
+        if (status) { info[3] = cinfo[3]; info[4] = cinfo[4]; break; }
+        t = grid_duration(N, ds, cx);
+        if (!is_moving(N, cx, rest, t)) { memcpy(x, cx, sizeof(double) * n1); status = 4; break; }
+        if (!(t < t_best * (1 - 1e-9))) break;
+        gain = 1 - t / t_best;
+        memcpy(x, cx, sizeof(double) * n1);
+        memcpy(pmv, cpmv, sizeof(double) * n1);
+        memcpy(cap_out, cap, sizeof(double) * n1);
+        memcpy(info, cinfo, sizeof(int) * 2);
+        info[2] = r;
+        t_best = t;
+        if (gain < refine_tol) break;
+    }
+    free(buf);
+    return status;
+}
+
+/* ---- path coefficients of the joint torques by one recursive Newton-Euler sweep per point ----
+ * For a chain of revolute joints about a local x, y or z axis (Pinocchio's JointModelRX/RY/RZ, local
+ * convention), per point q = q(s): g = RNEA(q, 0, 0), d = RNEA(q, 0, q') - g = M q' and
+ * c = RNEA(q, q', q'') - g = M q'' + C(q, q') q' (paper eqs. 5-7), the three sharing the joint transforms.
+ * Joint j: parent[j] (-1: the base), axis[j] in 0..2, placement R (row-major 3x3) and p in the parent frame,
+ * inertia (mass, lever c, rotational inertia about the centre of mass, row-major 3x3), armature.
+ * q, dq, ddq, d, c, g: n x nj row-major. The reference is Pinocchio's rnea (tests compare them). */
+#define VS_MAXJ 64
+typedef struct { double v[3], w[3]; } vs_sv;  /* spatial vector: linear, angular */
+
+static void cross3(const double *a, const double *b, double *o) {
+    o[0] = a[1] * b[2] - a[2] * b[1]; o[1] = a[2] * b[0] - a[0] * b[2]; o[2] = a[0] * b[1] - a[1] * b[0];
+}
+static void rt_mul(const double *R, const double *x, double *o) {  /* o = R^T x */
+    for (int r = 0; r < 3; r++) o[r] = R[r] * x[0] + R[3 + r] * x[1] + R[6 + r] * x[2];
+}
+static void r_mul(const double *R, const double *x, double *o) {   /* o = R x */
+    for (int r = 0; r < 3; r++) o[r] = R[3 * r] * x[0] + R[3 * r + 1] * x[1] + R[3 * r + 2] * x[2];
+}
+static vs_sv act_inv(const double *R, const double *p, vs_sv m) {  /* motion from the parent frame */
+    vs_sv o; double t[3], u[3];
+    cross3(p, m.w, t);
+    for (int k = 0; k < 3; k++) u[k] = m.v[k] - t[k];
+    rt_mul(R, u, o.v); rt_mul(R, m.w, o.w);
+    return o;
+}
+static void act_force(const double *R, const double *p, const vs_sv *f, vs_sv *acc) {  /* acc += X* f */
+    double fl[3], fa[3], t[3];
+    r_mul(R, f->v, fl); r_mul(R, f->w, fa); cross3(p, fl, t);
+    for (int k = 0; k < 3; k++) { acc->v[k] += fl[k]; acc->w[k] += fa[k] + t[k]; }
+}
+static vs_sv inertia_mul(double m, const double *c, const double *I, vs_sv x) {  /* I x */
+    vs_sv o; double t[3];
+    cross3(c, x.w, t);
+    for (int k = 0; k < 3; k++) o.v[k] = m * (x.v[k] - t[k]);
+    r_mul(I, x.w, o.w); cross3(c, o.v, t);
+    for (int k = 0; k < 3; k++) o.w[k] += t[k];
+    return o;
+}
+
+int vs_rnea_coeffs(int n, int nj, const int *parent, const int *axis, const double *Rp, const double *pp,
+                   const double *mass, const double *lever, const double *inertia, const double *armature,
+                   const double *gravity, const double *q, const double *dq, const double *ddq,
+                   double *d, double *c, double *g) {
+    double R[VS_MAXJ][9];
+    vs_sv ag[VS_MAXJ], ad[VS_MAXJ], vc[VS_MAXJ], ac[VS_MAXJ], fg[VS_MAXJ], fd[VS_MAXJ], fc[VS_MAXJ];
+    if (nj > VS_MAXJ) return 5;
+    for (int pt = 0; pt < n; pt++) {
+        const double *qi = q + (size_t)pt * nj, *dqi = dq + (size_t)pt * nj, *ddqi = ddq + (size_t)pt * nj;
+        for (int j = 0; j < nj; j++) {
+            int ax = axis[j], a1 = (ax + 1) % 3, a2 = (ax + 2) % 3;
+            double cs = cos(qi[j]), sn = sin(qi[j]), t[3];
+            const double *P = Rp + 9 * j, *pj = pp + 3 * j;
+            vs_sv zero = {{0, 0, 0}, {0, 0, 0}}, base_g = {{-gravity[0], -gravity[1], -gravity[2]}, {0, 0, 0}};
+            vs_sv pg = parent[j] < 0 ? base_g : ag[parent[j]], pd = parent[j] < 0 ? zero : ad[parent[j]];
+            vs_sv pv = parent[j] < 0 ? zero : vc[parent[j]], pa = parent[j] < 0 ? zero : ac[parent[j]];
+            /* R = P * rotation about the axis by q: column ax kept, columns a1, a2 turned */
+            for (int r = 0; r < 3; r++) {
+                double x1 = P[3 * r + a1], x2 = P[3 * r + a2];
+                R[j][3 * r + ax] = P[3 * r + ax];
+                R[j][3 * r + a1] = cs * x1 + sn * x2;
+                R[j][3 * r + a2] = cs * x2 - sn * x1;
+            }
+            ag[j] = act_inv(R[j], pj, pg);
+            ad[j] = act_inv(R[j], pj, pd); ad[j].w[ax] += dqi[j];
+            vc[j] = act_inv(R[j], pj, pv); vc[j].w[ax] += dqi[j];
+            ac[j] = act_inv(R[j], pj, pa); ac[j].w[ax] += ddqi[j];
+            /* + v x (S q'): linear v x e, angular w x e, times q' */
+            t[0] = t[1] = t[2] = 0.0; t[ax] = dqi[j];
+            { double u[3], w[3]; cross3(vc[j].v, t, u); cross3(vc[j].w, t, w);
+              for (int k = 0; k < 3; k++) { ac[j].v[k] += u[k]; ac[j].w[k] += w[k]; } }
+            {
+                double m = mass[j]; const double *cl = lever + 3 * j, *I = inertia + 9 * j;
+                vs_sv h = inertia_mul(m, cl, I, vc[j]);
+                double u[3], w[3], w2[3];
+                fg[j] = inertia_mul(m, cl, I, ag[j]);
+                fd[j] = inertia_mul(m, cl, I, ad[j]);
+                fc[j] = inertia_mul(m, cl, I, ac[j]);
+                cross3(vc[j].w, h.v, u); cross3(vc[j].w, h.w, w); cross3(vc[j].v, h.v, w2);
+                for (int k = 0; k < 3; k++) { fc[j].v[k] += u[k]; fc[j].w[k] += w[k] + w2[k]; }
+            }
+        }
+        for (int j = nj - 1; j >= 0; j--) {
+            size_t o = (size_t)pt * nj + j;
+            int ax = axis[j];
+            g[o] = fg[j].w[ax];
+            d[o] = fd[j].w[ax] + armature[j] * dqi[j];
+            c[o] = fc[j].w[ax] + armature[j] * ddqi[j];
+            if (parent[j] >= 0) {
+                const double *pj = pp + 3 * j;
+                act_force(R[j], pj, &fg[j], &fg[parent[j]]);
+                act_force(R[j], pj, &fd[j], &fd[parent[j]]);
+                act_force(R[j], pj, &fc[j], &fc[parent[j]]);
+            }
+        }
+    }
+    return 0;
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_vskernel",
                                     "C kernels of the velocity sinking planner (called through ctypes).", -1, NULL};
 

@@ -21,6 +21,11 @@ class InverseDynamics:
         # a second RNEA thread competing for it costs more than it saves (see tools/bench_planner.py)
         self.threads = threads or 1
         self._pool = pin.ModelPool(model, self.threads)
+        # the path coefficients in one C sweep per point where the kernel covers the model (vsgate.planner.rnea);
+        # Pinocchio otherwise, and for more than one thread
+        from vsgate.planner.rnea import RneaKernel
+
+        self._coefficients = RneaKernel.of(model) if self.threads == 1 else None
 
     def __call__(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """q, qd, qdd of shape (n, dof) -> τ of shape (n, dof)."""
@@ -35,6 +40,8 @@ class InverseDynamics:
         q = q(s), dq = q'(s), ddq = q''(s), each (n, dof). Returns (d, c, g), each (n, dof):
         g = RNEA(q, 0, 0), d = RNEA(q, 0, q') − g = M q', c = RNEA(q, q', q'') − g = M q'' + C(q, q') q'.
         """
+        if self._coefficients is not None:
+            return self._coefficients(q, dq, ddq)
         n = len(q)
         zero = np.zeros_like(q)
         tau = self(np.concatenate([q, q, q]), np.concatenate([zero, zero, dq]), np.concatenate([zero, dq, ddq]))

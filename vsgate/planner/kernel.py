@@ -42,6 +42,16 @@ if _lib is not None:
     _lib.vs_build.argtypes = [_i, _i] + [_d] * 10 + [_u8, _d, _i, _d, _i] + [_d] * 5 + [_u8, _d, _d, _i, _d] \
         + [_d] * 5 + [_pi]
     _lib.vs_build.restype = _i
+    _lib.vs_solve.argtypes = [_i, _i] + [_d] * 5 + [_u8, _i, _d, _d, _d, _u8, ctypes.c_double, ctypes.c_double, _i, _i,
+                                                   _i, _d] + [_d] * 5 + [_i, ctypes.c_double, _d, _d, _d, _pi]
+    _lib.vs_solve.restype = _i
+    _lib.vs_rnea_coeffs.argtypes = [_i, _i] + [_d] * 15
+    _lib.vs_rnea_coeffs.restype = _i
+
+
+def lib():
+    """The kernel's ctypes library, or None when it was not built."""
+    return _lib
 
 
 def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
@@ -60,6 +70,15 @@ class _Args:
         self.pointers = [p for _, p in arrays]
         self.upper_ptr = upper_ptr
         self.viscous = int(seg_rows.viscous)
+        coupled = seg_rows._coupled
+        self.nc = len(coupled[0]) if coupled else 0
+        if self.nc:
+            c_seg = np.ascontiguousarray(coupled[0], dtype=np.int32)
+            c_arr = [_ptr(a) for a in coupled[1:]]
+            self.keep += [c_seg] + [a for a, _ in c_arr]
+            self.coupled_ptrs = [c_seg.ctypes.data] + [p for _, p in c_arr]
+        else:
+            self.coupled_ptrs = [None] * 6
 
 
 def _arrays(seg_rows) -> _Args:
@@ -108,6 +127,33 @@ class CBackend:
         if status == 3:
             raise MemoryError("velocity sinking kernel: out of memory")
         return x, it.value, sunk.value
+
+    def solve(self, seg_rows: SegmentRows, base: np.ndarray, ds: np.ndarray, rest: np.ndarray | None,
+              x_start: float, x_end: float, stop_at_cap: bool, max_iterations: int, refine_rounds: int,
+              refine_tolerance: float):
+        """The exact solve of ``VelocitySinking.run`` in one call (passes, sinking, re-splits of the coupled caps).
+
+        Returns (x, pmv, cap of that run, iterations, lowered points, refine rounds, moving); moving is False if a
+        run came to rest inside the path (x is that run). The Python reference is ``VelocitySinking.run`` on the
+        stage functions.
+        """
+        a = _arrays(seg_rows)
+        base, base_ptr = _ptr(base)
+        n1 = a.N + 1
+        x, pmv, cap, info = np.empty(n1), np.empty(n1), np.empty(n1), np.zeros(5, dtype=np.int32)
+        caps, _ = _ptr(seg_rows.caps)
+        status = _lib.vs_solve(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, ds.ctypes.data, base_ptr,
+                               caps.ctypes.data, None if rest is None else rest.ctypes.data, x_start, x_end,
+                               int(stop_at_cap), int(max_iterations), a.nc, *a.coupled_ptrs, int(refine_rounds),
+                               refine_tolerance, x.ctypes.data, pmv.ctypes.data, cap.ctypes.data,
+                               info.ctypes.data_as(_pi))
+        if status == 1:
+            raise StuckError(int(info[3]), int(seg_rows.row[info[4]]))
+        if status == 2:
+            raise InfeasibleError(f"velocity sinking did not converge in {max_iterations} iterations")
+        if status == 3:
+            raise MemoryError("velocity sinking kernel: out of memory")
+        return x, pmv, cap, int(info[0]), int(info[1]), int(info[2]), status != 4
 
     def avc_atc(self, rows: Rows) -> tuple[np.ndarray, np.ndarray]:
         n, m = rows.a.shape

@@ -131,6 +131,7 @@ class VelocitySinking:
             i = int(np.argmin(np.isfinite(self.mmv)))
             raise InfeasibleError(f"no velocity limit binds at s = {s[i]:.6g}: the path does not move any joint there")
         self.seg_rows = self.backend.build_segments(rows, s, options.discretization, mid_rows, self.mmv)
+        self._fast = None  # (Δs, rest mask, AVC, ATC) for the backend's whole solve, made on first use
 
     def run(self, cap: np.ndarray | None = None, keep_history: bool = False) -> GridProfile:
         """Solve; with coupled rows, re-split their caps by the solution until it stops improving.
@@ -142,6 +143,9 @@ class VelocitySinking:
         if self.rest_points.size:
             base = base.copy()
             base[self.rest_points] = 0.0
+        solve = getattr(self.backend, "solve", None)
+        if solve is not None and self.options.sinking == "exact" and not keep_history:
+            return self._solve(solve, base)
         best = self._run(np.minimum(base, self.seg_rows.caps), keep_history)
         if not self.seg_rows.has_coupled:
             return best
@@ -157,6 +161,26 @@ class VelocitySinking:
             if gain < self.options.refine_tolerance:
                 break
         return best
+
+    def _solve(self, solve, base: np.ndarray) -> GridProfile:
+        """``run`` in one call of the backend's whole solve (the C kernel's ``vs_solve``), same result."""
+        o = self.options
+        if self._fast is None:
+            rest = None
+            if self.rest_points.size:
+                rest = np.zeros(len(self.s), np.uint8)
+                rest[self.rest_points] = 1
+            self._fast = (np.ascontiguousarray(np.diff(self.s), dtype=float), rest, np.sqrt(self.avc), np.sqrt(self.atc))
+        ds, rest, avc, atc = self._fast
+        try:
+            x, pmv, cap, it, sunk, rounds, moving = solve(self.seg_rows, base, ds, rest, self.x_start, self.x_end,
+                                                          o.pmv == "paper", o.max_iterations, o.refine_rounds,
+                                                          o.refine_tolerance)
+        except StuckError as exc:
+            raise InfeasibleError(self._describe_row(exc.segment, exc.row)) from None
+        g = GridProfile(s=self.s, x=x, avc=avc, atc=atc, mmv=np.sqrt(cap), pmv=np.sqrt(pmv), iterations=it,
+                        sunk_points=sunk, refine_rounds=rounds)
+        return g if moving else self._check_moving(g)
 
     def _describe_row(self, segment: int, row: int) -> str:
         s = self.s
