@@ -133,7 +133,7 @@ def test_demo_end_to_end(profile, tmp_path):
     assert "blend after move" in out
     assert out.count(": finished") == 1
     paths = [Path(p) for p in re.findall(r"^figure: (.+)$", out, re.M)]
-    assert len(paths) == 2 and all(p.parent == figures for p in paths)
+    assert len(paths) == 2 and all(p.parent == figures.resolve() for p in paths)
     for p in paths:
         png_size(p)
         assert p.stat().st_size > 20_000

@@ -130,7 +130,7 @@ def write_program_figures(plan: dict, request: dict, profile, label: str, direct
 
     data = figure_data(plan, request, profile, label=label)
     for path in write_figures(data, directory, stem_of(label)):
-        print(f"figure: {path}")
+        print(f"figure: {path.resolve()}")
 
 
 def execute(client, plan: dict) -> bool:

@@ -201,11 +201,14 @@ def path_figure(data: ProgramFigureData, file: str | Path) -> Path:
                 x, y, z = piece.points.T
                 ax.plot(x, y, z, color=colour, linewidth=width, label=(f"{kind}s" if first else None))
                 first = False
+    labels: dict[tuple, list[str]] = {}
     for c in data.corners:
         blended = c.blend > 0
         ax.scatter(*c.point, color=BLEND_COLOUR if blended else STOP_COLOUR, marker="x" if blended else "o",
                    s=40, depthshade=False)
-        ax.text(*c.point, f" {c.move}", fontsize=8)
+        labels.setdefault(tuple(np.round(c.point, 3)), []).append(str(c.move))
+    for point, moves in labels.items():  # corners at the same place share one label
+        ax.text(*point, " " + ",".join(moves), fontsize=8)
     ax.scatter(*data.points[0], color="tab:green", marker="^", s=50, depthshade=False, label="start")
     lo, hi = data.points.min(axis=0), data.points.max(axis=0)
     ax.set_box_aspect(np.maximum(hi - lo, 0.05 * max(float(np.max(hi - lo)), 1e-3)))
