@@ -44,7 +44,7 @@ def test_ramp_with_feed_forward_follows_to_a_fraction_of_the_error_without():
             if k > 50:
                 worst = max(worst, abs(servo.demand() - q))
         errors[ff] = worst
-    assert errors[False] == pytest.approx(speed / (2 * math.pi * 15.0), rel=0.1)  # v / K_p
+    assert errors[False] == pytest.approx(speed / (2 * math.pi * LoopTuning().position_bandwidth_hz), rel=0.1)  # v / K_p
     assert errors[True] < errors[False] / 100
 
 

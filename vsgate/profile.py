@@ -25,7 +25,9 @@ YAML layout (see ``profiles/README.md`` for the full reference)::
         coulomb_friction: 0.0       # N·m, optional
         viscous_friction: 0.0       # N·m·s/rad, optional
         drive: {node_id: 1, counts_per_rev: 524288, gear_ratio: 101.0,
-                direction: 1, zero_offset: 0}
+                direction: 1, zero_offset: 0,
+                position_bandwidth_hz: 30, velocity_bandwidth_hz: 120,   # simulated drive loops
+                eds: my_drive.eds}      # optional, relative to the YAML file
 """
 from __future__ import annotations
 
@@ -48,6 +50,10 @@ INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 #: 0x607F max profile velocity with the same slack, so a step the servo loop accepts is one the drive accepts
 VELOCITY_TOLERANCE = 1e-3
 
+#: default bandwidths (Hz) of a simulated drive's position loop and velocity loop (``joints[i].drive``)
+POSITION_BANDWIDTH_HZ = 30.0
+VELOCITY_BANDWIDTH_HZ = 120.0
+
 PROFILES_DIR = Path(os.environ.get("VSGATE_PROFILES", Path(__file__).resolve().parent.parent / "profiles"))
 
 
@@ -58,6 +64,10 @@ class DriveMapping:
     counts = direction · q · counts_per_rev · gear_ratio / 2π + zero_offset,
     where q is the joint angle (rad) and counts the drive's position unit
     (0x607A target position, 0x6064 position actual value).
+
+    ``eds``: the drive's own EDS (None: vsgate's ``drivers/vsgate_servo.eds``), used by the master and by
+    the simulated drive. ``position_bandwidth_hz`` / ``velocity_bandwidth_hz``: the simulated drive's
+    loops (the physical twin's P position loop and PI velocity loop, :mod:`drivers.sim.cascade`).
     """
 
     node_id: int
@@ -65,6 +75,9 @@ class DriveMapping:
     gear_ratio: float = 1.0
     direction: int = 1
     zero_offset: int = 0
+    eds: Path | None = None
+    position_bandwidth_hz: float = POSITION_BANDWIDTH_HZ
+    velocity_bandwidth_hz: float = VELOCITY_BANDWIDTH_HZ
 
     @property
     def counts_per_rad(self) -> float:
@@ -340,12 +353,26 @@ class _ProfileReader:
         direction = self.integer(self.get(d, "direction", dw, 1), f"{dw}.direction")
         if direction not in (1, -1):
             self.fail(f"{dw}.direction", f"must be 1 or -1, got {direction}")
+        known = {"node_id", "counts_per_rev", "gear_ratio", "direction", "zero_offset", "eds",
+                 "position_bandwidth_hz", "velocity_bandwidth_hz"}
+        for k in d:
+            if k not in known:
+                self.fail(f"{dw}.{k}", f"unknown key (known: {', '.join(sorted(known))})")
+        pos_bw = self.number(self.get(d, "position_bandwidth_hz", dw, POSITION_BANDWIDTH_HZ),
+                             f"{dw}.position_bandwidth_hz", positive=True)
+        vel_bw = self.number(self.get(d, "velocity_bandwidth_hz", dw, VELOCITY_BANDWIDTH_HZ),
+                             f"{dw}.velocity_bandwidth_hz", positive=True)
+        if 2 * pos_bw > vel_bw:
+            self.fail(f"{dw}.position_bandwidth_hz", f"{pos_bw} Hz must be at most half of velocity_bandwidth_hz "
+                                                     f"{vel_bw} Hz (the inner loop must be the faster one)")
         drive = DriveMapping(
             node_id=node_id,
             counts_per_rev=self.integer(self.get(d, "counts_per_rev", dw), f"{dw}.counts_per_rev", 1),
             gear_ratio=self.number(self.get(d, "gear_ratio", dw, 1.0), f"{dw}.gear_ratio", positive=True),
             direction=direction,
             zero_offset=self.integer(self.get(d, "zero_offset", dw, 0), f"{dw}.zero_offset", INT32_MIN, INT32_MAX),
+            eds=self.eds(self.get(d, "eds", dw, None), f"{dw}.eds"),
+            position_bandwidth_hz=pos_bw, velocity_bandwidth_hz=vel_bw,
         )
         ends = [int(c) for c in drive.to_counts(lim)]
         if min(ends) < INT32_MIN or max(ends) > INT32_MAX:
@@ -353,6 +380,17 @@ class _ProfileReader:
                           f"of 0x607A target position [{INT32_MIN}, {INT32_MAX}]; lower counts_per_rev or "
                           f"gear_ratio, or move zero_offset")
         return drive
+
+    def eds(self, v: Any, key: str) -> Path | None:
+        """An EDS file named relative to the YAML file (None: the default EDS)."""
+        if v is None:
+            return None
+        if not isinstance(v, str) or not v:
+            self.fail(key, f"must be a file name (relative to {self.path.name}), got {v!r}")
+        path = (self.path.parent / v).resolve()
+        if not path.is_file():
+            self.fail(key, f"file not found: {path}")
+        return path
 
     def bus(self, bus_d: Any) -> BusConfig:
         return BusConfig(

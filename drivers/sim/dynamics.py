@@ -96,28 +96,60 @@ class ArmDynamics:
         M = pin.crba(self.model, self.data, self.q if q is None else np.asarray(q, float))
         return np.triu(M) + np.triu(M, 1).T
 
-    def step(self, tau_motor, dt: float) -> None:
-        """Advance ``dt`` s with the motor torques ``tau_motor`` (N·m, saturated here)."""
-        tau_cmd = np.asarray(tau_motor, dtype=float)
-        lim = self.torque_limits
-        self.tau = np.clip(tau_cmd, -lim, lim)
-        self.saturated = np.abs(tau_cmd) >= lim
+    def step(self, tau_motor, dt: float, damping=None, velocity_ref=None) -> None:
+        """Advance ``dt`` s with the motor torques ``tau_motor`` (N·m, saturated here).
+
+        With ``damping`` (N·m·s/rad per joint) and ``velocity_ref`` (rad/s), each motor torque is
+        ``tau_motor + damping · (velocity_ref − q̇⁺)`` with q̇⁺ the velocity at the end of the step: the
+        proportional term of a velocity loop, integrated implicitly, i.e. as the velocity loop of a drive
+        sampled much faster than ``dt`` (stable for any gain; see :mod:`drivers.sim.twin`). A motor whose
+        torque would pass its limit is held at the limit and the others solved again."""
+        n = len(self.q)
+        tau0 = np.asarray(tau_motor, dtype=float)
+        k = np.zeros(n) if damping is None else np.asarray(damping, dtype=float)
+        ref = np.zeros(n) if velocity_ref is None else np.asarray(velocity_ref, dtype=float)
         free = ~self.brakes
-        qdd = np.zeros_like(self.q)
-        if free.any():
-            M = self.mass_matrix()
-            bias = pin.rnea(self.model, self.data, self.q, self.qd, self._zero)
-            rhs = self.tau - self.viscous * self.qd - bias
-            qdd[free] = np.linalg.solve(M[np.ix_(free, free)], rhs[free])
-            qd = self.qd + qdd * dt
-            # Coulomb friction: a velocity impulse against the motion that cannot reverse it (stiction)
-            dv = self.coulomb / np.diag(M) * dt
-            stick = free & (np.abs(qd) <= dv)
-            qd = np.where(stick, 0.0, qd - np.sign(qd) * dv)
-            qd[~free] = 0.0
-            qdd = (qd - self.qd) / dt
-            self.qd = qd
-        else:
-            self.qd = np.zeros_like(self.q)
-        self.qdd = qdd
+        self.saturated = np.zeros(n, dtype=bool)
+        if not free.any():
+            self.tau = np.clip(tau0 + k * ref, -self.torque_limits, self.torque_limits)
+            self.qd = np.zeros(n)
+            self.qdd = np.zeros(n)
+            return
+        M = self.mass_matrix()
+        bias = pin.rnea(self.model, self.data, self.q, self.qd, self._zero)
+        qd = self._solve_velocity(M[np.ix_(free, free)], bias[free], tau0[free], k[free], ref[free], free, dt)
+        # Coulomb friction: a velocity impulse against the motion that cannot reverse it (stiction)
+        dv = self.coulomb / np.diag(M) * dt
+        stick = free & (np.abs(qd) <= dv)
+        qd = np.where(stick, 0.0, qd - np.sign(qd) * dv)
+        qd[~free] = 0.0
+        self.qdd = (qd - self.qd) / dt
+        self.qd = qd
         self.q = self.q + self.qd * dt
+
+    def _solve_velocity(self, M, bias, tau0, k, ref, free, dt) -> np.ndarray:
+        """q̇⁺ of the free joints (see :meth:`step`), with the torques and saturation flags it implies."""
+        lim = self.torque_limits[free]
+        v = self.qd[free]
+        fixed = np.zeros(len(v), dtype=bool)  # motors held at their limit
+        held = np.zeros(len(v))
+        for _ in range(len(v) + 1):
+            kk = np.where(fixed, 0.0, k)
+            base = np.where(fixed, held, tau0 + kk * ref)
+            A = M + dt * np.diag(kk)
+            vp = np.linalg.solve(A, M @ v + dt * (base - self.viscous[free] * v - bias))
+            tau = np.where(fixed, held, tau0 + kk * (ref - vp))
+            over = ~fixed & (np.abs(tau) > lim)
+            if not over.any():
+                break
+            fixed |= over
+            held = np.where(over, np.sign(tau) * lim, held)
+        tau_full = np.zeros(len(self.q))
+        tau_full[free] = tau
+        self.tau = tau_full
+        sat = np.zeros(len(self.q), dtype=bool)
+        sat[free] = fixed | (np.abs(tau) >= lim)
+        self.saturated = sat
+        out = np.zeros(len(self.q))
+        out[free] = vp
+        return out

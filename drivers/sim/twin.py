@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+import pinocchio as pin
 
 from drivers.sim.cascade import CspServo, LoopTuning
 from drivers.sim.dynamics import ArmDynamics, Payload  # noqa: F401  (Payload: part of TwinOptions)
@@ -39,18 +40,26 @@ class ArmTwin:
     """All joints of one arm: dynamics + one :class:`CspServo` each (see module docstring)."""
 
     def __init__(self, dynamics: ArmDynamics, tunings: Sequence[LoopTuning], scales: Sequence[JointScale],
-                 step: float, motor_torque_limits=None):
+                 step: float, motor_torque_limits=None, feed_forward_model: pin.Model | None = None):
         n = dynamics.model.nv
         if len(tunings) != n or len(scales) != n:
             raise RequestError(f"twin: {n} joints need {n} loop tunings and scales, got {len(tunings)}, {len(scales)}")
         if not step > 0:
             raise RequestError(f"twin: internal step {step!r} s must be > 0")
+        for i, t in enumerate(tunings):
+            t.check_step(step, f"joint {i}: ")
         self.dynamics = dynamics
         self.step = float(step)
         if motor_torque_limits is not None:
             dynamics.torque_limits = ArmDynamics._vector(motor_torque_limits, n, "motor_torque_limits", positive=True)
+        #: what the motors can give (N·m); the drives' 0x6072 max torque may limit them further
+        self.motor_torque_limits = dynamics.torque_limits.copy()
+        self.drive_torque_limits = np.full(n, np.inf)
         inertia = np.diag(dynamics.mass_matrix())
         self.servos = [CspServo(t, inertia[i], dynamics.torque_limits[i], dynamics.q[i]) for i, t in enumerate(tunings)]
+        #: the rigid-body model the torque feed-forward is computed on (None: each drive's J · a_ff)
+        self.ff_model = feed_forward_model
+        self._ff_data = None if feed_forward_model is None else feed_forward_model.createData()
         self.scales = list(scales)
         self.time = 0.0
         self._joint_time = np.zeros(n)
@@ -65,14 +74,41 @@ class ArmTwin:
         self._joint_time[joint] += max(0.0, dt)
         target = float(self._joint_time.max())
         d, h = self.dynamics, self.step
-        tau = np.zeros(len(self.servos))
+        n = len(self.servos)
+        tau0, gain, v_cmd = np.zeros(n), np.zeros(n), np.zeros(n)
         while self.time + 0.5 * h <= target:
+            ff = self.model_torque()
+            at_limit = np.where(d.saturated, np.sign(d.tau), 0.0)
             for i, servo in enumerate(self.servos):
-                tau[i] = 0.0 if d.brakes[i] else servo.torque(d.q[i], d.qd[i], h)
-            d.step(tau, h)
+                if d.brakes[i]:
+                    tau0[i] = gain[i] = v_cmd[i] = 0.0
+                    continue
+                tau0[i], gain[i], v_cmd[i] = servo.command(d.q[i], d.qd[i], h, None if ff is None else ff[i],
+                                                           at_limit[i])
+            d.step(tau0, h, damping=gain, velocity_ref=v_cmd)
             self.saturation_time += d.saturated & ~d.brakes
             self.time += h
             self.steps += 1
+
+    def model_torque(self, at_rest: bool = False) -> np.ndarray | None:
+        """The torque feed-forward (N·m per joint): inverse dynamics of :attr:`ff_model` at the drives'
+        demands (position, velocity and acceleration feed-forward; ``at_rest``: zero velocity and
+        acceleration). None without a model or with feed-forward off."""
+        if self.ff_model is None or not self.servos[0].tuning.feed_forward:
+            return None
+        q = np.array([s.demand() for s in self.servos])
+        if at_rest:
+            return pin.computeGeneralizedGravity(self.ff_model, self._ff_data, q).copy()
+        va = np.array([s.feed_forward() for s in self.servos])
+        return pin.rnea(self.ff_model, self._ff_data, q, va[:, 0], va[:, 1]).copy()
+
+    def limit_torque(self, joint: int, limit: float | None) -> None:
+        """The drive's own torque limit (N·m at the joint; 0x6072 max torque), None: none; the motor's
+        limit still applies."""
+        self.drive_torque_limits[joint] = np.inf if limit is None else max(0.0, float(limit))
+        value = min(self.motor_torque_limits[joint], self.drive_torque_limits[joint])
+        self.dynamics.torque_limits[joint] = max(value, 1e-9)
+        self.servos[joint].torque_limit = self.dynamics.torque_limits[joint]
 
     @property
     def saturation_seconds(self) -> np.ndarray:
@@ -81,13 +117,15 @@ class ArmTwin:
 
     def release(self, joint: int) -> None:
         """Brake off (the drive enables): the cascade starts at the actual position, its integrator
-        preloaded with the torque the brake was holding (gravity), so the joint does not sag."""
+        preloaded with the torque the brake was holding (gravity) less the feed-forward's share of it,
+        so the joint does not sag."""
         d = self.dynamics
         if d.brakes[joint]:
             d.brakes[joint] = False
             servo = self.servos[joint]
             servo.reset(d.q[joint])
-            servo._integral = d.gravity()[joint] / (servo.kv * servo.wi)
+            ff = self.model_torque(at_rest=True)
+            servo.preload(d.gravity()[joint] - (0.0 if ff is None else ff[joint]))
 
     def engage(self, joint: int) -> None:
         """Brake on: the joint stands where it is."""
@@ -155,17 +193,25 @@ class TwinAxis:
         self.twin.engage(self.joint)
 
 
+#: torque feed-forward of the twin's drives: the rigid-body model's inverse dynamics at the demands of all
+#: joints (what a robot controller feeds forward as 0x60B2 torque offset), or each drive's own J · a_ff
+TORQUE_FEED_FORWARD = ("model", "inertia")
+
+
 @dataclass(frozen=True)
 class TwinOptions:
-    """What a user may change about the twin: a tool ``payload`` (kg, tool-frame centre of mass),
-    motor torque limits as a fraction of the profile's (``motor_torque_scale``), the loops'
-    ``tunings`` (one per joint; default :class:`LoopTuning`), ``feed_forward`` for all of them, and
-    the internal step (``steps_per_period`` per servo period)."""
+    """What a user may change about the twin: a tool ``payload`` (kg, tool-frame centre of mass; the
+    drives' feed-forward model knows it only with ``payload_known``, as when the plan had it too), motor torque limits as a fraction of the profile's
+    (``motor_torque_scale``), the loops' ``tunings`` (one per joint; default the profile's drive
+    sections), ``feed_forward`` for all of them and its ``torque_feed_forward`` kind
+    (:data:`TORQUE_FEED_FORWARD`), and the internal step (``steps_per_period`` per servo period)."""
 
     payload: Payload | None = None
+    payload_known: bool = False
     motor_torque_scale: float = 1.0
     tunings: tuple[LoopTuning, ...] | None = None
     feed_forward: bool = True
+    torque_feed_forward: str = "model"
     steps_per_period: int = STEPS_PER_PERIOD
 
     def __post_init__(self) -> None:
@@ -174,10 +220,14 @@ class TwinOptions:
         if isinstance(self.steps_per_period, bool) or not isinstance(self.steps_per_period, int) \
                 or not 1 <= self.steps_per_period <= 1000:
             raise RequestError(f"steps_per_period {self.steps_per_period!r} must be an integer in [1, 1000]")
+        if self.torque_feed_forward not in TORQUE_FEED_FORWARD:
+            raise RequestError(f"torque_feed_forward {self.torque_feed_forward!r} must be one of "
+                               f"{', '.join(TORQUE_FEED_FORWARD)}")
 
 
 def twin_for_profile(profile, q0, options: TwinOptions | None = None) -> ArmTwin:
-    """The twin of ``profile``'s arm (its URDF, gravity, friction, torque limits) standing at ``q0`` (rad)."""
+    """The twin of ``profile``'s arm (its URDF, gravity, friction, torque limits, drive loop bandwidths)
+    standing at ``q0`` (rad)."""
     from dataclasses import replace
 
     from drivers.sim.dynamics import with_payload
@@ -186,10 +236,14 @@ def twin_for_profile(profile, q0, options: TwinOptions | None = None) -> ArmTwin
     model = with_payload(profile.model, profile.tool_frame, options.payload)
     dynamics = ArmDynamics(model, profile.torque_limits, q0, coulomb=profile.coulomb_friction,
                            viscous=profile.viscous_friction)
-    tunings = options.tunings or tuple(LoopTuning() for _ in range(profile.dof))
+    tunings = options.tunings or tuple(LoopTuning.of_drive(m) for m in profile.drives)
     if len(tunings) != profile.dof:
         raise RequestError(f"twin: {profile.dof} joints need {profile.dof} loop tunings, got {len(tunings)}")
     tunings = tuple(replace(t, feed_forward=t.feed_forward and options.feed_forward) for t in tunings)
     scales = [JointScale(m.counts_per_rad, m.zero_offset) for m in profile.drives]
+    ff_model = None
+    if options.torque_feed_forward == "model":
+        ff_model = model if options.payload_known else profile.model
     return ArmTwin(dynamics, tunings, scales, profile.servo_period / options.steps_per_period,
-                   motor_torque_limits=profile.torque_limits * options.motor_torque_scale)
+                   motor_torque_limits=profile.torque_limits * options.motor_torque_scale,
+                   feed_forward_model=ff_model)
