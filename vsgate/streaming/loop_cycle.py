@@ -157,6 +157,24 @@ class LoopCycle:
                 self._set_state(LoopState.DISABLING)
             if self.state is LoopState.HOLDING and self._queue:
                 self._begin_motion(self._queue.popleft())
+            if self._motion is not None and self._motion.splice_request is not None:
+                self._take_splice(self._motion, now)
+
+    def _take_splice(self, run: MotionRun, now: float) -> None:
+        """A re-timed rest for the running motion: taken if sample ``after`` + 1 has not gone out yet (the
+        samples up to it are the same); the motions queued behind it are dropped (they started where it
+        used to end)."""
+        req, run.splice_request = run.splice_request, None
+        req.accepted = self.state is LoopState.MOVING and run.sample <= req.after
+        if req.accepted:
+            run.prepared = req.prepared
+            run.splices += 1
+            self._cancel_queued(DriveFault("stop_requested", None, None,
+                                           "dropped: the motion before it was re-timed", now))
+        else:
+            req.reason = (f"sample {run.sample} already sent" if self.state is LoopState.MOVING
+                          else f"the servo loop is {self.state.value}")
+        req.done.set()
 
     def _begin_motion(self, run: MotionRun) -> None:
         run.rx_before = self._rx_count()

@@ -11,6 +11,7 @@ import logging
 import queue
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Callable
 
 import can
@@ -23,6 +24,18 @@ from vsgate.streaming.stats import ExecutionResult, Progress, RunStats, StreamEv
 log = logging.getLogger(__name__)
 
 Recorder = can.Listener | Callable[[can.Message], None]
+
+
+@dataclass
+class SpliceRequest:
+    """Samples after ``after`` replaced by those of ``prepared`` (which holds the run's samples up to ``after``
+    unchanged); ``accepted`` tells whether the loop took it before sending sample ``after`` + 1."""
+
+    after: int
+    prepared: PreparedMotion
+    done: threading.Event = field(default_factory=threading.Event)
+    accepted: bool = False
+    reason: str = ""
 
 
 class MotionRun:
@@ -50,6 +63,10 @@ class MotionRun:
         #: number (1-based, over the loop's life) of the first SYNC of this run; 0 until it starts
         self.first_sync = 0
         self.started = False
+        #: a re-timed rest handed over by :meth:`ServoLoop.splice`, taken by the loop at the start of a cycle
+        self.splice_request: SpliceRequest | None = None
+        #: how many re-timed rests replaced this run's samples
+        self.splices = 0
 
     # ------------------------------------------------------------------ caller side
     @property

@@ -68,3 +68,21 @@ def prepare_motion(trajectory: SampledTrajectory, profile: Profile, held_counts:
     traj, counts, load = check_motion(trajectory, profile)
     check_start(traj, counts, np.asarray(held_counts, dtype=np.int64), profile)
     return PreparedMotion(traj, counts, build_payloads(counts), load)
+
+
+def splice_motion(base: PreparedMotion, after: int, tail: SampledTrajectory, profile: Profile) -> PreparedMotion:
+    """``base`` up to and including sample ``after``, then ``tail`` (its sample 0 one period after sample
+    ``after``): the tail checked like any motion, its first setpoint against sample ``after`` as held."""
+    if not 0 <= after < base.n_samples:
+        raise SafetyError(f"re-timed motion refused: sample {after} is not in the running motion "
+                          f"({base.n_samples} samples)")
+    part = prepare_motion(tail, profile, base.counts[after])
+    head = base.trajectory.window(0, after + 1)
+    arrays = {}
+    for name in ("q", "qd", "qdd", "tau", "s", "sd", "sdd"):
+        a, b = getattr(head, name), getattr(part.trajectory, name)
+        arrays[name] = None if a is None or b is None else np.concatenate([a, b], axis=0)
+    traj = SampledTrajectory(period=head.period, **arrays)
+    size = base.counts.shape[1] * RPDO1_STRUCT.size
+    return PreparedMotion(traj, np.vstack([base.counts[:after + 1], part.counts]),
+                          base.payloads[:(after + 1) * size] + part.payloads, base.bus_load)

@@ -62,8 +62,8 @@ from vsgate.planner.samples import SampledTrajectory
 from vsgate.streaming.busload import check_bus_load
 from vsgate.streaming.feedback import FeedbackWatch
 from vsgate.streaming.loop_cycle import ENABLED_STATES, STOPPED_STATES, LoopCycle, LoopState, rpdo1_frame
-from vsgate.streaming.motion_run import MotionRun, Recorder
-from vsgate.streaming.prepared import check_motion, prepare_motion
+from vsgate.streaming.motion_run import MotionRun, Recorder, SpliceRequest
+from vsgate.streaming.prepared import check_motion, prepare_motion, splice_motion
 from vsgate.streaming.stats import ExecutionResult, Progress, StreamEvent
 
 log = logging.getLogger(__name__)
@@ -257,6 +257,33 @@ class ServoLoop(LoopCycle):
         return run
 
     start_motion = submit
+
+    def splice(self, run: MotionRun, after: int, tail: SampledTrajectory, timeout: float = 1.0) -> SpliceRequest:
+        """Replace the samples of the running ``run`` after sample ``after`` by ``tail`` (tail sample 0 goes out
+        one period after sample ``after``), checked like a motion before it is handed over (limits; its first
+        setpoint one cycle from sample ``after``: raises SafetyError). Returns the request once the loop
+        answered: ``accepted`` False if sample ``after`` + 1 had gone out already or the run is over (then
+        nothing changed). The motions queued behind ``run`` are dropped when it is accepted."""
+        req = SpliceRequest(after, splice_motion(run.prepared, after, tail, self.profile))
+        with self._cond:
+            if self._motion is not run or run.done:
+                req.reason = "the motion is not running"
+                req.done.set()
+                return req
+            run.splice_request = req
+        if not req.done.wait(timeout):
+            with self._cond:
+                if run.splice_request is req:
+                    run.splice_request = None
+                    req.reason = "the servo loop did not answer"
+                    req.done.set()
+        req.done.wait(timeout)
+        return req
+
+    @property
+    def motion(self) -> MotionRun | None:
+        """The running motion (None while holding or stopped)."""
+        return self._motion
 
     def run(self, trajectory: SampledTrajectory) -> ExecutionResult:
         """Submit ``trajectory`` and block until its result. An exception in the waiting thread (Ctrl-C)
