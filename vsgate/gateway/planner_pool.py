@@ -66,6 +66,21 @@ def plan_request(request: dict) -> PlanResult:
                       servo_error=servo_error)
 
 
+def retime_request(request: dict):
+    """Plan ``request`` again and return what re-timing its motion needs in the gateway
+    (:class:`vsgate.planner.retime_data.RetimeData`, None for a jerk-limited plan) with the plan's servo
+    samples' q (rad), by which the gateway checks that it is the plan it executes (planning is deterministic)."""
+    import vsgate
+    from vsgate.planner.retime_data import RetimeData
+
+    plan = vsgate.plan(request)
+    samples = plan.sample(plan.profile.servo_period)
+    data = RetimeData.from_plan(plan)
+    if data is not None and abs(data.period - samples.period) > 1e-12:
+        data = None  # planned at another servo period than the drives'; re-timing works at the plan's own
+    return data, samples.q
+
+
 #: niceness added to planner worker processes: planning is background work next to the servo thread
 PLANNER_NICENESS = 10
 
@@ -136,7 +151,10 @@ def _worker_main(conn) -> None:
         if request is None:
             return
         try:
-            reply = ("ok", plan_request(request))
+            if isinstance(request, tuple) and request[0] == "retime":
+                reply = ("ok", retime_request(request[1]))
+            else:
+                reply = ("ok", plan_request(request))
         except Exception as exc:  # noqa: BLE001 - every error goes back to the caller, who raises it
             reply = ("error", exc)
         try:
@@ -210,6 +228,15 @@ class Planner:
     def plan(self, request: dict) -> PlanResult:
         if self.processes == 0:
             return plan_request(request)
+        return self._call(request)
+
+    def retime_data(self, request: dict):
+        """(RetimeData or None, the plan's servo-sample q): see :func:`retime_request`."""
+        if self.processes == 0:
+            return retime_request(request)
+        return self._call(("retime", request))
+
+    def _call(self, request):
         deadline = time.monotonic() + self.timeout
         if self._closed:
             raise VsgateError("planner is shut down")
