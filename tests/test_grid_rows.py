@@ -61,3 +61,17 @@ def test_torque_limited_paths_keep_their_midpoint_rows():
     torque = np.array([lim == "torque" for lim in mid.limit])
     assert np.isfinite(mid.hi[:, torque]).any()  # the paper's line is torque-limited: rows are kept there
     assert any(isinstance(c, JointTorqueConstraint) for c in constraints)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_the_planners_constraints_take_the_in_place_assembly_with_the_same_rows(name):
+    from vsgate.planner.grid_rows import rows_of
+
+    path, constraints = problem(name)
+    for grid in (7, 200):
+        fast, ref = grid_rows(path, constraints, grid), rows_of(path, constraints, grid)
+        np.testing.assert_array_equal(fast[0], ref[0])
+        for got, want in zip(fast[1:], ref[1:]):
+            for a, b in zip((got.a, got.b, got.e, got.lo, got.hi), (want.a, want.b, want.e, want.lo, want.hi)):
+                np.testing.assert_array_equal(a, b)
+            assert got.limit == want.limit and got.joint == want.joint

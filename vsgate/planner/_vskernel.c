@@ -17,6 +17,10 @@
 /* Largest x = y^2 with rho - delta*y - gamma*y^2 >= 0 on [0, y]; rho >= 0. */
 static double max_x(double rho, double gamma, double delta) {
     double y;
+    if (delta == 0) {  /* no viscous term: rho - gamma*x >= 0 (the reference's own branch for it) */
+        if (gamma > 0) return rho > 0 ? rho / gamma : 0.0;
+        return INFINITY;
+    }
     if (gamma > 0) {
         double sq = sqrt(delta * delta + 4.0 * gamma * rho);
         if (delta >= 0) y = rho > 0 ? 2.0 * rho / (delta + sq) : 0.0;
@@ -278,6 +282,153 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
     return 0;
 }
 
+/* ---- the segment inequalities compacted for vs_solve: neutral entries dropped, each pass sees only the
+ * entries that bound its free end (forward: q2 > 0 or q1 > 0; backward: p2 > 0 or p1 > 0), the sinking
+ * every non-neutral one. Same arithmetic as the full-width functions above, entry for entry. */
+typedef struct { double f2, f1, g2, g1, w; } vs_ent;
+typedef struct { double p2, p1, q2, q1, w; int k; } vs_sent;
+typedef struct {
+    int *fo, *bo, *so;          /* offsets, N + 1 each */
+    vs_ent *fw, *bw;            /* forward and backward entries */
+    vs_sent *se;                /* sinking entries */
+    void *mem;
+} vs_compact;
+
+static int compact_build(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+                         const double *W, vs_compact *c) {
+    size_t nf = 0, nb = 0, ns = 0, NK = (size_t)N * K;
+    for (size_t e = 0; e < NK; e++) {
+        int neutral = p2[e] == 0 && p1[e] == 0 && q2[e] == 0 && q1[e] == 0 && W[e] >= 0;
+        if (neutral) continue;
+        ns++;
+        if (q2[e] > 0 || q1[e] > 0) nf++;
+        if (p2[e] > 0 || p1[e] > 0) nb++;
+    }
+    c->mem = malloc(sizeof(int) * 3 * (size_t)(N + 1) + sizeof(vs_ent) * (nf + nb + 1) + sizeof(vs_sent) * (ns + 1));
+    if (!c->mem) return 3;
+    c->fw = (vs_ent *)c->mem; c->bw = c->fw + nf; c->se = (vs_sent *)(c->bw + nb);
+    c->fo = (int *)(c->se + ns + 1); c->bo = c->fo + N + 1; c->so = c->bo + N + 1;
+    nf = nb = ns = 0;
+    for (int i = 0; i < N; i++) {
+        c->fo[i] = (int)nf; c->bo[i] = (int)nb; c->so[i] = (int)ns;
+        for (int k = 0; k < K; k++) {
+            size_t e = (size_t)i * K + k;
+            if (p2[e] == 0 && p1[e] == 0 && q2[e] == 0 && q1[e] == 0 && W[e] >= 0) continue;
+            c->se[ns].p2 = p2[e]; c->se[ns].p1 = p1[e]; c->se[ns].q2 = q2[e]; c->se[ns].q1 = q1[e];
+            c->se[ns].w = W[e]; c->se[ns].k = k; ns++;
+            if (q2[e] > 0 || q1[e] > 0) {
+                vs_ent t = {p2[e], p1[e], q2[e], q1[e], W[e]}; c->fw[nf++] = t;
+            }
+            if (p2[e] > 0 || p1[e] > 0) {
+                vs_ent t = {q2[e], q1[e], p2[e], p1[e], W[e]}; c->bw[nb++] = t;
+            }
+        }
+    }
+    c->fo[N] = (int)nf; c->bo[N] = (int)nb; c->so[N] = (int)ns;
+    return 0;
+}
+
+static double c_end_bound(const vs_ent *e, int n, double x_fixed, int viscous) {
+    double best = INFINITY;
+    if (!viscous) {
+        for (int k = 0; k < n; k++) {
+            double rho = e[k].w - e[k].f2 * x_fixed;
+            if (rho >= 0 && e[k].g2 > 0 && rho < best * e[k].g2) {  /* divide only where it improves */
+                double b = rho > 0 ? rho / e[k].g2 : 0.0;
+                if (b < best) best = b;
+            }
+        }
+        return best;
+    }
+    {
+        double y = sqrt(x_fixed);
+        for (int k = 0; k < n; k++) {
+            double rho = e[k].w - e[k].f2 * x_fixed - e[k].f1 * y;
+            if (rho >= 0) {
+                double b = max_x(rho, e[k].g2, e[k].g1);
+                if (b < best) best = b;
+            }
+        }
+    }
+    return best;
+}
+
+static void c_passes(int N, const vs_compact *c, int viscous, double *x, double *v2, int stop_at_cap) {
+    for (int i = 0; i < N; i++) {
+        double b = c_end_bound(c->fw + c->fo[i], c->fo[i + 1] - c->fo[i], x[i], viscous);
+        if (b < x[i + 1]) x[i + 1] = b;
+        else if (stop_at_cap) break;
+    }
+    for (int i = N - 1; i >= 0; i--) {
+        double b = c_end_bound(c->bw + c->bo[i], c->bo[i + 1] - c->bo[i], v2[i + 1], viscous);
+        if (b < v2[i]) v2[i] = b;
+        else if (stop_at_cap) break;
+    }
+}
+
+/* vs_sink on the compacted entries (same iteration, same result). */
+static int c_sink(int N, const vs_compact *c, const unsigned char *upper, int viscous, double *x, int max_iter,
+                  int *iterations, int *sunk, int *stuck_seg, int *stuck_row) {
+    int *active = malloc(sizeof(int) * (size_t)N), *next = malloc(sizeof(int) * (size_t)N);
+    unsigned char *mark = calloc((size_t)N, 1), *low = calloc((size_t)N + 1, 1);
+    double *xn = malloc(sizeof(double) * (size_t)(N + 1));
+    int n_active = N, iters = 0, status = 0;
+    if (!active || !next || !mark || !low || !xn) { status = 3; goto done; }
+    for (int i = 0; i < N; i++) active[i] = i;
+    while (n_active > 0) {
+        int any = 0, n_next = 0;
+        memcpy(xn, x, sizeof(double) * (size_t)(N + 1));
+        for (int a = 0; a < n_active; a++) {
+            int i = active[a];
+            double xi = x[i], xj = x[i + 1];
+            double yi = viscous ? sqrt(xi) : 0.0, yj = viscous ? sqrt(xj) : 0.0;
+            double bf = INFINITY, bb = INFINITY;
+            for (int e = c->so[i]; e < c->so[i + 1]; e++) {
+                const vs_sent *t = c->se + e;
+                double lhs = t->p2 * xi + t->p1 * yi + t->q2 * xj + t->q1 * yj;
+                double scale = fabs(t->w) + fabs(t->p2) * xi + fabs(t->q2) * xj;
+                if (!(lhs - t->w > VIOLATION_TOL * scale)) continue;
+                {
+                    double rho_b = t->w - t->q2 * xj - t->q1 * yj;
+                    double rho_f = t->w - t->p2 * xi - t->p1 * yi;
+                    int can_b = t->p2 > 0 && rho_b >= 0, can_f = t->q2 > 0;
+                    int use_f = can_f && (upper[t->k] || !can_b);
+                    any = 1;
+                    if (use_f) {
+                        double b = rho_f >= 0 ? max_x(rho_f, t->q2, t->q1) : 0.0;
+                        if (b < bf) bf = b;
+                    } else if (can_b) {
+                        double b = max_x(rho_b, t->p2, t->p1);
+                        if (b < bb) bb = b;
+                    } else {
+                        *stuck_seg = i; *stuck_row = t->k; status = 1; goto done;
+                    }
+                }
+            }
+            if (bf < xn[i + 1]) xn[i + 1] = bf;
+            if (bb < xn[i]) xn[i] = bb;
+        }
+        if (!any) break;
+        if (++iters > max_iter) { status = 2; goto done; }
+        for (int p = 0; p <= N; p++) {
+            if (xn[p] < x[p]) {
+                low[p] = 1;
+                if (p - 1 >= 0 && !mark[p - 1]) { mark[p - 1] = 1; next[n_next++] = p - 1; }
+                if (p < N && !mark[p]) { mark[p] = 1; next[n_next++] = p; }
+                x[p] = xn[p];
+            }
+        }
+        for (int a = 0; a < n_next; a++) mark[next[a]] = 0;
+        { int *t = active; active = next; next = t; }
+        n_active = n_next;
+    }
+done:
+    *iterations = iters;
+    { int cnt = 0; if (low) for (int p = 0; p <= N; p++) cnt += low[p]; *sunk = cnt; }
+    free(active); free(next); free(mark); free(low); free(xn);
+    return status;
+}
+
 /* Duration of a grid profile, constant s-acceleration per segment: sum 2*ds / (sqrt(x_i) + sqrt(x_{i+1})). */
 static double grid_duration(int N, const double *ds, const double *x) {
     double t = 0.0;
@@ -312,23 +463,22 @@ static int is_moving(int N, const double *x, const unsigned char *rest, double d
 }
 
 /* One run: V1, V2 from the cap mmv, PMV = min(mmv, V1, V2), exact sinking; x and pmv out (N+1). */
-static int run_once(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                    const double *W, const unsigned char *upper, int viscous, const double *mmv, double x_start,
-                    double x_end, int stop_at_cap, int max_iter, double *x, double *pmv, double *work, int *info) {
+static int run_once(int N, const vs_compact *c, const unsigned char *upper, int viscous, const double *mmv,
+                    double x_start, double x_end, int stop_at_cap, int max_iter, double *x, double *pmv, double *work,
+                    int *info) {
     double *v2 = work;
     memcpy(x, mmv, sizeof(double) * (size_t)(N + 1));
     memcpy(v2, mmv, sizeof(double) * (size_t)(N + 1));
     if (x_start < x[0]) x[0] = x_start;
     if (x_end < v2[N]) v2[N] = x_end;
-    vs_forward_pass(N, K, p2, p1, q2, q1, W, viscous, x, stop_at_cap);
-    vs_backward_pass(N, K, p2, p1, q2, q1, W, viscous, v2, stop_at_cap);
+    c_passes(N, c, viscous, x, v2, stop_at_cap);
     for (int p = 0; p <= N; p++) {
         double v = mmv[p];
         if (x[p] < v) v = x[p];
         if (v2[p] < v) v = v2[p];
         x[p] = pmv[p] = v;
     }
-    return vs_sink(N, K, p2, p1, q2, q1, W, upper, viscous, x, max_iter, info, info + 1, info + 3, info + 4);
+    return c_sink(N, c, upper, viscous, x, max_iter, info, info + 1, info + 3, info + 4);
 }
 
 /* The whole solve of VelocitySinking.run (exact sinking): a run from min(base, caps), then re-splits of the
@@ -341,14 +491,15 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
              const int *c_seg, const double *c_W, const double *c_p2, const double *c_q2, const double *c_p1,
              const double *c_q1, int refine_rounds, double refine_tol, double *x, double *pmv, double *cap_out, int *info) {
     size_t n1 = (size_t)(N + 1);
-    double *buf = malloc(sizeof(double) * n1 * 4), t_best;
+    double *buf = malloc(sizeof(double) * n1 * 4), t_best = INFINITY;
     double *cap = buf, *cx = buf + n1, *cpmv = buf + 2 * n1, *work = buf + 3 * n1;
     int status, cinfo[5];
+    vs_compact cmp;
     if (!buf) return 3;
+    if (compact_build(N, K, p2, p1, q2, q1, W, &cmp)) { free(buf); return 3; }
     for (size_t p = 0; p < n1; p++) cap[p] = caps[p] < base[p] ? caps[p] : base[p];
     info[2] = 0;
-    status = run_once(N, K, p2, p1, q2, q1, W, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, x, pmv,
-                      work, info);
+    status = run_once(N, &cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, x, pmv, work, info);
     memcpy(cap_out, cap, sizeof(double) * n1);
     t_best = status ? INFINITY : grid_duration(N, ds, x);
     if (!status && !is_moving(N, x, rest, t_best)) status = 4;
@@ -356,8 +507,8 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
         double t, gain;
         refined_caps(N, nc, c_seg, c_W, c_p2, c_q2, c_p1, c_q1, x, cap);
         for (size_t p = 0; p < n1; p++) if (base[p] < cap[p]) cap[p] = base[p];
-        status = run_once(N, K, p2, p1, q2, q1, W, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter,
-                          cx, cpmv, work, cinfo);
+        status = run_once(N, &cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, cx, cpmv, work,
+                          cinfo);
         if (status) { info[3] = cinfo[3]; info[4] = cinfo[4]; break; }
         t = grid_duration(N, ds, cx);
         if (!is_moving(N, cx, rest, t)) { memcpy(x, cx, sizeof(double) * n1); status = 4; break; }
@@ -372,6 +523,7 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
         if (gain < refine_tol) break;
     }
     free(buf);
+    free(cmp.mem);
     return status;
 }
 

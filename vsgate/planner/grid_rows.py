@@ -13,14 +13,68 @@ from __future__ import annotations
 
 import numpy as np
 
-from vsgate.planner.constraints import JointTorqueConstraint, PathPoints, Rows
+from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
+                                       PathPoints, Rows)
 
 #: relative slack a torque row must keep at both ends of a segment for its midpoint row to be left out
 MARGIN = 0.25
 
 
 def grid_rows(path, constraints: list, grid: int) -> tuple[np.ndarray, Rows, Rows]:
-    """(s (N+1,), rows at the grid points (N+1, m), rows at the segment midpoints (N, m)); m in constraint order."""
+    """(s (N+1,), rows at the grid points (N+1, m), rows at the segment midpoints (N, m)); m in constraint order.
+
+    The planner's own constraint list (velocity, acceleration, torque, in that order) takes ``_standard_rows``,
+    the same rows assembled in place with fewer array operations; any other list the generic ``rows_of``.
+    """
+    if [type(c) for c in constraints] == [JointVelocityConstraint, JointAccelerationConstraint, JointTorqueConstraint]:
+        return _standard_rows(path, *constraints, grid)
+    return rows_of(path, constraints, grid)
+
+
+def _grids(path, grid: int) -> tuple[np.ndarray, np.ndarray]:
+    s = np.linspace(*path.path_interval, grid + 1)
+    s2 = np.linspace(s[0], s[-1], 2 * grid + 1)
+    s2[::2] = s  # even entries grid points, odd entries midpoints
+    return s, s2
+
+
+def _standard_rows(path, vel: JointVelocityConstraint, acc: JointAccelerationConstraint, tor: JointTorqueConstraint,
+                   grid: int) -> tuple[np.ndarray, Rows, Rows]:
+    """``rows_of`` for [velocity, acceleration, torque]: the same arrays, written into preallocated blocks."""
+    s, s2 = _grids(path, grid)
+    q, dq, ddq = path(s2, 0), path(s2, 1), path(s2, 2)
+    dof = dq.shape[1]
+    kin_a, kin_b = np.zeros((len(s2), 2 * dof)), np.empty((len(s2), 2 * dof))
+    kin_a[:, dof:] = dq
+    kin_b[:, :dof] = dq * dq
+    kin_b[:, dof:] = ddq
+    kin_lo = np.concatenate([np.full(dof, -np.inf), -acc.amax])
+    kin_hi = np.concatenate([vel.vmax ** 2, acc.amax])
+    limit = (vel.limit,) * dof + (acc.limit,) * dof + (tor.limit,) * dof
+    joint = tuple(range(dof)) * 3
+    torque = tor.rows(PathPoints(s, q[::2], dq[::2], ddq[::2]))
+    a, b, e, lo, hi = (np.empty((grid + 1, 3 * dof)) for _ in range(5))
+    for dst, k, t in ((a, kin_a[::2], torque.a), (b, kin_b[::2], torque.b), (lo, kin_lo, torque.lo),
+                      (hi, kin_hi, torque.hi)):
+        dst[:, :2 * dof], dst[:, 2 * dof:] = k, t
+    e[:, :2 * dof], e[:, 2 * dof:] = 0.0, torque.e
+    rows = Rows(a, b, e, lo, hi, limit, joint)
+    kin = Rows(a[:, :2 * dof], b[:, :2 * dof], e[:, :2 * dof], lo[:, :2 * dof], hi[:, :2 * dof], limit[:2 * dof],
+               joint[:2 * dof])
+    am, bm, em = np.zeros((grid, 3 * dof)), np.zeros((grid, 3 * dof)), np.zeros((grid, 3 * dof))
+    lom, him = np.full((grid, 3 * dof), -np.inf), np.full((grid, 3 * dof), np.inf)
+    am[:, :2 * dof], bm[:, :2 * dof], lom[:, :2 * dof], him[:, :2 * dof] = kin_a[1::2], kin_b[1::2], kin_lo, kin_hi
+    seg = np.nonzero(may_bind(torque, kin).any(axis=1))[0]
+    if seg.size:
+        mids = 2 * seg + 1
+        t = tor.rows(PathPoints(s2[mids], q[mids], dq[mids], ddq[mids]))
+        for dst, src in ((am, t.a), (bm, t.b), (em, t.e), (lom, t.lo), (him, t.hi)):
+            dst[seg, 2 * dof:] = src
+    return s, rows, Rows(am, bm, em, lom, him, limit, joint)
+
+
+def rows_of(path, constraints: list, grid: int) -> tuple[np.ndarray, Rows, Rows]:
+    """``grid_rows`` for any constraint list: each constraint's ``rows`` at the grid points and midpoints."""
     s = np.linspace(*path.path_interval, grid + 1)
     s2 = np.linspace(s[0], s[-1], 2 * grid + 1)
     s2[::2] = s  # even entries grid points, odd entries midpoints
