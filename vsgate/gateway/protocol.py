@@ -55,6 +55,14 @@ class Keys:
         return f"{self.prefix}/enable"
 
     @property
+    def resume(self) -> str:
+        return f"{self.prefix}/resume"
+
+    @property
+    def override(self) -> str:
+        return f"{self.prefix}/override"
+
+    @property
     def state(self) -> str:
         return f"{self.prefix}/state"
 
