@@ -31,14 +31,18 @@ from drivers.cia402_objects import (
     RpdoCommunication,
     RPDO1_MAPPING,
     TPDO1_MAPPING,
+    TPDO2_MAPPING,
     Cia402State,
     ConsumerHeartbeatTime,
     Controlword,
+    FollowingErrorActualValue,
     FollowingErrorWindow,
     InterpolationTimePeriod,
     MaxProfileVelocity,
+    MaxTorque,
     ModesOfOperation,
     ModesOfOperationDisplay,
+    MotorRatedTorque,
     NmtCommand,
     NmtState,
     PositionActualValue,
@@ -49,6 +53,7 @@ from drivers.cia402_objects import (
     TpdoCommunication,
     rpdo1_cob_id,
     tpdo1_cob_id,
+    tpdo2_cob_id,
 )
 from vsgate.errors import DriveError
 from vsgate.profile import DriveMapping
@@ -79,6 +84,9 @@ class DriveSettings:
     quick_stop_deceleration_counts: counts/s² -> 0x6085 quick stop deceleration (None: leave it).
     sync_timeout: s -> 0x1400 sub 5 RPDO1 event timer (deadline) and, with it, 0x1006 communication
         cycle period = servo_period (µs); None writes both 0: no SYNC or RPDO supervision.
+    torque_limit: N·m at the joint -> 0x6072 max torque, per mille of 0x6076 motor rated torque (read
+        from the drive, mN·m at the motor) times the gear ratio, rounded up (None: leave the drive's).
+    following_error_pdo: map 0x60F4 following error actual value into TPDO2 (synchronous, every SYNC).
     """
 
     position_limits: tuple[float, float]
@@ -89,6 +97,8 @@ class DriveSettings:
     max_velocity_counts: int | None = None
     quick_stop_deceleration_counts: int | None = None
     sync_timeout: float | None = None
+    torque_limit: float | None = None
+    following_error_pdo: bool = True
 
 
 class Cia402Drive:
@@ -118,6 +128,8 @@ class Cia402Drive:
         self._poll = poll_interval
         # heartbeat waits poll through _pause, so that they tick (an injected sleep may drive a manual clock)
         self._hb_sleep = self._pause
+        #: TPDO2 carries 0x60F4 following error actual value (set by :meth:`configure`)
+        self.maps_following_error = False
 
     @property
     def node_id(self) -> int:
@@ -195,7 +207,7 @@ class Cia402Drive:
         """NMT pre-operational, then the SDO configuration for CSP (see module docstring of
         :mod:`drivers.master` for the list). Leaves the node in pre-operational."""
         self.node.nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)
-        self._configure_pdos()
+        self._configure_pdos(settings.following_error_pdo)
         mode = ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION
         self._sdo_write(ModesOfOperation.INDEX, None, mode, "modes of operation (CSP)")
         self._wait_for(lambda: self._sdo_read(ModesOfOperationDisplay.INDEX, None, "modes of operation display") == mode,
@@ -221,6 +233,31 @@ class Cia402Drive:
                         ConsumerHeartbeatTime.encode(GATEWAY_NODE_ID, settings.heartbeat_timeout),
                         "consumer heartbeat time (watching the gateway, node 127)")
         self._configure_supervision(settings)
+        if settings.torque_limit is not None:
+            self._configure_torque_limit(settings.torque_limit)
+
+    def _configure_torque_limit(self, torque_limit: float) -> int | None:
+        """0x6072 max torque from the joint's torque limit (N·m): per mille of 0x6076 motor rated torque
+        (mN·m at the motor) times the gear ratio, rounded up, at most 0xFFFF. Skipped with a warning naming
+        the object when the drive has no 0x6072, or no 0x6076 to convert with. Returns the value written."""
+        od = self.node.object_dictionary
+        if MaxTorque.INDEX not in od:
+            log.warning("%s: the object dictionary has no 0x%04X max torque: the drive's torque limit is its "
+                        "vendor default, not the profile's %g N·m", self.who, MaxTorque.INDEX, torque_limit)
+            return None
+        if MotorRatedTorque.INDEX not in od:
+            log.warning("%s: the object dictionary has no 0x%04X motor rated torque: 0x%04X max torque "
+                        "(per mille of it) is left at the drive's value, not the profile's %g N·m", self.who,
+                        MotorRatedTorque.INDEX, MaxTorque.INDEX, torque_limit)
+            return None
+        rated = self._sdo_read(MotorRatedTorque.INDEX, None, "motor rated torque")
+        if rated <= 0:
+            log.warning("%s: 0x%04X motor rated torque is %d: 0x%04X max torque left at the drive's value",
+                        self.who, MotorRatedTorque.INDEX, rated, MaxTorque.INDEX)
+            return None
+        value = MaxTorque.encode(torque_limit, self.mapping.gear_ratio, rated)
+        self._sdo_write(MaxTorque.INDEX, None, value, "max torque")
+        return value
 
     def _configure_supervision(self, settings: DriveSettings) -> None:
         """How the drive reacts when it loses the master (heartbeat, SYNC, RPDO1), and how it stops.
@@ -285,18 +322,24 @@ class Cia402Drive:
         lo, hi = min(a, b), max(a, b)
         return max(lo, TargetPosition.MIN), min(hi, TargetPosition.MAX)
 
-    def _configure_pdos(self) -> None:
-        """RPDO1 = 0x6040 + 0x607A and TPDO1 = 0x6041 + 0x6064, both synchronous (type 1);
-        every other PDO disabled. Uses canopen's PDO maps (read from the node, then saved by SDO)."""
+    def _configure_pdos(self, following_error: bool = True) -> None:
+        """RPDO1 = 0x6040 + 0x607A and TPDO1 = 0x6041 + 0x6064, both synchronous (type 1); with
+        ``following_error`` TPDO2 = 0x60F4 (type 1) where the drive has 0x60F4 and a second TPDO (else a
+        warning naming what is missing); every other PDO disabled. Uses canopen's PDO maps (read from the
+        node, then saved by SDO)."""
+        wanted = {("rpdo", 1): (RPDO1_MAPPING, rpdo1_cob_id(self.node_id)),
+                  ("tpdo", 1): (TPDO1_MAPPING, tpdo1_cob_id(self.node_id))}
+        if following_error and self._following_error_pdo_possible():
+            wanted[("tpdo", 2)] = (TPDO2_MAPPING, tpdo2_cob_id(self.node_id))
         try:
             self.node.rpdo.read()
             self.node.tpdo.read()
-            for pdos, first, mapping, cob_id in ((self.node.rpdo, 1, RPDO1_MAPPING, rpdo1_cob_id(self.node_id)),
-                                                 (self.node.tpdo, 1, TPDO1_MAPPING, tpdo1_cob_id(self.node_id))):
+            for kind, pdos in (("rpdo", self.node.rpdo), ("tpdo", self.node.tpdo)):
                 for number, pdo in pdos.map.items():
-                    if number != first:
+                    if (kind, number) not in wanted:
                         pdo.enabled = False
                         continue
+                    mapping, cob_id = wanted[(kind, number)]
                     pdo.clear()
                     for entry in mapping:
                         pdo.add_variable(entry.index, entry.subindex, entry.bits)
@@ -306,6 +349,22 @@ class Cia402Drive:
                 pdos.save()
         except (SdoAbortedError, SdoCommunicationError, can.CanError) as exc:
             raise DriveError(f"{self.who}: PDO configuration by SDO failed: {exc}", node_id=self.node_id) from None
+        self.maps_following_error = ("tpdo", 2) in wanted
+
+    def _following_error_pdo_possible(self) -> bool:
+        """Whether 0x60F4 can go into TPDO2 (the object, mappable, and TPDO2's parameters exist); if not, a
+        warning naming what is missing."""
+        od = self.node.object_dictionary
+        index = FollowingErrorActualValue.INDEX
+        if index not in od or not getattr(od[index], "pdo_mappable", True):
+            log.warning("%s: the object dictionary has no PDO-mappable 0x%04X following error actual value: the "
+                        "servo loop sees only its own target-versus-feedback figure", self.who, index)
+            return False
+        if 0x1801 not in od or 0x1A01 not in od:
+            log.warning("%s: the object dictionary has no TPDO2 (0x1801 / 0x1A01): 0x%04X following error actual "
+                        "value is not streamed", self.who, index)
+            return False
+        return True
 
     def start(self, timeout: float) -> None:
         """NMT start remote node; wait for a heartbeat that shows OPERATIONAL."""

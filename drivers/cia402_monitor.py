@@ -1,4 +1,4 @@
-"""Gateway-side consumers of the drives' cyclic and error traffic: heartbeat, EMCY, TPDO1.
+"""Gateway-side consumers of the drives' cyclic and error traffic: heartbeat, EMCY, TPDO1, TPDO2 (0x60F4).
 
 Each consumer is subscribed to the canopen ``Network`` and runs its callback
 in the python-can notifier thread. Callbacks only store values and set flags
@@ -18,11 +18,13 @@ from typing import Callable
 
 from drivers.cia402_objects import (
     TPDO1_STRUCT,
+    TPDO2_STRUCT,
     Emergency,
     Heartbeat,
     NmtState,
     Statusword,
     tpdo1_cob_id,
+    tpdo2_cob_id,
 )
 
 Clock = Callable[[], float]
@@ -172,6 +174,26 @@ class Tpdo1Feedback:
             return self._cond.wait_for(lambda: self.count >= count, timeout)
 
 
+class FollowingErrorFeedback:
+    """TPDO2 consumer of one node (COB-ID 0x280 + node), where the master mapped 0x60F4 following error
+    actual value into it: the drive's own following error (counts), one frame per SYNC."""
+
+    def __init__(self, node_id: int, clock: Clock):
+        self.node_id = node_id
+        self.cob_id = tpdo2_cob_id(node_id)
+        self._clock = clock
+        self.value = 0
+        self.count = 0
+        self.last_seen: float | None = None
+
+    def on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < TPDO2_STRUCT.size:
+            return
+        (self.value,) = TPDO2_STRUCT.unpack_from(data)
+        self.last_seen = self._clock()
+        self.count += 1  # last: the loop reads ``count`` as the flag
+
+
 class FaultMonitor:
     """All consumers of all drives, and the per-cycle check that turns their flags into a :class:`DriveFault`.
 
@@ -189,6 +211,8 @@ class FaultMonitor:
         self.heartbeats = {n: HeartbeatConsumer(n, clock) for n in node_ids}
         self.emcys = {n: EmcyWatch(n, clock) for n in node_ids}
         self.feedback = {n: Tpdo1Feedback(n, clock) for n in node_ids}
+        #: 0x60F4 by TPDO2, from the drives the master configured for it
+        self.following_errors = {n: FollowingErrorFeedback(n, clock) for n in node_ids}
         self._armed_at: float | None = None
 
     def subscribe(self, network) -> None:
@@ -202,6 +226,7 @@ class FaultMonitor:
             else:
                 network.subscribe(self.emcys[n].cob_id, self.emcys[n].on_emcy)
             network.subscribe(self.feedback[n].cob_id, self.feedback[n].on_tpdo)
+            network.subscribe(self.following_errors[n].cob_id, self.following_errors[n].on_tpdo)
 
     def unsubscribe(self, network) -> None:
         for n in self.node_ids:
@@ -211,7 +236,8 @@ class FaultMonitor:
                 node.emcy.callbacks.remove(self.emcys[n].on_emcy_error)
             for cob_id, cb in ((self.heartbeats[n].cob_id, self.heartbeats[n].on_heartbeat),
                                (self.emcys[n].cob_id, self.emcys[n].on_emcy),
-                               (self.feedback[n].cob_id, self.feedback[n].on_tpdo)):
+                               (self.feedback[n].cob_id, self.feedback[n].on_tpdo),
+                               (self.following_errors[n].cob_id, self.following_errors[n].on_tpdo)):
                 try:
                     network.unsubscribe(cob_id, cb)
                 except (KeyError, ValueError):

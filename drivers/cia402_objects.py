@@ -313,6 +313,26 @@ class MaxProfileVelocity:
     MAX = 0xFFFFFFFF
 
 
+class MaxTorque:
+    """0x6072 max torque: UNSIGNED16, per mille of 0x6076 motor rated torque."""
+
+    INDEX = 0x6072
+    MAX = 0xFFFF
+
+    @staticmethod
+    def encode(joint_torque: float, gear_ratio: float, rated_mnm: int) -> int:
+        """Per mille for ``joint_torque`` (N·m at the joint, after a gear of ``gear_ratio``) of the motor's
+        rated torque ``rated_mnm`` (mN·m, 0x6076), rounded up (the drive never cuts below the limit)."""
+        motor_mnm = joint_torque / abs(gear_ratio) * 1000.0
+        return int(min(MaxTorque.MAX, math.ceil(1000.0 * motor_mnm / rated_mnm - 1e-9)))
+
+
+class MotorRatedTorque:
+    """0x6076 motor rated torque: UNSIGNED32, mN·m at the motor."""
+
+    INDEX = 0x6076
+
+
 class SoftwarePositionLimit:
     """0x607D software position limit: sub 1 min, sub 2 max (INTEGER32, counts)."""
 
@@ -381,6 +401,20 @@ TPDO1_MAPPING: tuple[PdoEntry, ...] = (
 TPDO1_STRUCT = struct.Struct("<Hi")
 
 
+class FollowingErrorActualValue:
+    """0x60F4 following error actual value: INTEGER32, counts (position demand − position actual)."""
+
+    INDEX = 0x60F4
+    BITS = 32
+
+
+#: TPDO2 (drive -> master), where the drive has 0x60F4: following error actual value. Payload '<i' (4 bytes).
+TPDO2_MAPPING: tuple[PdoEntry, ...] = (
+    PdoEntry(FollowingErrorActualValue.INDEX, 0, FollowingErrorActualValue.BITS),
+)
+TPDO2_STRUCT = struct.Struct("<i")
+
+
 def pdo_bytes(mapping: tuple[PdoEntry, ...]) -> int:
     """Payload size in bytes of a PDO with this mapping."""
     return math.ceil(sum(e.bits for e in mapping) / 8)
@@ -392,3 +426,7 @@ def rpdo1_cob_id(node_id: int) -> int:
 
 def tpdo1_cob_id(node_id: int) -> int:
     return TpdoCommunication.COB_ID_BASE[1] + node_id
+
+
+def tpdo2_cob_id(node_id: int) -> int:
+    return TpdoCommunication.COB_ID_BASE[2] + node_id

@@ -20,7 +20,11 @@ Boot (:meth:`Cia402Master.boot`), for every drive of the profile:
    0x605A quick stop option = 2 and 0x605E fault reaction option = 2 (both on the quick stop
    ramp), 0x6085 quick stop deceleration = the joint acceleration limit (counts/s²); with a
    ``sync_timeout`` 0x1006 communication cycle period = servo period (µs) and 0x1400 sub 5
-   RPDO1 event timer = ``sync_timeout`` (ms), without one both 0 (unsupervised),
+   RPDO1 event timer = ``sync_timeout`` (ms), without one both 0 (unsupervised); 0x6072 max
+   torque = the joint torque limit in per mille of the drive's 0x6076 motor rated torque × gear ratio
+   (rounded up; skipped with a warning without 0x6072 or 0x6076); TPDO2 = 0x60F4 following error actual
+   value (synchronous, every SYNC; skipped with a warning without 0x60F4 or a second TPDO, and when
+   ``following_error_pdo`` is False),
 4. NMT operational (confirmed by a heartbeat that shows state 0x05).
 
 The gateway (node 127) produces its heartbeat, COB-ID 0x77F, state OPERATIONAL, every
@@ -113,7 +117,10 @@ class Cia402Master:
     own the bus: :meth:`close` stops the notifier and heartbeat, not the bus. ``heartbeat`` is
     "tick" (the only mode: module docstring). ``sync_timeout`` (s): the drives'
     deadline for RPDO1 (0x1400 sub 5) and the switch for their SYNC supervision (0x1006 = servo
-    period); None (default) leaves both off (drives on a bench without the servo loop).
+    period); None (default) leaves both off (drives on a bench without the servo loop). ``eds``: the
+    object dictionary of every drive whose joint names none (``drive.eds`` in the profile).
+    ``following_error_pdo``: map 0x60F4 into TPDO2 where the drive has it (one more 4-byte frame per
+    drive per SYNC), so the servo loop sees the drive's own following error.
     """
 
     #: s to listen for boot-ups / heartbeats before resetting the communication of silent drives
@@ -121,7 +128,8 @@ class Cia402Master:
 
     def __init__(self, bus: can.BusABC, profile: Profile, eds: str | Path = DEFAULT_EDS,
                  clock: Clock = time.monotonic, sleep: Sleep = time.sleep, timeout: float = 2.0,
-                 heartbeat: str = "tick", sdo_timeout: float = 0.5, sync_timeout: float | None = None):
+                 heartbeat: str = "tick", sdo_timeout: float = 0.5, sync_timeout: float | None = None,
+                 following_error_pdo: bool = True):
         if sync_timeout is not None and not sync_timeout > 0:
             raise DriveError(f"sync_timeout: {sync_timeout} s must be > 0 (or None: no SYNC/RPDO supervision)")
         self.bus = bus
@@ -130,6 +138,7 @@ class Cia402Master:
         self.clock = clock
         self.timeout = timeout
         self.sync_timeout = sync_timeout
+        self.following_error_pdo = following_error_pdo
         self.network = canopen.Network(bus)
         # the notifier thread polls the bus with this timeout; short, so that close() returns promptly
         self.network.NOTIFIER_CYCLE = 0.1
@@ -137,7 +146,7 @@ class Cia402Master:
         self.monitor = FaultMonitor(node_ids, profile.streaming.heartbeat_timeout, clock, profile.joint_names)
         nodes = []
         for mapping in profile.drives:
-            node = canopen.RemoteNode(mapping.node_id, self.eds)
+            node = canopen.RemoteNode(mapping.node_id, str(mapping.eds or self.eds))
             node.sdo.RESPONSE_TIMEOUT = sdo_timeout  # per SDO segment; canopen retries once
             self.network.add_node(node)
             nodes.append(node)
@@ -201,7 +210,9 @@ class Cia402Master:
                              max_velocity_counts=int(self.profile.max_velocity_counts()[joint]),
                              quick_stop_deceleration_counts=int(round(
                                  self.profile.acceleration_limits[joint] * abs(self.profile.drives[joint].counts_per_rad))),
-                             sync_timeout=self.sync_timeout)
+                             sync_timeout=self.sync_timeout,
+                             torque_limit=float(self.profile.torque_limits[joint]),
+                             following_error_pdo=self.following_error_pdo)
 
     def boot(self, timeout: float | None = None) -> None:
         """Boot and configure every drive (see module docstring); ends with all drives NMT operational."""

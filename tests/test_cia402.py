@@ -78,6 +78,7 @@ def test_pdo_layout_is_6_bytes_each():
 
 import dataclasses  # noqa: E402
 import itertools  # noqa: E402
+import math  # noqa: E402
 import time  # noqa: E402
 
 import can  # noqa: E402
@@ -141,7 +142,12 @@ def test_boot_writes_the_csp_configuration_by_sdo():
             assert [r(0x1600, 0), r(0x1600, 1), r(0x1600, 2)] == [2, 0x60400010, 0x607A0020]
             assert (r(0x1800, 1) & 0x7FF, r(0x1800, 2)) == (0x180 + m.node_id, 1)
             assert [r(0x1A00, 0), r(0x1A00, 1), r(0x1A00, 2)] == [2, 0x60410010, 0x60640020]
-            assert r(0x1401, 1) & (1 << 31) and r(0x1801, 1) & (1 << 31)  # the second PDOs are disabled
+            assert r(0x1401, 1) & (1 << 31)  # the second RPDO is disabled
+            assert (r(0x1801, 1), r(0x1801, 2)) == (0x280 + m.node_id, 1)  # TPDO2: 0x60F4, every SYNC
+            assert [r(0x1A01, 0), r(0x1A01, 1)] == [1, 0x60F40020]
+            # 0x6072 max torque: the joint torque limit in per mille of 0x6076 (mN·m at the motor) x gear
+            assert r(0x6072) == math.ceil(1000 * profile.torque_limits[j] / m.gear_ratio / r(0x6076) * 1000 - 1e-9)
+            assert master.drives[j].maps_following_error
             assert r(0x6060) == 8 and r(0x6061) == 8
             assert (r(0x60C2, 1), r(0x60C2, 2)) == (4, -3)
             assert r(0x6065) == round(0.05 * abs(m.counts_per_rad))

@@ -95,12 +95,14 @@ class SimArm:
                 (0x607F, 0): int(min(MaxProfileVelocity.MAX, math.ceil(profile.velocity_limits[i] * scale))),
                 (0x60C2, 1): period.value,
                 (0x60C2, 2): period.exponent,
+                # rated torque at the motor (mN·m): 1000 per mille of 0x6072 is the joint's torque limit
+                (0x6076, 0): int(math.ceil(profile.torque_limits[i] / abs(mapping.gear_ratio) * 1000.0)),
             }
             if producer_heartbeat_ms is not None:
                 commissioning[(0x1017, 0)] = int(producer_heartbeat_ms)
             self.drives.append(SimDrive(
                 self.network, mapping.node_id, initial_counts=int(mapping.to_counts(q0[i])), clock=clock,
-                eds_path=eds_path, commissioning=commissioning, tracking_bandwidth_hz=tracking_bandwidth_hz,
+                eds_path=mapping.eds or eds_path, commissioning=commissioning, tracking_bandwidth_hz=tracking_bandwidth_hz,
                 rated_acceleration=profile.acceleration_limits[i] * scale, name=f"{profile.joint_names[i]} (node {mapping.node_id})",
                 sync_loss_window=sync_loss_window,
                 axis_factory=None if self.twin is None else (lambda counts, axis=self.twin.axis(i): axis),

@@ -200,6 +200,17 @@ class CspMotion:
             if after is not None:
                 self._enter_state(after[1], Transition(after[0], self._state, after[1]))
 
+    def _apply_torque_limit(self) -> None:
+        """0x6072 max torque (per mille of 0x6076 motor rated torque, mN·m at the motor) as the axis's
+        torque limit, where the axis has torque (the twin) and the EDS has 0x6072; without 0x6076 the
+        rating is the drive's built-in one (the profile's torque limit at the joint)."""
+        limit = getattr(self.axis, "limit_torque", None)
+        if limit is None:
+            return
+        per_mille = self._read(0x6072) if self._has_object(0x6072) else None
+        rated = self._read(0x6076) / 1000.0 if self._has_object(0x6076) else None
+        limit(per_mille, rated)
+
     # ------------------------------------------------------------------ process values
     def _statusword(self) -> int:
         csp = self._read(0x6060) == ModesOfOperation.CYCLIC_SYNCHRONOUS_POSITION

@@ -28,7 +28,8 @@ SDO server
     0x1005 (SYNC COB-ID), 0x1014 (EMCY COB-ID, bit 31 = disabled), 0x1016 (consumer heartbeat),
     0x1017, PDO parameters (:mod:`drivers.sim.pdo`), 0x6040, 0x6060 (0 or 8 only, else abort
     0x06090030), 0x6065/0x6066/0x6067, 0x607D, 0x607F, 0x6085, 0x60C2; 0x1006, 0x1029, 0x605A,
-    0x605E and 0x1400 sub 5 are read when they act (:mod:`drivers.sim.supervision`).
+    0x605E and 0x1400 sub 5 are read when they act (:mod:`drivers.sim.supervision`); 0x6072 / 0x6076 limit
+    the twin's motor torque (:mod:`drivers.sim.csp`).
 Not supported
     Node guarding (RTR), SDO block transfer (canopen's ``SdoServer`` aborts it), the SYNC counter
     byte and SYNC start value, PDO inhibit times, LSS, modes other than CSP, the halt bit.
@@ -324,6 +325,7 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
         self.axis = self._axis_factory(position)
         self._demand = position
         self._store(0x607A, 0, TargetPosition.clamp(position))
+        self._apply_torque_limit()
 
     def _apply_commissioning(self, selects: Callable[[int], bool]) -> None:
         for (index, subindex), value in self._commissioning.items():
@@ -352,6 +354,8 @@ class SimDrive(CspMotion, DeviceControl, Supervision, PdoService, FrameFaults):
             self._target_fresh = True
         elif index == 0x6060:
             self._store(0x6061, 0, value)
+        elif index in (0x6072, 0x6076):
+            self._apply_torque_limit()
         elif index == 0x1017:
             self._hb_period = value / 1000.0
             self._hb_last_sent = now

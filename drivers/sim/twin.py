@@ -30,10 +30,14 @@ STEPS_PER_PERIOD = 8
 
 @dataclass(frozen=True)
 class JointScale:
-    """counts = q · counts_per_rad + zero_offset (a joint's drive mapping)."""
+    """counts = q · counts_per_rad + zero_offset (a joint's drive mapping); joint torque = motor torque ·
+    ``gear_ratio``; ``rated_torque`` (N·m at the joint): the drive's built-in rating (1000 per mille of
+    0x6072 / 0x6077) when its EDS has no 0x6076 (None: the joint's motor torque limit)."""
 
     counts_per_rad: float
     zero_offset: float = 0.0
+    gear_ratio: float = 1.0
+    rated_torque: float | None = None
 
 
 class ArmTwin:
@@ -141,6 +145,7 @@ class TwinAxis:
         self.twin = twin
         self.joint = joint
         self.scale = twin.scales[joint]
+        self._rated: float | None = None
 
     def _counts(self, q: float) -> float:
         return q * self.scale.counts_per_rad + self.scale.zero_offset
@@ -159,10 +164,23 @@ class TwinAxis:
             return latched
         return self._counts(self.twin.servos[self.joint].demand())
 
+    @property
+    def rated_torque(self) -> float:
+        """The rated torque at the joint (N·m): 0x6076 × gear ratio, else the built-in rating."""
+        if self._rated is not None:
+            return self._rated
+        return self.scale.rated_torque or float(self.twin.motor_torque_limits[self.joint])
+
     def torque_per_mille(self, rated: float) -> float:
-        """0x6077 torque actual: the motor torque in per mille of the joint's torque limit."""
-        d = self.twin.dynamics
-        return 1000.0 * d.tau[self.joint] / d.torque_limits[self.joint]
+        """0x6077 torque actual: the motor torque in per mille of the rated torque (``rated`` is the
+        kinematic axis's rated acceleration, unused here)."""
+        return 1000.0 * self.twin.dynamics.tau[self.joint] / self.rated_torque
+
+    def limit_torque(self, per_mille: int | None, rated_motor: float | None) -> None:
+        """The drive's 0x6072 max torque (per mille; None: the EDS has none) of its rated torque
+        (``rated_motor``: 0x6076 in N·m at the motor; None: the built-in rating) limits the motor."""
+        self._rated = None if not rated_motor else rated_motor * abs(self.scale.gear_ratio)
+        self.twin.limit_torque(self.joint, None if per_mille is None else per_mille / 1000.0 * self.rated_torque)
 
     def track(self, demand: float, dt: float) -> AxisState:
         """A SYNC in operation enabled: move the arm up to now, then latch ``demand`` (counts) for the next ``dt`` s."""
@@ -240,7 +258,8 @@ def twin_for_profile(profile, q0, options: TwinOptions | None = None) -> ArmTwin
     if len(tunings) != profile.dof:
         raise RequestError(f"twin: {profile.dof} joints need {profile.dof} loop tunings, got {len(tunings)}")
     tunings = tuple(replace(t, feed_forward=t.feed_forward and options.feed_forward) for t in tunings)
-    scales = [JointScale(m.counts_per_rad, m.zero_offset) for m in profile.drives]
+    scales = [JointScale(m.counts_per_rad, m.zero_offset, m.gear_ratio, float(t))
+              for m, t in zip(profile.drives, profile.torque_limits)]
     ff_model = None
     if options.torque_feed_forward == "model":
         ff_model = model if options.payload_known else profile.model

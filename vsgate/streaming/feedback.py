@@ -5,9 +5,14 @@ the start of each cycle. A drive whose answer is missing for ``limit`` consecuti
 its feedback; a drive that answers but no longer shows operation enabled while the loop holds or
 moves it has stopped on its own (e.g. a drive-internal stop without EMCY). Following error here is
 the loop's own figure: |position actual answering SYNC k − target latched at SYNC k| (rad), which
-includes one period of the drive's interpolation lag.
+includes one period of the drive's interpolation lag. Where the master mapped the drive's own 0x60F4
+following error actual value into TPDO2 (:meth:`drivers.cia402.Cia402Drive.configure`), the watch also
+keeps its peak: the drive's interpolated demand minus its actual position, without that lag
+(:meth:`FeedbackWatch.drive_peaks`, NaN for a drive that sent none).
 """
 from __future__ import annotations
+
+import math
 
 from drivers.cia402_monitor import DriveFault, FaultMonitor
 from drivers.cia402_objects import Cia402State, Statusword
@@ -30,6 +35,10 @@ class FeedbackWatch:
         self.missing = [0] * len(self.node_ids)
         self.peak = [0.0] * len(self.node_ids)
         self.grace = 0
+        # 0x60F4 by TPDO2 (drives the master configured for it)
+        self.following = [monitor.following_errors[n] for n in self.node_ids]
+        self.following_seen = [f.count for f in self.following]
+        self.drive_peak = [math.nan] * len(self.node_ids)
 
     def restart(self, grace: int = 2) -> None:
         """Count from now; the next ``grace`` cycles' statuswords may still predate an enable."""
@@ -39,6 +48,22 @@ class FeedbackWatch:
 
     def reset_peak(self) -> None:
         self.peak = [0.0] * len(self.node_ids)
+        self.drive_peak = [math.nan] * len(self.node_ids)
+
+    def drive_peaks(self) -> list[float]:
+        """Peak |0x60F4| (rad) per joint since :meth:`reset_peak`, NaN where no TPDO2 carried it."""
+        return list(self.drive_peak)
+
+    def _drive_following_error(self, j: int, judge: bool) -> None:
+        f = self.following[j]
+        c = f.count
+        if c == self.following_seen[j]:
+            return
+        self.following_seen[j] = c
+        if judge:
+            err = abs(f.value) / self.counts_per_rad[j]
+            if not err <= self.drive_peak[j]:  # NaN: the first one
+                self.drive_peak[j] = err
 
     def check(self, now: float, latched: list[int] | None, enabled: bool) -> DriveFault | None:
         """The first problem with the answers since the last call, or None.
@@ -49,6 +74,7 @@ class FeedbackWatch:
         self.grace = max(0, self.grace - 1)
         lost = None
         for j, f in enumerate(self.feedback):
+            self._drive_following_error(j, latched is not None)
             c = f.count
             if c == self.seen[j]:
                 self.missing[j] += 1

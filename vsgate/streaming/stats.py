@@ -18,7 +18,11 @@ class RunStats:
     lateness_*: start of cycle minus its deadline, percentiles over all cycles.
     frames_sent / frames_received: RPDO1 + SYNC (+ quick-stop frames) sent; TPDO1 + heartbeat + EMCY
         frames received from the drives during the run.
-    peak_following_error: per joint, max |position actual (TPDO1 answering SYNC k) - setpoint latched at SYNC k|.
+    peak_following_error: per joint, max |position actual (TPDO1 answering SYNC k) - setpoint latched at SYNC k|
+        (the servo loop's own figure: it holds one period of the drive's interpolation lag).
+    peak_drive_following_error: per joint, max |0x60F4 following error actual value| the drive reported by
+        TPDO2 (its interpolated demand minus its actual position, rad), NaN for a drive without 0x60F4
+        (:meth:`vsgate.streaming.feedback.FeedbackWatch.drive_peaks`); None when the loop did not pass it.
     final_positions: per joint, last position actual value received (rad), NaN if none.
     realtime: whether SCHED_FIFO was in effect; realtime_note says why not.
     stop_cause: why the run stopped early (``DriveFault.to_dict()``: kind, node_id, code, message), else None.
@@ -41,6 +45,7 @@ class RunStats:
     realtime_note: str
     period: float
     stop_cause: dict | None = None
+    peak_drive_following_error: tuple[float, ...] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
