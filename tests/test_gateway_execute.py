@@ -108,8 +108,8 @@ def test_execute_while_executing_is_refused_and_stop_ends_it(rig):
         assert info.value.code == "refused"
         with pytest.raises(GatewayError, match="another motion is running"):
             client.execute(request=slow)
-        reply = client.stop()
-        assert reply["stopped"] is True and reply["was_running"] is True
+        reply = client.stop("quick")
+        assert reply["stopped"] is True and reply["was_running"] is True and reply["mode"] == "quick"
         assert reply["execution_id"] == accepted["execution_id"]
         end = wait_end(events, accepted["execution_id"])
     assert end["event"] == "stopped"
@@ -131,8 +131,11 @@ def test_execute_while_executing_is_refused_and_stop_ends_it(rig):
 def test_stop_while_idle_is_a_defined_no_op(rig):
     gw, client, motion = rig
     q_before = actual_q(client)
-    reply = client.stop()
-    assert reply == {"stopped": True, "was_running": False, "execution_id": None}
+    reply = client.stop("quick")
+    assert reply == {"stopped": True, "mode": "quick", "was_running": False, "execution_id": None,
+                     "message": "nothing was moving"}
+    reply = client.stop()  # along the path (the client's default): also a no-op that says so
+    assert reply["stopped"] is True and reply["was_running"] is False and reply["message"] == "nothing is moving"
     state = client.next_state(5.0)
     assert state["enabled"] is True and state["execution"] is None
     np.testing.assert_allclose(state["q"], q_before, atol=1e-6)

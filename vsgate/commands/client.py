@@ -3,7 +3,9 @@
     vsgate client [--name ur10] plan request.json [--return-samples]
     vsgate client execute --plan-id plan-... [--approach]
     vsgate client execute --request request.json [--approach] [--no-wait]
-    vsgate client stop
+    vsgate client stop [--quick]
+    vsgate client resume
+    vsgate client override F
     vsgate client enable
     vsgate client state [--follow]
 
@@ -34,7 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--request", help="JSON request file or -")
     e.add_argument("--approach", action="store_true", help="move to the path start first if the arm is elsewhere")
     e.add_argument("--no-wait", action="store_true", help="return once accepted")
-    sub.add_parser("stop", help="quick stop now")
+    st = sub.add_parser("stop", help="stop along the path and hold there, drives enabled (resume continues)")
+    st.add_argument("--quick", action="store_true", help="the CiA 402 quick stop instead (every axis on its own ramp)")
+    sub.add_parser("resume", help="after a stop along the path: run the rest of the motion")
+    o = sub.add_parser("override", help="speed override of the running motion: F × the time-optimal speed")
+    o.add_argument("factor", type=float, help="0.01..1 (0: stop along the path)")
     sub.add_parser("enable", help="fault reset + enable the drives (after a stop or a fault)")
     s = sub.add_parser("state", help="print the gateway's state")
     s.add_argument("--follow", action="store_true", help="keep printing state messages")
@@ -83,7 +89,11 @@ def run(args: argparse.Namespace) -> int:
             print(format_result(event))
             return 0 if event.get("event") == "finished" else 1
         elif args.action == "stop":
-            print(json.dumps(client.stop()))
+            print(json.dumps(client.stop("quick" if args.quick else "path")))
+        elif args.action == "resume":
+            print(json.dumps(client.resume()))
+        elif args.action == "override":
+            print(json.dumps(client.override(args.factor)))
         elif args.action == "enable":
             print(json.dumps(client.enable()))
         elif args.action == "state":

@@ -110,8 +110,18 @@ class Client:
             body["approach"] = True
         return self.query(self.keys.execute, body)
 
-    def stop(self) -> dict:
-        return self.query(self.keys.stop, {})
+    def stop(self, mode: str = "path") -> dict:
+        """Stop the running motion: ``"path"`` (default) decelerates along the path and holds there, drives
+        enabled (resumable); ``"quick"`` is the CiA 402 quick stop of every drive. Answers once at rest."""
+        return self.query(self.keys.stop, {"mode": mode})
+
+    def resume(self) -> dict:
+        """After a path stop: the rest of the motion from rest (a new execution)."""
+        return self.query(self.keys.resume, {})
+
+    def override(self, factor: float) -> dict:
+        """Re-time the running motion to ``factor`` (0.01–1; 0: path stop) × its time-optimal speed."""
+        return self.query(self.keys.override, {"factor": factor})
 
     def enable(self) -> dict:
         """Fault reset + enable the drives (after a stop or a fault)."""

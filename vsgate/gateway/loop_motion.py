@@ -73,6 +73,8 @@ class LoopMotion:
         self._not_starting = threading.Event()
         self._not_starting.set()
         self._fault_published: str | None = None
+        #: execution id -> s where a path stop brings it to rest (its end is then "stopped", mode "path")
+        self._path_stops: dict[str, float] = {}
         self._closed = threading.Event()
         self._reopening = threading.Lock()
         self._bind()
@@ -131,6 +133,20 @@ class LoopMotion:
         return state_name(statusword)
 
     # ------------------------------------------------------------------ motion
+    @property
+    def execution_id(self) -> str | None:
+        """The execution streaming or starting now (None when idle)."""
+        with self._lock:
+            return self._execution_id
+
+    def mark_path_stop(self, execution_id: str, s: float | None) -> None:
+        """The running execution ends at rest along its path at ``s`` (None: it does not after all)."""
+        with self._lock:
+            if s is None:
+                self._path_stops.pop(execution_id, None)
+            else:
+                self._path_stops[execution_id] = s
+
     def set_event_sink(self, sink: EventSink) -> None:
         self._sink = sink
 
@@ -216,8 +232,12 @@ class LoopMotion:
             except OSError as exc:  # a full disk must not hide how the motion ended
                 log.warning("finishing the recording %s failed: %s", rec.log_path, exc)
         cause = result.cause
+        with self._lock:
+            path_stop = self._path_stops.pop(exec_id, None)
         if already_ended:
             body.update(event="result", completed=False, **({} if cause is None else fault_body(cause)))
+        elif result.completed and path_stop is not None:
+            body.update(event="stopped", mode="path", s=path_stop, message="stopped along the path; resume to continue")
         elif result.completed:
             body["event"] = "finished"
         elif cause is not None and cause.kind != "stop_requested":

@@ -49,10 +49,13 @@ import zenoh
 
 from vsgate.errors import RequestError, SafetyError, VsgateError
 from vsgate.gateway.config import ZenohConfigError
+from vsgate.gateway.control import ControlHandlers
+from vsgate.gateway.path_control import Leg, PathControl
 from vsgate.gateway.motion import MotionController, MotionSnapshot
 from vsgate.gateway.planner_pool import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
+from vsgate.gateway.control import wants_path_stop
 from vsgate.gateway.store import LruStore, new_id
 from vsgate.profile import Profile
 
@@ -102,7 +105,7 @@ class ExecutionRecord:
     approach_duration: float
 
 
-class Gateway:
+class Gateway(ControlHandlers):
     """One arm's gateway. Use as a context manager, or :meth:`start` / :meth:`close`.
 
     motion: the drive side (``None``: plan-only gateway; execute answers ``refused``).
@@ -133,6 +136,9 @@ class Gateway:
         self._pools = {}
         self.counters = {"queries": 0, "busy": 0, "errors": 0}
         self._counter_lock = threading.Lock()
+        #: stop along the path, override, resume (only over the servo loop's drive side)
+        self.path = PathControl(profile, self._planner, motion, stop_timeout=max(10.0, options.stop_timeout)) \
+            if motion is not None and hasattr(motion, "loop") else None
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Gateway":
@@ -170,7 +176,9 @@ class Gateway:
         for key, lane, handler in ((self.keys.plan, "plan", self._handle_plan),
                                    (self.keys.execute, "execute", self._handle_execute),
                                    (self.keys.stop, "stop", self._handle_stop),
-                                   (self.keys.enable, "execute", self._handle_enable)):
+                                   (self.keys.enable, "execute", self._handle_enable),
+                                   (self.keys.resume, "execute", self._handle_resume),
+                                   (self.keys.override, "stop", self._handle_override)):
             self._entities.append(s.declare_queryable(key, self._dispatcher(lane, key, handler)))
         for name, target in (("state", self._state_loop), ("events", self._events_loop)):
             t = threading.Thread(target=target, name=f"{o.robot}-{name}", daemon=True)
@@ -241,7 +249,7 @@ class Gateway:
             try:
                 if self._closing.is_set():
                     raise GatewayClosing(f"gateway {self.options.robot} is shutting down")
-                if lane == "stop":
+                if key == self.keys.stop and not wants_path_stop(query):
                     self._request_stop_now()  # before anything can fail or queue: the arm stops even if busy
                 check_payload_size(query, self.options.max_payload)
                 if not self._pools[lane].submit(lambda: job(query)):
@@ -335,19 +343,27 @@ class Gateway:
         joint = int(np.argmax(diff))
         tol = self.profile.streaming.start_tolerance
         approach_info = None
+        legs = [Leg(record.request, samples)]
         if diff[joint] > tol:
             if not approach:
                 raise FarFromStart(
                     f"first setpoint is {diff[joint]:.4g} rad from the actual position at joint {joint} "
                     f"({self.profile.joint_names[joint]}), tolerance {tol:g} rad; resend with \"approach\": true "
                     "for a time-optimal approach move", float(diff[joint]), joint)
-            approach_result = self._plan_approach(record.request, q_actual, q_start)
+            approach_request, approach_result = self._plan_approach(record.request, q_actual, q_start)
             if approach_result.servo_samples is None:
                 raise SafetyError(f"approach move cannot run at the servo period: {approach_result.servo_error}")
+            legs.insert(0, Leg(approach_request, approach_result.servo_samples))
             samples = approach_result.servo_samples.then(samples)
             approach_info = {"duration": approach_result.duration, "distance": float(diff[joint])}
-        execution = ExecutionRecord(new_id("exec"), record.plan_id, samples.duration,
-                                    approach_info["duration"] if approach_info else 0.0)
+        reply = self._launch(record.plan_id, samples, legs, approach_info["duration"] if approach_info else 0.0,
+                             stops_seen)
+        return {**reply, "approach": approach_info}
+
+    def _launch(self, plan_id: str | None, samples, legs: list[Leg], approach_duration: float = 0.0,
+                stops_seen: int | None = None) -> dict:
+        """Hand ``samples`` (the legs end to end) to the drive side as a new execution."""
+        execution = ExecutionRecord(new_id("exec"), plan_id, samples.duration, approach_duration)
         with self._exec_lock:
             if stops_seen is not None and self._stop_generation != stops_seen:
                 raise SafetyError("a stop was requested while this execute was being prepared; not started")
@@ -360,52 +376,18 @@ class Gateway:
             with self._exec_lock:
                 self._execution = None
             raise
-        return {"accepted": True, "execution_id": execution.execution_id, "plan_id": record.plan_id,
-                "duration": execution.duration, "approach": approach_info}
+        if self.path is not None:
+            self.path.begin(execution.execution_id, legs)
+        return {"accepted": True, "execution_id": execution.execution_id, "plan_id": plan_id,
+                "duration": execution.duration}
 
-    def _plan_approach(self, request: dict, q_actual: np.ndarray, q_start: np.ndarray) -> PlanResult:
+    def _plan_approach(self, request: dict, q_actual: np.ndarray, q_start: np.ndarray) -> tuple[dict, PlanResult]:
         approach_request = {"profile": self.profile.name,
                             "path": {"kind": "joint", "waypoints": [q_actual.tolist(), q_start.tolist()]}}
         for key in ("limits", "servo_period", "grid"):
             if key in request:
                 approach_request[key] = request[key]
-        return self._planner.plan(approach_request)
-
-    # ------------------------------------------------------------------ stop
-    def _request_stop_now(self) -> None:
-        """Zenoh callback thread: ask for the quick stop at once (non-blocking); the stop lane's worker
-        then waits for the drives to confirm it and answers."""
-        with self._exec_lock:
-            self._stop_generation += 1
-        request = getattr(self.motion, "request_stop", None)
-        if request is not None:
-            try:
-                request("stop requested over Zenoh")
-            except Exception:  # noqa: BLE001 - the worker's motion.stop() reports what is wrong
-                log.exception("immediate stop request failed")
-
-    def _handle_stop(self, query: zenoh.Query) -> dict:
-        if self.motion is None:
-            raise SafetyError(f"gateway {self.options.robot} has no drives attached")
-        with self._exec_lock:
-            self._stop_generation += 1
-            running = self._execution
-        ok = self.motion.stop(self.options.stop_timeout)
-        if not ok:
-            raise VsgateError(f"quick stop requested but not every drive reported it within "
-                              f"{self.options.stop_timeout:g} s")
-        return {"stopped": True, "was_running": running is not None,
-                "execution_id": running.execution_id if running else None}
-
-    def _handle_enable(self, query: zenoh.Query) -> dict:
-        if self.motion is None:
-            raise SafetyError(f"gateway {self.options.robot} has no drives attached")
-        with self._exec_lock:
-            if self._execution is not None:
-                raise SafetyError(f"cannot enable while execution {self._execution.execution_id} runs")
-        self.motion.enable()
-        snap = self.motion.snapshot()
-        return {"enabled": snap.enabled, "drives": [dataclasses.asdict(d) for d in snap.drives]}
+        return approach_request, self._planner.plan(approach_request)
 
     # ------------------------------------------------------------------ events and state
     def _on_motion_event(self, event: dict) -> None:
@@ -415,6 +397,8 @@ class Gateway:
                 cur = self._execution
                 if cur is not None and event.get("execution_id") in (None, cur.execution_id):
                     self._execution = None
+        if self.path is not None:
+            self.path.on_event(event)
         try:
             self._events.put_nowait({"robot": self.options.robot, **event})
         except queue.Full:

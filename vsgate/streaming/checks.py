@@ -33,8 +33,9 @@ def as_trajectory(obj: SampledTrajectory) -> SampledTrajectory:
     """The trajectory with float arrays; anything but a :class:`SampledTrajectory` is a RequestError."""
     if not isinstance(obj, SampledTrajectory):
         raise RequestError(f"trajectory: expected a SampledTrajectory, got {type(obj).__name__}")
-    qd = None if obj.qd is None else np.asarray(obj.qd, dtype=float)
-    return SampledTrajectory(q=np.asarray(obj.q, dtype=float), period=float(obj.period), qd=qd)
+    arrays = {k: None if getattr(obj, k) is None else np.asarray(getattr(obj, k), dtype=float)
+              for k in ("qd", "qdd", "tau", "s", "sd", "sdd")}  # s, ṡ: where a re-timing starts from
+    return SampledTrajectory(q=np.asarray(obj.q, dtype=float), period=float(obj.period), **arrays)
 
 
 def _fail(traj: SampledTrajectory, profile: Profile, k: int, j: int, what: str) -> SafetyError:

@@ -1,0 +1,150 @@
+"""Stop along the path, resume and speed override: through the gateway (real Zenoh on loopback, simulated CiA 402
+drives on a python-can virtual bus, real canopen stack), and the servo loop's splice under the lock-step clock."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from vsgate.gateway.client import GatewayError
+from vsgate.profile import load_profile
+
+END_KINDS = ("finished", "stopped", "fault")
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("ur10")
+
+
+@pytest.fixture
+def rig(profile, make_gateway_rig):
+    with make_gateway_rig(profile) as r:
+        yield r
+
+
+def actual_q(client) -> np.ndarray:
+    return np.asarray(client.next_state(5.0)["q"])
+
+
+def slow_request(q0, q1) -> dict:
+    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
+            "limits": {"velocity_scale": 0.5, "acceleration_scale": 0.5}}
+
+
+def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        event = events.poll(0.1)
+        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
+            return event
+    raise AssertionError(f"no end event for {execution_id}")
+
+
+def wait_progress(client, fraction: float, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        e = client.next_state(5.0).get("execution")
+        if e and e["progress"] >= fraction:
+            return
+    raise AssertionError(f"the execution did not reach {fraction:.0%}")
+
+
+def latched_rad(motion, profile, since: list[int]) -> np.ndarray:
+    """Targets every drive latched since ``since`` (counts per drive), in rad, (n, dof)."""
+    cols = [np.array([d.to_rad(c) for c in list(sim.latched_targets)[n:]])
+            for d, sim, n in zip(profile.drives, motion.sim_arm.drives, since)]
+    n = min(len(c) for c in cols)
+    return np.stack([c[:n] for c in cols], axis=1)
+
+
+def off_line(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance (rad) of joint-space points from the segment a→b."""
+    d = (b - a) / np.linalg.norm(b - a)
+    rel = points - a
+    return float(np.max(np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)))
+
+
+def test_path_stop_holds_on_the_path_with_drives_enabled_then_resume_finishes(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.2, -0.5, 0.6, 0.8, -0.7, 1.0])
+    plan = client.plan(slow_request(q0, q1))
+    since = [len(d.latched_targets) for d in motion.sim_arm.drives]
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.35)
+        reply = client.stop()  # along the path: the client's default
+        end = wait_end(events, accepted["execution_id"])
+    assert reply["stopped"] is True and reply["mode"] == "path" and reply["resumable"] is True
+    assert reply["start_cycle"] >= 1 and reply["attempts"] >= 1
+    assert end["event"] == "stopped" and end["mode"] == "path"
+    state = client.next_state(5.0)
+    assert state["enabled"] is True and state["execution"] is None
+    assert {d["state"] for d in state["drives"]} == {"operation_enabled"}
+    # every setpoint sent lies on the path (the joint-space segment q0 -> q1), and the arm rests short of q1
+    sent = latched_rad(motion, profile, since)
+    assert off_line(sent, q0, q1) < 1e-5
+    here = actual_q(client)
+    assert off_line(here[None, :], q0, q1) < 1e-4
+    done = np.dot(here - q0, q1 - q0) / np.dot(q1 - q0, q1 - q0)
+    assert 0.35 < done < 0.99
+    # a second stop is a no-op that says so
+    again = client.stop()
+    assert again["was_running"] is False and "already stopped on the path" in again["message"]
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        assert resumed["resumed"] == accepted["execution_id"] and resumed["from_s"] > 0
+        end = wait_end(events, resumed["execution_id"])
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)
+    assert off_line(latched_rad(motion, profile, since), q0, q1) < 1e-5
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
+def test_override_slows_and_speeds_the_running_motion_which_ends_at_its_end(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([-1.0, 0.4, -0.5, -0.6, 0.8, -0.9])
+    plan = client.plan(slow_request(q0, q1))
+    n_planned = plan["summary"]["samples"]
+    since = [len(d.latched_targets) for d in motion.sim_arm.drives]
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.2)
+        slow = client.override(0.3)
+        assert slow["factor"] == 0.3 and slow["duration_left"] > 0
+        time.sleep(0.3)
+        fast = client.override(1.0)
+        assert fast["factor"] == 1.0
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "finished"
+    assert end["statistics"]["n_samples"] > n_planned  # slower for a while
+    np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)
+    sent = latched_rad(motion, profile, since)
+    assert off_line(sent, q0, q1) < 1e-5
+    period = profile.servo_period
+    velocity = np.abs(np.diff(sent, axis=0)) / period
+    assert np.all(velocity <= profile.velocity_limits * 0.5 * 1.001 + 1e-9)
+
+
+def test_bad_stop_override_and_resume_requests_are_refused_and_nothing_moves(rig, profile):
+    gw, client, motion = rig
+    q_before = actual_q(client)
+    with pytest.raises(GatewayError, match=r"override\.factor") as info:
+        client.override(1.5)
+    assert info.value.code == "bad_request"
+    with pytest.raises(GatewayError, match=r"override\.factor"):
+        client.override(0.001)
+    with pytest.raises(GatewayError, match="no motion is running"):
+        client.override(0.5)
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+    with pytest.raises(GatewayError, match=r"stop\.mode"):
+        client.stop("sideways")
+    with pytest.raises(GatewayError, match="factor"):
+        client.query(gw.keys.override, {"speed": 0.5})
+    state = client.next_state(5.0)
+    np.testing.assert_allclose(state["q"], q_before, atol=1e-6)

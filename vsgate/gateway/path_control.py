@@ -1,0 +1,279 @@
+"""Stop along the path, live speed override and resume, for the gateway's executions.
+
+An execution is one or two **legs** laid end to end in the samples the servo loop streams (an approach move,
+then the plan), each the servo samples of one plan. Right after an execution starts, a background thread
+asks a planner process for each leg's re-timing data (the leg's request planned again: planning is
+deterministic, and the samples are compared with the ones streaming) and builds its
+:class:`vsgate.planner.retime.Retimer` here. With it:
+
+- **path stop** (:meth:`PathControl.path_stop`): from the state (s, ṡ) of a sample the loop has not sent
+  yet, the rest of the leg decelerates along the path at the minimum admissible s̈ and comes to rest on it
+  (the later legs are dropped); it is spliced into the running motion (:meth:`ServoLoop.splice`), which
+  then ends at rest with the drives enabled and holding. The first try starts from the sample the loop
+  sends next; a try that comes too late (the computation outlasted the cycle) starts further ahead.
+  Without re-timing data (a jerk-limited plan, data not fetched yet after ``data_timeout`` s) the stop is a
+  quick stop, and the reply says so.
+- **override** (:meth:`PathControl.override`): the rest of the motion re-timed to f × its time-optimal
+  speed with a transition inside the limits; later legs run at f too; 0 is a path stop.
+- **resume** (:meth:`PathControl.resume`): after a path stop, the rest of the leg is planned again from
+  rest (velocity sinking on the leg's rows from the stop on) and the later legs follow, at the factor in
+  force; a quick stop or a fault leaves nothing to resume (the arm may have left the path).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vsgate.errors import RequestError, SafetyError, VsgateError
+from vsgate.planner.retime import Retimer, check_factor
+from vsgate.planner.samples import SampledTrajectory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Leg:
+    """One plan's samples inside an execution; ``first`` is the index of its sample 0 there."""
+
+    request: dict
+    samples: SampledTrajectory
+    first: int = 0
+    length: int = 0
+    retimer: Retimer | None = None
+    error: str | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+
+    def __post_init__(self):
+        self.length = self.length or self.samples.n_samples
+
+    @property
+    def last(self) -> int:
+        return self.first + self.length - 1
+
+
+@dataclass
+class Resumable:
+    """Where a path stop left an execution: leg ``leg`` at rest at path coordinate ``s``."""
+
+    execution_id: str
+    legs: list[Leg]
+    leg: int
+    s: float
+    factor: float
+
+
+@dataclass
+class Tracked:
+    execution_id: str
+    legs: list[Leg]
+    factor: float = 1.0
+    path_stop: dict | None = None
+
+
+class PathControl:
+    """Path stop, override and resume over ``motion`` (a :class:`vsgate.gateway.loop_motion.LoopMotion`),
+    with re-timing data from ``planner`` (a :class:`vsgate.gateway.planner_pool.Planner`)."""
+
+    def __init__(self, profile, planner, motion, *, data_timeout: float = 2.0, stop_timeout: float = 10.0):
+        self.profile = profile
+        self.planner = planner
+        self.motion = motion
+        self.data_timeout = data_timeout
+        self.stop_timeout = stop_timeout
+        self.period = profile.servo_period
+        self._lock = threading.RLock()
+        self._tracked: Tracked | None = None
+        self._resumable: Resumable | None = None
+        #: cycles ahead of the next one the last successful splice needed (computation time)
+        self.lookahead = 0
+
+    # ------------------------------------------------------------------ execution lifecycle
+    def begin(self, execution_id: str, legs: list[Leg], factor: float = 1.0) -> None:
+        """A new execution streams ``legs``: fetch their re-timing data in the background."""
+        first = 0
+        for leg in legs:
+            leg.first, first = first, first + leg.length
+        with self._lock:
+            self._tracked = Tracked(execution_id, legs, factor)
+            self._resumable = None
+        threading.Thread(target=self._fetch, args=(legs,), name="vsgate-retime-fetch", daemon=True).start()
+
+    def _fetch(self, legs: list[Leg]) -> None:
+        for leg in legs:
+            if leg.ready.is_set():
+                continue
+            try:
+                data, q = self.planner.retime_data(leg.request)
+                if data is None:
+                    leg.error = "the plan is jerk-limited or at another servo period: no re-timing"
+                elif not np.array_equal(q, leg.samples.q):
+                    leg.error = "the re-planned motion differs from the one streaming: no re-timing"
+                else:
+                    leg.retimer = Retimer(data, self.profile.model)
+            except Exception as exc:  # noqa: BLE001 - a path stop then falls back to a quick stop and says why
+                log.exception("fetching re-timing data failed")
+                leg.error = f"re-timing data unavailable: {type(exc).__name__}: {exc}"
+            finally:
+                leg.ready.set()
+
+    def on_event(self, event: dict) -> None:
+        """Gateway events: an execution that ends in a fault or a quick stop leaves nothing to resume."""
+        kind = event.get("event")
+        if kind in ("fault", "result") or (kind == "stopped" and event.get("mode") != "path"):
+            with self._lock:
+                self._resumable = None
+
+    @property
+    def resumable(self) -> Resumable | None:
+        return self._resumable
+
+    # ------------------------------------------------------------------ stop along the path
+    def path_stop(self) -> dict:
+        """Decelerate the running motion along its path to rest; returns once it is at rest (or a quick
+        stop when it cannot be re-timed). Idle: a no-op that says whether a path stop holds the arm."""
+        with self._lock:
+            tracked, resumable = self._tracked, self._resumable
+        run = self.motion.loop.motion
+        if run is None or tracked is None or tracked.execution_id != self.motion.execution_id:
+            if resumable is not None:
+                return {"stopped": True, "mode": "path", "was_running": False, "resumable": True,
+                        "message": f"already stopped on the path (execution {resumable.execution_id}); "
+                                   "resume to continue"}
+            return {"stopped": True, "mode": "path", "was_running": False, "message": "nothing is moving"}
+        try:
+            info = self._retime_running(tracked, run, 0.0)
+        except _NoRetiming as exc:
+            ok = self.motion.stop(self.stop_timeout)
+            return {"stopped": ok, "mode": "quick", "was_running": True, "execution_id": tracked.execution_id,
+                    "message": f"quick stop instead of a path stop: {exc}"}
+        tracked.path_stop = info
+        result = run.wait(self.stop_timeout)
+        if result is None:
+            raise VsgateError(f"the path stop did not come to rest within {self.stop_timeout:g} s")
+        with self._lock:
+            if result.completed:
+                self._resumable = Resumable(tracked.execution_id, tracked.legs, info["leg"], info["s_stop"],
+                                            tracked.factor)
+        return {"stopped": result.completed, "mode": "path", "was_running": True,
+                "execution_id": tracked.execution_id, "resumable": result.completed, **info}
+
+    # ------------------------------------------------------------------ override
+    def override(self, factor) -> dict:
+        """Re-time the running motion to ``factor`` × its time-optimal speed (0: a path stop)."""
+        f = check_factor(factor)
+        if f == 0.0:
+            return {"factor": 0.0, **self.path_stop()}
+        with self._lock:
+            tracked = self._tracked
+        run = self.motion.loop.motion
+        if run is None or tracked is None or tracked.execution_id != self.motion.execution_id:
+            raise SafetyError("override: no motion is running (the factor applies to a running motion; "
+                              "give \"override\" in the plan request for a plan-time default)")
+        try:
+            info = self._retime_running(tracked, run, f)
+        except _NoRetiming as exc:
+            raise SafetyError(f"override refused: {exc}") from None
+        tracked.factor = f
+        return {"factor": f, "execution_id": tracked.execution_id, **info}
+
+    # ------------------------------------------------------------------ resume
+    def resume_samples(self) -> tuple[Resumable, SampledTrajectory, list[Leg]]:
+        """The rest of the path-stopped execution from rest, and its legs; RequestError if nothing to resume."""
+        with self._lock:
+            point = self._resumable
+        if point is None:
+            raise RequestError("resume: nothing to resume (no execution was stopped along its path since the last "
+                               "execution, quick stop or fault)")
+        leg = point.legs[point.leg]
+        rest = leg.retimer.resume(point.s, point.factor)
+        later = [self._from_rest(lg, point.factor) for lg in point.legs[point.leg + 1:]]
+        legs = [Leg(leg.request, leg.samples, length=rest.n_samples, retimer=leg.retimer)]
+        legs[0].ready.set()
+        for lg, samples in zip(point.legs[point.leg + 1:], later):
+            legs.append(Leg(lg.request, lg.samples, length=samples.n_samples, retimer=lg.retimer, error=lg.error))
+            legs[-1].ready.set()
+        return point, _join([rest] + later), legs
+
+    def resumed(self) -> None:
+        with self._lock:
+            self._resumable = None
+
+    # ------------------------------------------------------------------ the splice
+    def _retime_running(self, tracked: Tracked, run, factor: float) -> dict:
+        """Splice the re-timed rest (``factor``; 0: stop) into ``run``; tries from later samples when late."""
+        requested = run.sample
+        for attempt in range(8):
+            after = min(run.sample + self.lookahead, run.prepared.n_samples - 1)
+            index = _leg_at(tracked.legs, after)
+            leg = tracked.legs[index]
+            self._wait_ready(leg, factor)
+            later = tracked.legs[index + 1:] if factor > 0 else []
+            for lg in later:
+                self._wait_ready(lg, factor)
+            t0 = time.perf_counter()
+            traj = run.prepared.trajectory
+            tail = leg.retimer.retime(float(traj.s[after]), float(traj.sd[after]), factor)
+            parts = [tail] + [self._from_rest(lg, factor) for lg in later]
+            joined = _join(parts)
+            if factor == 0.0:
+                self.motion.mark_path_stop(tracked.execution_id, float(tail.s[-1]))
+            req = self.motion.loop.splice(run, after, joined)
+            if not req.accepted and factor == 0.0:
+                self.motion.mark_path_stop(tracked.execution_id, None)
+            spent = time.perf_counter() - t0
+            if req.accepted:
+                leg.length = after - leg.first + 1 + tail.n_samples
+                first = leg.last + 1
+                for lg, part in zip(later, parts[1:]):
+                    lg.first, lg.length, first = first, part.n_samples, first + part.n_samples
+                del tracked.legs[index + 1 + len(later):]
+                # cycles from the request to the first re-timed sample (1: the very next cycle)
+                return {"leg": index, "from_sample": after, "start_cycle": after - requested + 1,
+                        "compute_ms": spent * 1e3,
+                        "attempts": attempt + 1, "s_start": float(traj.s[after]),
+                        "s_stop": float(tail.s[-1]), "duration_left": joined.duration}
+            if run.done or "already sent" not in req.reason:
+                raise _NoRetiming(f"the motion could not be re-timed: {req.reason}")
+            self.lookahead = max(self.lookahead + 1, math.ceil(spent / self.period))
+        raise _NoRetiming("the re-timed motion was late for the servo loop 8 times")
+
+    def _wait_ready(self, leg: Leg, factor: float) -> None:
+        if not leg.ready.wait(self.data_timeout):
+            raise _NoRetiming(f"re-timing data not ready after {self.data_timeout:g} s")
+        if leg.retimer is None:
+            raise _NoRetiming(leg.error or "no re-timing data")
+
+    @staticmethod
+    def _from_rest(leg: Leg, factor: float) -> SampledTrajectory:
+        """A whole leg from rest at ``factor`` (its own samples at 1)."""
+        if factor >= 1.0 or leg.retimer is None:
+            return leg.samples
+        d = leg.retimer.data
+        return leg.retimer.sample(d.s, factor * factor * d.x, first=0)
+
+
+class _NoRetiming(VsgateError):
+    pass
+
+
+def _leg_at(legs: list[Leg], sample: int) -> int:
+    for i, leg in enumerate(legs):
+        if leg.first <= sample <= leg.last:
+            return i
+    return len(legs) - 1
+
+
+def _join(parts: list[SampledTrajectory]) -> SampledTrajectory:
+    """Samples one after the other (each part's first sample one period after the previous part's last)."""
+    if len(parts) == 1:
+        return parts[0]
+    out = {}
+    for name in ("q", "qd", "qdd", "tau", "s", "sd", "sdd"):
+        arrays = [getattr(p, name) for p in parts]
+        out[name] = None if any(a is None for a in arrays) else np.concatenate(arrays, axis=0)
+    return SampledTrajectory(period=parts[0].period, **out)
