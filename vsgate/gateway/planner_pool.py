@@ -199,7 +199,9 @@ class Planner:
         self.timeout = timeout
         self._ctx = multiprocessing.get_context("spawn")
         self._lock = threading.Lock()
-        self._idle: queue.Queue[_Worker] = queue.Queue()
+        # last in, first out: a lone request goes to the worker that planned last, whose caches are warm (a FIFO
+        # would rotate through the workers and hand each request to the one idle longest)
+        self._idle: queue.LifoQueue[_Worker] = queue.LifoQueue()
         self._workers: list[_Worker] = []
         self._closed = False
         for _ in range(processes):  # spawned (and warming) now, not on the first requests

@@ -45,13 +45,6 @@ if _lib is not None:
     _lib.vs_solve.argtypes = [_i, _i] + [_d] * 5 + [_u8, _i, _d, _d, _d, _u8, ctypes.c_double, ctypes.c_double, _i, _i,
                                                    _i, _d] + [_d] * 5 + [_i, ctypes.c_double, _d, _d, _d, _pi]
     _lib.vs_solve.restype = _i
-    _lib.vs_rnea_coeffs.argtypes = [_i, _i] + [_d] * 15
-    _lib.vs_rnea_coeffs.restype = _i
-
-
-def lib():
-    """The kernel's ctypes library, or None when it was not built."""
-    return _lib
 
 
 def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:

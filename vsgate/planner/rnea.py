@@ -13,7 +13,14 @@ import ctypes
 
 import numpy as np
 
-from vsgate.planner import kernel
+try:  # the same extension as vsgate.planner.kernel (not imported from there: kernel -> ... -> dynamics -> here)
+    from vsgate.planner import _vskernel
+
+    _lib = ctypes.CDLL(_vskernel.__file__)
+    _lib.vs_rnea_coeffs.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 15
+    _lib.vs_rnea_coeffs.restype = ctypes.c_int
+except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the install
+    _lib = None
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
@@ -32,8 +39,7 @@ class RneaKernel:
     @classmethod
     def of(cls, model) -> "RneaKernel | None":
         """The kernel for a Pinocchio model, or None (kernel not built, or joints it does not cover)."""
-        lib = kernel.lib()
-        if lib is None or model.njoints - 1 > 64 or model.nq != model.nv:
+        if _lib is None or model.njoints - 1 > 64 or model.nq != model.nv:
             return None
         parent, axis, Rs, ps, mass, lever, inertia = [], [], [], [], [], [], []
         for j in range(1, model.njoints):
@@ -56,7 +62,7 @@ class RneaKernel:
         q, dq, ddq = (np.ascontiguousarray(a, dtype=float) for a in (q, dq, ddq))
         n = q.shape[0]
         d, c, g = np.empty((n, self.nj)), np.empty((n, self.nj)), np.empty((n, self.nj))
-        status = kernel.lib().vs_rnea_coeffs(n, self.nj, *self._ptrs, q.ctypes.data, dq.ctypes.data,
+        status = _lib.vs_rnea_coeffs(n, self.nj, *self._ptrs, q.ctypes.data, dq.ctypes.data,
                                              ddq.ctypes.data, d.ctypes.data, c.ctypes.data, g.ctypes.data)
         if status:
             raise RuntimeError(f"vs_rnea_coeffs failed with status {status}")
