@@ -53,7 +53,8 @@ class DriveSession:
     ``bus``: a CAN spec (``virtual:arm``, ``remote:ws://127.0.0.1:PORT/``, ``socketcan:can0``), a
     :class:`BusConfig`, or None for the profile's bus. ``sim_initial``: joint angles (rad) the simulated
     drives start at (default the profile's home); ``sim_model`` is "kinematic" (fast, for tests that need
-    CiA 402 behaviour only) or "twin" (rigid-body dynamics behind CSP cascades, :mod:`drivers.sim.twin`).
+    CiA 402 behaviour only) or "twin" (rigid-body dynamics behind CSP cascades, :mod:`drivers.sim.twin`),
+    ``sim_options`` the twin's :class:`drivers.sim.twin.TwinOptions` (payload, motor torque scale, loops).
     ``streamer_options`` go to the loop's constructor.
     :meth:`open` unwinds everything it opened when any step fails; :meth:`close` disables the drives
     (unless told not to), then releases master, buses and simulation, and returns the problems met.
@@ -61,9 +62,11 @@ class DriveSession:
 
     def __init__(self, profile: Profile, bus: str | BusConfig | None = None, timebase: Any = None, *,
                  sim_drives: bool = False, sim_initial: np.ndarray | None = None, boot_timeout: float = 5.0,
-                 sdo_timeout: float = 0.5, streamer_options: dict | None = None, sim_model: str = "kinematic"):
+                 sdo_timeout: float = 0.5, streamer_options: dict | None = None, sim_model: str = "kinematic",
+                 sim_options: Any = None):
         self.profile = profile
         self.sim_model = sim_model
+        self.sim_options = sim_options
         if isinstance(bus, str):
             bus = parse_can_spec(bus, profile.bus.bitrate)
         self.config: BusConfig = bus or profile.bus
@@ -91,7 +94,8 @@ class DriveSession:
                 # the drives' SYNC window: the profile's feedback window, not 1.5 periods: a stalling host
                 # (up to 60 ms here) must not trip it, and it is what the master supervises from its side too
                 self.arm = SimArm(self.profile, open_bus(self.config), clock=tb.clock, initial_positions=initial,
-                                  sync_loss_window=self.profile.streaming.feedback_timeout, model=self.sim_model)
+                                  sync_loss_window=self.profile.streaming.feedback_timeout, model=self.sim_model,
+                                  twin=self.sim_options)
                 self._closers.append(self.arm.close)
             self._open_drive_side(start_arm=True)
             self.loop.enable()
