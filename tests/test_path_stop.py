@@ -148,3 +148,23 @@ def test_bad_stop_override_and_resume_requests_are_refused_and_nothing_moves(rig
         client.query(gw.keys.override, {"speed": 0.5})
     state = client.next_state(5.0)
     np.testing.assert_allclose(state["q"], q_before, atol=1e-6)
+
+
+def test_a_plan_time_override_runs_slow_shows_in_the_state_and_live_override_speeds_it_up(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, -0.3, 0.4, 0.5, -0.4, 0.6])
+    full = client.plan(slow_request(q0, q1))
+    half = client.plan({**slow_request(q0, q1), "override": 0.5})
+    assert half["duration"] == pytest.approx(2 * full["duration"], abs=0.01)
+    assert half["report"]["override"] == 0.5
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=half["plan_id"])
+        wait_progress(client, 0.1)
+        assert client.next_state(5.0)["override"] == 0.5
+        client.override(1.0)
+        assert client.next_state(5.0)["override"] == 1.0
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "finished"
+    assert end["statistics"]["n_samples"] < half["summary"]["samples"]
+    np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)

@@ -114,7 +114,7 @@ class ControlHandlers:
             raise RequestError("resume: nothing to resume (this drive side has no path stop)")
         self._check_ready(self.motion.snapshot())
         point, samples, legs = self.path.resume_samples()
-        reply = self._launch(None, samples, legs)
+        reply = self._launch(None, samples, legs, factor=point.factor)
         return {**reply, "resumed": point.execution_id, "from_s": point.s, "factor": point.factor}
 
     def _handle_override(self, query: zenoh.Query) -> dict:

@@ -52,6 +52,11 @@ class Leg:
         self.length = self.length or self.samples.n_samples
 
     @property
+    def planned_factor(self) -> float:
+        """The plan-time override its samples were planned at."""
+        return float(self.request.get("override", 1.0))
+
+    @property
     def last(self) -> int:
         return self.first + self.length - 1
 
@@ -131,6 +136,15 @@ class PathControl:
     @property
     def resumable(self) -> Resumable | None:
         return self._resumable
+
+    def status(self) -> dict:
+        """For the gateway's state: the override of the running execution, and what a resume would continue."""
+        with self._lock:
+            tracked, point = self._tracked, self._resumable
+        running = tracked is not None and tracked.execution_id == self.motion.execution_id
+        return {"override": tracked.factor if running else None,
+                "resumable": None if point is None else {"execution_id": point.execution_id, "s": point.s,
+                                                         "leg": point.leg, "factor": point.factor}}
 
     # ------------------------------------------------------------------ stop along the path
     def path_stop(self) -> dict:
@@ -250,8 +264,8 @@ class PathControl:
 
     @staticmethod
     def _from_rest(leg: Leg, factor: float) -> SampledTrajectory:
-        """A whole leg from rest at ``factor`` (its own samples at 1)."""
-        if factor >= 1.0 or leg.retimer is None:
+        """A whole leg from rest at ``factor`` (its own samples at the factor it was planned at)."""
+        if abs(factor - leg.planned_factor) < 1e-12 or leg.retimer is None:
             return leg.samples
         d = leg.retimer.data
         return leg.retimer.sample(d.s, factor * factor * d.x, first=0)

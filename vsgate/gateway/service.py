@@ -357,11 +357,11 @@ class Gateway(ControlHandlers):
             samples = approach_result.servo_samples.then(samples)
             approach_info = {"duration": approach_result.duration, "distance": float(diff[joint])}
         reply = self._launch(record.plan_id, samples, legs, approach_info["duration"] if approach_info else 0.0,
-                             stops_seen)
+                             stops_seen, factor=float(record.request.get("override", 1.0)))
         return {**reply, "approach": approach_info}
 
     def _launch(self, plan_id: str | None, samples, legs: list[Leg], approach_duration: float = 0.0,
-                stops_seen: int | None = None) -> dict:
+                stops_seen: int | None = None, factor: float = 1.0) -> dict:
         """Hand ``samples`` (the legs end to end) to the drive side as a new execution."""
         execution = ExecutionRecord(new_id("exec"), plan_id, samples.duration, approach_duration)
         with self._exec_lock:
@@ -377,14 +377,14 @@ class Gateway(ControlHandlers):
                 self._execution = None
             raise
         if self.path is not None:
-            self.path.begin(execution.execution_id, legs)
+            self.path.begin(execution.execution_id, legs, factor)
         return {"accepted": True, "execution_id": execution.execution_id, "plan_id": plan_id,
                 "duration": execution.duration}
 
     def _plan_approach(self, request: dict, q_actual: np.ndarray, q_start: np.ndarray) -> tuple[dict, PlanResult]:
         approach_request = {"profile": self.profile.name,
                             "path": {"kind": "joint", "waypoints": [q_actual.tolist(), q_start.tolist()]}}
-        for key in ("limits", "servo_period", "grid"):
+        for key in ("limits", "servo_period", "grid", "override"):
             if key in request:
                 approach_request[key] = request[key]
         return approach_request, self._planner.plan(approach_request)
@@ -419,13 +419,14 @@ class Gateway(ControlHandlers):
         msg: dict[str, Any] = {"robot": self.options.robot, "t": self._clock()}
         if self.motion is None:
             return {**msg, "q": None, "drives": [], "enabled": False, "fault": None, "execution": None,
-                    "loop": None, "cause": None, "silent_nodes": []}
+                    "loop": None, "cause": None, "silent_nodes": [], "override": None, "resumable": None}
         snap = self.motion.snapshot()
         msg.update(q=None if snap.q is None else [float(x) for x in snap.q],
                    drives=[dataclasses.asdict(d) for d in snap.drives],
                    enabled=snap.enabled, fault=snap.fault, execution=None,
                    loop=snap.extra.get("loop"), cause=snap.extra.get("cause"),
-                   silent_nodes=snap.extra.get("silent_nodes", []))
+                   silent_nodes=snap.extra.get("silent_nodes", []),
+                   **(self.path.status() if self.path is not None else {"override": None, "resumable": None}))
         if snap.execution is not None:
             e = snap.execution
             msg["execution"] = {"execution_id": e.execution_id, "elapsed": e.elapsed, "duration": e.duration,

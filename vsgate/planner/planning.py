@@ -237,6 +237,8 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     period = req.servo_period or problem.profile.servo_period
     while True:
         timed = jerk.timed if jerk is not None else TimedProfile(s, grid.x)
+        if req.override < 1.0:  # a plan-time speed override: f × the time-optimal speed (ṡ → f·ṡ)
+            timed = timed.scaled(req.override)
         samples = resample(timed, problem.path, period, problem.torque.values)
         util_by_limit = sample_utilization(problem, samples)
         util = np.max([u.max(axis=1) / (JERK_SLACK if k == "jerk" else 1.0) for k, u in util_by_limit.items()], axis=0)
@@ -271,6 +273,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "iterations": grid.iterations,
         "sunk_points": grid.sunk_points,
         "repair_rounds": rounds,
+        "override": req.override,
         "compute_time": timings,
         "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds},
         "peak_utilization": peaks,

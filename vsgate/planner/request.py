@@ -18,6 +18,7 @@ Schema (see README.md for examples)::
       "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0, "jerk_scale": 1.0},
       "servo_period": 0.004,                         # s, default from the profile
       "friction": true,                              # use the profile's friction model
+      "override": 1.0,                               # speed override, 0.01 … 1: f × the time-optimal speed
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
                  "sinking": "exact" | "step", "sink_step": 0.005,
                  "discretization": "interpolation" | "collocation", "pmv": "full" | "paper"}
@@ -36,7 +37,8 @@ from vsgate.planner.program_request import PROGRAM_FIELDS, parse_program
 from vsgate.planner.sinking import VsOptions
 
 MAX_GRID = 100_000
-TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples"}
+TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples",
+              "override"}
 PATH_FIELDS = {
     "joint": {"kind", "waypoints"},
     "line": {"kind", "start", "end", "orientation", "seed"},
@@ -59,6 +61,7 @@ class PlanRequest:
     jerk_scale: float = 1.0  # of the profile's jerk limits (no effect on a profile without them)
     servo_period: float | None = None
     friction: bool = True
+    override: float = 1.0  # plan-time speed override: the samples at f × the time-optimal speed
     method: VsOptions = field(default_factory=VsOptions)
     label: str = ""
     return_samples: bool = False
@@ -69,7 +72,7 @@ class PlanRequest:
             "profile": self.profile, "path": self.path, "grid": self.grid,
             "limits": {"velocity_scale": self.velocity_scale, "acceleration_scale": self.acceleration_scale,
                        "torque_scale": self.torque_scale, "jerk_scale": self.jerk_scale},
-            "servo_period": self.servo_period, "friction": self.friction,
+            "servo_period": self.servo_period, "friction": self.friction, "override": self.override,
             "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
                        "discretization": m.discretization, "pmv": m.pmv},
             "label": self.label,
@@ -130,6 +133,9 @@ def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
     friction = d.get("friction", True)
     if not isinstance(friction, bool):
         _fail("friction", "must be true or false")
+    override = _number(d.get("override", 1.0), "override")
+    if not 0.01 <= override <= 1.0:
+        _fail("override", f"must be in [0.01, 1] (a fraction of the time-optimal speed), got {override}")
     return_samples = d.get("return_samples", False)
     if not isinstance(return_samples, bool):
         _fail("return_samples", "must be true or false")
@@ -138,7 +144,7 @@ def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
         _fail("label", "must be a string of at most 200 characters")
 
     return PlanRequest(profile=d["profile"], path=path, grid=grid, servo_period=period, friction=friction,
-                       method=_parse_method(d.get("method", {})), label=label, return_samples=return_samples,
+                       override=override, method=_parse_method(d.get("method", {})), label=label, return_samples=return_samples,
                        **scales)
 
 

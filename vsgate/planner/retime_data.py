@@ -57,6 +57,7 @@ class RetimeData:
             return None
         s, rows, mid = problem.grid_rows()
         lam = plan.timed.duration / plan.samples.duration if plan.samples.duration > 0 else 1.0
+        lam /= float(getattr(plan.request, "override", 1.0))  # the time-optimal profile, not the overridden one
         x = np.asarray(plan.timed.x, float) * lam * lam
         s_mid = 0.5 * (s[:-1] + s[1:])
         limits, factors = {}, {}

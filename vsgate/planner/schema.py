@@ -103,6 +103,8 @@ def request_schema() -> dict:
         "limits": LIMITS,
         "servo_period": {"type": ["number", "null"], "minimum": 1e-4, "maximum": 0.1, "description": "s"},
         "friction": {"type": "boolean"},
+        "override": {"type": "number", "minimum": 0.01, "maximum": 1,
+                     "description": "speed override: the plan runs at this fraction of the time-optimal speed"},
         "method": _method(),
         "label": {"type": "string", "maxLength": 200},
         "return_samples": {"type": "boolean"},
