@@ -42,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default), kinematic = a 25 Hz tracking loop per axis (fast)")
     parser.add_argument("--payload", type=float, default=0.0, metavar="KG",
                         help="twin: point payload at the tool frame origin in kg (default 0)")
+    parser.add_argument("--payload-known", action="store_true",
+                        help="twin: the drives' torque feed-forward model includes the payload (as when the plans "
+                             "had it too); default: an unknown load the loops must reject")
+    parser.add_argument("--no-feed-forward", action="store_true",
+                        help="twin: drives without velocity and torque feed-forward (a pure cascade)")
     parser.add_argument("--motor-torque-scale", type=float, default=1.0, metavar="F",
                         help="twin: motor torque limits as a fraction of the profile's (default 1)")
     parser.add_argument("-v", "--verbose", action="store_true",
@@ -91,10 +96,10 @@ def run(args: argparse.Namespace) -> int:
     twin = None
     if args.model == "twin":
         from drivers.sim.twin import Payload, TwinOptions
-        twin = TwinOptions(payload=Payload(args.payload) if args.payload else None,
-                           motor_torque_scale=args.motor_torque_scale)
-    elif args.payload or args.motor_torque_scale != 1.0:
-        raise RequestError("--payload and --motor-torque-scale need --model twin")
+        twin = TwinOptions(payload=Payload(args.payload) if args.payload else None, payload_known=args.payload_known,
+                           motor_torque_scale=args.motor_torque_scale, feed_forward=not args.no_feed_forward)
+    elif args.payload or args.motor_torque_scale != 1.0 or args.payload_known or args.no_feed_forward:
+        raise RequestError("--payload, --payload-known, --no-feed-forward and --motor-torque-scale need --model twin")
     server = None
     if args.serve_bus is not None:
         if not 1 <= args.serve_bus <= 65535:
