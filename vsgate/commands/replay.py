@@ -3,6 +3,7 @@
     vsgate-replay recordings/20261212T191500.123456Z-ur10.log --profile ur10 --can virtual:arm --sim-drives
     vsgate-replay plan.npz --profile ur10 --can socketcan:can0 --loop 10 --return-move --verify
     vsgate-replay plan.npz --profile ur10 --rate 0.5 --from 0.2 --to 1.4 --dry-run
+    vsgate-replay plan.npz --profile ur10 --override 0.25      # then type 50 (Enter) or kill -USR2 <pid>
 
 The command line over :mod:`vsgate.replay` (read, crop, re-time and check in :mod:`vsgate.replay.prepare`;
 boot, stream and record in :mod:`vsgate.replay.execute`): the argument parser, what is printed, and the
@@ -10,6 +11,11 @@ exit codes. ``--dry-run`` stops after the checks and prints the duration, bus lo
 velocity/acceleration per joint; the bus is not even opened. ``--verify`` prints the peak deviation of
 the drive feedback per joint, from the recording's feedback (recordings replayed at rate 1) and from the
 setpoints.
+
+Speed override (:mod:`vsgate.replay.override`, :mod:`vsgate.replay.live`): ``--override F`` at start; while
+it runs, a line on stdin sets it (``50`` or ``50%`` = 50 %, ``0.5`` = 50 %, ``1`` = 100 %; ``+`` doubles,
+``-`` halves), SIGUSR1 halves it and SIGUSR2 doubles it (clipped to 1 %..100 %); ``--no-override-input``
+leaves stdin alone.
 
 Exit codes: 0 done; those of :mod:`vsgate.errors` for a refusal before motion (2 bad file or option,
 7 a safety check, ...); 6 a fault stopped the arm; 130 Ctrl-C or SIGTERM (the servo loop quick-stopped
@@ -20,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 from pathlib import Path
 from typing import TextIO
 
@@ -28,7 +35,9 @@ from vsgate.errors import DriveError, VsgateError
 from vsgate.profile import Profile, load_profile
 from vsgate.replay.execute import (COMPLETED, INTERRUPTED_BEFORE_MOTION, INTERRUPTED_BETWEEN_RUNS, STOPPED,
                                    ReplayHooks, ReplayOutcome, execute)
+from vsgate.replay.live import OverrideControl
 from vsgate.replay.options import ReplayOptions
+from vsgate.replay.override import parse_factor
 from vsgate.replay.prepare import ReplayPlan, prepare
 from vsgate.replay.verify import Verification
 from vsgate.streaming.session import RealTime
@@ -50,6 +59,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     loops.add_argument("--forever", action="store_true", help="replay until Ctrl-C")
     parser.add_argument("--rate", type=float, default=1.0, metavar="R",
                         help="time scale: 0.5 = half speed along the same path (default 1)")
+    parser.add_argument("--override", type=float, default=1.0, metavar="F",
+                        help="speed override at start, 0.01..1 of the recorded speed (after --rate), default 1. "
+                             "While a run streams, a line on stdin changes it: 50 or 50%% or 0.5 (= 50 %%), "
+                             "1 (= 100 %%), + (double), - (halve); SIGUSR1 halves it, SIGUSR2 doubles it "
+                             "(clipped to 0.01..1); the rest of the run is re-timed with a ramp within the "
+                             "acceleration limits and still ends at the recording's last position")
+    parser.add_argument("--no-override-input", action="store_true",
+                        help="do not read override changes from stdin (the signals still work)")
     parser.add_argument("--from", dest="t_from", type=float, metavar="T", help="start of the window to replay (s)")
     parser.add_argument("--to", dest="t_to", type=float, metavar="T", help="end of the window to replay (s)")
     parser.add_argument("--dry-run", action="store_true", help="check the file and print duration, bus load, peaks; "
@@ -77,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
 def options_from_args(a: argparse.Namespace) -> ReplayOptions:
     """Parsed arguments as checked :class:`ReplayOptions` (errors name the flag)."""
     return ReplayOptions(file=a.file, profile=a.profile, can=a.can, loops=None if a.forever else a.loop,
-                         rate=a.rate, t_from=a.t_from, t_to=a.t_to, dry_run=a.dry_run, verify=a.verify,
+                         rate=a.rate, override=a.override, t_from=a.t_from, t_to=a.t_to, dry_run=a.dry_run, verify=a.verify,
                          sim_drives=a.sim_drives, sim_initial=a.sim_initial, return_move=a.return_move,
                          record=not a.no_record, record_dir=a.record_dir, keep=a.keep).check()
 
@@ -93,7 +110,7 @@ def describe(plan: ReplayPlan) -> str:
     lines += [f"note: {n}" for n in sp.notes]
     loops = "forever" if plan.loops is None else str(plan.loops)
     lines.append(f"replay: {traj.n_samples} samples every {traj.period * 1e3:g} ms from sample {plan.first_sample}, "
-                 f"rate {plan.rate:.6g}, loops {loops}")
+                 f"rate {plan.rate:.6g}, loops {loops}" + (f", override {plan.override:.0%}" if plan.override != 1 else ""))
     total = plan.total_duration()
     lines.append(f"duration: {plan.loop_duration:.4f} s per loop"
                  + (f", {total:.4f} s in total" if total is not None else ""))
@@ -116,7 +133,11 @@ def print_verification(v: Verification, profile: Profile, out: TextIO) -> None:
         rec = "n/a" if v.vs_recording is None else f"{v.vs_recording[j]:.3e}"
         sp = "n/a" if v.vs_setpoints is None else f"{v.vs_setpoints[j]:.3e}"
         print(f"  {name}: feedback vs recorded feedback {rec}; feedback vs setpoints {sp}", file=out)
-    if v.vs_recording is None:
+    if v.sent_vs_planned is not None:
+        print(f"  targets sent vs the run's (re-timed) trajectory: peak {v.sent_vs_planned.max():.3e} rad", file=out)
+    for note in v.skipped:
+        print(f"  recorded feedback not compared for some runs: {note}", file=out)
+    if v.vs_recording is None and not v.skipped:
         print("  (no recorded feedback to compare: a plan file, or a rate other than 1)", file=out)
 
 
@@ -130,7 +151,10 @@ class Console:
 
     def hooks(self) -> ReplayHooks:
         return ReplayHooks(progress=lambda label, t, total: self.progress.update(t, total, label),
-                           run_ended=self.run_ended, warning=self.warning)
+                           run_ended=self.run_ended, warning=self.warning, override=self.override)
+
+    def override(self, label: str, factor: float, after: int) -> None:
+        print(f"{label}: override {factor:.0%} after sample {after} (re-timed to the end)", file=self.err)
 
     def run_ended(self, label: str, result) -> None:
         self.progress.finish(completed=result.completed)
@@ -173,9 +197,10 @@ class Console:
 # --------------------------------------------------------------------------- entry points
 
 def replay(options: ReplayOptions, timebase=None, out: TextIO | None = None, err: TextIO | None = None,
-           prog: str = PROG) -> int:
+           prog: str = PROG, stdin: TextIO | None = None, control: OverrideControl | None = None) -> int:
     """Prepare, print the summary, and (unless a dry run) execute; returns the exit code. Refusals
-    before motion raise :class:`vsgate.errors.VsgateError`."""
+    before motion raise :class:`vsgate.errors.VsgateError`. ``stdin``: where override lines are read
+    (None: not read); ``control``: the live override (default: one at ``options.override``)."""
     console = Console(out or sys.stdout, err or sys.stderr, prog)
     profile = load_profile(options.profile)
     plan = prepare(options, profile)
@@ -183,24 +208,50 @@ def replay(options: ReplayOptions, timebase=None, out: TextIO | None = None, err
     if options.dry_run:
         print("dry run: nothing sent on the bus", file=console.out)
         return 0
+    control = control or OverrideControl(plan.override)
+    if stdin is not None:
+        threading.Thread(target=read_overrides, args=(stdin, control, console.warning), daemon=True,
+                         name="vsgate-replay-override-input").start()
     try:
-        outcome = execute(plan, options, timebase or RealTime(), console.hooks())
+        outcome = execute(plan, options, timebase or RealTime(), console.hooks(), control)
     finally:
         console.progress.finish()
     return console.report(outcome, profile)
 
 
+def read_overrides(stdin: TextIO, control: OverrideControl, warn) -> None:
+    """Override lines from ``stdin`` until it ends: a factor (50, 50%, 0.5), ``+`` (double), ``-`` (halve)."""
+    try:
+        for line in stdin:
+            text = line.strip()
+            try:
+                if text in ("+", "-"):
+                    control.step(up=text == "+")
+                elif text:
+                    control.set(parse_factor(text))
+            except VsgateError as exc:
+                warn(f"{exc} (ignored)")
+    except (OSError, ValueError):  # no readable stdin (closed, or captured by a test runner)
+        return
+
+
 def run(args: argparse.Namespace) -> int:
     """``vsgate replay ...`` (errors are printed by :mod:`vsgate.cli`)."""
-    return replay(options_from_args(args), prog="vsgate replay")
+    return replay(options_from_args(args), prog="vsgate replay",
+                  stdin=None if args.no_override_input else sys.stdin)
 
 
 def main(argv: list[str] | None = None, *, timebase=None, out: TextIO | None = None,
-         err: TextIO | None = None) -> int:
-    """Console script ``vsgate-replay``. ``timebase``: clock/sleep provider (default :class:`RealTime`)."""
+         err: TextIO | None = None, stdin: TextIO | None = None, control: OverrideControl | None = None) -> int:
+    """Console script ``vsgate-replay``. ``timebase``: clock/sleep provider (default :class:`RealTime`);
+    ``stdin``: override lines (default ``sys.stdin`` when run as the console script, i.e. without a
+    timebase); ``control``: the live override (tests drive it directly)."""
     err = err or sys.stderr
     try:
-        return replay(options_from_args(build_parser().parse_args(argv)), timebase, out, err)
+        args = build_parser().parse_args(argv)
+        if stdin is None and timebase is None and not args.no_override_input:
+            stdin = sys.stdin
+        return replay(options_from_args(args), timebase, out, err, stdin=stdin, control=control)
     except VsgateError as exc:
         print(f"{PROG}: error: {exc}", file=err)
         return exc.exit_code

@@ -27,7 +27,9 @@ from vsgate.errors import VsgateError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.recording.writer import RecordingStore
 from vsgate.profile import parse_joint_positions
+from vsgate.replay.live import LiveRun, OverrideControl, override_signals
 from vsgate.replay.options import ReplayOptions
+from vsgate.replay.override import Recorded
 from vsgate.replay.prepare import ReplayPlan
 from vsgate.replay.verify import Verification, verify_run
 from vsgate.streaming.checks import check_start, sent_positions, to_counts
@@ -51,11 +53,14 @@ class ReplayHooks:
 
     progress(label, elapsed, duration): elapsed and total time of the running run (s), about every 0.1 s;
     run_ended(label, result): each run's ``ExecutionResult``, completed or not; warning(text): a problem
-    that does not change the outcome (e.g. a drive that did not confirm the disable at the end)."""
+    that does not change the outcome (e.g. a drive that did not confirm the disable at the end);
+    override(label, factor, after): a speed override taken by the running run, its samples after ``after``
+    re-timed."""
 
     progress: Callable[[str, float, float], None] = _ignore
     run_ended: Callable[[str, Any], None] = _ignore
     warning: Callable[[str], None] = _ignore
+    override: Callable[[str, float, int], None] = _ignore
 
 
 @dataclass
@@ -123,11 +128,15 @@ def sim_start(plan: ReplayPlan, options: ReplayOptions) -> np.ndarray | None:
     return sent_positions(first, plan.profile)[0]
 
 
-def execute(plan: ReplayPlan, options: ReplayOptions, timebase, hooks: ReplayHooks | None = None) -> ReplayOutcome:
+def execute(plan: ReplayPlan, options: ReplayOptions, timebase, hooks: ReplayHooks | None = None,
+            control: OverrideControl | None = None) -> ReplayOutcome:
     """Boot, check the start, stream every loop (and return move). ``timebase``: clock/sleep provider
     (:class:`vsgate.streaming.session.RealTime`, or :class:`drivers.sim.clock.Lockstep` in tests).
-    Raises :class:`vsgate.errors.VsgateError` when a check refuses before motion."""
+    ``control``: the live speed override (default: one at ``plan.override``; SIGUSR1 / SIGUSR2 step it
+    while this runs in the main thread). Raises :class:`vsgate.errors.VsgateError` when a check refuses
+    before motion."""
     hooks = hooks or ReplayHooks()
+    control = control or OverrideControl(plan.override)
     store = None
     if options.record:
         source = plan.setpoints.source
@@ -137,14 +146,14 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, hooks: ReplayHoo
                         sim_initial=sim_start(plan, options))
     interrupt = _Interrupt()
     outcome = None
-    with _stop_on_signals(side, interrupt):
+    with _stop_on_signals(side, interrupt), override_signals(control):
         try:
             side.open()
             if interrupt.is_set():
                 raise KeyboardInterrupt
             traj = plan.trajectory
             check_start(traj, to_counts(traj, plan.profile), side.master.actual_positions_counts(), plan.profile)
-            outcome = _run_loops(side, plan, options, store, hooks, interrupt)
+            outcome = _run_loops(side, plan, options, store, hooks, interrupt, control)
         except KeyboardInterrupt:
             outcome = ReplayOutcome(INTERRUPTED_BEFORE_MOTION)
         finally:
@@ -156,19 +165,27 @@ def execute(plan: ReplayPlan, options: ReplayOptions, timebase, hooks: ReplayHoo
 
 
 def _run_loops(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
-               hooks: ReplayHooks, interrupt: _Interrupt) -> ReplayOutcome:
+               hooks: ReplayHooks, interrupt: _Interrupt, control: OverrideControl) -> ReplayOutcome:
     """Every loop (with its return move before it from the second on) until done, stopped or faulted."""
     verification = Verification() if options.verify else None
+    limits = plan.profile.acceleration_limits
+    recorded = {"loop": (Recorded(plan.trajectory, limits), plan.warped)}
+    if plan.return_move is not None:
+        recorded["return"] = (Recorded(plan.return_move, limits), plan.warped_return)
     loop = 0
     while plan.loops is None or loop < plan.loops:
-        runs = [("return", plan.return_move)] if loop > 0 and plan.return_move is not None else []
-        runs.append(("loop", plan.trajectory))
-        for kind, traj in runs:
+        runs = ["return"] if loop > 0 and plan.return_move is not None else []
+        runs.append("loop")
+        for kind in runs:
             if interrupt.is_set():
                 break
             label = (f"loop {loop + 1}" + (f"/{plan.loops}" if plan.loops else "")
                      if kind == "loop" else f"return move before loop {loop + 1}")
-            result = run_once(side, plan, options, store, traj, kind, label, loop, hooks, verification, interrupt)
+            control.take()  # requests made between runs: this run starts at the factor they ask for
+            rec, warped = recorded[kind]
+            live = LiveRun(side.loop, rec, control.factor, warped if control.factor == plan.override else None)
+            result = run_once(side, plan, options, store, live, kind, label, loop, hooks, verification, interrupt,
+                              control)
             hooks.run_ended(label, result)
             if not result.completed:
                 cause = result.cause
@@ -181,14 +198,16 @@ def _run_loops(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, sto
 
 
 def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store: RecordingStore | None,
-             traj: SampledTrajectory, kind: str, label: str, loop: int, hooks: ReplayHooks,
-             verification: Verification | None, interrupt: _Interrupt):
-    """One servo-loop run of ``traj``, recorded, with progress; returns the ExecutionResult."""
+             live: LiveRun, kind: str, label: str, loop: int, hooks: ReplayHooks,
+             verification: Verification | None, interrupt: _Interrupt, control: OverrideControl):
+    """One servo-loop run of ``live`` (re-timed when the override changes), recorded, with progress;
+    returns the ExecutionResult."""
     servo = side.loop
+    traj = live.warp.trajectory()
     recorder = None
     if store is not None:
         summary = {"replay_of": str(options.file), "kind": kind, "loop": loop + 1, "rate": plan.rate,
-                   "first_sample": plan.first_sample, "duration": traj.duration}
+                   "override": live.factors[0], "first_sample": plan.first_sample, "duration": traj.duration}
         cfg = side.config
         recorder = store.new(plan.profile, n_samples=traj.n_samples, settle_cycles=servo.settle_cycles,
                              label=f"replay-{kind}", plan_summary=summary, bus=f"{cfg.interface}:{cfg.channel}",
@@ -205,7 +224,11 @@ def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store
         if interrupt.is_set():  # Ctrl-C while the run was being prepared (submit() does not see earlier stop requests)
             handle.stop(interrupt.reason)
         while True:
-            result = handle.wait(0.1)
+            if control.take(0.05) and not handle.done and not interrupt.is_set():
+                after = live.apply(handle, control.factor, hooks.warning)
+                if after is not None:
+                    hooks.override(label, control.factor, after)
+            result = handle.wait(0.05)
             progress = handle.progress
             hooks.progress(label, progress.cycle * traj.period, progress.total * traj.period)
             if result is not None or handle.done:
@@ -214,7 +237,18 @@ def run_once(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, store
     finally:
         servo.recorder = None
         if recorder is not None:
+            _note_override(recorder, live)
             recorder.finish(result)
     if verification is not None and frames is not None:
-        verify_run(frames, plan, traj, kind == "loop", verification)
+        verify_run(frames, plan, live.warp.trajectory(), kind == "loop", verification, warped=live.warped)
     return result
+
+
+def _note_override(recorder, live: LiveRun) -> None:
+    """The recording's sidecar says what the run really sent once the override re-timed it."""
+    if live.changes:
+        recorder.sidecar["n_samples"] = live.warp.n_samples
+        summary = recorder.sidecar.get("plan_summary") or {}
+        recorder.sidecar["plan_summary"] = summary
+        summary["override_changes"] = [{"after_sample": a, "factor": f} for a, f in live.changes]
+        summary["duration"] = live.warp.trajectory().duration

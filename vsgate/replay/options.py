@@ -6,11 +6,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vsgate.errors import RequestError
+from vsgate.replay.override import check_factor
 
 
 @dataclass
 class ReplayOptions:
-    """One replay. Times in s; loops None = forever; rate: time scale (0.5 = half speed);
+    """One replay. Times in s; loops None = forever; rate: time scale (0.5 = half speed); override: the
+    speed override at start, 0.01..1 of the (re-timed) recorded speed, changed live by
+    :class:`vsgate.replay.live.OverrideControl` (:mod:`vsgate.replay.override`);
     sim_initial: with sim_drives, where the simulated axes stand (``"Q1,...,QN"``, rad; None: the first
     setpoint); record_dir / keep: None for the recording defaults."""
 
@@ -19,6 +22,7 @@ class ReplayOptions:
     can: str | None = None
     loops: int | None = 1
     rate: float = 1.0
+    override: float = 1.0
     t_from: float | None = None
     t_to: float | None = None
     dry_run: bool = False
@@ -36,6 +40,7 @@ class ReplayOptions:
             raise RequestError(f"--loop: {self.loops} must be >= 1")
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise RequestError(f"--rate: {self.rate} must be a positive number")
+        check_factor(self.override, "--override")
         for name, v in (("--from", self.t_from), ("--to", self.t_to)):
             if v is not None and not (math.isfinite(v) and v >= 0):
                 raise RequestError(f"{name}: {v} must be a time >= 0 s")

@@ -12,12 +12,15 @@
    before the first and after the last sample (so a window that starts or ends in motion, or a rate that
    is too fast, is refused); the worst-case bus load; faster than recorded (``--rate`` > 1), the joint
    torques too.
-5. Loops: the end of the motion must be within an acceleration-limited jump of its start
+5. ``--override F`` (0.01..1): the motion (and the return move) played at F × its speed along a time-warp
+   (:mod:`vsgate.replay.override`), checked like the rest; the peaks printed are the warped ones.
+6. Loops: the end of the motion must be within an acceleration-limited jump of its start
    (:func:`seam_limit`), or ``--return-move`` plans a time-optimal return move with ``vsgate.plan``
    (joint path end -> start) that is streamed between loops.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -29,6 +32,7 @@ from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import Profile
 from vsgate.recording.reader import Setpoints, load_setpoints
 from vsgate.replay.options import ReplayOptions
+from vsgate.replay.override import Recorded, Warp, warp_start
 from vsgate.streaming.busload import BusLoad, check_bus_load
 from vsgate.streaming.checks import (ACCELERATION_TOLERANCE, check_acceleration, check_limits, check_shape,
                                      check_torque, rest_padded_differences, rounding_acceleration, sent_positions,
@@ -138,16 +142,21 @@ class ReplayPlan:
     bus_load: BusLoad
     peak_velocity: np.ndarray
     peak_acceleration: np.ndarray
+    #: the speed override at start, and the motion and return move as played at it (None at 1)
+    override: float = 1.0
+    warped: Warp | None = None
+    warped_return: Warp | None = None
 
     @property
     def loop_duration(self) -> float:
-        return self.trajectory.duration
+        return self.warped.trajectory().duration if self.warped is not None else self.trajectory.duration
 
     def total_duration(self) -> float | None:
         """s, every loop and return move; None for a replay forever."""
         if self.loops is None:
             return None
-        back = self.return_move.duration if self.return_move is not None else 0.0
+        back = (self.warped_return.trajectory().duration if self.warped_return is not None
+                else self.return_move.duration if self.return_move is not None else 0.0)
         return self.loops * self.loop_duration + (self.loops - 1) * back
 
 
@@ -180,4 +189,22 @@ def prepare(options: ReplayOptions, profile: Profile) -> ReplayPlan:
         q_sent = sent_positions(SampledTrajectory(q=traj.q[[0, -1]], period=traj.period), profile)
         back = plan_return_move(options.profile, profile, q_sent[1], q_sent[0])
         check_replayable(back, profile)
-    return ReplayPlan(profile, setpoints, traj, k0, eff, options.loops, back, gap, load, peak_v, peak_a)
+    plan = ReplayPlan(profile, setpoints, traj, k0, eff, options.loops, back, gap, load, peak_v, peak_a)
+    return with_override(plan, options.override) if options.override != 1.0 else plan
+
+
+def with_override(plan: ReplayPlan, factor: float) -> ReplayPlan:
+    """``plan`` played at the speed override ``factor`` from the start: the warped motion and return move,
+    checked (limits, accelerations), its peaks those of the warped motion."""
+    prof = plan.profile
+    warped = warp_start(Recorded(plan.trajectory, prof.acceleration_limits), factor)
+    try:
+        load, peak_v, peak_a = check_replayable(warped.trajectory(), prof)
+        back = None
+        if plan.return_move is not None:
+            back = warp_start(Recorded(plan.return_move, prof.acceleration_limits), factor)
+            check_replayable(back.trajectory(), prof)
+    except SafetyError as exc:
+        raise SafetyError(f"{exc} (played at --override {factor:g})") from None
+    return dataclasses.replace(plan, bus_load=load, peak_velocity=peak_v, peak_acceleration=peak_a,
+                               override=factor, warped=warped, warped_return=back)

@@ -3,10 +3,16 @@
 The feedback is the TPDO1 position actual (0x6064) answering each SYNC, decoded from the frames of each
 run like a recording (:func:`vsgate.recording.decode.decode_cycles`); the recording's feedback is compared
 cycle by cycle for recordings replayed at rate 1 (the same setpoints), the setpoints always.
+
+With a speed override other than 1 (at start or live) the setpoints sent are a time-warp of the
+recording's: the recorded feedback answered other setpoints at other times (the following error of a
+drive does not scale with the playback rate), so that comparison is skipped for such a run and says so
+(:attr:`Verification.skipped`); instead the targets sent are compared with the warped trajectory itself
+(:attr:`Verification.sent_vs_planned`, 0 when the loop sent exactly the re-timed samples).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
@@ -14,6 +20,7 @@ import numpy as np
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.recording.decode import decode_cycles
 from vsgate.replay.prepare import ReplayPlan
+from vsgate.streaming.checks import to_counts
 
 
 @dataclass
@@ -23,11 +30,16 @@ class Verification:
     vs_recording: np.ndarray | None = None
     vs_setpoints: np.ndarray | None = None
     cycles_compared: int = 0
+    #: peak |target sent - the run's trajectory as planned (warped)| per joint (rad)
+    sent_vs_planned: np.ndarray | None = None
+    #: why the recorded feedback was not compared for some runs
+    skipped: list[str] = field(default_factory=list)
 
 
 def verify_run(frames: list[can.Message], plan: ReplayPlan, run_traj: SampledTrajectory, is_main: bool,
-               acc: Verification) -> None:
-    """Fold one run's feedback into ``acc`` (see :class:`Verification`)."""
+               acc: Verification, warped: bool = False) -> None:
+    """Fold one run's feedback into ``acc`` (see :class:`Verification`); ``run_traj``: what the run was to
+    send (after every re-timing), ``warped``: a time-warp of the recording (a speed override)."""
     prof = plan.profile
     cycles = decode_cycles(((None, m) for m in frames), prof, "replay")
     n = min(run_traj.n_samples, cycles.n_cycles)
@@ -35,8 +47,15 @@ def verify_run(frames: list[can.Message], plan: ReplayPlan, run_traj: SampledTra
     fb = cycles.feedback[:n]
     dev_sp = np.nanmax(np.abs(fb - cycles.targets[:n]), axis=0, initial=0.0) / scale
     acc.vs_setpoints = dev_sp if acc.vs_setpoints is None else np.maximum(acc.vs_setpoints, dev_sp)
+    planned = to_counts(run_traj, prof)[:n]
+    dev_plan = np.abs(cycles.targets[:n] - planned).max(axis=0, initial=0) / scale
+    acc.sent_vs_planned = dev_plan if acc.sent_vs_planned is None else np.maximum(acc.sent_vs_planned, dev_plan)
     ref = plan.setpoints.recorded_feedback
-    if is_main and ref is not None and plan.rate == 1.0:
+    if is_main and warped and ref is not None:
+        note = "speed override: the setpoints were a time-warp of the recording's, its feedback answered others"
+        if note not in acc.skipped:
+            acc.skipped.append(note)
+    if is_main and ref is not None and plan.rate == 1.0 and not warped:
         ref = ref[plan.first_sample: plan.first_sample + n]
         m = min(len(ref), n)
         d = np.abs(fb[:m] - ref[:m])
