@@ -161,11 +161,12 @@ def test_serve_drives_whatever_is_on_a_cross_process_bus(tmp_path):
             p.stderr.close()
 
 
-def test_demo_runs_the_papers_line_and_circle_to_the_end():
-    result = vsgate("demo", timeout=240)
+def test_demo_runs_the_papers_line_and_circle_to_the_end(tmp_path):
+    result = vsgate("demo", "--figures", str(tmp_path), timeout=240)
     assert result.returncode == 0, result.stderr[-3000:]
     out = result.stdout
-    assert "== line" in out and "== circle" in out
-    assert out.count(": finished") == 2
+    assert "== paper-arm line then circle" in out  # one program: the line followed by the circle
+    assert out.count(": finished") == 1
+    assert "sum of move durations" in out
     for needle in ('"compute_time"', "peak following error", "cycles:", "overruns:", "100.0%"):
         assert needle in out
