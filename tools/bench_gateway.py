@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import threading
 import time
@@ -200,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                                                          / max(1e-6, results["lateness_idle"]["p99_ms"]))
     if not args.skip_streaming:
         results.update(bench_streaming(profile, args.seconds))
+    results["load_average_1min"] = os.getloadavg()[0]  # other processes' load at the end of the run
     print(json.dumps(results, indent=2))
     return 0
 
