@@ -47,11 +47,12 @@ def test_extended_frames_are_longer_and_bad_sizes_refused():
 
 def test_six_drive_load_matches_hand_computation():
     load = csp_bus_load(n_drives=6, period=0.004, bitrate=1_000_000, heartbeat_period=0.1)
-    bits = 55 + 6 * 115 + 6 * 115  # SYNC + six RPDO1 (6 bytes) + six TPDO1 (6 bytes)
-    assert load.bits_per_cycle == bits == 1435
-    assert math.isclose(load.cyclic_load, 1435 / 4000)
+    # SYNC + six RPDO1 (6 bytes) + six TPDO1 (6 bytes) + six TPDO2 (0x60F4, 4 bytes)
+    bits = 55 + 6 * 115 + 6 * 115 + 6 * 95
+    assert load.bits_per_cycle == bits == 2005
+    assert math.isclose(load.cyclic_load, 2005 / 4000)
     assert math.isclose(load.background_load, 7 * 65 / 100_000)  # 6 drives + gateway heartbeat, 1 byte, 100 ms
-    assert math.isclose(load.load, 1435 / 4000 + 7 * 65 / 100_000)
+    assert math.isclose(load.load, 2005 / 4000 + 7 * 65 / 100_000)
 
 
 def test_profile_servo_period_within_budget_passes():
@@ -65,16 +66,16 @@ def test_one_ms_with_six_drives_at_1_mbit_is_refused_with_the_number():
     with pytest.raises(SafetyError) as exc:
         check_bus_load(profile, period=0.001)
     msg = str(exc.value)
-    expected = 1435 / 1000 + 7 * 65 / 100_000
-    assert f"{expected:.1%}" in msg  # 143.9%
+    expected = 2005 / 1000 + 7 * 65 / 100_000
+    assert f"{expected:.1%}" in msg  # 200.9%
     assert "70%" in msg and "1 ms" in msg
 
 
 def test_two_ms_is_just_over_the_limit_and_shortest_period_is_reported():
-    # 1435 bit / 2 ms = 71.75 % > 70 %: refused; the message names the shortest admissible period
+    # 2005 bit / 2 ms = 100.25 % > 70 %: refused; the message names the shortest admissible period
     with pytest.raises(SafetyError) as exc:
         check_bus_load(six_axis_profile(), period=0.002)
-    shortest = 1435 / (1e6 * (0.7 - 7 * 65 / 100_000))
+    shortest = 2005 / (1e6 * (0.7 - 7 * 65 / 100_000))
     assert f"{shortest * 1e3:.3f} ms" in str(exc.value)
     # and that period itself passes (just), a hair shorter does not
     check_bus_load(six_axis_profile(), period=shortest * 1.0001)

@@ -255,7 +255,7 @@ def test_dry_run_sends_nothing(files):
     assert code == 0, err
     assert frames == [] and tb.arm is None and tb.master is None
     assert "duration: 1.6000 s per loop, 6.4000 s in total" in out
-    assert "bus load: " in out and "36.3%" in out
+    assert "bus load: " in out and "50.6%" in out
     assert "peak velocity per joint" in out and "shoulder_pan_joint: 0.70" in out
     assert "dry run: nothing sent on the bus" in out
 

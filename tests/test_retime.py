@@ -10,8 +10,7 @@ import pytest
 
 import vsgate
 from vsgate.errors import RequestError
-from vsgate.planner.constraints import PathPoints
-from vsgate.planner.retime import Retimer, check_factor
+from vsgate.planner.retime import Retimer, check_factor, reference_stopping_distance
 from vsgate.planner.retime_data import RetimeData
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -28,30 +27,6 @@ def line():
 def program():
     plan = vsgate.plan(json.loads((ROOT / "examples" / "ur10-pick-place.json").read_text()))
     return plan, Retimer(RetimeData.from_plan(plan), plan.profile.model)
-
-
-def reference_stop(retimer: Retimer, s0: float, x0: float, substeps: int = 40) -> float:
-    """Stopping distance by a fine forward integration of dx/ds = 2·s̈_min(s, x) with the constraints' own rows
-    evaluated at every step (no grid segments): the minimum the limits allow."""
-    d = retimer.data
-    h = (d.s[1] - d.s[0]) / substeps
-    s_fine = np.arange(s0, d.s[-1], h)
-    pts = PathPoints.of(d.path, s_fine)
-    rows = [c.rows(pts) for c in retimer.constraints]
-    x = x0
-    for k in range(len(s_fine)):
-        y = np.sqrt(x)
-        lbs = []
-        for r in rows:
-            a, rest = r.a[k], r.b[k] * x + r.e[k] * y
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lb = np.where(a > 0, (r.lo[k] - rest) / a, np.where(a < 0, (r.hi[k] - rest) / a, -np.inf))
-            lbs.append(lb[np.isfinite(lb)])
-        u = max(float(np.max(v)) for v in lbs if v.size)
-        if x + 2 * u * h <= 0:
-            return s_fine[k] - s0 + x / (-2 * u)
-        x += 2 * u * h
-    raise AssertionError("no stop before the end of the path")
 
 
 def tool_points(plan, q: np.ndarray) -> np.ndarray:
@@ -90,7 +65,7 @@ def test_path_stop_is_within_one_percent_of_the_minimum_stopping_distance(line):
     k = int(np.argmax(S.sd))  # full speed
     tail = r.retime(S.s[k], S.sd[k], 0.0)
     ours = tail.s[-1] - S.s[k]
-    ref = reference_stop(r, S.s[k], S.sd[k] ** 2)
+    ref = reference_stopping_distance(r, S.s[k], S.sd[k])
     assert abs(ours / ref - 1.0) <= 0.01, (ours, ref)
     assert tail.sd[-1] == 0.0 and np.all(np.diff(tail.s) >= -1e-12)
     assert r.utilization(tail).max() <= 1.001

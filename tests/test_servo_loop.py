@@ -70,7 +70,7 @@ def test_every_drive_latches_every_setpoint_in_order_one_per_sync(rig):
     assert st.frames_sent == (n + settle) * 7
     assert st.frames_received >= (n + settle) * 6  # one TPDO1 per drive per SYNC (+ heartbeats)
     for j, node in enumerate(rig.loop.node_ids):
-        log = rig.latch_log(node)
+        log = rig.latch_log(node)[: n + settle]  # the motion's cycles (the loop goes on holding after it)
         assert [e.counts for e in log] == expected[:, j].tolist() + [expected[-1, j]] * settle
         assert [e.sync_count for e in log] == list(range(log[0].sync_count, log[0].sync_count + n + settle))
         assert all(e.fresh for e in log)
@@ -503,7 +503,7 @@ def test_too_fast_servo_period_is_refused_by_the_bus_load_check_before_the_loop_
         with pytest.raises(SafetyError) as exc:
             DriveSession(profile, "virtual:test-loop-busload", Lockstep(0.0), sim_drives=True).open()
         msg = str(exc.value)
-        hand = 1435 / 1000 + 7 * 65 / (profile.streaming.heartbeat_period * 1e6)  # bit per cycle / bit per ms
+        hand = 2005 / 1000 + 7 * 65 / (profile.streaming.heartbeat_period * 1e6)  # bit per cycle / bit per ms
         assert f"bus load {hand:.1%}" in msg and "70%" in msg
         frames = []
         while (m := observer.recv(0)) is not None:

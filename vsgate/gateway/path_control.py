@@ -94,8 +94,8 @@ class PathControl:
         self._lock = threading.RLock()
         self._tracked: Tracked | None = None
         self._resumable: Resumable | None = None
-        #: cycles ahead of the next one the last successful splice needed (computation time)
-        self.lookahead = 0
+        #: seconds a re-timing and its hand-over took (moving estimate, for where to start the next one)
+        self.estimate = 0.003
 
     # ------------------------------------------------------------------ execution lifecycle
     def begin(self, execution_id: str, legs: list[Leg], factor: float = 1.0) -> None:
@@ -221,8 +221,9 @@ class PathControl:
     def _retime_running(self, tracked: Tracked, run, factor: float) -> dict:
         """Splice the re-timed rest (``factor``; 0: stop) into ``run``; tries from later samples when late."""
         requested = run.sample
+        extra = 0
         for attempt in range(8):
-            after = min(run.sample + self.lookahead, run.prepared.n_samples - 1)
+            after = min(run.sample + self._ahead() + extra, run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
             leg = tracked.legs[index]
             self._wait_ready(leg, factor)
@@ -240,6 +241,7 @@ class PathControl:
             if not req.accepted and factor == 0.0:
                 self.motion.mark_path_stop(tracked.execution_id, None)
             spent = time.perf_counter() - t0
+            self.estimate = 0.7 * self.estimate + 0.3 * spent
             if req.accepted:
                 leg.length = after - leg.first + 1 + tail.n_samples
                 first = leg.last + 1
@@ -253,8 +255,17 @@ class PathControl:
                         "s_stop": float(tail.s[-1]), "duration_left": joined.duration}
             if run.done or "already sent" not in req.reason:
                 raise _NoRetiming(f"the motion could not be re-timed: {req.reason}")
-            self.lookahead = max(self.lookahead + 1, math.ceil(spent / self.period))
+            extra += 1
         raise _NoRetiming("the re-timed motion was late for the servo loop 8 times")
+
+    def _ahead(self) -> int:
+        """Samples after the last one sent to start from: 0 (the next cycle's) when the re-timing should be
+        handed over before that cycle begins, else as many cycles as it is expected to take."""
+        loop = self.motion.loop
+        room = loop.next_cycle_at - loop.clock()
+        if room > 1.5 * self.estimate:
+            return 0
+        return max(1, math.ceil((1.5 * self.estimate - room) / self.period))
 
     def _wait_ready(self, leg: Leg, factor: float) -> None:
         if not leg.ready.wait(self.data_timeout):

@@ -274,3 +274,25 @@ def _u_lower(rows, i: int, x: float) -> float:
                       np.where(a < 0, (rows.hi[i] - rest) / np.where(a < 0, a, 1.0), -np.inf))
     lb = lb[np.isfinite(lb)]
     return float(lb.max()) if lb.size else -np.inf
+
+
+def reference_stopping_distance(retimer: Retimer, s0: float, sd0: float, substeps: int = 40) -> float:
+    """The shortest stop the limits allow from (s0, sd0), as a yardstick for :meth:`Retimer.retime` at
+    factor 0: a forward integration of dx/ds = 2·s̈_min(s, x) with the constraints' own rows evaluated
+    every 1/``substeps`` of a grid segment (no segments, no midpoint rows). Path units."""
+    from vsgate.planner.constraints import PathPoints
+
+    d = retimer.data
+    h = (d.s[1] - d.s[0]) / substeps
+    s_fine = np.arange(s0, d.s[-1], h)
+    pts = PathPoints.of(d.path, s_fine)
+    rows = [c.rows(pts) for c in retimer.constraints]
+    x = float(sd0) ** 2
+    for k in range(len(s_fine)):
+        u = max(_u_lower(r, k, x) for r in rows)
+        if not u < 0.0:
+            raise InfeasibleError(f"no deceleration is admissible at s = {s_fine[k]:.6g}")
+        if x + 2.0 * u * h <= 0.0:
+            return float(s_fine[k] - s0 + x / (-2.0 * u))
+        x += 2.0 * u * h
+    return float(d.s[-1] - s0)

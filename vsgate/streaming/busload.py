@@ -13,8 +13,9 @@ the 3-bit interframe space. Examples: SYNC (0 bytes) 55 bits, a 6-byte PDO
 115 bits, an 8-byte frame 135 bits.
 
 Per servo cycle vsgate puts on the bus: one SYNC, one RPDO1 per drive
-(controlword + target position) and one TPDO1 per drive (statusword + position
-actual value), sizes taken from the PDO mapping in
+(controlword + target position), one TPDO1 per drive (statusword + position
+actual value) and, where the drive has 0x60F4, one TPDO2 (following error
+actual value; counted for every drive: the worst case), sizes taken from the PDO mapping in
 :mod:`drivers.cia402_objects`. The heartbeats (every drive and the gateway,
 1 byte each per heartbeat period) are added as background load. SDO and EMCY
 traffic is sporadic and not part of the budget; the margin below 100 % is
@@ -24,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.cia402_objects import RPDO1_MAPPING, TPDO1_MAPPING, Heartbeat, Sync, pdo_bytes
+from drivers.cia402_objects import RPDO1_MAPPING, TPDO1_MAPPING, TPDO2_MAPPING, Heartbeat, Sync, pdo_bytes
 from vsgate.errors import SafetyError
 from vsgate.profile import Profile
 
@@ -103,10 +104,12 @@ def csp_bus_load(n_drives: int, period: float, bitrate: int, heartbeat_period: f
         raise ValueError("period, bitrate and heartbeat_period must be > 0")
     rpdo_bytes = pdo_bytes(RPDO1_MAPPING)
     tpdo_bytes = pdo_bytes(TPDO1_MAPPING)
+    tpdo2_bytes = pdo_bytes(TPDO2_MAPPING)
     cyclic = (
         FrameBudget("SYNC", Sync.DATA_BYTES, 1, worst_case_frame_bits(Sync.DATA_BYTES)),
         FrameBudget("RPDO1", rpdo_bytes, n_drives, worst_case_frame_bits(rpdo_bytes)),
         FrameBudget("TPDO1", tpdo_bytes, n_drives, worst_case_frame_bits(tpdo_bytes)),
+        FrameBudget("TPDO2", tpdo2_bytes, n_drives, worst_case_frame_bits(tpdo2_bytes)),
     )
     background = (
         FrameBudget("heartbeat", Heartbeat.DATA_BYTES, n_drives + 1, worst_case_frame_bits(Heartbeat.DATA_BYTES)),

@@ -66,6 +66,7 @@ class LoopCycle:
                     deadline = now  # re-anchor: never a catch-up burst
                 self._cycle(now, late, overrun)
                 deadline += self.period
+                self.next_cycle_at = deadline
         except BaseException as exc:  # a bug or a failing injected sleep: quick stop, then the loop dies silent
             log.exception("servo loop died")
             cause = DriveFault("internal_error", None, None,
@@ -330,6 +331,7 @@ class LoopCycle:
         note, rt = self.realtime_note
         return dict(cause=cause, rx_after=self._rx_count() if run.started else run.rx_before,
                     peak=list(self._watch.peak) if run.started else [0.0] * len(self.node_ids),
+                    drive_peak=self._watch.drive_peaks() if run.started else None,
                     final=final, realtime=(rt, note), stopped=stopped, unconfirmed=unconfirmed,
                     send_errors=self.send_errors - run.send_errors_before if run.started else 0)
 

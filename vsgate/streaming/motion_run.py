@@ -131,7 +131,7 @@ class MotionRun:
 
     def outcome(self, *, cause: DriveFault | None, rx_after: int, peak: list[float], final: tuple[float, ...],
                 realtime: tuple[bool, str], stopped: tuple[int, ...] = (), unconfirmed: tuple[int, ...] = (),
-                send_errors: int = 0) -> ExecutionResult:
+                send_errors: int = 0, drive_peak: list[float] | None = None) -> ExecutionResult:
         """How the run stands: figures so far, cause, which drives confirmed a stop."""
         n = self.prepared.n_samples - self.first
         p50, p90, p99, pmax = lateness_percentiles(np.asarray(self.lateness))
@@ -139,7 +139,7 @@ class MotionRun:
             cycles=self.cycles, samples_sent=min(self.cycles, n), n_samples=self.prepared.n_samples,
             overruns=self.overruns, lateness_p50=p50, lateness_p90=p90, lateness_p99=p99, lateness_max=pmax,
             frames_sent=self.frames_sent, frames_received=rx_after - self.rx_before, send_errors=send_errors,
-            peak_following_error=tuple(peak), final_positions=final, realtime=realtime[0],
+            peak_following_error=tuple(peak), peak_drive_following_error=None if drive_peak is None else tuple(drive_peak), final_positions=final, realtime=realtime[0],
             realtime_note=realtime[1], period=self.prepared.trajectory.period,
             stop_cause=None if cause is None else cause.to_dict())
         return ExecutionResult(completed=cause is None and self.last_sample_sent, stats=stats, cause=cause,

@@ -76,13 +76,20 @@ def splice_motion(base: PreparedMotion, after: int, tail: SampledTrajectory, pro
     if not 0 <= after < base.n_samples:
         raise SafetyError(f"re-timed motion refused: sample {after} is not in the running motion "
                           f"({base.n_samples} samples)")
-    part = prepare_motion(tail, profile, base.counts[after])
     head = base.trajectory.window(0, after + 1)
+    # checked from sample ``after`` on, so the first step of the tail is a step like any other (≤ one cycle at
+    # the velocity limit); sample ``after`` itself is what the drives hold when the tail starts
+    part = prepare_motion(_joined(head.window(after, after + 1), tail), profile, base.counts[after])
+    size = base.counts.shape[1] * RPDO1_STRUCT.size
+    return PreparedMotion(_joined(head, part.trajectory.window(1, part.n_samples)),
+                          np.vstack([base.counts[:after + 1], part.counts[1:]]),
+                          base.payloads[:(after + 1) * size] + part.payloads[size:], base.bus_load)
+
+
+def _joined(a: SampledTrajectory, b: SampledTrajectory) -> SampledTrajectory:
+    """b's samples right after a's (each array kept where both have it)."""
     arrays = {}
     for name in ("q", "qd", "qdd", "tau", "s", "sd", "sdd"):
-        a, b = getattr(head, name), getattr(part.trajectory, name)
-        arrays[name] = None if a is None or b is None else np.concatenate([a, b], axis=0)
-    traj = SampledTrajectory(period=head.period, **arrays)
-    size = base.counts.shape[1] * RPDO1_STRUCT.size
-    return PreparedMotion(traj, np.vstack([base.counts[:after + 1], part.counts]),
-                          base.payloads[:(after + 1) * size] + part.payloads, base.bus_load)
+        x, y = getattr(a, name), getattr(b, name)
+        arrays[name] = None if x is None or y is None else np.concatenate([x, y], axis=0)
+    return SampledTrajectory(period=a.period, **arrays)

@@ -115,6 +115,8 @@ class ServoLoop(LoopCycle):
         self._failed_cycles = 0
         self._cycle_errors = 0
         self.thread_ident: int | None = None
+        #: clock time at which the next cycle is due (read by re-timing callers to pick where to splice)
+        self.next_cycle_at = 0.0
         self.realtime_note = ("realtime off", False)
         self._sync = can.Message(arbitration_id=Sync.COB_ID, data=b"", is_extended_id=False)
         self._rpdos = [rpdo1_frame(n) for n in self.node_ids]
