@@ -154,7 +154,8 @@ class Console:
                            run_ended=self.run_ended, warning=self.warning, override=self.override)
 
     def override(self, label: str, factor: float, after: int) -> None:
-        print(f"{label}: override {factor:.0%} after sample {after} (re-timed to the end)", file=self.err)
+        where = f"after sample {after} (re-timed to the end)" if after > 0 else "from the start"
+        print(f"{label}: override {factor:.0%} {where}", file=self.err)
 
     def run_ended(self, label: str, result) -> None:
         self.progress.finish(completed=result.completed)

@@ -55,7 +55,7 @@ class ReplayHooks:
     run_ended(label, result): each run's ``ExecutionResult``, completed or not; warning(text): a problem
     that does not change the outcome (e.g. a drive that did not confirm the disable at the end);
     override(label, factor, after): a speed override taken by the running run, its samples after ``after``
-    re-timed."""
+    re-timed (``after`` 0: the run starts at that factor, asked for before it started)."""
 
     progress: Callable[[str, float, float], None] = _ignore
     run_ended: Callable[[str, Any], None] = _ignore
@@ -184,6 +184,8 @@ def _run_loops(side: DriveSession, plan: ReplayPlan, options: ReplayOptions, sto
             control.take()  # requests made between runs: this run starts at the factor they ask for
             rec, warped = recorded[kind]
             live = LiveRun(side.loop, rec, control.factor, warped if control.factor == plan.override else None)
+            if control.factor != plan.override:
+                hooks.override(label, control.factor, 0)
             result = run_once(side, plan, options, store, live, kind, label, loop, hooks, verification, interrupt,
                               control)
             hooks.run_ended(label, result)
