@@ -260,12 +260,14 @@ class ServoLoop(LoopCycle):
 
     start_motion = submit
 
-    def splice(self, run: MotionRun, after: int, tail: SampledTrajectory, timeout: float = 1.0) -> SpliceRequest:
+    def splice(self, run: MotionRun, after: int, tail: SampledTrajectory, timeout: float = 1.0,
+               wait: bool = True) -> SpliceRequest:
         """Replace the samples of the running ``run`` after sample ``after`` by ``tail`` (tail sample 0 goes out
         one period after sample ``after``), checked like a motion before it is handed over (limits; its first
         setpoint one cycle from sample ``after``: raises SafetyError). Returns the request once the loop
         answered: ``accepted`` False if sample ``after`` + 1 had gone out already or the run is over (then
-        nothing changed). The motions queued behind ``run`` are dropped when it is accepted."""
+        nothing changed). The motions queued behind ``run`` are dropped when it is accepted. ``wait`` False:
+        return at once (``done`` is set when the loop answered)."""
         req = SpliceRequest(after, splice_motion(run.prepared, after, tail, self.profile))
         with self._cond:
             if self._motion is not run or run.done:
@@ -273,6 +275,8 @@ class ServoLoop(LoopCycle):
                 req.done.set()
                 return req
             run.splice_request = req
+        if not wait:
+            return req
         if not req.done.wait(timeout):
             with self._cond:
                 if run.splice_request is req:
