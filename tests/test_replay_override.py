@@ -274,3 +274,20 @@ def test_signals_step_the_override_down_and_up_during_a_run(recording, ur10):
     assert np.array_equal(got[-1], to_counts(rec.traj, ur10)[-1])
     assert_within_acceleration(counts_to_rad(got, ur10), ur10, rec.period)
     assert "loop 1/1: completed" in out
+
+
+def test_a_live_override_carries_over_to_the_next_loop(recording, ur10):
+    rec = base_of(recording, ur10)
+    tb, control = Lockstep(), OverrideControl()
+    _at_cycle(tb, 40, lambda: control.set(0.5))
+    code, tb, out, err = run([str(recording), "--profile", "ur10", "--loop", "2"], tb, control)
+    assert code == 0, err
+    (change,) = _changes(err)
+    assert "loop 2/2: override 50% from the start" in err
+    first = to_counts(SampledTrajectory(_expected(rec, [change]), rec.period), ur10)
+    second = to_counts(warp_start(rec, 0.5).trajectory(), ur10)
+    got = latched(tb)
+    assert len(got) == len(first) + len(second) + 2 * SETTLE
+    assert np.array_equal(got[: len(first)], first)
+    assert np.array_equal(got[len(first) + SETTLE: len(first) + SETTLE + len(second)], second)
+    assert "loop 2/2: completed" in out

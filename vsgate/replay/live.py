@@ -113,7 +113,9 @@ class LiveRun:
                 self.factors.append(factor)
                 self.changes.append((after, factor))
                 return after
-            # too late for that sample: start later, by what the attempt took and twice the lead
+            # too late for that sample (or the run not started yet): start later, by what the attempt took
+            # and twice the lead, after a period
             lead = 2 * lead + math.ceil((time.monotonic() - t0) / self.rec.period)
+            time.sleep(self.rec.period)
         warn(f"override {factor:.0%} not taken after {ATTEMPTS} attempts; it applies from the next run")
         return None
