@@ -161,10 +161,11 @@ def test_servo_loop_collects_the_drives_following_error_from_tpdo2():
                            sim_model="twin").open()
     try:
         result = session.loop.run(traj)
-        drive = session.loop._watch.drive_peaks()
+        drive = list(result.stats.peak_drive_following_error)  # the run's figure, as the loop reports it
     finally:
         session.close()
     assert result.completed
+    assert result.stats.to_dict()["peak_drive_following_error"] is not None
     loop_figure = np.array(result.stats.peak_following_error)
     assert math.isnan(drive[3])
     others = np.array([drive[j] for j in (0, 1, 2, 4, 5)])
