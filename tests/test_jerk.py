@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 import vsgate
 from vsgate.planner import sinking as vs
 from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint
-from vsgate.planner.jerk import ThirdOrder
+from vsgate.planner.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 from vsgate.planner.paths import JointSplinePath
 from vsgate.planner.trajectory import resample
@@ -17,13 +17,19 @@ from vsgate.profile import PROFILES_DIR
 from vs_cases import rows_for
 
 
-def jerk_limited(path, N, vmax, amax, jerk):
+METHODS = ("reduced", "lp")
+#: closed-form tolerance per method: the reduced LP's s̈ is piecewise linear on a sub-grid
+TOLERANCE = {"reduced": 1.025, "lp": 1.02}
+
+
+def jerk_limited(path, N, vmax, amax, jerk, method="reduced"):
     """(second-order GridProfile, JerkProfile) with velocity/acceleration rows at grid points and midpoints."""
     s = np.linspace(*path.path_interval, N + 1)
     rows, mid = rows_for(path, s, vmax, amax), rows_for(path, 0.5 * (s[1:] + s[:-1]), vmax, amax)
     grid = vs.VelocitySinking(rows, s, vs.VsOptions(), mid_rows=mid).run()
     kinematic = [JointVelocityConstraint(vmax), JointAccelerationConstraint(amax)]
-    return grid, ThirdOrder(path, s, rows, mid, np.asarray(jerk, float), kinematic=kinematic).solve(grid.x)
+    third = ThirdOrder(path, s, rows, mid, np.asarray(jerk, float), JerkOptions(method=method), kinematic=kinematic)
+    return grid, third.solve(grid.x)
 
 
 def sampled_peaks(path, profile, period, vmax, amax, jerk) -> dict:
@@ -35,26 +41,28 @@ def sampled_peaks(path, profile, period, vmax, amax, jerk) -> dict:
 
 
 # ------------------------------------------------------------------ closed forms, one joint
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("L,V,A,J", [(10.0, 1.0, 1.0, 10.0), (10.0, 1.0, 2.0, 50.0), (4.0, 2.0, 1.5, 3.0)])
-def test_one_joint_rest_to_rest_time_is_the_s_curve(L, V, A, J):
+def test_one_joint_rest_to_rest_time_is_the_s_curve(L, V, A, J, method):
     # the time-optimal jerk-limited motion reaching V and A: T = L/V + V/A + A/J (valid when V ≥ A²/J
     # and L ≥ V·(V/A + A/J), true for all three cases)
     assert V >= A * A / J and L >= V * (V / A + A / J)
     exact = L / V + V / A + A / J
-    grid, prof = jerk_limited(JointSplinePath([[0.0], [L]]), 1000, [V], [A], [J])
-    assert exact * (1 - 1e-9) <= prof.duration() <= exact * 1.02
+    grid, prof = jerk_limited(JointSplinePath([[0.0], [L]]), 1000, [V], [A], [J], method)
+    assert exact * (1 - 1e-9) <= prof.duration() <= exact * TOLERANCE[method]
     assert grid.duration() == pytest.approx(L / V + V / A, rel=1e-6)  # the second-order bound
     peaks = sampled_peaks(JointSplinePath([[0.0], [L]]), prof, 1e-3, V, A, J)
     assert max(peaks["velocity"], peaks["acceleration"], peaks["jerk"]) <= 1.001
     assert peaks["first_qdd"] < 1e-9 and peaks["last_qdd"] < 1e-9  # at rest with zero acceleration
 
 
-def test_one_joint_time_when_the_acceleration_limit_is_not_reached():
+@pytest.mark.parametrize("method", METHODS)
+def test_one_joint_time_when_the_acceleration_limit_is_not_reached(method):
     # A never reached (A ≥ √(V·J)): T = L/V + 2√(V/J) for L ≥ 2V√(V/J)
     L, V, A, J = 5.0, 1.0, 10.0, 4.0
     exact = L / V + 2.0 * np.sqrt(V / J)
-    _, prof = jerk_limited(JointSplinePath([[0.0], [L]]), 1000, [V], [A], [J])
-    assert exact * (1 - 1e-9) <= prof.duration() <= exact * 1.02
+    _, prof = jerk_limited(JointSplinePath([[0.0], [L]]), 1000, [V], [A], [J], method)
+    assert exact * (1 - 1e-9) <= prof.duration() <= exact * TOLERANCE[method]
 
 
 def test_timing_is_continuous_in_acceleration():
@@ -83,12 +91,12 @@ def test_profile_needs_motion_at_both_ends():
 
 # ------------------------------------------------------------------ properties over random paths and limits
 @settings(max_examples=6, deadline=None)
-@given(seed=st.integers(0, 10_000), k=st.sampled_from([10.0, 50.0]))
-def test_random_paths_are_feasible_and_never_beat_second_order(seed, k):
+@given(seed=st.integers(0, 10_000), k=st.sampled_from([10.0, 50.0]), method=st.sampled_from(METHODS))
+def test_random_paths_are_feasible_and_never_beat_second_order(seed, k, method):
     rng = np.random.default_rng(seed)
     path = JointSplinePath(rng.uniform(-1.5, 1.5, size=(rng.integers(2, 5), 3)))
     vmax, amax = rng.uniform(0.5, 2.0, 3), rng.uniform(1.0, 5.0, 3)
-    grid, prof = jerk_limited(path, 300, vmax, amax, k * amax)
+    grid, prof = jerk_limited(path, 300, vmax, amax, k * amax, method)
     assert prof.duration() >= grid.duration() * (1 - 1e-9)
     peaks = sampled_peaks(path, prof, 1e-3, vmax, amax, k * amax)
     assert max(peaks["velocity"], peaks["acceleration"], peaks["jerk"]) <= 1.001, peaks

@@ -37,8 +37,10 @@ from scipy.optimize import linprog
 
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
+from vsgate.planner.jerk_grid import on_grid, refine, sub_grid, sub_rows
 from vsgate.planner.jerk_rows import PointMap, RowSet, jerk_rows, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
+from vsgate.planner.trajectory import TimedProfile
 
 #: fraction of a segment between an evaluation point and the segment's end (one-sided q''')
 _INSIDE = 1e-7
@@ -54,6 +56,9 @@ NEAR = 0.05
 #: relative excess over a bound that adds a row to the next LP
 CUT_TOLERANCE = 1e-7
 MAX_CUTTING_ROUNDS = 30
+#: reduced method: sub-grid refinements where a planner row (grid point or midpoint) exceeds its bound by more than
+REFINE_TOLERANCE = 2e-4
+REFINEMENTS = 2
 #: segments on each side of a violated row whose rows join the next LP
 CUT_SPREAD = 25
 #: fractions along the segment where rows are imposed
@@ -68,6 +73,13 @@ class JerkOptions:
 
     rounds: int = 2  # LP rounds (re-linearizations); every round's result is feasible on its own
     tolerance: float = 1e-3  # stop when a round gains less than this (relative duration)
+    #: "reduced" (default): the LP on a sub-grid of the planner's grid (``jerk_reduced``), one round;
+    #: "lp": the LP on the planner's whole grid (every grid point a variable), ``rounds`` rounds
+    method: str = "reduced"
+    coarse: int = 16  # reduced: planner segments per sub-grid segment in the middle of the path
+    #: reduced: a second round (re-linearized at the first's x) only when the first one's duration exceeds
+    #: the second-order one by more than this (the jerk tangents at x_VS are then far from where x landed)
+    relinearize: float = 0.03
 
 
 @dataclass
@@ -97,9 +109,14 @@ class ThirdOrder:
         self.s, self.rows, self.mid_rows = s, rows, mid_rows
         self.jerk = np.asarray(jerk, dtype=float)
         self.options = options or JerkOptions()
+        if self.options.method not in ("reduced", "lp"):
+            raise ValueError(f"jerk method: 'reduced' or 'lp', got {self.options.method!r}")
         self.N = N = len(s) - 1
         if N < 3:
             raise InfeasibleError("jerk limits need a grid of at least 3 segments")
+        self.path, self.kinematic = path, kinematic
+        if self.options.method == "reduced":
+            return  # built on its sub-grid by solve (jerk_reduced)
         self.h = np.diff(s)
         self.nv = 2 * (N - 1)  # u_1..u_{N-1}, then x_1..x_{N-1}
         self.points = [PointMap.build(self.h, f) for f in _POINTS]
@@ -218,14 +235,18 @@ class ThirdOrder:
         n_kind = int(rows.kind.max()) + 1
         near = np.zeros((n_kind, self.N))
         near[rows.kind[violated], rows.seg[violated]] = 1.0
-        window = np.ones(2 * CUT_SPREAD + 1)
+        spread = getattr(self, "cut_spread", CUT_SPREAD)
+        window = np.ones(2 * spread + 1)
         kinds = np.unique(rows.kind[violated])
         for k in kinds:
-            near[k] = np.convolve(near[k], window)[CUT_SPREAD:CUT_SPREAD + self.N]
+            near[k] = np.convolve(near[k], window)[spread:spread + self.N]
         return near[rows.kind, rows.seg] > 0
 
     def solve(self, x_upper: np.ndarray) -> JerkProfile:
-        """Rounds of the LP from x_ref = the second-order profile (the upper bound), see the module docstring."""
+        """Rounds of the LP from x_ref = the second-order profile (the upper bound), see the module docstring;
+        with method "reduced" the same LP on a sub-grid (``jerk_reduced``), mapped back onto this grid."""
+        if self.options.method == "reduced":
+            return self._solve_reduced(np.asarray(x_upper, dtype=float))
         best: JerkProfile | None = None
         x_upper = np.asarray(x_upper, dtype=float)
         x0, z_ref, active = x_upper, self._reference(x_upper, None), None
@@ -242,3 +263,44 @@ class ThirdOrder:
                 break
             x0, z_ref = np.maximum(x, 1e-3 * x_upper), self._reference(x, u)
         return best
+
+    def relinearize(self, x_upper: np.ndarray, prof: JerkProfile, t2: float, options: JerkOptions) -> JerkProfile:
+        """Up to ``options.rounds`` more rounds, re-linearized at the last x, while the profile is more than
+        ``options.relinearize`` longer than the second-order one t2 and a round gains ≥ ``options.tolerance``."""
+        for r in range(options.rounds):
+            if prof.duration() <= (1.0 + options.relinearize) * t2:
+                break
+            x, u, _ = self._solve_once(x_upper, np.maximum(prof.x, 1e-3 * x_upper), self._reference(prof.x, prof.u))
+            try:
+                cand = JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), prof.rounds + 1)
+            except ValueError:
+                break
+            gain = 1.0 - cand.duration() / prof.duration()
+            prof = cand if gain > 0 else prof
+            if gain < options.tolerance:
+                break
+        return prof
+
+    def _solve_reduced(self, x_upper: np.ndarray) -> JerkProfile:
+        """One LP round on the sub-grid (``jerk_grid``), then the same motion on this grid.
+
+        On the sub-grid the planner's rows hold at the sub-grid points and segment midpoints (the planner's
+        own rows there) and quarter points (kinematic rows), the jerk rows at five points per segment:
+        s̈ linear on a sub-grid segment is linear on each of its planner segments, so the profile is
+        exactly one of this grid's (``on_grid``), which the planner's sample check then verifies.
+        """
+        idx = sub_grid(self.N, self.options.coarse)
+        t2 = TimedProfile(self.s, x_upper).duration
+        for _ in range(REFINEMENTS + 1):
+            node, mid = sub_rows(self.rows, self.mid_rows, idx)
+            opts = JerkOptions(rounds=1, tolerance=self.options.tolerance, method="lp")
+            inner = ThirdOrder(self.path, self.s[idx], node, mid, self.jerk, opts, kinematic=self.kinematic)
+            inner.cut_spread = max(2, CUT_SPREAD * len(idx) // max(self.N, 1))
+            coarse = inner.relinearize(x_upper[idx], inner.solve(x_upper[idx]), t2, self.options)
+            x, u = on_grid(self.s, idx, coarse.x, coarse.u)
+            finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE)
+            if finer is None:
+                break
+            idx = finer
+        x = np.minimum(x, x_upper)  # the sub-grid LP's x ≤ x_upper holds at its own points; 1 ulp here
+        return JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), coarse.rounds)
