@@ -15,6 +15,10 @@ import numpy as np
 
 from tools import bench_copp
 from vsgate.errors import VsgateError
+from dataclasses import dataclass
+
+from vsgate.planner.constraints import JointTorqueConstraint
+from vsgate.planner.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.planning import Problem, solve_problem
 from vsgate.planner.request import parse_request
 
@@ -24,6 +28,27 @@ TARGET_GAP = 0.01  # VS duration ≤ (1 + this) × COPP TOPP3-LP's
 TARGET_UTILIZATION = 1.001
 TARGET_RATIO = 0.1  # VS compute ≤ this × COPP TOPP3-LP's
 STAGES = ("constraints", "vs", "jerk")
+METHODS = ("reduced", "lp")  # vsgate's jerk stage: the LP on a sub-grid (default), the LP on the whole grid
+
+
+@dataclass
+class MethodProblem(Problem):
+    """A Problem whose jerk stage uses ``jerk_method`` (``JerkOptions.method``)."""
+
+    jerk_method: str = "reduced"
+
+    def third_order(self, s, rows, mid):
+        kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
+        return ThirdOrder(self.path, s, rows, mid, self.jerk, JerkOptions(method=self.jerk_method), kinematic=kinematic)
+
+
+def run_vs(built, req, n: int, jerk, method: str) -> dict:
+    plan = solve_problem(MethodProblem(built.profile, built.path, built.constraints, n, jerk, jerk_method=method), req)
+    rep = plan.report
+    return dict(duration=rep["grid_duration"], second_order=rep["third_order"]["second_order_duration"],
+                compute_time=sum(rep["compute_time"][s] for s in STAGES), peak=rep["peak"],
+                repair_rounds=rep["repair_rounds"],
+                peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
 
 
 def run_case(built, n: int, k: float) -> dict:
@@ -32,14 +57,12 @@ def run_case(built, n: int, k: float) -> dict:
     req = parse_request(dict(built.case.request, grid=n, friction=False, servo_period=SAMPLE_PERIOD), built.profile)
     out = {"name": built.case.name, "n": n, "k": k}
     try:
-        plan = solve_problem(Problem(built.profile, built.path, built.constraints, n, jerk), req)
+        for method in METHODS[1:]:
+            out[method] = run_vs(built, req, n, jerk, method)
+        out.update(run_vs(built, req, n, jerk, METHODS[0]))
     except VsgateError as exc:
         out["error"] = f"vsgate {type(exc).__name__}: {exc}"
         return out
-    rep = plan.report
-    out.update(duration=rep["grid_duration"], second_order=rep["third_order"]["second_order_duration"],
-               compute_time=sum(rep["compute_time"][s] for s in STAGES), peak=rep["peak"],
-               peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
     if not bench_copp.available():
         out["error"] = "copp-py not installed"
         return out
@@ -50,6 +73,9 @@ def run_case(built, n: int, k: float) -> dict:
         return out
     out.update(copp_duration=c.duration, copp_time=c.compute_time, copp_second_order=c.second_order_duration,
                gap=out["duration"] / c.duration - 1.0, ratio=out["compute_time"] / c.compute_time)
+    for method in METHODS[1:]:
+        out[method].update(gap=out[method]["duration"] / c.duration - 1.0,
+                           ratio=out[method]["compute_time"] / c.compute_time)
     return out
 
 
@@ -57,14 +83,21 @@ def format_case(r: dict) -> str:
     head = f"{r['name']}  N={r['n']}  J = {r['k']:g} x acceleration limits"
     if "duration" not in r:
         return f"{head}\n  FAILED: {r['error']}"
-    line = (f"{head}\n  VS   T3 {r['duration']:.6f} s  T3/T2 {r['duration'] / r['second_order']:.4f}  compute "
-            f"{r['compute_time'] * 1e3:.1f} ms  peak util {r['peak']:.5f} ("
-            + ", ".join(f"{k[:3]} {v:.4f}" for k, v in r["peak_by_limit"].items()) + ")")
+    lines = [head] + [_vs_line(label, v) for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:]))
+                      if "duration" in v]
     if "copp_duration" not in r:
-        return f"{line}\n  COPP FAILED: {r['error']}"
-    return (f"{line}\n  COPP T3 {r['copp_duration']:.6f} s  T3/T2 {r['copp_duration'] / r['copp_second_order']:.4f}"
-            f"  compute {r['copp_time'] * 1e3:.1f} ms\n  VS vs COPP duration {r['gap'] * 100:+.3f} %, compute ratio "
-            f"VS/COPP {r['ratio']:.3f}")
+        return "\n".join(lines + [f"  COPP FAILED: {r['error']}"])
+    lines.append(f"  COPP T3 {r['copp_duration']:.6f} s  T3/T2 {r['copp_duration'] / r['copp_second_order']:.4f}"
+                 f"  compute {r['copp_time'] * 1e3:.1f} ms")
+    for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:])):
+        lines.append(f"  {label} vs COPP duration {v['gap'] * 100:+.3f} %, compute ratio {label}/COPP {v['ratio']:.3f}")
+    return "\n".join(lines)
+
+
+def _vs_line(label: str, v: dict) -> str:
+    return (f"  {label:4s} T3 {v['duration']:.6f} s  T3/T2 {v['duration'] / v['second_order']:.4f}  compute "
+            f"{v['compute_time'] * 1e3:.1f} ms  peak util {v['peak']:.5f} ("
+            + ", ".join(f"{k[:3]} {x:.4f}" for k, x in v["peak_by_limit"].items()) + f")  repairs {v['repair_rounds']}")
 
 
 def summarize(results: list[dict]) -> dict:
@@ -102,3 +135,16 @@ def format_summary(out: dict) -> str:
         worst = f"{t['worst']:.5f}" if np.isfinite(t["worst"]) else "n/a"
         lines.append(f"  {t['result']:4s}  {t['target']}: worst {worst} ({t['worst_case']}, {t['count']} runs)")
     return "\n".join(lines)
+
+
+def main() -> int:
+    """Standalone: the planner benchmark's cases at N = 1000, both jerk methods beside COPP."""
+    from tools.bench_planner import GAP_N, build_case, paper_cases, random_joint_cases
+
+    out = run([build_case(c) for c in random_joint_cases(5) + paper_cases()], GAP_N)
+    print(format_summary(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

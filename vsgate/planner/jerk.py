@@ -290,6 +290,10 @@ class ThirdOrder:
         exactly one of this grid's (``on_grid``), which the planner's sample check then verifies.
         """
         idx = sub_grid(self.N, self.options.coarse)
+        knots = getattr(self.path, "knots", None)  # q‴ jumps there: the planner segments around each knot
+        if knots is not None and len(knots) > 2:
+            at = np.clip(np.searchsorted(self.s, np.asarray(knots[1:-1])), 1, self.N - 1)
+            idx = np.union1d(idx, np.clip(np.concatenate([at - 2, at - 1, at, at + 1]), 0, self.N))
         t2 = TimedProfile(self.s, x_upper).duration
         for _ in range(REFINEMENTS + 1):
             node, mid = sub_rows(self.rows, self.mid_rows, idx)
