@@ -1,0 +1,242 @@
+"""Adversarial tests of stop along the path, live speed override and resume through the gateway: real Zenoh
+on loopback, simulated CiA 402 drives on a python-can virtual bus, the real canopen stack (see
+tests/test_path_stop.py for the plain cases). Tests that expose a bug are xfail(strict=True) with the bug
+named in their reason."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from vsgate.gateway.client import GatewayError
+from vsgate.profile import load_profile
+
+END_KINDS = ("finished", "stopped", "fault")
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("ur10")
+
+
+@pytest.fixture
+def rig(profile, make_gateway_rig):
+    with make_gateway_rig(profile) as r:
+        yield r
+
+
+# --------------------------------------------------------------------------- helpers
+
+def actual_q(client) -> np.ndarray:
+    return np.asarray(client.next_state(5.0)["q"])
+
+
+def settled_q(client, timeout: float = 5.0) -> np.ndarray:
+    """The feedback once two state messages in a row agree (the arm at rest)."""
+    deadline = time.monotonic() + timeout
+    last = actual_q(client)
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        q = actual_q(client)
+        if np.max(np.abs(q - last)) < 1e-7:
+            return q
+        last = q
+    return last
+
+
+def joint_request(q0, q1, scale: float = 0.5, **extra) -> dict:
+    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
+            "limits": {"velocity_scale": scale, "acceleration_scale": scale}, **extra}
+
+
+def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        event = events.poll(0.1)
+        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
+            return event
+    raise AssertionError(f"no end event for {execution_id}")
+
+
+def events_until_end(events, execution_id: str, timeout: float = 30.0) -> list[dict]:
+    out, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        event = events.poll(0.1)
+        if event and event.get("execution_id") == execution_id:
+            out.append(event)
+            if event["event"] in END_KINDS:
+                return out
+    raise AssertionError(f"no end event for {execution_id}: {out}")
+
+
+def wait_progress(client, fraction: float, timeout: float = 20.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        state = client.next_state(5.0)
+        e = state.get("execution")
+        if e and e["progress"] >= fraction:
+            return state
+    raise AssertionError(f"the execution did not reach {fraction:.0%}")
+
+
+def wait_state(client, predicate, timeout: float = 10.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        state = client.next_state(5.0)
+        if predicate(state):
+            return state
+    raise AssertionError("the state never satisfied the condition")
+
+
+def latched_rad(motion, profile, since: list[int]) -> np.ndarray:
+    cols = [np.array([d.to_rad(c) for c in list(sim.latched_targets)[n:]])
+            for d, sim, n in zip(profile.drives, motion.sim_arm.drives, since)]
+    n = min(len(c) for c in cols)
+    return np.stack([c[:n] for c in cols], axis=1)
+
+
+def mark(motion) -> list[int]:
+    return [len(d.latched_targets) for d in motion.sim_arm.drives]
+
+
+def off_polyline(points: np.ndarray, corners: list[np.ndarray]) -> float:
+    """Largest distance (rad) of joint-space points from the polyline through ``corners``."""
+    best = np.full(len(points), np.inf)
+    for a, b in zip(corners[:-1], corners[1:]):
+        d = b - a
+        t = np.clip(((points - a) @ d) / (d @ d), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(points - (a + np.outer(t, d)), axis=1))
+    return float(best.max())
+
+
+def assert_within_limits(sent: np.ndarray, profile, scale: float) -> None:
+    period = profile.servo_period
+    velocity = np.abs(np.diff(sent, axis=0)) / period
+    assert np.all(velocity <= profile.velocity_limits * scale * 1.001 + 1e-9), velocity.max(axis=0)
+
+
+def run_in_thread(fn, *args):
+    box: dict = {}
+
+    def target():
+        try:
+            box["value"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - handed back to the test
+            box["error"] = exc
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    return t, box
+
+
+# --------------------------------------------------------------------------- approach leg
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop during the approach leg drops the plan leg "
+                   "(_retime_running deletes the later legs from tracked.legs), so resume runs only the rest "
+                   "of the approach and ends at the plan's start instead of its end")
+def test_path_stop_during_the_approach_then_resume_runs_the_rest_of_the_approach_and_the_plan(rig, profile):
+    gw, client, motion = rig
+    q_here = actual_q(client)
+    qa = q_here + np.array([0.9, -0.4, 0.5, 0.6, -0.5, 0.7])  # the plan's start: far away, an approach
+    qb = qa + np.array([0.4, 0.2, -0.3, 0.3, 0.2, -0.2])
+    plan = client.plan(joint_request(qa, qb))
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"], approach=True)
+        frac = accepted["approach"]["duration"] / accepted["duration"]
+        wait_progress(client, 0.4 * frac)
+        reply = client.stop()
+        end = wait_end(events, accepted["execution_id"])
+    assert reply["mode"] == "path" and reply["resumable"] is True and reply["leg"] == 0
+    assert end["event"] == "stopped" and end["mode"] == "path"
+    here = settled_q(client)
+    assert off_polyline(here[None, :], [q_here, qa]) < 1e-4  # on the approach line, short of qa
+    assert np.max(np.abs(here - qa)) > 0.05
+    state = client.next_state(5.0)
+    assert state["resumable"] is not None and state["resumable"]["leg"] == 0
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        end = wait_end(events, resumed["execution_id"])
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
+    assert off_polyline(latched_rad(motion, profile, since), [q_here, qa, qb]) < 1e-5
+
+
+def test_override_during_the_approach_slows_the_approach_and_the_plan_and_ends_at_the_plan_end(rig, profile):
+    gw, client, motion = rig
+    q_here = actual_q(client)
+    qa = q_here + np.array([-0.6, 0.3, -0.4, 0.4, 0.5, -0.5])
+    qb = qa + np.array([0.3, -0.2, 0.3, -0.3, 0.2, 0.3])
+    plan = client.plan(joint_request(qa, qb))
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"], approach=True)
+        frac = accepted["approach"]["duration"] / accepted["duration"]
+        wait_progress(client, 0.3 * frac)
+        slow = client.override(0.4)
+        assert slow["leg"] == 0 and slow["factor"] == 0.4
+        # the rest of the approach and the whole plan at 40 %: well over the planned remainder
+        assert slow["duration_left"] > 1.8 * (1 - 0.3 * frac) * accepted["duration"]
+        assert client.next_state(5.0)["override"] == 0.4
+        end = wait_end(events, accepted["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
+    sent = latched_rad(motion, profile, since)
+    assert off_polyline(sent, [q_here, qa, qb]) < 1e-5
+    assert_within_limits(sent, profile, 0.5)
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop during the approach leg drops the plan leg, so "
+                   "resume at a plan-time override ends at the plan's start")
+def test_plan_time_override_with_approach_path_stop_and_resume_keep_the_factor(rig, profile):
+    gw, client, motion = rig
+    q_here = actual_q(client)
+    qa = q_here + np.array([0.5, 0.3, -0.3, -0.4, 0.4, 0.3])
+    qb = qa + np.array([-0.3, 0.2, 0.2, 0.3, -0.2, 0.2])
+    full = client.plan(joint_request(qa, qb))
+    plan = client.plan(joint_request(qa, qb, override=0.5))
+    assert plan["duration"] == pytest.approx(2 * full["duration"], abs=0.02)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"], approach=True)
+        # the approach too runs at the plan-time override: it takes twice its time-optimal duration
+        frac = accepted["approach"]["duration"] / accepted["duration"]
+        state = wait_progress(client, 0.5 * frac)
+        assert state["override"] == 0.5
+        reply = client.stop()
+        wait_end(events, accepted["execution_id"])
+    assert reply["resumable"] is True and reply["leg"] == 0
+    state = client.next_state(5.0)
+    assert state["override"] is None and state["resumable"]["factor"] == 0.5
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        assert resumed["factor"] == 0.5
+        assert client.next_state(5.0)["override"] == 0.5
+        end = wait_end(events, resumed["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
+
+
+def test_path_stop_in_the_plan_leg_after_an_approach_resumes_to_the_plan_end(rig, profile):
+    gw, client, motion = rig
+    q_here = actual_q(client)
+    qa = q_here + np.array([0.3, -0.2, 0.2, 0.2, -0.2, 0.3])
+    qb = qa + np.array([0.8, 0.3, -0.5, 0.5, 0.4, -0.6])
+    plan = client.plan(joint_request(qa, qb))
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"], approach=True)
+        frac = accepted["approach"]["duration"] / accepted["duration"]
+        wait_progress(client, frac + 0.4 * (1 - frac))
+        reply = client.stop()
+        wait_end(events, accepted["execution_id"])
+    assert reply["leg"] == 1 and reply["resumable"] is True
+    here = settled_q(client)
+    assert off_polyline(here[None, :], [qa, qb]) < 1e-4
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        end = wait_end(events, resumed["execution_id"])
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
+    assert off_polyline(latched_rad(motion, profile, since), [q_here, qa, qb]) < 1e-5
