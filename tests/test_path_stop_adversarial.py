@@ -240,3 +240,214 @@ def test_path_stop_in_the_plan_leg_after_an_approach_resumes_to_the_plan_end(rig
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
     assert off_polyline(latched_rad(motion, profile, since), [q_here, qa, qb]) < 1e-5
+
+
+# --------------------------------------------------------------------------- what resume continues
+
+def path_stopped(client, events, q0, q1, fraction: float = 0.4, **extra) -> tuple[dict, dict]:
+    """Plan q0 -> q1, execute, path stop at ``fraction``; (execute reply, stop reply)."""
+    plan = client.plan(joint_request(q0, q1, **extra))
+    accepted = client.execute(plan_id=plan["plan_id"])
+    wait_progress(client, fraction)
+    reply = client.stop()
+    end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "stopped" and end["mode"] == "path" and reply["resumable"] is True
+    return accepted, reply
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a quick stop while the arm holds after a path stop leaves the "
+                   "resumable point (no end event reaches PathControl.on_event and _handle_stop does not clear it)")
+def test_a_quick_stop_while_path_stopped_leaves_nothing_to_resume(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, -0.4, 0.4, 0.5, -0.5, 0.6])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1)
+    assert client.next_state(5.0)["resumable"] is not None
+    quick = client.stop("quick")
+    assert quick["mode"] == "quick" and quick["stopped"] is True
+    client.enable()
+    assert client.next_state(5.0)["resumable"] is None
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
+def test_a_new_execute_after_a_path_stop_clears_the_resumable_point(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.6, 0.3, -0.4, 0.4, 0.3, -0.4])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1)
+        here = settled_q(client)
+        q2 = here + np.array([0.1, 0.1, 0.1, -0.1, -0.1, 0.1])
+        other = client.plan(joint_request(here, q2))
+        accepted = client.execute(plan_id=other["plan_id"])
+        state = client.next_state(5.0)
+        assert state["resumable"] is None
+        assert wait_end(events, accepted["execution_id"])["event"] == "finished"
+    with pytest.raises(GatewayError, match="nothing to resume") as info:
+        client.resume()
+    assert info.value.code == "bad_request"
+    np.testing.assert_allclose(settled_q(client), q2, atol=2e-3)
+
+
+def test_resume_twice_the_second_is_refused_and_the_first_finishes(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([-0.7, 0.4, -0.4, -0.5, 0.5, -0.6])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1)
+        first = client.resume()
+        with pytest.raises(GatewayError, match="another motion is running|nothing to resume"):
+            client.resume()
+        assert wait_end(events, first["execution_id"])["event"] == "finished"
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+
+
+def test_path_stop_of_a_resumed_motion_then_resume_again_ends_at_the_end(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.0, -0.5, 0.5, 0.7, -0.6, 0.8])
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted, first_stop = path_stopped(client, events, q0, q1, 0.3)
+        resumed = client.resume()
+        assert resumed["resumed"] == accepted["execution_id"]
+        wait_progress(client, 0.4)
+        second_stop = client.stop()
+        end = wait_end(events, resumed["execution_id"])
+        assert end["event"] == "stopped" and end["mode"] == "path"
+        assert second_stop["resumable"] is True
+        assert second_stop["s_stop"] > first_stop["s_stop"]
+        state = client.next_state(5.0)
+        assert state["resumable"]["execution_id"] == resumed["execution_id"]
+        assert state["resumable"]["s"] == pytest.approx(second_stop["s_stop"])
+        again = client.resume()
+        assert again["resumed"] == resumed["execution_id"] and again["from_s"] == pytest.approx(second_stop["s_stop"])
+        assert wait_end(events, again["execution_id"])["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+    assert off_polyline(latched_rad(motion, profile, since), [q0, q1]) < 1e-5
+
+
+def test_a_quick_stop_of_a_resumed_motion_leaves_nothing_to_resume(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.9, 0.4, -0.5, 0.6, 0.5, -0.7])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1, 0.3)
+        resumed = client.resume()
+        wait_progress(client, 0.3)
+        quick = client.stop("quick")
+        end = wait_end(events, resumed["execution_id"])
+    assert quick["mode"] == "quick" and end["event"] == "stopped" and end.get("mode") != "path"
+    assert wait_state(client, lambda s: s["execution"] is None)["resumable"] is None
+    with pytest.raises(GatewayError, match="not enabled|nothing to resume"):
+        client.resume()
+    client.enable()
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
+# --------------------------------------------------------------------------- override
+
+def test_override_zero_is_a_path_stop_and_its_reply_says_so(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.7, -0.3, 0.4, 0.5, -0.4, 0.5])
+    plan = client.plan(joint_request(q0, q1))
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.3)
+        reply = client.override(0)
+        end = wait_end(events, accepted["execution_id"])
+    assert reply["factor"] == 0.0 and reply["mode"] == "path" and reply["stopped"] is True
+    assert reply["resumable"] is True and 0 < reply["s_stop"]
+    assert end["event"] == "stopped" and end["mode"] == "path"
+    state = client.next_state(5.0)
+    assert state["resumable"]["execution_id"] == accepted["execution_id"]
+    assert state["resumable"]["s"] == pytest.approx(reply["s_stop"])
+    # an override while stopped along the path is refused (nothing runs), and the point stays resumable
+    with pytest.raises(GatewayError, match="no motion is running"):
+        client.override(0.5)
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        assert wait_end(events, resumed["execution_id"])["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+
+
+def test_several_overrides_in_quick_succession_keep_the_path_and_end_at_the_end(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([-1.0, 0.5, -0.6, -0.7, 0.7, -0.9])
+    plan = client.plan(joint_request(q0, q1))
+    since = mark(motion)
+    factors = [0.3, 0.9, 0.1, 0.6, 0.05, 1.0, 0.5]
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.15)
+        replies = [client.override(f) for f in factors]
+        assert [r["factor"] for r in replies] == factors
+        # the state shows the last factor
+        assert client.next_state(5.0)["override"] == 0.5
+        end = wait_end(events, accepted["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    assert end["statistics"]["n_samples"] > plan["summary"]["samples"]
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+    sent = latched_rad(motion, profile, since)
+    assert off_polyline(sent, [q0, q1]) < 1e-5
+    assert_within_limits(sent, profile, 0.5)
+    # no step in velocity at any splice: the change of velocity per cycle stays within the accel limit
+    accel = np.abs(np.diff(sent, n=2, axis=0)) / profile.servo_period ** 2
+    assert np.all(accel <= profile.acceleration_limits * 0.5 * 1.01 + 1e-6), accel.max(axis=0)
+
+
+def test_concurrent_overrides_from_two_clients_never_jump(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.9, 0.5, -0.6, 0.7, 0.6, -0.8])
+    plan = client.plan(joint_request(q0, q1))
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.2)
+        threads = [run_in_thread(client.override, f) for f in (0.2, 0.7, 0.4, 0.9)]
+        for t, _ in threads:
+            t.join(30)
+        for _, box in threads:
+            assert "error" not in box or isinstance(box["error"], GatewayError), box
+        end = wait_end(events, accepted["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+    sent = latched_rad(motion, profile, since)
+    assert off_polyline(sent, [q0, q1]) < 1e-5
+    assert_within_limits(sent, profile, 0.5)
+
+
+def test_override_then_path_stop_then_resume_runs_at_the_factor_in_force(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, -0.5, 0.5, 0.6, -0.5, 0.7])
+    plan = client.plan(joint_request(q0, q1))
+    since = mark(motion)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.2)
+        client.override(0.25)
+        time.sleep(0.2)
+        reply = client.stop()
+        end = wait_end(events, accepted["execution_id"])
+        assert end["event"] == "stopped" and end["mode"] == "path" and reply["resumable"] is True
+        state = client.next_state(5.0)
+        assert state["override"] is None and state["resumable"]["factor"] == 0.25
+        resumed = client.resume()
+        assert resumed["factor"] == 0.25
+        # the rest at 25 %: four times the time-optimal rest at least
+        assert client.next_state(5.0)["override"] == 0.25
+        client.override(1.0)
+        assert client.next_state(5.0)["override"] == 1.0
+        end = wait_end(events, resumed["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+    assert off_polyline(latched_rad(motion, profile, since), [q0, q1]) < 1e-5
