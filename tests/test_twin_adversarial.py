@@ -210,10 +210,6 @@ def test_eds_lacking_a_csp_essential_is_refused_with_an_error_naming_it(tmp_path
         rigs(load_profile(path)).master.boot()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a drive.eds that is no EDS at all passes profile validation; "
-                                       "SimArm/Cia402Master later raise configparser's MissingSectionHeaderError "
-                                       "without naming joints[i].drive.eds (vsgate/profile.py Loader.eds checks "
-                                       "only is_file)")
 def test_unparseable_eds_is_a_profile_error_naming_the_key(tmp_path):
     (tmp_path / "garbage.eds").write_text("this is not an EDS\n")
     path = profile_copy(tmp_path, lambda d: d["joints"][1]["drive"].update(eds="garbage.eds"))
@@ -254,11 +250,6 @@ def test_position_bandwidth_the_twin_step_cannot_resolve_is_refused_naming_it(tm
     assert twin.servos[0].kp == pytest.approx(2 * math.pi * 200)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: velocity_bandwidth_hz is accepted without bound, but the velocity "
-                                       "loop's integrator (omega_i = 2*pi*f_v/4) is explicit at the twin's step: "
-                                       "at 1500 Hz a 1 mrad step of the base chatters at +-330 N*m forever "
-                                       "(LoopTuning.check_step in drivers/sim/cascade.py checks only the position "
-                                       "loop, though its docstring names the integrator too)")
 def test_velocity_bandwidth_beyond_the_twin_step_is_refused_or_stays_stable(tmp_path):
     path = profile_copy(tmp_path, lambda d: d["joints"][0]["drive"].update(velocity_bandwidth_hz=1500))
     profile = load_profile(path)

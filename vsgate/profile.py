@@ -390,6 +390,12 @@ class _ProfileReader:
         path = (self.path.parent / v).resolve()
         if not path.is_file():
             self.fail(key, f"file not found: {path}")
+        try:  # the master and the simulator both read it: an unreadable one is this key's error, now
+            import canopen
+
+            canopen.objectdictionary.import_od(str(path))
+        except Exception as exc:  # noqa: BLE001 - configparser, KeyError, ValueError: all "not an EDS"
+            self.fail(key, f"{path.name} is not a readable EDS: {type(exc).__name__}: {exc}")
         return path
 
     def bus(self, bus_d: Any) -> BusConfig:

@@ -63,10 +63,17 @@ class LoopTuning:
     def check_step(self, step: float, where: str = "") -> None:
         """Refuse bandwidths the twin's internal ``step`` (s) cannot resolve. The velocity loop's
         proportional term is integrated implicitly (stable for any gain, :mod:`drivers.sim.dynamics`);
-        the position loop and the velocity integrator are explicit: 2π · f_p · step < 1/2."""
+        the position loop and the velocity integrator are explicit: 2π · f_p · step < 1/2 and
+        2π · f_v / 4 · step < 0.8."""
         if 2.0 * math.pi * self.position_bandwidth_hz * step >= 0.5:
             raise RequestError(f"{where}position_bandwidth_hz {self.position_bandwidth_hz} is too high for the "
                                f"twin's internal step {step * 1e3:g} ms (below {0.25 / (math.pi * step):.0f} Hz; "
+                               f"raise the steps per servo period)")
+        # the velocity integrator (ω_i = 2π·f_v/4) is explicit too: beyond ω_i·step ≈ 1 it rings and
+        # bang-bangs at the torque limit (1500 Hz at 0.5 ms did; 1000 Hz settles)
+        if 2.0 * math.pi * self.velocity_bandwidth_hz / 4.0 * step >= 0.8:
+            raise RequestError(f"{where}velocity_bandwidth_hz {self.velocity_bandwidth_hz} is too high for the "
+                               f"twin's internal step {step * 1e3:g} ms (below {1.6 / (math.pi * step):.0f} Hz; "
                                f"raise the steps per servo period)")
 
 
