@@ -451,3 +451,233 @@ def test_override_then_path_stop_then_resume_runs_at_the_factor_in_force(rig, pr
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
     assert off_polyline(latched_rad(motion, profile, since), [q0, q1]) < 1e-5
+
+
+# --------------------------------------------------------------------------- the end of a motion
+
+def stop_near_the_end(client, motion, events, q0, q1, samples_before_end: int, settle_wait: float = 0.0):
+    """Execute q0 -> q1 and path-stop once the loop has sent all but ``samples_before_end`` samples
+    (read in-process from the running MotionRun); (execute reply, stop reply, end event)."""
+    plan = client.plan(joint_request(q0, q1))
+    accepted = client.execute(plan_id=plan["plan_id"])
+    deadline = time.monotonic() + 10
+    while motion.loop.motion is None and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    run = motion.loop.motion
+    n = run.prepared.n_samples
+    while run.sample < n - 1 - samples_before_end and not run.done and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    if settle_wait:
+        time.sleep(settle_wait)
+    reply = client.stop()
+    return accepted, reply, wait_end(events, accepted["execution_id"])
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: resume from a path stop in the plan's last grid segment (x = 0 at "
+                   "both ends of the re-planned rest) raises ValueError 'the profile stops between s = ...' in "
+                   "TimedProfile (Retimer.resume -> Retimer.sample), answered as an internal error")
+def test_path_stop_in_the_last_samples_then_resume_reaches_the_end(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.2, 0.2, -0.2, 0.2, 0.2, -0.2])
+    with client.subscribe("events") as events:
+        accepted, reply, end = stop_near_the_end(client, motion, events, q0, q1, 6)
+        assert reply["mode"] == "path" and end["event"] == "stopped" and reply["resumable"] is True
+        assert reply["s_stop"] < reply["s_start"] + 0.02
+        assert {d["state"] for d in client.next_state(5.0)["drives"]} == {"operation_enabled"}
+        resumed = client.resume()
+        assert wait_end(events, resumed["execution_id"])["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=1e-4)
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop at the last sample (or during the settle cycles) "
+                   "reports the finished motion as 'stopped' along the path and resumable at s = the path's end, "
+                   "and resume then fails ('resume: s = ... is not inside the path')")
+def test_path_stop_during_the_settle_cycles_leaves_a_consistent_state(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([-0.2, 0.2, 0.2, -0.2, 0.2, 0.2])
+    with client.subscribe("events") as events:
+        accepted, reply, end = stop_near_the_end(client, motion, events, q0, q1, 0, settle_wait=0.006)
+    np.testing.assert_allclose(settled_q(client), q1, atol=1e-5)  # the motion was over: the arm is at its end
+    state = client.next_state(5.0)
+    assert {d["state"] for d in state["drives"]} == {"operation_enabled"}
+    # either the motion counts as finished and nothing is left to resume, or resume works (and ends there)
+    if reply.get("resumable"):
+        with client.subscribe("events") as events:
+            resumed = client.resume()
+            assert wait_end(events, resumed["execution_id"])["event"] == "finished"
+        np.testing.assert_allclose(settled_q(client), q1, atol=1e-5)
+    else:
+        assert end["event"] == "finished" and state["resumable"] is None
+
+
+# --------------------------------------------------------------------------- bad bodies
+
+def start_motion(client, q0, q1):
+    plan = client.plan(joint_request(q0, q1))
+    accepted = client.execute(plan_id=plan["plan_id"])
+    wait_progress(client, 0.15)
+    return accepted
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: check_factor takes float(factor), so {\"factor\": \"0.5\"} (a string) "
+                   "and {\"factor\": true} are accepted as overrides instead of refused naming override.factor")
+def test_override_factor_that_is_not_a_number_is_refused_while_moving(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, -0.4, 0.5, 0.5, -0.5, 0.6])
+    with client.subscribe("events") as events:
+        accepted = start_motion(client, q0, q1)
+        refused = []
+        for body in ({"factor": "0.5"}, {"factor": True}):
+            try:
+                client.query(gw.keys.override, body)
+            except GatewayError as exc:
+                refused.append(exc.code == "bad_request" and "override.factor" in str(exc))
+            else:
+                refused.append(False)
+        assert client.next_state(5.0)["override"] == 1.0
+        wait_end(events, accepted["execution_id"])
+    assert refused == [True, True]
+
+
+def test_bad_override_bodies_while_moving_are_refused_and_the_motion_runs_on(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([-0.8, 0.4, -0.5, -0.5, 0.5, -0.6])
+    with client.subscribe("events") as events:
+        accepted = start_motion(client, q0, q1)
+        for body, pattern in (({"factor": None}, r"override\.factor"), ({"factor": float("nan")}, "factor"),
+                              ({"factor": 0.5, "speed": 1}, "unknown field"), ({}, "factor"),
+                              ({"factor": -0.5}, r"override\.factor"), ({"factor": 0.005}, r"override\.factor"),
+                              ({"factor": [0.5]}, r"override\.factor")):
+            with pytest.raises(GatewayError, match=pattern) as info:
+                client.query(gw.keys.override, body)
+            assert info.value.code == "bad_request", body
+        with pytest.raises(GatewayError) as info:
+            client.query(gw.keys.override, payload=b"{not json")
+        assert info.value.code == "bad_request"
+        assert client.next_state(5.0)["override"] == 1.0
+        end = wait_end(events, accepted["execution_id"])
+    assert end["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+
+
+@pytest.mark.parametrize("body,payload", [({"mode": 3}, None), ({"mode": None}, None), (None, b"\xff not json {"),
+                                          (None, b"[1, 2]")], ids=["mode-3", "mode-null", "not-json", "array"])
+def test_an_unreadable_stop_still_quick_stops_the_arm_and_says_what_was_wrong(rig, profile, body, payload):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, 0.4, -0.5, 0.5, 0.5, -0.6])
+    with client.subscribe("events") as events:
+        accepted = start_motion(client, q0, q1)
+        with pytest.raises(GatewayError) as info:
+            client.query(gw.keys.stop, body, payload=payload)
+        end = wait_end(events, accepted["execution_id"])
+    assert info.value.code == "bad_request"
+    assert end["event"] == "stopped" and end.get("mode") != "path"
+    here = settled_q(client)
+    assert np.max(np.abs(here - q1)) > 0.05  # stopped, not finished
+    state = client.next_state(5.0)
+    assert state["resumable"] is None and state["execution"] is None
+    client.enable()
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop with an extra field ({\"mode\": \"path\", \"why\": ...}) is "
+                   "refused (stop_mode) and nothing stops: _handle_stop re-raises when wants_path_stop, and the "
+                   "Zenoh callback skipped the immediate quick stop; the arm runs on to the end")
+def test_a_path_stop_with_an_unknown_field_still_stops_the_arm(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.9, -0.4, 0.5, 0.6, -0.5, 0.7])
+    with client.subscribe("events") as events:
+        accepted = start_motion(client, q0, q1)
+        with pytest.raises(GatewayError) as info:
+            client.query(gw.keys.stop, {"mode": "path", "reason": "light curtain"})
+        end = wait_end(events, accepted["execution_id"])
+    assert "reason" in str(info.value)
+    assert end["event"] == "stopped"
+
+
+def test_resume_with_fields_is_refused_and_nothing_moves(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.5, 0.3, -0.3, 0.3, 0.3, -0.4])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1)
+    here = settled_q(client)
+    for body in ({"factor": 0.5}, {"execution_id": "x"}):
+        with pytest.raises(GatewayError, match="takes no fields") as info:
+            client.query(gw.keys.resume, body)
+        assert info.value.code == "bad_request"
+    with pytest.raises(GatewayError) as info:
+        client.query(gw.keys.resume, payload=b"not json")
+    assert info.value.code == "bad_request"
+    time.sleep(0.1)
+    np.testing.assert_allclose(settled_q(client), here, atol=1e-6)
+    assert client.next_state(5.0)["resumable"] is not None  # still resumable after the refused ones
+    with client.subscribe("events") as events:
+        resumed = client.resume()
+        assert wait_end(events, resumed["execution_id"])["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
+
+
+# --------------------------------------------------------------------------- faults and races
+
+def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_nothing_to_resume(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.2, -0.6, 0.7, 0.8, -0.7, 1.0])
+    plan = client.plan(joint_request(q0, q1, scale=1.0))
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.45)
+        thread, box = run_in_thread(client.stop)
+        deadline = time.monotonic() + 5
+        while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
+            time.sleep(0.0002)
+        assert accepted["execution_id"] in motion._path_stops, "the path stop was never spliced"
+        faulty = motion.sim_arm.drives[3]
+        faulty.inject_fault(0x2310)
+        thread.join(15)
+        kinds = [e["event"] for e in events_until_end(events, accepted["execution_id"])]
+    assert kinds[-1] == "fault"
+    # the reply must not claim a resumable stop along the path
+    if "value" in box:
+        assert box["value"]["resumable"] is False and box["value"]["stopped"] is False
+    state = wait_state(client, lambda s: s["execution"] is None)
+    assert state["resumable"] is None and state["fault"]
+    client.enable()
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop that arrives after the drive side started an execution "
+                   "but before PathControl.begin (Gateway._launch) is answered 'nothing is moving' (or 'already "
+                   "stopped on the path') and the motion runs to its end; the quick stop has the stop-generation "
+                   "check and LoopMotion's stop counter for this, the path stop has neither")
+def test_a_path_stop_racing_the_start_of_an_execute_is_not_lost(rig, profile, monkeypatch):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.6, -0.3, 0.4, 0.4, -0.4, 0.5])
+    plan = client.plan(joint_request(q0, q1))
+    begin = gw.path.begin
+
+    def slow_begin(*args, **kwargs):  # widens the window between motion.start and path.begin
+        time.sleep(0.3)
+        return begin(*args, **kwargs)
+
+    monkeypatch.setattr(gw.path, "begin", slow_begin)
+    with client.subscribe("events") as events:
+        thread, box = run_in_thread(lambda: client.execute(plan_id=plan["plan_id"]))
+        deadline = time.monotonic() + 10
+        while motion.execution_id is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        try:
+            reply = client.stop()
+        except GatewayError as exc:
+            reply = {"error": str(exc)}
+        thread.join(10)
+        end = wait_end(events, box["value"]["execution_id"])
+    assert end["event"] == "stopped", (reply, end["event"])
