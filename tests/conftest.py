@@ -144,8 +144,9 @@ def loop_rig(make_loop_rig):
 # --------------------------------------------------------------------------- the gateway rig
 
 @contextlib.contextmanager
-def gateway_rig(profile, **drive_side):
-    """(gateway, client, motion) with simulated drives on a fresh virtual bus; everything closed afterwards."""
+def gateway_rig(profile, plan_processes: int = 0, **drive_side):
+    """(gateway, client, motion) with simulated drives on a fresh virtual bus; everything closed afterwards.
+    ``plan_processes`` 0 plans (and re-times) in the gateway's threads; 1 in spawned processes, as deployed."""
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
     from vsgate.gateway.loop_motion import open_drive_side
@@ -154,7 +155,7 @@ def gateway_rig(profile, **drive_side):
     motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True, **drive_side)
     port = free_port()
     gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)),
-                 profile, motion, GatewayOptions(robot="ur10", plan_processes=0))
+                 profile, motion, GatewayOptions(robot="ur10", plan_processes=plan_processes))
     gw.start()
     client = Client("ur10", connect=[loopback_endpoint(port)], timeout=30)
     try:

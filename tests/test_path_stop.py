@@ -168,3 +168,21 @@ def test_a_plan_time_override_runs_slow_shows_in_the_state_and_live_override_spe
     assert end["event"] == "finished"
     assert end["statistics"]["n_samples"] < half["summary"]["samples"]
     np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)
+
+
+def test_with_planner_and_re_timing_processes_as_deployed_the_path_stop_and_resume_work(profile, make_gateway_rig):
+    with make_gateway_rig(profile, plan_processes=1) as (gw, client, motion):
+        q0 = actual_q(client)
+        q1 = q0 + np.array([0.9, -0.4, 0.5, 0.6, -0.5, 0.7])
+        with client.subscribe("events") as events:
+            accepted = client.execute(request=slow_request(q0, q1))
+            wait_progress(client, 0.4)
+            reply = client.stop()
+            end = wait_end(events, accepted["execution_id"])
+        assert reply["mode"] == "path" and reply["resumable"] is True, reply
+        assert end["event"] == "stopped" and end["mode"] == "path"
+        with client.subscribe("events") as events:
+            resumed = client.resume()
+            end = wait_end(events, resumed["execution_id"])
+        assert end["event"] == "finished"
+        np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)

@@ -42,7 +42,8 @@ from vsgate.commands.demo import PAPER_PATHS  # noqa: E402
 from vsgate.gateway.loop_motion import LoopMotion  # noqa: E402
 from vsgate.gateway.path_control import Leg, PathControl  # noqa: E402
 from vsgate.gateway.planner_pool import Planner  # noqa: E402
-from vsgate.planner.retime import reference_stopping_distance  # noqa: E402
+from vsgate.planner.retime import Retimer, reference_stopping_distance  # noqa: E402
+from vsgate.planner.retime_data import RetimeData  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
 from vsgate.streaming.session import DriveSession, RealTime  # noqa: E402
 
@@ -58,7 +59,8 @@ class Rig:
                                sim_drives=True, sim_initial=np.asarray(start_q), sim_model=sim_model).open()
         self.motion = LoopMotion(session)
         self.planner = Planner(0)
-        self.path = PathControl(profile, self.planner, self.motion)
+        self.path = PathControl(profile, self.motion, processes=1)  # as the gateway: re-timing in its own process
+        self.path.retimers.ping()  # warm, as it is by the time a gateway executes
         self.feedback: list[tuple[float, int, int]] = []
         self._nodes = {0x180 + d.node_id: j for j, d in enumerate(profile.drives)}
         session.master.add_listener(self._on_frame)
@@ -107,6 +109,13 @@ class Rig:
 
     def close(self) -> None:
         self.motion.close()
+        self.path.close()
+
+
+def local_retimer(request: dict) -> Retimer:
+    """The request's Retimer in this process (for the reference figures)."""
+    plan = vsgate.plan(request)
+    return Retimer(RetimeData.from_plan(plan), plan.profile.model)
 
 
 def tool_points(profile, q: np.ndarray) -> np.ndarray:
@@ -154,8 +163,8 @@ def stop_case(sim_model: str) -> dict:
         out["path"] = {"deviation_setpoints": line_deviation(profile, sent[start:]),
                        "deviation_actual": line_deviation(profile, rig.positions_since(t_req)),
                        "distance": reply["s_stop"] - reply["s_start"],
-                       "minimum": reference_stopping_distance(rig.path._tracked.legs[0].retimer,
-                                                              reply["s_start"], float(run.prepared.trajectory.sd[start])),
+                       "minimum": reference_stopping_distance(local_retimer(LINE), reply["s_start"],
+                                                              float(run.prepared.trajectory.sd[start])),
                        "start_cycle": reply["start_cycle"], "compute_ms": reply["compute_ms"],
                        "attempts": reply["attempts"]}
         rig.motion.enable()
@@ -192,8 +201,7 @@ def override_case(name: str, request: dict, sim_model: str) -> dict:
         up = rig.path.override(1.0)
         result = run.wait(60.0)
         traj = run.prepared.trajectory
-        retimer = rig.path._tracked.legs[0].retimer
-        util = retimer.utilization(traj)
+        util = local_retimer(request).utilization(traj)
         sent = rig.latched(since)
         fd_v = np.abs(np.diff(sent, axis=0)) / profile.servo_period / profile.velocity_limits
         return {"peak": util.max(axis=0).tolist(), "peak_fd_velocity": float(fd_v.max()),

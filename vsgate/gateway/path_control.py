@@ -2,9 +2,9 @@
 
 An execution is one or two **legs** laid end to end in the samples the servo loop streams (an approach move,
 then the plan), each the servo samples of one plan. Right after an execution starts, a background thread
-asks a planner process for each leg's re-timing data (the leg's request planned again: planning is
-deterministic, and the samples are compared with the ones streaming) and builds its
-:class:`vsgate.planner.retime.Retimer` here. With it:
+has the re-timing process (:mod:`vsgate.gateway.retime_worker`) load each leg: it plans the leg's request
+again (planning is deterministic; a digest of the samples is compared with the ones streaming) and keeps
+its :class:`vsgate.planner.retime.Retimer`, which then answers with re-timed samples. With it:
 
 - **path stop** (:meth:`PathControl.path_stop`): from the state (s, ṡ) of a sample the loop has not sent
   yet, the rest of the leg decelerates along the path at the minimum admissible s̈ and comes to rest on it
@@ -30,7 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vsgate.errors import RequestError, SafetyError, VsgateError
-from vsgate.planner.retime import Retimer, check_factor
+from vsgate.gateway.retime_worker import LocalRetimers, RetimeWorker, q_digest
+from vsgate.gateway.store import new_id
+from vsgate.planner.retime import check_factor
 from vsgate.planner.samples import SampledTrajectory
 
 log = logging.getLogger(__name__)
@@ -44,7 +46,8 @@ class Leg:
     samples: SampledTrajectory
     first: int = 0
     length: int = 0
-    retimer: Retimer | None = None
+    #: the key of its Retimer in the re-timing process (None until loaded, or when it cannot be re-timed)
+    key: str | None = None
     error: str | None = None
     ready: threading.Event = field(default_factory=threading.Event)
 
@@ -81,12 +84,12 @@ class Tracked:
 
 
 class PathControl:
-    """Path stop, override and resume over ``motion`` (a :class:`vsgate.gateway.loop_motion.LoopMotion`),
-    with re-timing data from ``planner`` (a :class:`vsgate.gateway.planner_pool.Planner`)."""
+    """Path stop, override and resume over ``motion`` (a :class:`vsgate.gateway.loop_motion.LoopMotion`); the
+    Retimers in one spawned process (``processes`` 1) or in this one (0: tests, debugging)."""
 
-    def __init__(self, profile, planner, motion, *, data_timeout: float = 2.0, stop_timeout: float = 10.0):
+    def __init__(self, profile, motion, *, processes: int = 1, data_timeout: float = 2.0, stop_timeout: float = 10.0):
         self.profile = profile
-        self.planner = planner
+        self.retimers = RetimeWorker() if processes else LocalRetimers()
         self.motion = motion
         self.data_timeout = data_timeout
         self.stop_timeout = stop_timeout
@@ -112,19 +115,22 @@ class PathControl:
         for leg in legs:
             if leg.ready.is_set():
                 continue
+            key = new_id("leg")
             try:
-                data, q = self.planner.retime_data(leg.request)
-                if data is None:
-                    leg.error = "the plan is jerk-limited or at another servo period: no re-timing"
-                elif not np.array_equal(q, leg.samples.q):
+                digest = self.retimers.load(key, leg.request)
+                if digest != q_digest(leg.samples.q):
                     leg.error = "the re-planned motion differs from the one streaming: no re-timing"
+                    self.retimers.drop(key)
                 else:
-                    leg.retimer = Retimer(data, self.profile.model)
+                    leg.key = key
             except Exception as exc:  # noqa: BLE001 - a path stop then falls back to a quick stop and says why
-                log.exception("fetching re-timing data failed")
-                leg.error = f"re-timing data unavailable: {type(exc).__name__}: {exc}"
+                log.warning("re-timing data for a leg unavailable: %s", exc)
+                leg.error = f"re-timing data unavailable: {exc}"
             finally:
                 leg.ready.set()
+
+    def close(self) -> None:
+        self.retimers.close()
 
     def on_event(self, event: dict) -> None:
         """Gateway events: an execution that ends in a fault or a quick stop leaves nothing to resume."""
@@ -204,12 +210,12 @@ class PathControl:
             raise RequestError("resume: nothing to resume (no execution was stopped along its path since the last "
                                "execution, quick stop or fault)")
         leg = point.legs[point.leg]
-        rest = leg.retimer.resume(point.s, point.factor)
+        rest = self.retimers.resume(leg.key, point.s, point.factor)
         later = [self._from_rest(lg, point.factor) for lg in point.legs[point.leg + 1:]]
-        legs = [Leg(leg.request, leg.samples, length=rest.n_samples, retimer=leg.retimer)]
+        legs = [Leg(leg.request, leg.samples, length=rest.n_samples, key=leg.key)]
         legs[0].ready.set()
         for lg, samples in zip(point.legs[point.leg + 1:], later):
-            legs.append(Leg(lg.request, lg.samples, length=samples.n_samples, retimer=lg.retimer, error=lg.error))
+            legs.append(Leg(lg.request, lg.samples, length=samples.n_samples, key=lg.key, error=lg.error))
             legs[-1].ready.set()
         return point, _join([rest] + later), legs
 
@@ -232,7 +238,7 @@ class PathControl:
                 self._wait_ready(lg, factor)
             t0 = time.perf_counter()
             traj = run.prepared.trajectory
-            tail = leg.retimer.retime(float(traj.s[after]), float(traj.sd[after]), factor)
+            tail = self.retimers.retime(leg.key, float(traj.s[after]), float(traj.sd[after]), factor)
             parts = [tail] + [self._from_rest(lg, factor) for lg in later]
             joined = _join(parts)
             if factor == 0.0:
@@ -270,16 +276,14 @@ class PathControl:
     def _wait_ready(self, leg: Leg, factor: float) -> None:
         if not leg.ready.wait(self.data_timeout):
             raise _NoRetiming(f"re-timing data not ready after {self.data_timeout:g} s")
-        if leg.retimer is None:
+        if leg.key is None:
             raise _NoRetiming(leg.error or "no re-timing data")
 
-    @staticmethod
-    def _from_rest(leg: Leg, factor: float) -> SampledTrajectory:
+    def _from_rest(self, leg: Leg, factor: float) -> SampledTrajectory:
         """A whole leg from rest at ``factor`` (its own samples at the factor it was planned at)."""
-        if abs(factor - leg.planned_factor) < 1e-12 or leg.retimer is None:
+        if abs(factor - leg.planned_factor) < 1e-12 or leg.key is None:
             return leg.samples
-        d = leg.retimer.data
-        return leg.retimer.sample(d.s, factor * factor * d.x, first=0)
+        return self.retimers.from_rest(leg.key, factor)
 
 
 class _NoRetiming(VsgateError):

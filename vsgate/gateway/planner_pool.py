@@ -122,6 +122,9 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="vsgate-planner-parent-watch", daemon=True).start()
 
 
+die_with_parent = _die_with_parent  # also for the gateway's other helper processes (re-timing)
+
+
 def _warm_up() -> bool:
     """Import the planner and load every shipped profile with its Pinocchio model, then plan a tiny motion on
     each, so that no request pays for imports, YAML/URDF parsing, model building or first-call caches."""
@@ -140,6 +143,9 @@ def _warm_up() -> bool:
     return True
 
 
+warm_up = _warm_up
+
+
 def _worker_main(conn) -> None:
     """A planner worker: requests over its own pipe, one at a time, until None or the pipe closes."""
     _init_worker()
@@ -151,10 +157,7 @@ def _worker_main(conn) -> None:
         if request is None:
             return
         try:
-            if isinstance(request, tuple) and request[0] == "retime":
-                reply = ("ok", retime_request(request[1]))
-            else:
-                reply = ("ok", plan_request(request))
+            reply = ("ok", plan_request(request))
         except Exception as exc:  # noqa: BLE001 - every error goes back to the caller, who raises it
             reply = ("error", exc)
         try:
@@ -231,12 +234,6 @@ class Planner:
         if self.processes == 0:
             return plan_request(request)
         return self._call(request)
-
-    def retime_data(self, request: dict):
-        """(RetimeData or None, the plan's servo-sample q): see :func:`retime_request`."""
-        if self.processes == 0:
-            return retime_request(request)
-        return self._call(("retime", request))
 
     def _call(self, request):
         deadline = time.monotonic() + self.timeout

@@ -137,7 +137,8 @@ class Gateway(ControlHandlers):
         self.counters = {"queries": 0, "busy": 0, "errors": 0}
         self._counter_lock = threading.Lock()
         #: stop along the path, override, resume (only over the servo loop's drive side)
-        self.path = PathControl(profile, self._planner, motion, stop_timeout=max(10.0, options.stop_timeout)) \
+        self.path = PathControl(profile, motion, processes=1 if options.plan_processes else 0,
+                                stop_timeout=max(10.0, options.stop_timeout)) \
             if motion is not None and hasattr(motion, "loop") else None
 
     # ------------------------------------------------------------------ lifecycle
@@ -199,6 +200,8 @@ class Gateway(ControlHandlers):
                 log.exception("closing the drive side failed")
         for pool in self._pools.values():
             pool.close()
+        if self.path is not None:
+            self.path.close()
         self._events.put(None)
         for t in self._threads:
             t.join(5.0)

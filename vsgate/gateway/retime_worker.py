@@ -1,0 +1,181 @@
+"""Re-timing off the servo process's GIL: the :class:`vsgate.planner.retime.Retimer` of each running leg lives in
+one spawned process beside the gateway, which asks it for re-timed samples.
+
+Why a process: a leg's re-timing data is several MB (the path, its rows on every grid point and midpoint) and
+building its segment inequalities takes tens of milliseconds; unpickled and built in the gateway process, that
+holds the GIL for longer than a servo period and the loop thread overruns. In its own process the only cost on
+the gateway side is a small request and the samples coming back (a stop: a few dozen samples).
+
+Messages over one pipe, one at a time (``RetimeWorker`` serialises its callers):
+``("load", key, request)`` plans the request again (planning is deterministic) and keeps its Retimer under
+``key``, answering a digest of the plan's servo-sample q that the caller compares with the samples streaming;
+``("retime", key, s, sd, factor)``, ``("from_rest", key, factor)``, ``("resume", key, s, factor)`` answer
+:class:`SampledTrajectory`; ``("drop", key)``. :class:`LocalRetimers` does the same in the calling thread
+(``processes=0``, for tests and debugging).
+"""
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import threading
+from collections import OrderedDict
+
+import numpy as np
+
+from vsgate.errors import VsgateError
+from vsgate.planner.samples import SampledTrajectory
+
+#: legs kept (an execution has at most two; a resumed one reuses them)
+KEEP = 8
+
+
+def q_digest(q: np.ndarray) -> str:
+    """A digest of servo-sample positions (rad), to tell that a re-plan is the plan streaming."""
+    return hashlib.sha1(np.ascontiguousarray(q, dtype=float).tobytes()).hexdigest()
+
+
+class LocalRetimers:
+    """Retimers by key, in this process (see the module docstring)."""
+
+    def __init__(self):
+        self._items: OrderedDict[str, object] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def load(self, key: str, request: dict) -> str:
+        """Plan ``request``, keep its Retimer under ``key``; the q digest of its servo samples."""
+        from vsgate.gateway.planner_pool import retime_request
+        from vsgate.planner.planning import cached_profile
+        from vsgate.planner.retime import Retimer
+
+        data, q = retime_request(request)
+        if data is None:
+            raise VsgateError("the plan is jerk-limited or at another servo period than the drives': no re-timing")
+        retimer = Retimer(data, cached_profile(data.profile).model)
+        with self._lock:
+            self._items[key] = retimer
+            while len(self._items) > KEEP:
+                self._items.popitem(last=False)
+        return q_digest(q)
+
+    def _get(self, key: str):
+        with self._lock:
+            retimer = self._items.get(key)
+        if retimer is None:
+            raise VsgateError(f"no re-timing data for {key}")
+        return retimer
+
+    def retime(self, key: str, s: float, sd: float, factor: float) -> SampledTrajectory:
+        return self._get(key).retime(s, sd, factor)
+
+    def from_rest(self, key: str, factor: float) -> SampledTrajectory:
+        r = self._get(key)
+        return r.sample(r.data.s, factor * factor * r.data.x, first=0)
+
+    def resume(self, key: str, s: float, factor: float) -> SampledTrajectory:
+        return self._get(key).resume(s, factor)
+
+    def drop(self, key: str) -> None:
+        with self._lock:
+            self._items.pop(key, None)
+
+    def ping(self) -> bool:
+        """True once ready (the worker process answers after its warm-up)."""
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def _serve(conn) -> None:
+    """The worker process: answer messages until None or the pipe closes."""
+    import signal
+
+    from vsgate.gateway.planner_pool import die_with_parent, warm_up
+
+    die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the gateway decides when its helpers stop
+    warm_up()  # imports, profiles, models: the first leg loads as fast as the next ones
+    local = LocalRetimers()
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        try:
+            reply = ("ok", getattr(local, msg[0])(*msg[1:]))
+        except Exception as exc:  # noqa: BLE001 - every error goes back to the caller
+            reply = ("error", f"{type(exc).__name__}: {exc}")
+        conn.send(reply)
+
+
+class RetimeWorker:
+    """The same interface as :class:`LocalRetimers`, answered by one spawned process (see the module docstring).
+    A call that finds the process dead raises VsgateError and starts a new one for the next call."""
+
+    def __init__(self, timeout: float = 30.0):
+        self.timeout = timeout
+        self._ctx = multiprocessing.get_context("spawn")
+        self._lock = threading.Lock()
+        self._start()
+
+    def _start(self) -> None:
+        self._conn, child = self._ctx.Pipe()
+        self._process = self._ctx.Process(target=_serve, args=(child,), name="vsgate-retimer", daemon=True)
+        self._process.start()
+        child.close()
+
+    def _call(self, *msg):
+        with self._lock:
+            try:
+                self._conn.send(msg)
+                if not self._conn.poll(self.timeout):
+                    raise EOFError("no answer")
+                kind, value = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                self._restart()
+                raise VsgateError(f"the re-timing process failed ({exc}); it was restarted") from None
+        if kind == "error":
+            raise VsgateError(value)
+        return value
+
+    def _restart(self) -> None:
+        try:
+            self._process.kill()
+            self._process.join(1.0)
+            self._conn.close()
+        except Exception:  # noqa: BLE001 - replacing a broken worker must not fail
+            pass
+        self._start()
+
+    def load(self, key: str, request: dict) -> str:
+        return self._call("load", key, request)
+
+    def retime(self, key: str, s: float, sd: float, factor: float) -> SampledTrajectory:
+        return self._call("retime", key, float(s), float(sd), float(factor))
+
+    def from_rest(self, key: str, factor: float) -> SampledTrajectory:
+        return self._call("from_rest", key, float(factor))
+
+    def resume(self, key: str, s: float, factor: float) -> SampledTrajectory:
+        return self._call("resume", key, float(s), float(factor))
+
+    def drop(self, key: str) -> None:
+        self._call("drop", key)
+
+    def ping(self) -> bool:
+        """Wait until the process has warmed up and answers."""
+        return self._call("ping")
+
+    def close(self) -> None:
+        with self._lock:
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+            self._process.join(5.0)
+            if self._process.is_alive():
+                self._process.kill()
+                self._process.join(1.0)
+            self._conn.close()
