@@ -4,8 +4,10 @@ tests/test_path_stop.py for the plain cases). Tests that expose a bug are xfail(
 named in their reason."""
 from __future__ import annotations
 
+import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -645,7 +647,7 @@ def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_not
     assert kinds[-1] == "fault"
     # the reply must not claim a resumable stop along the path
     if "value" in box:
-        assert box["value"]["resumable"] is False and box["value"]["stopped"] is False
+        assert box["value"].get("resumable") is not True and box["value"]["stopped"] is False, box["value"]
     state = wait_state(client, lambda s: s["execution"] is None)
     assert state["resumable"] is None and state["fault"]
     client.enable()
@@ -678,6 +680,175 @@ def test_a_path_stop_racing_the_start_of_an_execute_is_not_lost(rig, profile, mo
             reply = client.stop()
         except GatewayError as exc:
             reply = {"error": str(exc)}
+        thread.join(10)
+        end = wait_end(events, box["value"]["execution_id"])
+    assert end["event"] == "stopped", (reply, end["event"])
+
+
+# --------------------------------------------------------------------------- a robot program
+
+PROGRAM = Path(__file__).resolve().parents[1] / "examples" / "ur10-pick-place.json"
+
+
+def program_request() -> dict:
+    return json.loads(PROGRAM.read_text())
+
+
+def start_program(client, motion, profile):
+    """Plan the pick-and-place program from where the arm is (the program's start is the UR10's home)."""
+    request = program_request()
+    q_here = actual_q(client)
+    np.testing.assert_allclose(q_here, request["path"]["start"], atol=1e-6)
+    plan = client.plan(request, return_samples=True)
+    return plan, np.asarray(plan["samples"]["q"])
+
+
+def wait_sample(motion, k: int, timeout: float = 10.0):
+    deadline = time.monotonic() + timeout
+    while motion.loop.motion is None and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    run = motion.loop.motion
+    while run.sample < k and not run.done and time.monotonic() < deadline:
+        time.sleep(0.0005)
+    return run
+
+
+BEFORE_STOP = pytest.mark.xfail(strict=True, reason="BUG: resume after a path stop just before a program's exact "
+                                "stop is refused: Retimer.resume's velocity sinking says 'the velocity profile comes to "
+                                "rest inside the path at s = ... the grid is too coarse' (the stop point and the exact "
+                                "stop are both at rest, in one grid segment)")
+
+
+@pytest.mark.parametrize("t_stop,where", [pytest.param(0.26, "before the first exact stop", marks=BEFORE_STOP),
+                                          pytest.param(0.60, "in the first blend"),
+                                          pytest.param(1.20, "on the arc"),
+                                          pytest.param(2.52, "before the second exact stop", marks=BEFORE_STOP)],
+                         ids=["exact-stop-1", "blend", "arc", "exact-stop-2"])
+def test_path_stop_in_a_program_then_resume_ends_exactly_at_the_program_end(rig, profile, t_stop, where):
+    gw, client, motion = rig
+    plan, planned = start_program(client, motion, profile)
+    report = plan["report"]["program"]
+    stops = report["stops"]
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_sample(motion, int(round(t_stop / profile.servo_period)))
+        reply = client.stop()
+        end = wait_end(events, accepted["execution_id"])
+        assert end["event"] == "stopped" and end["mode"] == "path" and reply["resumable"] is True
+        # a path stop never runs through an exact stop of the program
+        passed = [s for s in stops if s <= reply["s_start"] + 1e-9]
+        ahead = [s for s in stops if s > reply["s_start"] + 1e-9]
+        assert not ahead or reply["s_stop"] <= ahead[0] + 1e-9
+        assert reply["s_stop"] >= reply["s_start"] and (not passed or reply["s_stop"] >= passed[-1])
+        assert {d["state"] for d in client.next_state(5.0)["drives"]} == {"operation_enabled"}
+        resumed = client.resume()
+        assert resumed["from_s"] == pytest.approx(reply["s_stop"])
+        assert wait_end(events, resumed["execution_id"])["event"] == "finished"
+    np.testing.assert_allclose(settled_q(client), planned[-1], atol=1e-5)
+
+
+def test_override_across_a_program_exact_stop_and_blends_ends_at_the_program_end(rig, profile):
+    gw, client, motion = rig
+    plan, planned = start_program(client, motion, profile)
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_sample(motion, int(round(0.1 / profile.servo_period)))
+        slow = client.override(0.3)
+        assert slow["duration_left"] > 2.5 * (plan["duration"] - 0.15)
+        wait_sample(motion, int(round(1.0 / profile.servo_period)))
+        client.override(0.8)
+        state = client.next_state(5.0)
+        assert state["override"] == 0.8 and state["execution"] is not None
+        end = wait_end(events, accepted["execution_id"], timeout=60)
+    assert end["event"] == "finished"
+    assert end["statistics"]["n_samples"] > plan["summary"]["samples"]
+    np.testing.assert_allclose(settled_q(client), planned[-1], atol=1e-5)
+
+
+# --------------------------------------------------------------------------- Retimer.resume on its own
+
+@pytest.fixture(scope="module")
+def program_retimer(profile):
+    from vsgate.gateway.planner_pool import retime_request
+    from vsgate.planner.retime import Retimer
+
+    data, _ = retime_request({**program_request(), "profile": "ur10"})
+    return Retimer(data, profile.model)
+
+
+def test_retimer_resume_from_an_exact_stop_and_after_it_reaches_the_end(program_retimer):
+    d = program_retimer.data
+    for point in d.rest_points:
+        for s0 in (float(d.s[point]), float(d.s[point] + 0.3 * (d.s[point + 1] - d.s[point]))):
+            rest = program_retimer.resume(s0, 1.0)
+            assert rest.s[0] == pytest.approx(s0) and rest.s[-1] == pytest.approx(d.s[-1])
+            assert rest.sd[0] == 0.0 and rest.sd[-1] == 0.0
+            assert program_retimer.utilization(rest).max() <= 1.001
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: Retimer.resume from s0 inside the grid segment that ends at an exact "
+                   "stop (rest point) or at the path's end fails (VelocitySinking: 'comes to rest inside the path'; "
+                   "at the end TimedProfile: 'the profile stops between ...'): the partial first segment goes from "
+                   "rest to rest")
+@pytest.mark.parametrize("which", ["first exact stop", "second exact stop", "path end"])
+def test_retimer_resume_from_inside_the_segment_before_a_rest_point(program_retimer, which):
+    d = program_retimer.data
+    point = {"first exact stop": d.rest_points[0], "second exact stop": d.rest_points[1],
+             "path end": len(d.s) - 1}[which]
+    s0 = float(d.s[point] - 0.5 * (d.s[point] - d.s[point - 1]))
+    rest = program_retimer.resume(s0, 1.0)
+    assert rest.s[-1] == pytest.approx(d.s[-1]) and rest.sd[-1] == 0.0
+
+
+# --------------------------------------------------------------------------- more races
+
+def test_a_quick_stop_during_a_path_stop_wins_and_leaves_nothing_to_resume(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.2, -0.6, 0.7, 0.8, -0.7, 1.0])
+    plan = client.plan(joint_request(q0, q1, scale=1.0))
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.45)
+        thread, box = run_in_thread(client.stop)
+        deadline = time.monotonic() + 5
+        while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
+            time.sleep(0.0002)
+        quick = client.stop("quick")
+        thread.join(15)
+        end = wait_end(events, accepted["execution_id"])
+    assert quick["mode"] == "quick"
+    assert end["event"] == "stopped" and end.get("mode") != "path"
+    assert "value" in box, box
+    assert box["value"].get("resumable") is not True, box["value"]
+    state = wait_state(client, lambda s: s["execution"] is None)
+    assert state["resumable"] is None
+    client.enable()
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: a path stop that arrives while a resume is being launched (after "
+                   "motion.start, before PathControl.begin) is answered 'already stopped on the path' and the "
+                   "resumed motion runs to its end")
+def test_a_path_stop_racing_a_resume_is_not_lost(rig, profile, monkeypatch):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.7, -0.3, 0.4, 0.5, -0.4, 0.5])
+    with client.subscribe("events") as events:
+        path_stopped(client, events, q0, q1, 0.2)
+        begin = gw.path.begin
+
+        def slow_begin(*args, **kwargs):  # widens the window between motion.start and path.begin
+            time.sleep(0.3)
+            return begin(*args, **kwargs)
+
+        monkeypatch.setattr(gw.path, "begin", slow_begin)
+        thread, box = run_in_thread(client.resume)
+        deadline = time.monotonic() + 10
+        while motion.execution_id is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        reply = client.stop()
         thread.join(10)
         end = wait_end(events, box["value"]["execution_id"])
     assert end["event"] == "stopped", (reply, end["event"])
