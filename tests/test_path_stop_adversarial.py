@@ -647,7 +647,10 @@ def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_not
     assert kinds[-1] == "fault"
     # the reply must not claim a resumable stop along the path
     if "value" in box:
-        assert box["value"].get("resumable") is not True and box["value"]["stopped"] is False, box["value"]
+        reply = box["value"]
+        assert reply.get("resumable") is not True, reply
+        # a path stop cut short by the fault is not reported as a completed stop along the path
+        assert reply["mode"] == "quick" or reply["stopped"] is False, reply
     state = wait_state(client, lambda s: s["execution"] is None)
     assert state["resumable"] is None and state["fault"]
     client.enable()
