@@ -35,6 +35,7 @@ import pinocchio as pin
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 import vsgate  # noqa: E402
 from drivers.cia402_objects import TPDO1_STRUCT  # noqa: E402
@@ -187,6 +188,48 @@ def stop_case(sim_model: str) -> dict:
     return out
 
 
+def deployed_stops(runs: int) -> list[dict]:
+    """Path stops through ``vsgate serve`` over Zenoh, the drives in ``vsgate sim-drives`` and the bus in a
+    python-can-remote server (three processes, as deployed: tools/fault_rig.py): the reply's start cycle and
+    re-timing time, and the tool's deviation from the line from the RPDO1 targets a sniffer saw."""
+    from fault_rig import RPDO1_BASE, SYNC_ID, Rig as ProcRig
+
+    profile = load_profile("paper-arm")
+    plan = vsgate.plan(LINE)
+    k = int(np.argmax(plan.samples.sd))
+    start = ",".join(f"{x:.9f}" for x in plan.samples.q[0])
+    out = []
+    with ProcRig("paper-arm", robot="paper-arm", sim_args=("--model", "kinematic", "--initial", start)) as rig:
+        rig.start()
+        w = rig.watcher
+        for _ in range(runs):
+            rig.settle()
+            accepted = w.query("execute", {"request": LINE, "approach": True}, timeout=30)
+            lead = accepted.get("approach") or {}
+            time.sleep(lead.get("duration", 0.0) + (k - 3) * profile.servo_period)
+            mark = rig.sniffer.mark()
+            reply = w.query("stop", {"mode": "path"}, timeout=30)
+            time.sleep(0.2)
+            targets = _targets(rig.sniffer.since(mark), profile, RPDO1_BASE, SYNC_ID)
+            out.append({"start_cycle": reply.get("start_cycle"), "compute_ms": reply.get("compute_ms"),
+                        "mode": reply.get("mode"), "deviation": line_deviation(profile, targets)})
+            w.query("resume", {}, timeout=30)
+            time.sleep(plan.duration + 0.5)
+    return out
+
+
+def _targets(frames, profile, rpdo_base: int, sync_id: int) -> np.ndarray:
+    """Joint targets (rad) of every cycle the frames hold (RPDO1 0x607A of each drive, latched by the SYNC)."""
+    index = {rpdo_base + d.node_id: j for j, d in enumerate(profile.drives)}
+    rows, cur = [], {}
+    for f in frames:
+        if f.id in index and len(f.data) >= 6:
+            cur[index[f.id]] = profile.drives[index[f.id]].to_rad(int.from_bytes(f.data[2:6], "little", signed=True))
+        elif f.id == sync_id and len(cur) == profile.dof:
+            rows.append([cur[j] for j in range(profile.dof)])
+    return np.array(rows)
+
+
 def override_case(name: str, request: dict, sim_model: str) -> dict:
     profile = load_profile(request["profile"])
     plan = vsgate.plan(request)
@@ -218,7 +261,9 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--sim-model", choices=("kinematic", "twin"), default="kinematic")
     parser.add_argument("--json", help="write the figures here too")
+    parser.add_argument("--deployed-runs", type=int, default=5, help="path stops through the three processes")
     args = parser.parse_args(argv)
+    deployed = deployed_stops(args.deployed_runs) if args.deployed_runs else []
     stops = [stop_case(args.sim_model) for _ in range(args.runs)]
     program = json.loads((ROOT / "examples" / "ur10-pick-place.json").read_text())
     overrides = {name: override_case(name, req, args.sim_model)
@@ -233,6 +278,13 @@ def main(argv=None) -> int:
         print(f"          stopping distance {p['distance'] * 1e3:.2f} mm vs minimum {p['minimum'] * 1e3:.2f} mm "
               f"({(p['distance'] / p['minimum'] - 1) * 100:+.2f} %); first re-timed setpoint in cycle "
               f"{p['start_cycle']} after the request ({p['attempts']} tries, re-timing {p['compute_ms']:.2f} ms)")
+    if deployed:
+        print(f"Path stop as deployed (vsgate serve + vsgate sim-drives kinematic + bus server, over Zenoh), "
+              f"{len(deployed)} runs")
+        for d in deployed:
+            print(f"  {d['mode']} stop: first re-timed setpoint in cycle {d['start_cycle']} after the request "
+                  f"(re-timing + hand-over {d['compute_ms']:.2f} ms); tool deviation from the line "
+                  f"{d['deviation'] * 1e3:.4f} mm")
     print("Override 100 % -> 10 % -> 100 % during the motion")
     for name, o in overrides.items():
         print(f"  {name}: peak sampled utilization vel/acc/tor {o['peak'][0]:.5f} / {o['peak'][1]:.5f} / "
@@ -250,8 +302,13 @@ def main(argv=None) -> int:
                       f"override 100-10-100 %: peak utilization <= 1.001 and the motion ends at its end: "
                       f"worst {worst_util:.5f}")):
         print(f"  {'PASS' if ok else 'MISS'}  {text}")
+    if deployed:
+        cycles = [d["start_cycle"] for d in deployed if d["start_cycle"] is not None]
+        print(f"  {'PASS' if cycles and max(cycles) <= 1 else 'MISS'}  path stop started within one period "
+              f"(first re-timed setpoint in the next cycle) as deployed: cycles {cycles}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"stops": stops, "overrides": overrides}, indent=2))
+        Path(args.json).write_text(json.dumps({"stops": stops, "overrides": overrides, "deployed": deployed},
+                                              indent=2))
     return 0
 
 

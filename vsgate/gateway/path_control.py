@@ -37,6 +37,9 @@ from vsgate.planner.samples import SampledTrajectory
 
 log = logging.getLogger(__name__)
 
+#: planned samples ahead whose stops along the path are kept at hand while a motion runs
+STANDBY = 8
+
 
 @dataclass
 class Leg:
@@ -81,6 +84,10 @@ class Tracked:
     legs: list[Leg]
     factor: float = 1.0
     path_stop: dict | None = None
+    #: the samples streaming are still the planned ones (no re-timed rest spliced in yet)
+    nominal: bool = True
+    #: stops along the path from the next planned samples, by sample index, ready before they are asked for
+    standby: dict[int, SampledTrajectory] = field(default_factory=dict)
 
 
 class PathControl:
@@ -90,6 +97,7 @@ class PathControl:
     def __init__(self, profile, motion, *, processes: int = 1, data_timeout: float = 2.0, stop_timeout: float = 10.0):
         self.profile = profile
         self.retimers = RetimeWorker() if processes else LocalRetimers()
+        self._closed = threading.Event()
         self.motion = motion
         self.data_timeout = data_timeout
         self.stop_timeout = stop_timeout
@@ -98,7 +106,7 @@ class PathControl:
         self._tracked: Tracked | None = None
         self._resumable: Resumable | None = None
         #: seconds a re-timing and its hand-over took (moving estimate, for where to start the next one)
-        self.estimate = 0.003
+        self.estimate = 0.002
 
     # ------------------------------------------------------------------ execution lifecycle
     def begin(self, execution_id: str, legs: list[Leg], factor: float = 1.0) -> None:
@@ -106,11 +114,39 @@ class PathControl:
         first = 0
         for leg in legs:
             leg.first, first = first, first + leg.length
+        tracked = Tracked(execution_id, legs, factor)
         with self._lock:
-            self._tracked = Tracked(execution_id, legs, factor)
+            self._tracked = tracked
             self._resumable = None
         threading.Thread(target=self._fetch, args=(legs,), name="vsgate-retime-fetch", daemon=True).start()
+        threading.Thread(target=self._keep_standby, args=(tracked,), name="vsgate-stop-standby", daemon=True).start()
 
+    def _keep_standby(self, tracked: Tracked) -> None:
+        """While the planned samples stream, keep the stops from the next ``STANDBY`` samples at hand (the
+        re-timing process has them precomputed), so that a path stop needs no computation and no round trip
+        before it is handed over; refreshed every ``STANDBY`` / 2 cycles."""
+        while self._tracked is tracked and tracked.nominal and not self._closed.is_set():
+            run = self.motion.loop.motion
+            if run is None or self.motion.execution_id != tracked.execution_id:
+                if self.motion.execution_id != tracked.execution_id:
+                    return
+                time.sleep(self.period)
+                continue
+            try:
+                self._fill_standby(tracked, run)
+            except VsgateError as exc:  # the stop is then computed on request
+                log.debug("standby stops: %s", exc)
+            time.sleep(STANDBY / 2 * self.period)
+
+    def _fill_standby(self, tracked: Tracked, run) -> None:
+        k, traj = run.sample, run.prepared.trajectory
+        for idx in [i for i in tracked.standby if i < k]:
+            tracked.standby.pop(idx, None)
+        for idx in range(max(k, 0), min(k + STANDBY, run.prepared.n_samples)):
+            leg = tracked.legs[_leg_at(tracked.legs, idx)]
+            if idx in tracked.standby or not leg.ready.is_set() or leg.key is None or not tracked.nominal:
+                continue
+            tracked.standby[idx] = self.retimers.retime(leg.key, float(traj.s[idx]), float(traj.sd[idx]), 0.0)
     def _fetch(self, legs: list[Leg]) -> None:
         for leg in legs:
             if leg.ready.is_set():
@@ -130,6 +166,7 @@ class PathControl:
                 leg.ready.set()
 
     def close(self) -> None:
+        self._closed.set()
         self.retimers.close()
 
     def on_event(self, event: dict) -> None:
@@ -229,7 +266,9 @@ class PathControl:
         requested = run.sample
         extra = 0
         for attempt in range(8):
-            after = min(run.sample + self._ahead() + extra, run.prepared.n_samples - 1)
+            now = run.sample
+            ready = factor == 0.0 and tracked.nominal and extra == 0 and now in tracked.standby
+            after = min(now + (0 if ready else self._ahead()) + extra, run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
             leg = tracked.legs[index]
             self._wait_ready(leg, factor)
@@ -238,17 +277,23 @@ class PathControl:
                 self._wait_ready(lg, factor)
             t0 = time.perf_counter()
             traj = run.prepared.trajectory
-            tail = self.retimers.retime(leg.key, float(traj.s[after]), float(traj.sd[after]), factor)
+            tail = tracked.standby.get(after) if factor == 0.0 and tracked.nominal else None
+            if tail is None:
+                tail = self.retimers.retime(leg.key, float(traj.s[after]), float(traj.sd[after]), factor)
             parts = [tail] + [self._from_rest(lg, factor) for lg in later]
             joined = _join(parts)
             if factor == 0.0:
                 self.motion.mark_path_stop(tracked.execution_id, float(tail.s[-1]))
-            req = self.motion.loop.splice(run, after, joined)
+            req = self.motion.loop.splice(run, after, joined, wait=False)
+            spent = time.perf_counter() - t0  # re-timing and hand-over; the loop takes it at its next cycle
+            if not ready:
+                self.estimate = 0.7 * self.estimate + 0.3 * spent
+            self.motion.loop.await_splice(run, req, 2.0)
             if not req.accepted and factor == 0.0:
                 self.motion.mark_path_stop(tracked.execution_id, None)
-            spent = time.perf_counter() - t0
-            self.estimate = 0.7 * self.estimate + 0.3 * spent
             if req.accepted:
+                tracked.nominal = False
+                tracked.standby.clear()
                 leg.length = after - leg.first + 1 + tail.n_samples
                 first = leg.last + 1
                 for lg, part in zip(later, parts[1:]):
@@ -269,9 +314,10 @@ class PathControl:
         handed over before that cycle begins, else as many cycles as it is expected to take."""
         loop = self.motion.loop
         room = loop.next_cycle_at - loop.clock()
-        if room > 1.5 * self.estimate:
+        need = 1.25 * self.estimate
+        if room > need:
             return 0
-        return max(1, math.ceil((1.5 * self.estimate - room) / self.period))
+        return max(1, math.ceil((need - room) / self.period))
 
     def _wait_ready(self, leg: Leg, factor: float) -> None:
         if not leg.ready.wait(self.data_timeout):

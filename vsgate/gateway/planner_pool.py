@@ -67,9 +67,9 @@ def plan_request(request: dict) -> PlanResult:
 
 
 def retime_request(request: dict):
-    """Plan ``request`` again and return what re-timing its motion needs in the gateway
-    (:class:`vsgate.planner.retime_data.RetimeData`, None for a jerk-limited plan) with the plan's servo
-    samples' q (rad), by which the gateway checks that it is the plan it executes (planning is deterministic)."""
+    """Plan ``request`` again and return what re-timing its motion needs
+    (:class:`vsgate.planner.retime_data.RetimeData`, None for a jerk-limited plan) with the plan's servo samples,
+    by whose q the gateway checks that it is the plan it executes (planning is deterministic)."""
     import vsgate
     from vsgate.planner.retime_data import RetimeData
 
@@ -78,7 +78,7 @@ def retime_request(request: dict):
     data = RetimeData.from_plan(plan)
     if data is not None and abs(data.period - samples.period) > 1e-12:
         data = None  # planned at another servo period than the drives'; re-timing works at the plan's own
-    return data, samples.q
+    return data, samples
 
 
 #: niceness added to planner worker processes: planning is background work next to the servo thread

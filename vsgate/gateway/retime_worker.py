@@ -12,13 +12,18 @@ Messages over one pipe, one at a time (``RetimeWorker`` serialises its callers):
 ``("retime", key, s, sd, factor)``, ``("from_rest", key, factor)``, ``("resume", key, s, factor)`` answer
 :class:`SampledTrajectory`; ``("drop", key)``. :class:`LocalRetimers` does the same in the calling thread
 (``processes=0``, for tests and debugging).
+
+Between messages the process precomputes, for every sample of the legs it holds, the profile of a stop along
+the path from that sample's state (s, ṡ), newest leg first, with its checked samples (the first
+``CACHED_TAILS`` of a leg; profiles only after them): a path stop requested while the motion follows its plan
+is then answered at once. A state that is not a planned sample (after an override) is computed on request.
 """
 from __future__ import annotations
 
 import hashlib
 import multiprocessing
 import threading
-from collections import OrderedDict
+from collections import OrderedDict, deque
 
 import numpy as np
 
@@ -27,6 +32,8 @@ from vsgate.planner.samples import SampledTrajectory
 
 #: legs kept (an execution has at most two; a resumed one reuses them)
 KEEP = 8
+#: precomputed stops per leg kept as samples (a few dozen each); the rest as (s, x) profiles
+CACHED_TAILS = 2000
 
 
 def q_digest(q: np.ndarray) -> str:
@@ -40,6 +47,9 @@ class LocalRetimers:
     def __init__(self):
         self._items: OrderedDict[str, object] = OrderedDict()
         self._lock = threading.Lock()
+        #: per key, the (s, ṡ) of planned samples whose stop profile is not computed yet, and those computed
+        self._pending: dict[str, deque] = {}
+        self._stops: dict[str, dict[tuple[float, float], tuple]] = {}
 
     def load(self, key: str, request: dict) -> str:
         """Plan ``request``, keep its Retimer under ``key``; the q digest of its servo samples."""
@@ -47,15 +57,36 @@ class LocalRetimers:
         from vsgate.planner.planning import cached_profile
         from vsgate.planner.retime import Retimer
 
-        data, q = retime_request(request)
+        data, samples = retime_request(request)
         if data is None:
             raise VsgateError("the plan is jerk-limited or at another servo period than the drives': no re-timing")
         retimer = Retimer(data, cached_profile(data.profile).model)
         with self._lock:
             self._items[key] = retimer
+            self._pending[key] = deque(zip(samples.s.tolist(), samples.sd.tolist()))
+            self._stops[key] = {}
             while len(self._items) > KEEP:
-                self._items.popitem(last=False)
-        return q_digest(q)
+                old, _ = self._items.popitem(last=False)
+                self._pending.pop(old, None)
+                self._stops.pop(old, None)
+        return q_digest(samples.q)
+
+    @property
+    def pending(self) -> bool:
+        return any(self._pending.values())
+
+    def precompute_one(self) -> None:
+        """The stop profile of one more planned sample, newest leg first (see the module docstring)."""
+        with self._lock:
+            key = next((k for k in reversed(self._items) if self._pending.get(k)), None)
+            if key is None:
+                return
+            state = self._pending[key].popleft()
+            retimer = self._items[key]
+        profile = retimer.profile(state[0], state[1], 0.0)
+        cache = self._stops[key]
+        # the samples too while the cache is small (a long leg keeps only the profiles of its later stops)
+        cache[state] = retimer.sample(*profile, first=1) if len(cache) < CACHED_TAILS else profile
 
     def _get(self, key: str):
         with self._lock:
@@ -65,7 +96,13 @@ class LocalRetimers:
         return retimer
 
     def retime(self, key: str, s: float, sd: float, factor: float) -> SampledTrajectory:
-        return self._get(key).retime(s, sd, factor)
+        retimer = self._get(key)
+        stop = self._stops.get(key, {}).get((s, sd)) if factor == 0.0 else None
+        if isinstance(stop, SampledTrajectory):
+            return stop
+        if stop is not None:
+            return retimer.sample(*stop, first=1)
+        return retimer.retime(s, sd, factor)
 
     def from_rest(self, key: str, factor: float) -> SampledTrajectory:
         r = self._get(key)
@@ -77,6 +114,8 @@ class LocalRetimers:
     def drop(self, key: str) -> None:
         with self._lock:
             self._items.pop(key, None)
+            self._pending.pop(key, None)
+            self._stops.pop(key, None)
 
     def ping(self) -> bool:
         """True once ready (the worker process answers after its warm-up)."""
@@ -97,6 +136,9 @@ def _serve(conn) -> None:
     warm_up()  # imports, profiles, models: the first leg loads as fast as the next ones
     local = LocalRetimers()
     while True:
+        if local.pending and not conn.poll(0):
+            local.precompute_one()
+            continue
         try:
             msg = conn.recv()
         except (EOFError, OSError):

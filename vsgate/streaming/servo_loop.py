@@ -275,8 +275,11 @@ class ServoLoop(LoopCycle):
                 req.done.set()
                 return req
             run.splice_request = req
-        if not wait:
-            return req
+        return self.await_splice(run, req, timeout) if wait else req
+
+    def await_splice(self, run: MotionRun, req: SpliceRequest, timeout: float = 1.0) -> SpliceRequest:
+        """Wait for the loop's answer to a splice handed over with ``wait=False``; one not taken within
+        ``timeout`` s is withdrawn (never taken later) and refused."""
         if not req.done.wait(timeout):
             with self._cond:
                 if run.splice_request is req:
