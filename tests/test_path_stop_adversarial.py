@@ -1,7 +1,6 @@
 """Adversarial tests of stop along the path, live speed override and resume through the gateway: real Zenoh
 on loopback, simulated CiA 402 drives on a python-can virtual bus, the real canopen stack (see
-tests/test_path_stop.py for the plain cases). Tests that expose a bug are xfail(strict=True) with the bug
-named in their reason."""
+tests/test_path_stop.py for the plain cases). Each bug they found is fixed; the test that found it stays."""
 from __future__ import annotations
 
 import json
@@ -135,9 +134,6 @@ def run_in_thread(fn, *args):
 
 # --------------------------------------------------------------------------- approach leg
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop during the approach leg drops the plan leg "
-                   "(_retime_running deletes the later legs from tracked.legs), so resume runs only the rest "
-                   "of the approach and ends at the plan's start instead of its end")
 def test_path_stop_during_the_approach_then_resume_runs_the_rest_of_the_approach_and_the_plan(rig, profile):
     gw, client, motion = rig
     q_here = actual_q(client)
@@ -190,8 +186,6 @@ def test_override_during_the_approach_slows_the_approach_and_the_plan_and_ends_a
     assert_within_limits(sent, profile, 0.5)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop during the approach leg drops the plan leg, so "
-                   "resume at a plan-time override ends at the plan's start")
 def test_plan_time_override_with_approach_path_stop_and_resume_keep_the_factor(rig, profile):
     gw, client, motion = rig
     q_here = actual_q(client)
@@ -257,8 +251,6 @@ def path_stopped(client, events, q0, q1, fraction: float = 0.4, **extra) -> tupl
     return accepted, reply
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a quick stop while the arm holds after a path stop leaves the "
-                   "resumable point (no end event reaches PathControl.on_event and _handle_stop does not clear it)")
 def test_a_quick_stop_while_path_stopped_leaves_nothing_to_resume(rig, profile):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -475,9 +467,6 @@ def stop_near_the_end(client, motion, events, q0, q1, samples_before_end: int, s
     return accepted, reply, wait_end(events, accepted["execution_id"])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: resume from a path stop in the plan's last grid segment (x = 0 at "
-                   "both ends of the re-planned rest) raises ValueError 'the profile stops between s = ...' in "
-                   "TimedProfile (Retimer.resume -> Retimer.sample), answered as an internal error")
 def test_path_stop_in_the_last_samples_then_resume_reaches_the_end(rig, profile):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -492,9 +481,6 @@ def test_path_stop_in_the_last_samples_then_resume_reaches_the_end(rig, profile)
     np.testing.assert_allclose(settled_q(client), q1, atol=1e-4)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop at the last sample (or during the settle cycles) "
-                   "reports the finished motion as 'stopped' along the path and resumable at s = the path's end, "
-                   "and resume then fails ('resume: s = ... is not inside the path')")
 def test_path_stop_during_the_settle_cycles_leaves_a_consistent_state(rig, profile):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -523,8 +509,6 @@ def start_motion(client, q0, q1):
     return accepted
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: check_factor takes float(factor), so {\"factor\": \"0.5\"} (a string) "
-                   "and {\"factor\": true} are accepted as overrides instead of refused naming override.factor")
 def test_override_factor_that_is_not_a_number_is_refused_while_moving(rig, profile):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -586,9 +570,6 @@ def test_an_unreadable_stop_still_quick_stops_the_arm_and_says_what_was_wrong(ri
     client.enable()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop with an extra field ({\"mode\": \"path\", \"why\": ...}) is "
-                   "refused (stop_mode) and nothing stops: _handle_stop re-raises when wants_path_stop, and the "
-                   "Zenoh callback skipped the immediate quick stop; the arm runs on to the end")
 def test_a_path_stop_with_an_unknown_field_still_stops_the_arm(rig, profile):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -658,10 +639,6 @@ def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_not
         client.resume()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop that arrives after the drive side started an execution "
-                   "but before PathControl.begin (Gateway._launch) is answered 'nothing is moving' (or 'already "
-                   "stopped on the path') and the motion runs to its end; the quick stop has the stop-generation "
-                   "check and LoopMotion's stop counter for this, the path stop has neither")
 def test_a_path_stop_racing_the_start_of_an_execute_is_not_lost(rig, profile, monkeypatch):
     gw, client, motion = rig
     q0 = actual_q(client)
@@ -716,16 +693,12 @@ def wait_sample(motion, k: int, timeout: float = 10.0):
     return run
 
 
-BEFORE_STOP = pytest.mark.xfail(strict=True, reason="BUG: resume after a path stop just before a program's exact "
-                                "stop is refused: Retimer.resume's velocity sinking says 'the velocity profile comes to "
-                                "rest inside the path at s = ... the grid is too coarse' (the stop point and the exact "
-                                "stop are both at rest, in one grid segment)")
 
 
-@pytest.mark.parametrize("t_stop,where", [pytest.param(0.26, "before the first exact stop", marks=BEFORE_STOP),
+@pytest.mark.parametrize("t_stop,where", [pytest.param(0.26, "before the first exact stop"),
                                           pytest.param(0.60, "in the first blend"),
                                           pytest.param(1.20, "on the arc"),
-                                          pytest.param(2.52, "before the second exact stop", marks=BEFORE_STOP)],
+                                          pytest.param(2.52, "before the second exact stop")],
                          ids=["exact-stop-1", "blend", "arc", "exact-stop-2"])
 def test_path_stop_in_a_program_then_resume_ends_exactly_at_the_program_end(rig, profile, t_stop, where):
     gw, client, motion = rig
@@ -789,10 +762,6 @@ def test_retimer_resume_from_an_exact_stop_and_after_it_reaches_the_end(program_
             assert program_retimer.utilization(rest).max() <= 1.001
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: Retimer.resume from s0 inside the grid segment that ends at an exact "
-                   "stop (rest point) or at the path's end fails (VelocitySinking: 'comes to rest inside the path'; "
-                   "at the end TimedProfile: 'the profile stops between ...'): the partial first segment goes from "
-                   "rest to rest")
 @pytest.mark.parametrize("which", ["first exact stop", "second exact stop", "path end"])
 def test_retimer_resume_from_inside_the_segment_before_a_rest_point(program_retimer, which):
     d = program_retimer.data
@@ -831,9 +800,6 @@ def test_a_quick_stop_during_a_path_stop_wins_and_leaves_nothing_to_resume(rig, 
         client.resume()
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: a path stop that arrives while a resume is being launched (after "
-                   "motion.start, before PathControl.begin) is answered 'already stopped on the path' and the "
-                   "resumed motion runs to its end")
 def test_a_path_stop_racing_a_resume_is_not_lost(rig, profile, monkeypatch):
     gw, client, motion = rig
     q0 = actual_q(client)

@@ -75,11 +75,12 @@ class ControlHandlers:
         try:
             mode = stop_mode(query_json(query, required=False, limit=self.options.max_payload))
         except RequestError as exc:
-            if wants_path_stop(query):
-                raise
-            # the quick stop is already under way (asked for in the callback): see it through, then say what
-            # was wrong with the request
+            # a stop that cannot be read still stops, the quick way (asked for in the callback unless it looked
+            # like a path stop): see it through, then say what was wrong with the request
+            self._request_stop_now()
             self.motion.stop(self.options.stop_timeout)
+            if self.path is not None:
+                self.path.forget()
             raise RequestError(f"{exc} (treated as a quick stop)") from None
         with self._exec_lock:
             self._stop_generation += 1
@@ -88,6 +89,8 @@ class ControlHandlers:
             return self.path.path_stop()
         if mode == "path":  # a drive side without the servo loop: no re-timing
             self._request_stop_now()
+        if self.path is not None:
+            self.path.forget()  # a quick stop may leave the path: nothing to resume
         ok = self.motion.stop(self.options.stop_timeout)
         if not ok:
             raise VsgateError(f"quick stop requested but not every drive reported it within "

@@ -139,6 +139,11 @@ class LoopMotion:
         with self._lock:
             return self._execution_id
 
+    @property
+    def run(self):
+        """The servo loop's handle of the execution streaming now (None before the first)."""
+        return self._run
+
     def mark_path_stop(self, execution_id: str, s: float | None) -> None:
         """The running execution ends at rest along its path at ``s`` (None: it does not after all)."""
         with self._lock:

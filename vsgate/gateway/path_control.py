@@ -193,10 +193,10 @@ class PathControl:
     def path_stop(self) -> dict:
         """Decelerate the running motion along its path to rest; returns once it is at rest (or a quick
         stop when it cannot be re-timed). Idle: a no-op that says whether a path stop holds the arm."""
-        with self._lock:
-            tracked, resumable = self._tracked, self._resumable
-        run = self.motion.loop.motion
-        if run is None or tracked is None or tracked.execution_id != self.motion.execution_id:
+        tracked, run = self._current()
+        if run is None:
+            with self._lock:
+                resumable = self._resumable
             if resumable is not None:
                 return {"stopped": True, "mode": "path", "was_running": False, "resumable": True,
                         "message": f"already stopped on the path (execution {resumable.execution_id}); "
@@ -204,6 +204,11 @@ class PathControl:
             return {"stopped": True, "mode": "path", "was_running": False, "message": "nothing is moving"}
         try:
             info = self._retime_running(tracked, run, 0.0)
+        except _AtEnd:
+            result = run.wait(self.stop_timeout)
+            return {"stopped": True, "mode": "path", "was_running": True, "execution_id": tracked.execution_id,
+                    "resumable": False, "message": "the motion was at its end",
+                    **({} if result is None or result.completed else {"fault": result.cause.message})}
         except _NoRetiming as exc:
             ok = self.motion.stop(self.stop_timeout)
             return {"stopped": ok, "mode": "quick", "was_running": True, "execution_id": tracked.execution_id,
@@ -212,12 +217,40 @@ class PathControl:
         result = run.wait(self.stop_timeout)
         if result is None:
             raise VsgateError(f"the path stop did not come to rest within {self.stop_timeout:g} s")
+        leg = tracked.legs[info["leg"]]
+        at_end = info["leg"] == len(tracked.legs) - 1 and info["s_stop"] >= float(leg.samples.s[-1])
+        resumable = result.completed and not at_end
         with self._lock:
-            if result.completed:
+            if resumable:
                 self._resumable = Resumable(tracked.execution_id, tracked.legs, info["leg"], info["s_stop"],
                                             tracked.factor)
+        extra = {} if result.completed else {"message": f"the stop was cut short: {result.cause.message}"}
         return {"stopped": result.completed, "mode": "path", "was_running": True,
-                "execution_id": tracked.execution_id, "resumable": result.completed, **info}
+                "execution_id": tracked.execution_id, "resumable": resumable, **info, **extra}
+
+    def _current(self, wait: float = 2.0):
+        """(tracked execution, its running MotionRun), or (…, None) when nothing moves. An execution that is
+        starting (handed to the drive side, not yet tracked here or not yet taken by the loop) is waited for,
+        so a stop in that moment is not lost."""
+        deadline = time.monotonic() + wait
+        while True:
+            with self._lock:
+                tracked = self._tracked
+            exec_id = self.motion.execution_id
+            run = self.motion.loop.motion
+            if exec_id is None:
+                return tracked, None
+            if tracked is not None and tracked.execution_id == exec_id and run is not None \
+                    and run is self.motion.run:
+                return tracked, run
+            if time.monotonic() > deadline:
+                return tracked, None
+            time.sleep(0.0005)
+
+    def forget(self) -> None:
+        """A quick stop: the arm may have left the path, nothing to resume."""
+        with self._lock:
+            self._resumable = None
 
     # ------------------------------------------------------------------ override
     def override(self, factor) -> dict:
@@ -225,10 +258,8 @@ class PathControl:
         f = check_factor(factor)
         if f == 0.0:
             return {"factor": 0.0, **self.path_stop()}
-        with self._lock:
-            tracked = self._tracked
-        run = self.motion.loop.motion
-        if run is None or tracked is None or tracked.execution_id != self.motion.execution_id:
+        tracked, run = self._current()
+        if run is None:
             raise SafetyError("override: no motion is running (the factor applies to a running motion; "
                               "give \"override\" in the plan request for a plan-time default)")
         try:
@@ -247,14 +278,21 @@ class PathControl:
             raise RequestError("resume: nothing to resume (no execution was stopped along its path since the last "
                                "execution, quick stop or fault)")
         leg = point.legs[point.leg]
-        rest = self.retimers.resume(leg.key, point.s, point.factor)
-        later = [self._from_rest(lg, point.factor) for lg in point.legs[point.leg + 1:]]
-        legs = [Leg(leg.request, leg.samples, length=rest.n_samples, key=leg.key)]
-        legs[0].ready.set()
-        for lg, samples in zip(point.legs[point.leg + 1:], later):
+        parts, legs = [], []
+        if point.s < float(leg.samples.s[-1]):  # a stop at the very end of a leg resumes with the next one
+            rest = self.retimers.resume(leg.key, point.s, point.factor)
+            parts.append(rest)
+            legs.append(Leg(leg.request, leg.samples, length=rest.n_samples, key=leg.key))
+        for lg in point.legs[point.leg + 1:]:
+            self._wait_ready(lg, point.factor)
+            samples = self._from_rest(lg, point.factor)
+            parts.append(samples)
             legs.append(Leg(lg.request, lg.samples, length=samples.n_samples, key=lg.key, error=lg.error))
-            legs[-1].ready.set()
-        return point, _join([rest] + later), legs
+        if not parts:
+            raise RequestError("resume: nothing to resume (the motion was stopped at its end)")
+        for lg in legs:
+            lg.ready.set()
+        return point, _join(parts), legs
 
     def resumed(self) -> None:
         with self._lock:
@@ -271,6 +309,10 @@ class PathControl:
             after = min(now + (0 if ready else self._ahead()) + extra, run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
             leg = tracked.legs[index]
+            traj = run.prepared.trajectory
+            if factor == 0.0 and index == len(tracked.legs) - 1 and traj.sd[after] == 0.0 \
+                    and traj.s[after] >= leg.samples.s[-1]:
+                raise _AtEnd()
             self._wait_ready(leg, factor)
             later = tracked.legs[index + 1:] if factor > 0 else []
             for lg in later:
@@ -298,7 +340,8 @@ class PathControl:
                 first = leg.last + 1
                 for lg, part in zip(later, parts[1:]):
                     lg.first, lg.length, first = first, part.n_samples, first + part.n_samples
-                del tracked.legs[index + 1 + len(later):]
+                for lg in tracked.legs[index + 1 + len(later):]:  # a stop: they wait for a resume, not streamed
+                    lg.first, lg.length = first, 0
                 # cycles from the request to the first re-timed sample (1: the very next cycle)
                 return {"leg": index, "from_sample": after, "start_cycle": after - requested + 1,
                         "compute_ms": spent * 1e3,
@@ -334,6 +377,10 @@ class PathControl:
 
 class _NoRetiming(VsgateError):
     pass
+
+
+class _AtEnd(Exception):
+    """A path stop asked when the motion is already at rest at its end."""
 
 
 def _leg_at(legs: list[Leg], sample: int) -> int:

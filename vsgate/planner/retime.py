@@ -43,11 +43,11 @@ MEET_TOL = 1e-9
 
 
 def check_factor(factor: float) -> float:
-    """0 (a stop along the path) or 0.01 ≤ f ≤ 1; anything else is a RequestError naming the value."""
-    try:
-        f = float(factor)
-    except (TypeError, ValueError):
-        raise RequestError(f"override.factor: must be a number, got {factor!r}") from None
+    """0 (a stop along the path) or 0.01 ≤ f ≤ 1 (a JSON number, not a string or a boolean); anything else is a
+    RequestError naming the value."""
+    if isinstance(factor, bool) or not isinstance(factor, (int, float, np.floating, np.integer)):
+        raise RequestError(f"override.factor: must be a number, got {factor!r}")
+    f = float(factor)
     if not np.isfinite(f) or not (f == 0.0 or MIN_OVERRIDE <= f <= 1.0):
         raise RequestError(f"override.factor: must be 0 (stop along the path) or within [{MIN_OVERRIDE}, 1], got {f!r}")
     return f
@@ -149,14 +149,7 @@ class Retimer:
         if not d.s[0] <= s0 < d.s[-1]:
             raise RequestError(f"resume: s = {s0:.6g} is not inside the path [{d.s[0]:.6g}, {d.s[-1]:.6g})")
         i, s0 = self._start(float(s0))
-        grid = np.concatenate([[s0], d.s[i + 1:]])
-        if s0 > d.s[i]:
-            points = stack_points([rows_at(d, s0), slice_rows(d.rows, slice(i + 1, None))])
-            mids = stack_points([rows_at(d, 0.5 * (s0 + d.s[i + 1])), slice_rows(d.mid, slice(i + 1, None))])
-        else:
-            points, mids = slice_rows(d.rows, slice(i, None)), slice_rows(d.mid, slice(i, None))
-        offset = len(d.s) - len(grid)
-        rest = d.rest_points[d.rest_points > i] - offset
+        grid, points, mids, rest = self._rest_grid(i, s0)
         algorithm = VelocitySinking(points, grid, d.options, mid_rows=mids, rest_points=rest)
         cap = np.full(len(grid), np.inf)
         for round_ in range(12):
@@ -171,6 +164,26 @@ class Retimer:
             for end in (seg[bad], seg[bad] + 1):
                 np.minimum.at(cap, end, x[end] / (float(factor) ** 2) / (peak[bad] * (1 + 1e-4 * 4 ** round_)) ** 2)
         raise InfeasibleError(f"resume from s = {s0:.6g}: servo samples exceed a limit after 12 repair rounds")
+
+    def _rest_grid(self, i: int, s0: float):
+        """The grid from rest at s0 (inside segment i) on, its rows and its rest points. When the segment ends at
+        rest too (an exact stop, the end of the path), a point halfway is added: from rest to rest needs one."""
+        d = self.data
+        later = (slice_rows(d.rows, slice(i + 1, None)), slice_rows(d.mid, slice(i + 1, None)))
+        ahead = d.rest_points[d.rest_points > i]
+        if s0 <= d.s[i]:
+            return (d.s[i:], slice_rows(d.rows, slice(i, None)), slice_rows(d.mid, slice(i, None)), ahead - i)
+        end = d.s[i + 1]
+        if i + 1 in d.rest_points or i + 1 == len(d.s) - 1:
+            m = 0.5 * (s0 + end)
+            grid = np.concatenate([[s0, m], d.s[i + 1:]])
+            points = stack_points([rows_at(d, s0), rows_at(d, m), later[0]])
+            mids = stack_points([rows_at(d, 0.5 * (s0 + m)), rows_at(d, 0.5 * (m + end)), later[1]])
+            return grid, points, mids, ahead - i + 1
+        grid = np.concatenate([[s0], d.s[i + 1:]])
+        points = stack_points([rows_at(d, s0), later[0]])
+        mids = stack_points([rows_at(d, 0.5 * (s0 + end)), later[1]])
+        return grid, points, mids, ahead - i
 
     # ------------------------------------------------------------------ samples and checks
     def sample(self, s: np.ndarray, x: np.ndarray, first: int = 1, check: bool = True) -> SampledTrajectory:
