@@ -85,12 +85,16 @@ def format_result(event: dict[str, Any]) -> str:
     stats = event.get("statistics") or {}
     if "duration" in event:
         lines.append(f"  duration: {float(event['duration']):.4f} s")
-    peak = stats.get("peak_following_error")
-    if isinstance(peak, (list, tuple)) and peak:
-        finite = [float(x) for x in peak if x is not None]
-        if finite:
-            worst = max(range(len(finite)), key=lambda j: finite[j])
-            lines.append(f"  peak following error: {finite[worst]:.3e} rad (joint {worst + 1})")
+    for key, label in (("peak_drive_following_error", "peak following error (drives' 0x60F4)"),
+                       ("peak_following_error", "peak target-to-feedback error (incl. one period of lag)"
+                        if stats.get("peak_drive_following_error") else "peak following error")):
+        peak = stats.get(key)
+        if isinstance(peak, (list, tuple)) and peak:
+            values = [float(x) if x is not None else float("nan") for x in peak]
+            finite = [j for j, x in enumerate(values) if x == x]
+            if finite:
+                worst = max(finite, key=lambda j: values[j])
+                lines.append(f"  {label}: {values[worst]:.3e} rad (joint {worst + 1})")
     for key, label, unit, scale in (("cycles", "cycles", "", None), ("samples_sent", "samples sent", "", None),
                                     ("overruns", "overruns", "", None),
                                     ("lateness_p99", "cycle lateness p99", "ms", 1e3),
