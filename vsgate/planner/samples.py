@@ -66,9 +66,10 @@ class SampledTrajectory:
         return SampledTrajectory(period=self.period, **joined)
 
     def to_dict(self) -> dict:
-        """JSON-ready: period, t, and every joint array present (lists of lists)."""
+        """JSON-ready: period, t, every joint array present (lists of lists) and the path quantities s, sd, sdd
+        where present (lists)."""
         out: dict = {"period": self.period, "t": self.t.tolist()}
-        for k in ("q", "qd", "qdd", "tau"):
+        for k in ("q", "qd", "qdd", "tau", "s", "sd", "sdd"):
             v = getattr(self, k)
             if v is not None:
                 out[k] = np.asarray(v).tolist()
