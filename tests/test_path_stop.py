@@ -186,3 +186,32 @@ def test_with_planner_and_re_timing_processes_as_deployed_the_path_stop_and_resu
             end = wait_end(events, resumed["execution_id"])
         assert end["event"] == "finished"
         np.testing.assert_allclose(actual_q(client), q1, atol=2e-3)
+
+
+BAD_PROGRAMS = [
+    ([{"kind": "spline", "target": "B"}], r"path\.moves\[0\]\.kind: must be one of"),
+    ([{"kind": "joint"}], r"path\.moves\[0\]\.target: missing"),
+    ([{"kind": "joint", "target": "HERE"}], r"path\.moves\[0\]\.target: a zero-length move"),
+    ([{"kind": "joint", "target": [0, 0, 9.0, 0, 0, 0]}], r"path\.moves\[0\]\.target\[2\]: 9 rad outside joint 3"),
+    ([{"kind": "joint", "target": "B", "blend": 2.0}, {"kind": "joint", "target": "HERE"}],
+     r"path\.moves\[0\]\.blend: 2 rad is larger than the room"),
+    ([{"kind": "linear", "target": [-2.0, -0.16, 0.61]}], r"path\.moves\[0\] \(linear\): .*IK did not converge"),
+]
+
+
+@pytest.mark.parametrize("moves, match", BAD_PROGRAMS)
+def test_malformed_programs_over_zenoh_name_the_move_and_field_and_nothing_moves(rig, profile, moves, match):
+    gw, client, motion = rig
+    here = actual_q(client)
+    b = here + np.array([0.4, -0.2, 0.2, 0.1, 0.1, 0.1])
+    subst = {"HERE": here.tolist(), "B": b.tolist()}
+    moves = [{k: subst.get(v, v) if isinstance(v, str) else v for k, v in m.items()} for m in moves]
+    request = {"path": {"kind": "program", "start": here.tolist(), "moves": moves}, "grid": 100}
+    since = [len(d.latched_targets) for d in motion.sim_arm.drives]
+    for call in (lambda: client.plan(request), lambda: client.execute(request=request)):
+        with pytest.raises(GatewayError, match=match) as info:
+            call()
+        assert info.value.code in ("bad_request", "bad_path")
+    for j, (d, n) in enumerate(zip(motion.sim_arm.drives, since)):  # the loop went on holding, nothing else
+        assert set(list(d.latched_targets)[n:]) <= {motion.loop.held[j]}
+    assert not motion.loop.busy
