@@ -96,6 +96,8 @@ class Retimer:
                 lo = first(x[0])[0] if (j == 0 and first is not None) else self._lower(i + j, x[j])
                 if lo <= 0.0:
                     s_end = grid[j] + self._stop_distance(i + j, grid[j], x[j])
+                    if not s_end > grid[j]:  # at rest already, to rounding (ṡ ≈ 1e-20 at an exact stop)
+                        return grid[:j + 1], np.append(x[:j], 0.0)
                     return np.append(grid[:j + 1], s_end), np.append(x[:j + 1], 0.0)
                 x[j + 1] = lo
                 continue
