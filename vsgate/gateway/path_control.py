@@ -305,8 +305,11 @@ class PathControl:
         extra = 0
         for attempt in range(8):
             now = run.sample
-            ready = factor == 0.0 and tracked.nominal and extra == 0 and now in tracked.standby
-            after = min(now + (0 if ready else self._ahead()) + extra, run.prepared.n_samples - 1)
+            ahead = self._ahead() + extra
+            # a stop kept at hand from a sample not sent yet beats computing one from as far ahead
+            kept = [i for i in tracked.standby if now <= i <= now + ahead] if factor == 0.0 and tracked.nominal else []
+            ready = bool(kept)
+            after = min(min(kept) if ready else now + ahead, run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
             leg = tracked.legs[index]
             traj = run.prepared.trajectory
