@@ -8,13 +8,11 @@ import time
 import numpy as np
 import pytest
 
+from gateway_helpers import actual_q, joint_request, wait_end
 from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import loopback_endpoint
 from vsgate.gateway.loop_motion import open_drive_side
 from vsgate.profile import load_profile
-
-END_KINDS = ("finished", "stopped", "fault")
-
 
 @pytest.fixture(scope="module")
 def profile():
@@ -27,22 +25,8 @@ def rig(profile, make_gateway_rig):
         yield r
 
 
-def actual_q(client) -> np.ndarray:
-    return np.asarray(client.next_state(5.0)["q"])
-
-
 def request_from(q0, q1, **extra) -> dict:
-    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
-            **extra}
-
-
-def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        event = events.poll(0.1)
-        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
-            return event
-    raise AssertionError(f"no end event for {execution_id}")
+    return joint_request(q0, q1, scale=1.0, **extra)
 
 
 def test_execute_reaches_the_final_waypoint_and_publishes_statistics(rig, profile):

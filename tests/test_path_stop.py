@@ -7,11 +7,9 @@ import time
 import numpy as np
 import pytest
 
+from gateway_helpers import actual_q, fresh_state, joint_request, latched_rad, off_line, wait_end, wait_progress
 from vsgate.gateway.client import GatewayError
 from vsgate.profile import load_profile
-
-END_KINDS = ("finished", "stopped", "fault")
-
 
 @pytest.fixture(scope="module")
 def profile():
@@ -24,46 +22,8 @@ def rig(profile, make_gateway_rig):
         yield r
 
 
-def actual_q(client) -> np.ndarray:
-    return np.asarray(client.next_state(5.0)["q"])
-
-
 def slow_request(q0, q1) -> dict:
-    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
-            "limits": {"velocity_scale": 0.5, "acceleration_scale": 0.5}}
-
-
-def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        event = events.poll(0.1)
-        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
-            return event
-    raise AssertionError(f"no end event for {execution_id}")
-
-
-def wait_progress(client, fraction: float, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        e = client.next_state(5.0).get("execution")
-        if e and e["progress"] >= fraction:
-            return
-    raise AssertionError(f"the execution did not reach {fraction:.0%}")
-
-
-def latched_rad(motion, profile, since: list[int]) -> np.ndarray:
-    """Targets every drive latched since ``since`` (counts per drive), in rad, (n, dof)."""
-    cols = [np.array([d.to_rad(c) for c in list(sim.latched_targets)[n:]])
-            for d, sim, n in zip(profile.drives, motion.sim_arm.drives, since)]
-    n = min(len(c) for c in cols)
-    return np.stack([c[:n] for c in cols], axis=1)
-
-
-def off_line(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Largest distance (rad) of joint-space points from the segment a→b."""
-    d = (b - a) / np.linalg.norm(b - a)
-    rel = points - a
-    return float(np.max(np.linalg.norm(rel - np.outer(rel @ d, d), axis=1)))
+    return joint_request(q0, q1, scale=0.5)
 
 
 def test_path_stop_holds_on_the_path_with_drives_enabled_then_resume_finishes(rig, profile):
@@ -80,7 +40,7 @@ def test_path_stop_holds_on_the_path_with_drives_enabled_then_resume_finishes(ri
     assert reply["stopped"] is True and reply["mode"] == "path" and reply["resumable"] is True
     assert reply["start_cycle"] >= 1 and reply["attempts"] >= 1
     assert end["event"] == "stopped" and end["mode"] == "path"
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert state["enabled"] is True and state["execution"] is None
     assert {d["state"] for d in state["drives"]} == {"operation_enabled"}
     # every setpoint sent lies on the path (the joint-space segment q0 -> q1), and the arm rests short of q1
@@ -146,7 +106,7 @@ def test_bad_stop_override_and_resume_requests_are_refused_and_nothing_moves(rig
         client.stop("sideways")
     with pytest.raises(GatewayError, match="factor"):
         client.query(gw.keys.override, {"speed": 0.5})
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     np.testing.assert_allclose(state["q"], q_before, atol=1e-6)
 
 
@@ -161,9 +121,9 @@ def test_a_plan_time_override_runs_slow_shows_in_the_state_and_live_override_spe
     with client.subscribe("events") as events:
         accepted = client.execute(plan_id=half["plan_id"])
         wait_progress(client, 0.1)
-        assert client.next_state(5.0)["override"] == 0.5
+        assert fresh_state(client)["override"] == 0.5
         client.override(1.0)
-        assert client.next_state(5.0)["override"] == 1.0
+        assert fresh_state(client)["override"] == 1.0
         end = wait_end(events, accepted["execution_id"])
     assert end["event"] == "finished"
     assert end["statistics"]["n_samples"] < half["summary"]["samples"]

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gateway_helpers import (END_KINDS, actual_q, fresh_state, assert_within_limits, events_until_end, joint_request, latched_rad,
+                             mark, off_polyline, run_in_thread, settled_q, wait_end, wait_progress, wait_state)
 from vsgate.gateway.client import GatewayError
 from vsgate.profile import load_profile
-
-END_KINDS = ("finished", "stopped", "fault")
 
 
 @pytest.fixture(scope="module")
@@ -28,108 +28,7 @@ def rig(profile, make_gateway_rig):
         yield r
 
 
-# --------------------------------------------------------------------------- helpers
 
-def actual_q(client) -> np.ndarray:
-    return np.asarray(client.next_state(5.0)["q"])
-
-
-def settled_q(client, timeout: float = 5.0) -> np.ndarray:
-    """The feedback once two state messages in a row agree (the arm at rest)."""
-    deadline = time.monotonic() + timeout
-    last = actual_q(client)
-    while time.monotonic() < deadline:
-        time.sleep(0.05)
-        q = actual_q(client)
-        if np.max(np.abs(q - last)) < 1e-7:
-            return q
-        last = q
-    return last
-
-
-def joint_request(q0, q1, scale: float = 0.5, **extra) -> dict:
-    return {"path": {"kind": "joint", "waypoints": [list(map(float, q0)), list(map(float, q1))]}, "grid": 300,
-            "limits": {"velocity_scale": scale, "acceleration_scale": scale}, **extra}
-
-
-def wait_end(events, execution_id: str, timeout: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        event = events.poll(0.1)
-        if event and event.get("execution_id") == execution_id and event["event"] in END_KINDS:
-            return event
-    raise AssertionError(f"no end event for {execution_id}")
-
-
-def events_until_end(events, execution_id: str, timeout: float = 30.0) -> list[dict]:
-    out, deadline = [], time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        event = events.poll(0.1)
-        if event and event.get("execution_id") == execution_id:
-            out.append(event)
-            if event["event"] in END_KINDS:
-                return out
-    raise AssertionError(f"no end event for {execution_id}: {out}")
-
-
-def wait_progress(client, fraction: float, timeout: float = 20.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        state = client.next_state(5.0)
-        e = state.get("execution")
-        if e and e["progress"] >= fraction:
-            return state
-    raise AssertionError(f"the execution did not reach {fraction:.0%}")
-
-
-def wait_state(client, predicate, timeout: float = 10.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        state = client.next_state(5.0)
-        if predicate(state):
-            return state
-    raise AssertionError("the state never satisfied the condition")
-
-
-def latched_rad(motion, profile, since: list[int]) -> np.ndarray:
-    cols = [np.array([d.to_rad(c) for c in list(sim.latched_targets)[n:]])
-            for d, sim, n in zip(profile.drives, motion.sim_arm.drives, since)]
-    n = min(len(c) for c in cols)
-    return np.stack([c[:n] for c in cols], axis=1)
-
-
-def mark(motion) -> list[int]:
-    return [len(d.latched_targets) for d in motion.sim_arm.drives]
-
-
-def off_polyline(points: np.ndarray, corners: list[np.ndarray]) -> float:
-    """Largest distance (rad) of joint-space points from the polyline through ``corners``."""
-    best = np.full(len(points), np.inf)
-    for a, b in zip(corners[:-1], corners[1:]):
-        d = b - a
-        t = np.clip(((points - a) @ d) / (d @ d), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(points - (a + np.outer(t, d)), axis=1))
-    return float(best.max())
-
-
-def assert_within_limits(sent: np.ndarray, profile, scale: float) -> None:
-    period = profile.servo_period
-    velocity = np.abs(np.diff(sent, axis=0)) / period
-    assert np.all(velocity <= profile.velocity_limits * scale * 1.001 + 1e-9), velocity.max(axis=0)
-
-
-def run_in_thread(fn, *args):
-    box: dict = {}
-
-    def target():
-        try:
-            box["value"] = fn(*args)
-        except BaseException as exc:  # noqa: BLE001 - handed back to the test
-            box["error"] = exc
-
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    return t, box
 
 
 # --------------------------------------------------------------------------- approach leg
@@ -152,7 +51,7 @@ def test_path_stop_during_the_approach_then_resume_runs_the_rest_of_the_approach
     here = settled_q(client)
     assert off_polyline(here[None, :], [q_here, qa]) < 1e-4  # on the approach line, short of qa
     assert np.max(np.abs(here - qa)) > 0.05
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert state["resumable"] is not None and state["resumable"]["leg"] == 0
     with client.subscribe("events") as events:
         resumed = client.resume()
@@ -177,7 +76,7 @@ def test_override_during_the_approach_slows_the_approach_and_the_plan_and_ends_a
         assert slow["leg"] == 0 and slow["factor"] == 0.4
         # the rest of the approach and the whole plan at 40 %: well over the planned remainder
         assert slow["duration_left"] > 1.8 * (1 - 0.3 * frac) * accepted["duration"]
-        assert client.next_state(5.0)["override"] == 0.4
+        assert fresh_state(client)["override"] == 0.4
         end = wait_end(events, accepted["execution_id"], timeout=60)
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
@@ -203,12 +102,12 @@ def test_plan_time_override_with_approach_path_stop_and_resume_keep_the_factor(r
         reply = client.stop()
         wait_end(events, accepted["execution_id"])
     assert reply["resumable"] is True and reply["leg"] == 0
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert state["override"] is None and state["resumable"]["factor"] == 0.5
     with client.subscribe("events") as events:
         resumed = client.resume()
         assert resumed["factor"] == 0.5
-        assert client.next_state(5.0)["override"] == 0.5
+        assert fresh_state(client)["override"] == 0.5
         end = wait_end(events, resumed["execution_id"], timeout=60)
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), qb, atol=2e-3)
@@ -257,11 +156,11 @@ def test_a_quick_stop_while_path_stopped_leaves_nothing_to_resume(rig, profile):
     q1 = q0 + np.array([0.8, -0.4, 0.4, 0.5, -0.5, 0.6])
     with client.subscribe("events") as events:
         path_stopped(client, events, q0, q1)
-    assert client.next_state(5.0)["resumable"] is not None
+    assert fresh_state(client)["resumable"] is not None
     quick = client.stop("quick")
     assert quick["mode"] == "quick" and quick["stopped"] is True
     client.enable()
-    assert client.next_state(5.0)["resumable"] is None
+    assert fresh_state(client)["resumable"] is None
     with pytest.raises(GatewayError, match="nothing to resume"):
         client.resume()
 
@@ -276,8 +175,7 @@ def test_a_new_execute_after_a_path_stop_clears_the_resumable_point(rig, profile
         q2 = here + np.array([0.1, 0.1, 0.1, -0.1, -0.1, 0.1])
         other = client.plan(joint_request(here, q2))
         accepted = client.execute(plan_id=other["plan_id"])
-        state = client.next_state(5.0)
-        assert state["resumable"] is None
+        wait_state(client, lambda s: s["resumable"] is None)  # a state message may have been under way already
         assert wait_end(events, accepted["execution_id"])["event"] == "finished"
     with pytest.raises(GatewayError, match="nothing to resume") as info:
         client.resume()
@@ -315,7 +213,7 @@ def test_path_stop_of_a_resumed_motion_then_resume_again_ends_at_the_end(rig, pr
         assert end["event"] == "stopped" and end["mode"] == "path"
         assert second_stop["resumable"] is True
         assert second_stop["s_stop"] > first_stop["s_stop"]
-        state = client.next_state(5.0)
+        state = fresh_state(client)
         assert state["resumable"]["execution_id"] == resumed["execution_id"]
         assert state["resumable"]["s"] == pytest.approx(second_stop["s_stop"])
         again = client.resume()
@@ -359,7 +257,7 @@ def test_override_zero_is_a_path_stop_and_its_reply_says_so(rig, profile):
     assert reply["factor"] == 0.0 and reply["mode"] == "path" and reply["stopped"] is True
     assert reply["resumable"] is True and 0 < reply["s_stop"]
     assert end["event"] == "stopped" and end["mode"] == "path"
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert state["resumable"]["execution_id"] == accepted["execution_id"]
     assert state["resumable"]["s"] == pytest.approx(reply["s_stop"])
     # an override while stopped along the path is refused (nothing runs), and the point stays resumable
@@ -384,7 +282,7 @@ def test_several_overrides_in_quick_succession_keep_the_path_and_end_at_the_end(
         replies = [client.override(f) for f in factors]
         assert [r["factor"] for r in replies] == factors
         # the state shows the last factor
-        assert client.next_state(5.0)["override"] == 0.5
+        assert fresh_state(client)["override"] == 0.5
         end = wait_end(events, accepted["execution_id"], timeout=60)
     assert end["event"] == "finished"
     assert end["statistics"]["n_samples"] > plan["summary"]["samples"]
@@ -433,14 +331,14 @@ def test_override_then_path_stop_then_resume_runs_at_the_factor_in_force(rig, pr
         reply = client.stop()
         end = wait_end(events, accepted["execution_id"])
         assert end["event"] == "stopped" and end["mode"] == "path" and reply["resumable"] is True
-        state = client.next_state(5.0)
+        state = fresh_state(client)
         assert state["override"] is None and state["resumable"]["factor"] == 0.25
         resumed = client.resume()
         assert resumed["factor"] == 0.25
         # the rest at 25 %: four times the time-optimal rest at least
-        assert client.next_state(5.0)["override"] == 0.25
+        assert fresh_state(client)["override"] == 0.25
         client.override(1.0)
-        assert client.next_state(5.0)["override"] == 1.0
+        assert fresh_state(client)["override"] == 1.0
         end = wait_end(events, resumed["execution_id"], timeout=60)
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
@@ -475,7 +373,7 @@ def test_path_stop_in_the_last_samples_then_resume_reaches_the_end(rig, profile)
         accepted, reply, end = stop_near_the_end(client, motion, events, q0, q1, 6)
         assert reply["mode"] == "path" and end["event"] == "stopped" and reply["resumable"] is True
         assert reply["s_stop"] < reply["s_start"] + 0.02
-        assert {d["state"] for d in client.next_state(5.0)["drives"]} == {"operation_enabled"}
+        assert {d["state"] for d in fresh_state(client)["drives"]} == {"operation_enabled"}
         resumed = client.resume()
         assert wait_end(events, resumed["execution_id"])["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), q1, atol=1e-4)
@@ -488,7 +386,7 @@ def test_path_stop_during_the_settle_cycles_leaves_a_consistent_state(rig, profi
     with client.subscribe("events") as events:
         accepted, reply, end = stop_near_the_end(client, motion, events, q0, q1, 0, settle_wait=0.006)
     np.testing.assert_allclose(settled_q(client), q1, atol=1e-5)  # the motion was over: the arm is at its end
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert {d["state"] for d in state["drives"]} == {"operation_enabled"}
     # either the motion counts as finished and nothing is left to resume, or resume works (and ends there)
     if reply.get("resumable"):
@@ -523,7 +421,7 @@ def test_override_factor_that_is_not_a_number_is_refused_while_moving(rig, profi
                 refused.append(exc.code == "bad_request" and "override.factor" in str(exc))
             else:
                 refused.append(False)
-        assert client.next_state(5.0)["override"] == 1.0
+        assert fresh_state(client)["override"] == 1.0
         wait_end(events, accepted["execution_id"])
     assert refused == [True, True]
 
@@ -544,7 +442,7 @@ def test_bad_override_bodies_while_moving_are_refused_and_the_motion_runs_on(rig
         with pytest.raises(GatewayError) as info:
             client.query(gw.keys.override, payload=b"{not json")
         assert info.value.code == "bad_request"
-        assert client.next_state(5.0)["override"] == 1.0
+        assert fresh_state(client)["override"] == 1.0
         end = wait_end(events, accepted["execution_id"])
     assert end["event"] == "finished"
     np.testing.assert_allclose(settled_q(client), q1, atol=2e-3)
@@ -565,7 +463,7 @@ def test_an_unreadable_stop_still_quick_stops_the_arm_and_says_what_was_wrong(ri
     assert end["event"] == "stopped" and end.get("mode") != "path"
     here = settled_q(client)
     assert np.max(np.abs(here - q1)) > 0.05  # stopped, not finished
-    state = client.next_state(5.0)
+    state = fresh_state(client)
     assert state["resumable"] is None and state["execution"] is None
     client.enable()
 
@@ -599,7 +497,7 @@ def test_resume_with_fields_is_refused_and_nothing_moves(rig, profile):
     assert info.value.code == "bad_request"
     time.sleep(0.1)
     np.testing.assert_allclose(settled_q(client), here, atol=1e-6)
-    assert client.next_state(5.0)["resumable"] is not None  # still resumable after the refused ones
+    assert fresh_state(client)["resumable"] is not None  # still resumable after the refused ones
     with client.subscribe("events") as events:
         resumed = client.resume()
         assert wait_end(events, resumed["execution_id"])["event"] == "finished"
@@ -716,7 +614,7 @@ def test_path_stop_in_a_program_then_resume_ends_exactly_at_the_program_end(rig,
         ahead = [s for s in stops if s > reply["s_start"] + 1e-9]
         assert not ahead or reply["s_stop"] <= ahead[0] + 1e-9
         assert reply["s_stop"] >= reply["s_start"] and (not passed or reply["s_stop"] >= passed[-1])
-        assert {d["state"] for d in client.next_state(5.0)["drives"]} == {"operation_enabled"}
+        assert {d["state"] for d in fresh_state(client)["drives"]} == {"operation_enabled"}
         resumed = client.resume()
         assert resumed["from_s"] == pytest.approx(reply["s_stop"])
         assert wait_end(events, resumed["execution_id"])["event"] == "finished"
@@ -733,7 +631,7 @@ def test_override_across_a_program_exact_stop_and_blends_ends_at_the_program_end
         assert slow["duration_left"] > 2.5 * (plan["duration"] - 0.15)
         wait_sample(motion, int(round(1.0 / profile.servo_period)))
         client.override(0.8)
-        state = client.next_state(5.0)
+        state = fresh_state(client)
         assert state["override"] == 0.8 and state["execution"] is not None
         end = wait_end(events, accepted["execution_id"], timeout=60)
     assert end["event"] == "finished"
