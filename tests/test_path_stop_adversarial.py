@@ -506,18 +506,24 @@ def test_resume_with_fields_is_refused_and_nothing_moves(rig, profile):
 
 # --------------------------------------------------------------------------- faults and races
 
+def path_stop_under_way(client, motion):
+    """A full-speed motion from where the arm stands, and a path stop sent from a thread at 45 %: returns once
+    the loop has the re-timed rest (accepted execute reply, the stop's thread and its reply box)."""
+    q0 = actual_q(client)
+    plan = client.plan(joint_request(q0, q0 + np.array([1.2, -0.6, 0.7, 0.8, -0.7, 1.0]), scale=1.0))
+    accepted = client.execute(plan_id=plan["plan_id"])
+    wait_progress(client, 0.45)
+    thread, box = run_in_thread(client.stop)
+    deadline = time.monotonic() + 5
+    while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
+        time.sleep(0.0002)
+    return accepted, thread, box
+
+
 def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_nothing_to_resume(rig, profile):
     gw, client, motion = rig
-    q0 = actual_q(client)
-    q1 = q0 + np.array([1.2, -0.6, 0.7, 0.8, -0.7, 1.0])
-    plan = client.plan(joint_request(q0, q1, scale=1.0))
     with client.subscribe("events") as events:
-        accepted = client.execute(plan_id=plan["plan_id"])
-        wait_progress(client, 0.45)
-        thread, box = run_in_thread(client.stop)
-        deadline = time.monotonic() + 5
-        while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
-            time.sleep(0.0002)
+        accepted, thread, box = path_stop_under_way(client, motion)
         assert accepted["execution_id"] in motion._path_stops, "the path stop was never spliced"
         faulty = motion.sim_arm.drives[3]
         faulty.inject_fault(0x2310)
@@ -674,16 +680,8 @@ def test_retimer_resume_from_inside_the_segment_before_a_rest_point(program_reti
 
 def test_a_quick_stop_during_a_path_stop_wins_and_leaves_nothing_to_resume(rig, profile):
     gw, client, motion = rig
-    q0 = actual_q(client)
-    q1 = q0 + np.array([1.2, -0.6, 0.7, 0.8, -0.7, 1.0])
-    plan = client.plan(joint_request(q0, q1, scale=1.0))
     with client.subscribe("events") as events:
-        accepted = client.execute(plan_id=plan["plan_id"])
-        wait_progress(client, 0.45)
-        thread, box = run_in_thread(client.stop)
-        deadline = time.monotonic() + 5
-        while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
-            time.sleep(0.0002)
+        accepted, thread, box = path_stop_under_way(client, motion)
         quick = client.stop("quick")
         thread.join(15)
         end = wait_end(events, accepted["execution_id"])
