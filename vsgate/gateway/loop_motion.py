@@ -274,8 +274,12 @@ class LoopMotion:
         """Reopen a lost bus (or restart a dead loop), fault reset where needed and enable every drive,
         holding its actual position (idle only)."""
         with self._lock:
-            if self._execution_id is not None or self.loop.busy:
-                raise SafetyError("cannot re-enable the drives while a trajectory is streaming")
+            streaming = self._execution_id is not None
+        if not streaming and self.loop.busy and self.loop.state is not LoopState.MOVING:
+            # a fault's end event comes at detection; the stop it caused may still be confirming: wait for it
+            self.loop.wait_idle(5.0)
+        if streaming or self.loop.busy:
+            raise SafetyError("cannot re-enable the drives while a trajectory is streaming")
         if self.loop.state in (LoopState.BUS_LOST, LoopState.CLOSED) or not self.loop.pacing:
             self._reopen()
         self.loop.enable()

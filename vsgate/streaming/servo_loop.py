@@ -289,6 +289,13 @@ class ServoLoop(LoopCycle):
         req.done.wait(timeout)
         return req
 
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until no motion runs or waits (a stop's confirmation included); True if so within ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while self.busy and time.monotonic() < deadline:
+            time.sleep(0.002)
+        return not self.busy
+
     @property
     def motion(self) -> MotionRun | None:
         """The running motion (None while holding or stopped)."""
