@@ -129,10 +129,16 @@ def _serve(conn) -> None:
     """The worker process: answer messages until None or the pipe closes."""
     import signal
 
-    from vsgate.gateway.planner_pool import die_with_parent, warm_up
+    import os
+
+    from vsgate.gateway.planner_pool import PLANNER_NICENESS, die_with_parent, warm_up
 
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the gateway decides when its helpers stop
+    try:  # precomputing stops is background work next to the servo process, as planning is
+        os.nice(PLANNER_NICENESS)
+    except OSError:  # pragma: no cover - lowering one's own priority is always allowed on Linux
+        pass
     warm_up()  # imports, profiles, models: the first leg loads as fast as the next ones
     local = LocalRetimers()
     while True:
