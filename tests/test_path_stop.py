@@ -2,6 +2,7 @@
 drives on a python-can virtual bus, real canopen stack), and the servo loop's splice under the lock-step clock."""
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -175,3 +176,25 @@ def test_malformed_programs_over_zenoh_name_the_move_and_field_and_nothing_moves
     for j, (d, n) in enumerate(zip(motion.sim_arm.drives, since)):  # the loop went on holding, nothing else
         assert set(list(d.latched_targets)[n:]) <= {motion.loop.held[j]}
     assert not motion.loop.busy
+
+
+def test_an_override_during_a_stop_along_the_path_is_refused_and_the_arm_comes_to_rest(rig, profile):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.2, -0.5, 0.6, 0.8, -0.7, 1.0])
+    plan = client.plan(joint_request(q0, q1, scale=1.0))
+    answers = {}
+    with client.subscribe("events") as events:
+        accepted = client.execute(plan_id=plan["plan_id"])
+        wait_progress(client, 0.4)
+        stopper = threading.Thread(target=lambda: answers.setdefault("stop", client.stop()))
+        stopper.start()
+        deadline = time.monotonic() + 5
+        while accepted["execution_id"] not in motion._path_stops and time.monotonic() < deadline:
+            time.sleep(0.0002)
+        with pytest.raises(GatewayError, match="stop along the path is under way|no motion is running"):
+            client.override(1.0)
+        stopper.join(15)
+        end = wait_end(events, accepted["execution_id"])
+    assert answers["stop"]["mode"] == "path" and end["event"] == "stopped" and end["mode"] == "path"
+    assert fresh_state(client)["resumable"] is not None

@@ -86,6 +86,8 @@ class Tracked:
     path_stop: dict | None = None
     #: the samples streaming are still the planned ones (no re-timed rest spliced in yet)
     nominal: bool = True
+    #: a stop along the path has been spliced in: the motion only comes to rest now
+    stopping: bool = False
     #: stops along the path from the next planned samples, by sample index, ready before they are asked for
     standby: dict[int, SampledTrajectory] = field(default_factory=dict)
 
@@ -140,13 +142,14 @@ class PathControl:
 
     def _fill_standby(self, tracked: Tracked, run) -> None:
         k, traj = run.sample, run.prepared.trajectory
-        for idx in [i for i in tracked.standby if i < k]:
+        for idx in [i for i in list(tracked.standby) if i < k]:  # list(): one step, the stop thread reads it
             tracked.standby.pop(idx, None)
         for idx in range(max(k, 0), min(k + STANDBY, run.prepared.n_samples)):
             leg = tracked.legs[_leg_at(tracked.legs, idx)]
             if idx in tracked.standby or not leg.ready.is_set() or leg.key is None or not tracked.nominal:
                 continue
             tracked.standby[idx] = self.retimers.retime(leg.key, float(traj.s[idx]), float(traj.sd[idx]), 0.0)
+
     def _fetch(self, legs: list[Leg]) -> None:
         for leg in legs:
             if leg.ready.is_set():
@@ -259,6 +262,8 @@ class PathControl:
         if f == 0.0:
             return {"factor": 0.0, **self.path_stop()}
         tracked, run = self._current()
+        if run is not None and tracked.stopping:
+            raise SafetyError("override refused: a stop along the path is under way (resume afterwards)")
         if run is None:
             raise SafetyError("override: no motion is running (the factor applies to a running motion; "
                               "give \"override\" in the plan request for a plan-time default)")
@@ -294,10 +299,6 @@ class PathControl:
             lg.ready.set()
         return point, _join(parts), legs
 
-    def resumed(self) -> None:
-        with self._lock:
-            self._resumable = None
-
     # ------------------------------------------------------------------ the splice
     def _retime_running(self, tracked: Tracked, run, factor: float) -> dict:
         """Splice the re-timed rest (``factor``; 0: stop) into ``run``; tries from later samples when late."""
@@ -307,7 +308,8 @@ class PathControl:
             now = run.sample
             ahead = self._ahead() + extra
             # a stop kept at hand from a sample not sent yet beats computing one from as far ahead
-            kept = [i for i in tracked.standby if now <= i <= now + ahead] if factor == 0.0 and tracked.nominal else []
+            kept = [i for i in list(tracked.standby) if now <= i <= now + ahead] \
+                if factor == 0.0 and tracked.nominal else []
             ready = bool(kept)
             after = min(min(kept) if ready else now + ahead, run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
@@ -338,6 +340,7 @@ class PathControl:
                 self.motion.mark_path_stop(tracked.execution_id, None)
             if req.accepted:
                 tracked.nominal = False
+                tracked.stopping = tracked.stopping or factor == 0.0
                 tracked.standby.clear()
                 leg.length = after - leg.first + 1 + tail.n_samples
                 first = leg.last + 1
