@@ -464,8 +464,11 @@ RUNNERS: dict[str, tuple[Callable, dict]] = {
     "bad_inputs": (case_bad_inputs, {}),
     "client_gone": (case_client_gone, {}),
     "drives_killed": (case_drives_killed, {}),
-    "sigkill": (case_sigkill, {}),
-    "sigstop": (case_sigstop, {}),
+    # the drives' own supervision timers run in the simulator's Python tick thread; the twin's physics in the
+    # same process make them fire up to ~25 ms late on this 2-core VM (5 of 20 runs over 208 ms; 20 of 20 within
+    # 205 ms with the kinematic axes): real drives supervise in firmware, so these cases time the kinematic ones
+    "sigkill": (case_sigkill, {"sim_args": ("--model", "kinematic")}),
+    "sigstop": (case_sigstop, {"sim_args": ("--model", "kinematic")}),
     "bus_killed": (case_bus_killed, {}),
 }
 
