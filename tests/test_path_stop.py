@@ -198,3 +198,60 @@ def test_an_override_during_a_stop_along_the_path_is_refused_and_the_arm_comes_t
         end = wait_end(events, accepted["execution_id"])
     assert answers["stop"]["mode"] == "path" and end["event"] == "stopped" and end["mode"] == "path"
     assert fresh_state(client)["resumable"] is not None
+
+
+def test_a_path_stop_whose_re_timing_fails_quick_stops_the_arm(rig, profile, monkeypatch):
+    from vsgate.errors import InfeasibleError
+
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([1.0, -0.4, 0.5, 0.6, -0.5, 0.8])
+
+    def broken(*args, **kwargs):
+        raise InfeasibleError("re-timed samples reach 1.2 of a limit (injected)")
+
+    with client.subscribe("events") as events:
+        accepted = client.execute(request=joint_request(q0, q1, scale=0.5))
+        wait_progress(client, 0.3)
+        gw.path._tracked.standby.clear()
+        monkeypatch.setattr(gw.path.retimers, "retime", broken)
+        monkeypatch.setattr(gw.path, "_fill_standby", lambda tracked, run: None)
+        reply = client.stop()
+        end = wait_end(events, accepted["execution_id"])
+    assert reply["mode"] == "quick" and "injected" in reply["message"]
+    assert end["event"] == "stopped" and end.get("mode") != "path"
+    assert fresh_state(client)["resumable"] is None
+
+
+def test_a_stop_while_a_resume_is_being_planned_cancels_the_resume(rig, profile, monkeypatch):
+    gw, client, motion = rig
+    q0 = actual_q(client)
+    q1 = q0 + np.array([0.8, -0.3, 0.4, 0.5, -0.4, 0.6])
+    with client.subscribe("events") as events:
+        accepted = client.execute(request=joint_request(q0, q1))
+        wait_progress(client, 0.4)
+        client.stop()
+        wait_end(events, accepted["execution_id"])
+    slow = gw.path.resume_samples
+
+    def slow_resume_samples():
+        time.sleep(0.4)
+        return slow()
+
+    monkeypatch.setattr(gw.path, "resume_samples", slow_resume_samples)
+    answers = {}
+    resumer = threading.Thread(target=lambda: answers.setdefault("resume", _try(client.resume)))
+    resumer.start()
+    time.sleep(0.15)
+    client.stop("quick")
+    resumer.join(15)
+    assert isinstance(answers["resume"], GatewayError), answers["resume"]
+    here = fresh_state(client)
+    assert here["execution"] is None
+
+
+def _try(fn):
+    try:
+        return fn()
+    except GatewayError as exc:
+        return exc

@@ -86,7 +86,12 @@ class ControlHandlers:
             self._stop_generation += 1
             running = self._execution
         if mode == "path" and self.path is not None:
-            return self.path.path_stop()
+            try:
+                return self.path.path_stop()
+            except BaseException:  # a backstop: a stop that failed still stops the arm
+                self._request_stop_now()
+                self.motion.stop(self.options.stop_timeout)
+                raise
         if mode == "path":  # a drive side without the servo loop: no re-timing
             self._request_stop_now()
         if self.path is not None:
@@ -115,9 +120,14 @@ class ControlHandlers:
             raise RequestError(f"resume: takes no fields, got {sorted(body)}")
         if self.path is None:
             raise RequestError("resume: nothing to resume (this drive side has no path stop)")
+        with self._exec_lock:
+            stops_seen = self._stop_generation  # a stop while the rest is planned cancels the resume
         self._check_ready(self.motion.snapshot())
         point, samples, legs = self.path.resume_samples()
-        reply = self._launch(None, samples, legs, factor=point.factor)
+        if self.path.resumable is not point:
+            raise SafetyError("resume: the stop point went away meanwhile (a quick stop, a fault or another "
+                              "execution); nothing resumed")
+        reply = self._launch(None, samples, legs, factor=point.factor, stops_seen=stops_seen)
         return {**reply, "resumed": point.execution_id, "from_s": point.s, "factor": point.factor}
 
     def _handle_override(self, query: zenoh.Query) -> dict:

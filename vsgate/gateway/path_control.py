@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 #: planned samples ahead whose stops along the path are kept at hand while a motion runs
 STANDBY = 8
+#: s an override waits for a leg's re-timing data (a stop queued behind it waits that long at most)
+OVERRIDE_WAIT = 0.5
 
 
 @dataclass
@@ -136,15 +138,16 @@ class PathControl:
                 continue
             try:
                 self._fill_standby(tracked, run)
-            except VsgateError as exc:  # the stop is then computed on request
+            except Exception as exc:  # noqa: BLE001 - the stop is then computed on request
                 log.debug("standby stops: %s", exc)
             time.sleep(STANDBY / 2 * self.period)
 
     def _fill_standby(self, tracked: Tracked, run) -> None:
-        k, traj = run.sample, run.prepared.trajectory
+        prepared = run.prepared  # once: a splice may replace it meanwhile
+        k, traj = run.sample, prepared.trajectory
         for idx in [i for i in list(tracked.standby) if i < k]:  # list(): one step, the stop thread reads it
             tracked.standby.pop(idx, None)
-        for idx in range(max(k, 0), min(k + STANDBY, run.prepared.n_samples)):
+        for idx in range(max(k, 0), min(k + STANDBY, prepared.n_samples)):
             leg = tracked.legs[_leg_at(tracked.legs, idx)]
             if idx in tracked.standby or not leg.ready.is_set() or leg.key is None or not tracked.nominal:
                 continue
@@ -153,6 +156,10 @@ class PathControl:
     def _fetch(self, legs: list[Leg]) -> None:
         for leg in legs:
             if leg.ready.is_set():
+                continue
+            if self._closed.is_set():
+                leg.error = "the gateway is closing"
+                leg.ready.set()
                 continue
             key = new_id("leg")
             try:
@@ -209,10 +216,12 @@ class PathControl:
             info = self._retime_running(tracked, run, 0.0)
         except _AtEnd:
             result = run.wait(self.stop_timeout)
-            return {"stopped": True, "mode": "path", "was_running": True, "execution_id": tracked.execution_id,
-                    "resumable": False, "message": "the motion was at its end",
+            return {"stopped": result is not None, "mode": "path", "was_running": True,
+                    "execution_id": tracked.execution_id, "resumable": False, "message": "the motion was at its end",
                     **({} if result is None or result.completed else {"fault": result.cause.message})}
-        except _NoRetiming as exc:
+        except Exception as exc:  # noqa: BLE001 - whatever failed, the arm stops: the quick way
+            if not isinstance(exc, _NoRetiming):
+                log.exception("path stop failed; quick stop instead")
             ok = self.motion.stop(self.stop_timeout)
             return {"stopped": ok, "mode": "quick", "was_running": True, "execution_id": tracked.execution_id,
                     "message": f"quick stop instead of a path stop: {exc}"}
@@ -224,7 +233,7 @@ class PathControl:
         at_end = info["leg"] == len(tracked.legs) - 1 and info["s_stop"] >= float(leg.samples.s[-1])
         resumable = result.completed and not at_end
         with self._lock:
-            if resumable:
+            if resumable and self._tracked is tracked:  # not if another execution began meanwhile
                 self._resumable = Resumable(tracked.execution_id, tracked.legs, info["leg"], info["s_stop"],
                                             tracked.factor)
         extra = {} if result.completed else {"message": f"the stop was cut short: {result.cause.message}"}
@@ -311,7 +320,7 @@ class PathControl:
             kept = [i for i in list(tracked.standby) if now <= i <= now + ahead] \
                 if factor == 0.0 and tracked.nominal else []
             ready = bool(kept)
-            after = min(min(kept) if ready else now + ahead, run.prepared.n_samples - 1)
+            after = min(max(min(kept) if ready else now + ahead, now, 0), run.prepared.n_samples - 1)
             index = _leg_at(tracked.legs, after)
             leg = tracked.legs[index]
             traj = run.prepared.trajectory
@@ -331,7 +340,12 @@ class PathControl:
             joined = _join(parts)
             if factor == 0.0:
                 self.motion.mark_path_stop(tracked.execution_id, float(tail.s[-1]))
-            req = self.motion.loop.splice(run, after, joined, wait=False)
+            try:
+                req = self.motion.loop.splice(run, after, joined, wait=False)
+            except BaseException:
+                if factor == 0.0:
+                    self.motion.mark_path_stop(tracked.execution_id, None)
+                raise
             spent = time.perf_counter() - t0  # re-timing and hand-over; the loop takes it at its next cycle
             if not ready:
                 self.estimate = 0.7 * self.estimate + 0.3 * spent
@@ -369,8 +383,11 @@ class PathControl:
         return max(1, math.ceil((need - room) / self.period))
 
     def _wait_ready(self, leg: Leg, factor: float) -> None:
-        if not leg.ready.wait(self.data_timeout):
-            raise _NoRetiming(f"re-timing data not ready after {self.data_timeout:g} s")
+        """A stop waits up to ``data_timeout`` for the leg's data; an override at most ``OVERRIDE_WAIT`` (it shares
+        the stop lane: a stop behind it must not wait long)."""
+        wait = self.data_timeout if factor == 0.0 else min(OVERRIDE_WAIT, self.data_timeout)
+        if not leg.ready.wait(wait):
+            raise _NoRetiming(f"re-timing data not ready after {wait:g} s; try again")
         if leg.key is None:
             raise _NoRetiming(leg.error or "no re-timing data")
 

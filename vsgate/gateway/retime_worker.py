@@ -143,7 +143,10 @@ def _serve(conn) -> None:
     local = LocalRetimers()
     while True:
         if local.pending and not conn.poll(0):
-            local.precompute_one()
+            try:
+                local.precompute_one()
+            except Exception:  # noqa: BLE001 - that stop is computed on request, which then says why
+                pass
             continue
         try:
             msg = conn.recv()
@@ -166,6 +169,7 @@ class RetimeWorker:
         self.timeout = timeout
         self._ctx = multiprocessing.get_context("spawn")
         self._lock = threading.Lock()
+        self._closed = False
         self._start()
 
     def _start(self) -> None:
@@ -175,7 +179,11 @@ class RetimeWorker:
         child.close()
 
     def _call(self, *msg):
+        if self._closed:
+            raise VsgateError("the re-timing process is shut down")
         with self._lock:
+            if self._closed:
+                raise VsgateError("the re-timing process is shut down")
             try:
                 self._conn.send(msg)
                 if not self._conn.poll(self.timeout):
@@ -217,6 +225,7 @@ class RetimeWorker:
         return self._call("ping")
 
     def close(self) -> None:
+        self._closed = True
         with self._lock:
             try:
                 self._conn.send(None)
