@@ -6,8 +6,24 @@ import threading
 import time
 
 import numpy as np
+import pytest
+
+from vsgate.profile import load_profile
 
 END_KINDS = ("finished", "stopped", "fault")
+
+
+# the fixtures of the ur10 gateway tests (imported by name into their modules)
+@pytest.fixture(scope="module")
+def profile():
+    return load_profile("ur10")
+
+
+@pytest.fixture
+def rig(profile, make_gateway_rig):
+    """(gateway, client, motion) of a ur10 gateway on simulated drives (tests/conftest.py)."""
+    with make_gateway_rig(profile) as r:
+        yield r
 
 
 def actual_q(client) -> np.ndarray:

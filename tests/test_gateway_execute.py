@@ -8,21 +8,11 @@ import time
 import numpy as np
 import pytest
 
+from gateway_helpers import profile, rig  # noqa: F401 - the ur10 gateway fixtures
 from gateway_helpers import actual_q, joint_request, wait_end
 from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import loopback_endpoint
 from vsgate.gateway.loop_motion import open_drive_side
-from vsgate.profile import load_profile
-
-@pytest.fixture(scope="module")
-def profile():
-    return load_profile("ur10")
-
-
-@pytest.fixture
-def rig(profile, make_gateway_rig):
-    with make_gateway_rig(profile) as r:
-        yield r
 
 
 def request_from(q0, q1, **extra) -> dict:

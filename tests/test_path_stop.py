@@ -8,19 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from gateway_helpers import profile, rig  # noqa: F401 - the ur10 gateway fixtures
 from gateway_helpers import actual_q, fresh_state, joint_request, latched_rad, off_line, wait_end, wait_progress
 from vsgate.gateway.client import GatewayError
-from vsgate.profile import load_profile
-
-@pytest.fixture(scope="module")
-def profile():
-    return load_profile("ur10")
-
-
-@pytest.fixture
-def rig(profile, make_gateway_rig):
-    with make_gateway_rig(profile) as r:
-        yield r
 
 
 def slow_request(q0, q1) -> dict:

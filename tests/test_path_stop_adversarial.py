@@ -11,24 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway_helpers import (END_KINDS, actual_q, fresh_state, assert_within_limits, events_until_end, joint_request, latched_rad,
-                             mark, off_polyline, run_in_thread, settled_q, wait_end, wait_progress, wait_state)
+from gateway_helpers import profile, rig  # noqa: F401 - the ur10 gateway fixtures
+from gateway_helpers import (END_KINDS, actual_q, assert_within_limits, events_until_end, fresh_state, joint_request,
+                             latched_rad, mark, off_polyline, run_in_thread, settled_q, wait_end, wait_progress,
+                             wait_state)
 from vsgate.gateway.client import GatewayError
-from vsgate.profile import load_profile
-
-
-@pytest.fixture(scope="module")
-def profile():
-    return load_profile("ur10")
-
-
-@pytest.fixture
-def rig(profile, make_gateway_rig):
-    with make_gateway_rig(profile) as r:
-        yield r
-
-
-
 
 
 # --------------------------------------------------------------------------- approach leg
@@ -237,9 +224,7 @@ def test_a_quick_stop_of_a_resumed_motion_leaves_nothing_to_resume(rig, profile)
     assert wait_state(client, lambda s: s["execution"] is None)["resumable"] is None
     with pytest.raises(GatewayError, match="not enabled|nothing to resume"):
         client.resume()
-    client.enable()
-    with pytest.raises(GatewayError, match="nothing to resume"):
-        client.resume()
+    assert_nothing_to_resume(client)
 
 
 # --------------------------------------------------------------------------- override
@@ -506,6 +491,13 @@ def test_resume_with_fields_is_refused_and_nothing_moves(rig, profile):
 
 # --------------------------------------------------------------------------- faults and races
 
+def assert_nothing_to_resume(client) -> None:
+    """After enable (a quick stop or fault left the drives stopped), resume is refused: nothing to resume."""
+    client.enable()
+    with pytest.raises(GatewayError, match="nothing to resume"):
+        client.resume()
+
+
 def path_stop_under_way(client, motion):
     """A full-speed motion from where the arm stands, and a path stop sent from a thread at 45 %: returns once
     the loop has the re-timed rest (accepted execute reply, the stop's thread and its reply box)."""
@@ -538,9 +530,7 @@ def test_a_drive_fault_during_a_path_stop_quick_stops_is_reported_and_leaves_not
         assert reply["mode"] == "quick" or reply["stopped"] is False, reply
     state = wait_state(client, lambda s: s["execution"] is None)
     assert state["resumable"] is None and state["fault"]
-    client.enable()
-    with pytest.raises(GatewayError, match="nothing to resume"):
-        client.resume()
+    assert_nothing_to_resume(client)
 
 
 def test_a_path_stop_racing_the_start_of_an_execute_is_not_lost(rig, profile, monkeypatch):
@@ -691,9 +681,7 @@ def test_a_quick_stop_during_a_path_stop_wins_and_leaves_nothing_to_resume(rig, 
     assert box["value"].get("resumable") is not True, box["value"]
     state = wait_state(client, lambda s: s["execution"] is None)
     assert state["resumable"] is None
-    client.enable()
-    with pytest.raises(GatewayError, match="nothing to resume"):
-        client.resume()
+    assert_nothing_to_resume(client)
 
 
 def test_a_path_stop_racing_a_resume_is_not_lost(rig, profile, monkeypatch):

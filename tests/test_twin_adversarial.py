@@ -14,36 +14,25 @@ import shutil
 import can
 import numpy as np
 import pytest
-import yaml
 from canopen.sdo import SdoAbortedError
 
-from drivers.cia402_objects import DEFAULT_EDS, FOREIGN_EDS, RPDO1_STRUCT, Cia402State
-from drivers.master import Cia402Master
+from drivers.cia402_objects import DEFAULT_EDS, FOREIGN_EDS, Cia402State
 from drivers.sim.arm import SimArm
 from drivers.sim.cascade import LoopTuning
-from drivers.sim.clock import Lockstep, ManualClock
+from drivers.sim.clock import Lockstep
 from drivers.sim.dynamics import ArmDynamics, Payload
 from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import DriveError, ProfileError, RequestError
 from vsgate.planner.samples import SampledTrajectory
-from vsgate.profile import PROFILES_DIR, load_profile
+from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
+from sim_helpers import Rig, profile_copy
 
 _channels = itertools.count()
 FOLLOWING_ERROR_EMCY = 0x8611
 
 
 # --------------------------------------------------------------------------- helpers
-
-def profile_copy(tmp_path, edit) -> str:
-    """ur10.yaml + URDF copied to tmp_path with ``edit(data)`` applied; returns the YAML path."""
-    shutil.copy(PROFILES_DIR / "ur10.urdf", tmp_path / "ur10.urdf")
-    data = yaml.safe_load((PROFILES_DIR / "ur10.yaml").read_text())
-    edit(data)
-    path = tmp_path / "ur10.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
-
 
 def stripped_eds(tmp_path, *indices: str) -> str:
     """vsgate's EDS with the object sections ``indices`` (e.g. "6072") removed; returns the file name."""
@@ -54,39 +43,6 @@ def stripped_eds(tmp_path, *indices: str) -> str:
     name = "vsgate-without-" + "-".join(indices) + ".eds"
     (tmp_path / name).write_text(text)
     return name
-
-
-class Rig:
-    """Twin drives + master on one virtual bus, manual clock, one servo period per :meth:`cycle`."""
-
-    def __init__(self, profile, *, twin=None, initial=None, model="twin"):
-        self.profile = profile
-        channel = f"test-twin-adv-{next(_channels)}"
-        self.clock = ManualClock(50.0)
-        ticker = Lockstep(self.clock)
-        self.arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=self.clock, model=model,
-                          twin=twin, initial_positions=initial)
-        self.master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile, clock=self.clock,
-                                   sleep=ticker, timeout=5.0, sdo_timeout=1.0)
-        ticker.attach_master(self.master)
-        self.master.connect()
-        self.arm.start()
-        ticker.attach_arm(self.arm)
-
-    def cycle(self, q):
-        """RPDO1 (controlword 0x0F, target q rad) to every drive, SYNC, wait until every drive acted."""
-        count = self.arm.drives[-1].sync_count
-        for m, qi in zip(self.profile.drives, q):
-            self.master.network.send_message(0x200 + m.node_id, RPDO1_STRUCT.pack(0x0F, int(m.to_counts(qi))))
-        self.master.network.send_message(0x80, b"")
-        assert all(d.wait_until(lambda s: s.sync_count > count, 2.0) for d in self.arm.drives)
-        self.clock.advance(self.profile.servo_period)
-        self.master.tick()
-
-    def close(self):
-        self.master.close()
-        self.arm.close()
-        self.master.bus.shutdown()
 
 
 @pytest.fixture

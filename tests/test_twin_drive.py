@@ -12,29 +12,18 @@ import shutil
 import can
 import numpy as np
 import pytest
-import yaml
 
 from drivers.cia402_objects import FOREIGN_EDS, Cia402State
-from drivers.master import Cia402Master
 from drivers.sim.arm import SimArm
 from drivers.sim.clock import Lockstep, ManualClock
 from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import ProfileError
 from vsgate.planner.samples import SampledTrajectory
-from vsgate.profile import PROFILES_DIR, load_profile
+from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
+from sim_helpers import Rig, profile_copy
 
 _channels = itertools.count()
-
-
-def profile_copy(tmp_path, edit) -> str:
-    """ur10.yaml (and its URDF) copied to tmp_path with ``edit(data)`` applied; returns the YAML path."""
-    shutil.copy(PROFILES_DIR / "ur10.urdf", tmp_path / "ur10.urdf")
-    data = yaml.safe_load((PROFILES_DIR / "ur10.yaml").read_text())
-    edit(data)
-    path = tmp_path / "ur10.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
 
 
 def test_drive_section_bandwidths_and_eds_with_defaults(tmp_path):
@@ -68,34 +57,19 @@ def test_drive_section_errors_name_the_key(tmp_path, change, key):
 
 
 
-def pair(profile, *, eds_joint: int | None = None, tmp_path=None):
+def pair(profile, *, eds_joint: int | None = None) -> Rig:
     """Simulated twin drives + master on one virtual bus; joint ``eds_joint`` (if any) on the foreign EDS,
     named in the profile's drive section (both sides read it from there)."""
     if eds_joint is not None:
         drives = list(profile.drives)
         drives[eds_joint] = dataclasses.replace(drives[eds_joint], eds=FOREIGN_EDS)
         profile = dataclasses.replace(profile, drives=tuple(drives))
-    channel = f"test-twin-drive-{next(_channels)}"
-    clock = ManualClock(10.0)
-    ticker = Lockstep(clock)
-    arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=clock, model="twin")
-    master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile, clock=clock, sleep=ticker,
-                          timeout=5.0, sdo_timeout=1.0)
-    ticker.attach_master(master)
-    master.connect()
-    arm.start()
-    ticker.attach_arm(arm)
-    return profile, arm, master
-
-
-def close(arm, master):
-    master.close()
-    arm.close()
-    master.bus.shutdown()
+    return Rig(profile, clock_start=10.0)
 
 
 def test_master_writes_max_torque_and_the_twin_motor_obeys_it(caplog):
-    profile, arm, master = pair(load_profile("ur10"), eds_joint=3)
+    bench = pair(load_profile("ur10"), eds_joint=3)
+    profile, arm, master = bench.profile, bench.arm, bench.master
     try:
         with caplog.at_level("WARNING", logger="drivers.cia402"):
             master.boot()
@@ -120,7 +94,7 @@ def test_master_writes_max_torque_and_the_twin_motor_obeys_it(caplog):
         master.enable()
         assert all(d.state is Cia402State.OPERATION_ENABLED for d in arm.drives)
     finally:
-        close(arm, master)
+        bench.close()
 
 
 def test_weak_motor_stays_below_a_generous_max_torque():

@@ -1,0 +1,60 @@
+"""Helpers of the simulated-drive tests: a copy of a shipped profile with edits, and simulated drives + the
+real canopen master on one python-can virtual bus, paced by a manual clock (one servo period per cycle)."""
+from __future__ import annotations
+
+import itertools
+import shutil
+
+import can
+import yaml
+
+from drivers.cia402_objects import RPDO1_STRUCT
+from drivers.master import Cia402Master
+from drivers.sim.arm import SimArm
+from drivers.sim.clock import Lockstep, ManualClock
+from vsgate.profile import PROFILES_DIR
+
+_channels = itertools.count()
+
+
+def profile_copy(tmp_path, edit) -> str:
+    """ur10.yaml + URDF copied to tmp_path with ``edit(data)`` applied; returns the YAML path."""
+    shutil.copy(PROFILES_DIR / "ur10.urdf", tmp_path / "ur10.urdf")
+    data = yaml.safe_load((PROFILES_DIR / "ur10.yaml").read_text())
+    edit(data)
+    path = tmp_path / "ur10.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+class Rig:
+    """Twin drives + master on one virtual bus, manual clock, one servo period per :meth:`cycle`."""
+
+    def __init__(self, profile, *, twin=None, initial=None, model="twin", clock_start: float = 50.0):
+        self.profile = profile
+        channel = f"test-sim-{next(_channels)}"
+        self.clock = ManualClock(clock_start)
+        ticker = Lockstep(self.clock)
+        self.arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=self.clock, model=model,
+                          twin=twin, initial_positions=initial)
+        self.master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile, clock=self.clock,
+                                   sleep=ticker, timeout=5.0, sdo_timeout=1.0)
+        ticker.attach_master(self.master)
+        self.master.connect()
+        self.arm.start()
+        ticker.attach_arm(self.arm)
+
+    def cycle(self, q):
+        """RPDO1 (controlword 0x0F, target q rad) to every drive, SYNC, wait until every drive acted."""
+        count = self.arm.drives[-1].sync_count
+        for m, qi in zip(self.profile.drives, q):
+            self.master.network.send_message(0x200 + m.node_id, RPDO1_STRUCT.pack(0x0F, int(m.to_counts(qi))))
+        self.master.network.send_message(0x80, b"")
+        assert all(d.wait_until(lambda s: s.sync_count > count, 2.0) for d in self.arm.drives)
+        self.clock.advance(self.profile.servo_period)
+        self.master.tick()
+
+    def close(self):
+        self.master.close()
+        self.arm.close()
+        self.master.bus.shutdown()
