@@ -58,3 +58,13 @@ class Rig:
         self.master.close()
         self.arm.close()
         self.master.bus.shutdown()
+
+
+def quintic(q0, delta, period: float, duration: float = 0.4):
+    """Joint positions (n, dof) rad of a rest-to-rest quintic from q0 by delta, one sample every ``period`` s."""
+    import numpy as np
+
+    n = int(round(duration / period)) + 1
+    s = np.linspace(0.0, 1.0, n)
+    s = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return q0 + np.outer(s, delta)

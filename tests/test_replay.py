@@ -27,19 +27,13 @@ from vsgate.recording.reader import read_recording, write_plan_npz
 from vsgate.recording.writer import RecordingStore
 from vsgate.replay.prepare import retime
 from vsgate.planner.samples import SampledTrajectory
+from sim_helpers import quintic
 
 _channels = itertools.count()
 DELTA = np.array([0.3, -0.2, 0.25, 0.4, -0.3, 0.5])
 SETTLE = 5  # the streamer's settle cycles
 STOPPED = (Cia402State.QUICK_STOP_ACTIVE, Cia402State.SWITCH_ON_DISABLED, Cia402State.FAULT_REACTION_ACTIVE,
            Cia402State.FAULT)
-
-
-def quintic(q0, delta, period: float, duration: float = 0.4) -> np.ndarray:
-    n = int(round(duration / period)) + 1
-    s = np.linspace(0.0, 1.0, n)
-    s = 10 * s**3 - 15 * s**4 + 6 * s**5
-    return q0 + np.outer(s, delta)
 
 
 @pytest.fixture(scope="module")

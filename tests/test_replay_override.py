@@ -32,16 +32,10 @@ from vsgate.replay.override import (Recorded, fd_acceleration, identity, parse_f
                                     warp_tail)
 from vsgate.replay.prepare import prepare
 from vsgate.streaming.checks import counts_to_rad, rounding_acceleration, to_counts
+from sim_helpers import quintic
 
 _channels = itertools.count()
 SETTLE = 5
-
-
-def quintic(q0, delta, period: float, duration: float = 0.4) -> np.ndarray:
-    n = int(round(duration / period)) + 1
-    s = np.linspace(0.0, 1.0, n)
-    s = 10 * s**3 - 15 * s**4 + 6 * s**5
-    return q0 + np.outer(s, delta)
 
 
 @pytest.fixture(scope="module")
