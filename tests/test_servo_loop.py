@@ -389,8 +389,8 @@ def test_a_bug_in_the_loop_quick_stops_reports_and_then_the_loop_goes_silent(rig
         rig.clock.advance(rig.profile.servo_period)
         rig.arm.tick()
     assert rig.loop.syncs_sent == syncs
-    for d in rig.arm:
-        assert d.state in STOPPED_SIM_STATES
+    for d in rig.arm:  # the quick stop frames reach each drive through its own notifier thread: eventually
+        assert d.wait_until(lambda s: s.state in STOPPED_SIM_STATES, 5.0), f"node {d.node_id} still {d.state}"
 
 
 def test_failing_recorder_does_not_stop_the_frames(rig):
