@@ -33,10 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.optimize import linprog
 
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
+from vsgate.planner.jerk_lp import make_lp
 from vsgate.planner.jerk_grid import on_grid, refine, sub_grid, sub_rows
 from vsgate.planner.jerk_rows import PointMap, RowSet, jerk_rows, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
@@ -211,21 +211,21 @@ class ThirdOrder:
         active = near if active is None else near | active
         w = 0.5 * (self.h[:-1] + self.h[1:]) / np.maximum(x0[1:-1], 1e-300) ** 1.5
         cost = np.concatenate([np.zeros(self.N - 1), -w / w.max()])
-        bounds = [(None, None)] * (self.N - 1) + [(0.0, float(v)) for v in x_upper[1:-1]]
-        for col, bound in self.end_bounds:
-            bounds[col] = bound
+        lb = np.concatenate([np.full(self.N - 1, -np.inf), np.zeros(self.N - 1)])
+        ub = np.concatenate([np.full(self.N - 1, np.inf), x_upper[1:-1]])
+        for col, (lo, hi) in self.end_bounds:
+            lb[col], ub[col] = lo, hi
+        A, b = rows.matrix(active, self.nv)
+        lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, sparse.vstack([A, self.end_rows[0]]),
+                     np.concatenate([b, self.end_rows[1]]))
         for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
-            A, b = rows.matrix(active, self.nv)
-            res = linprog(cost, A_ub=sparse.vstack([A, self.end_rows[0]]), b_ub=np.concatenate([b, self.end_rows[1]]),
-                          A_eq=self.A_eq, b_eq=self.b_eq, bounds=bounds, method="highs-ds",
-                          options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10})
-            if res.status != 0:
-                raise InfeasibleError(f"jerk-limited profile: the LP failed ({res.message})")
-            violated = (rows.excess(res.x) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
+            z = lp.solve()
+            violated = (rows.excess(z) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
             if not violated.any():
                 break
-            active |= self._spread(rows, violated)
-        z = res.x
+            new = self._spread(rows, violated) & ~active
+            lp.add(*rows.matrix(new, self.nv))  # re-solved from the last basis (jerk_lp)
+            active |= new
         return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
                 np.concatenate([[0.0], z[: self.N - 1], [0.0]]), active)
 

@@ -1,0 +1,112 @@
+"""The jerk stage's LP solver: one HiGHS model kept across cutting-plane rounds (``vsgate.planner.jerk``).
+
+min c·z subject to A_eq·z = b_eq, A·z ≤ b and column bounds, where rows of A are added round by round
+(cutting planes). ``scipy.optimize.linprog`` builds and solves a new model every call; here the model
+stays loaded and each added batch of rows is re-solved by HiGHS's dual simplex from the last optimal
+basis (the added rows' slacks start basic: still dual feasible, a few pivots away from optimal), so a
+cutting round costs a fraction of the first solve. A basis from an earlier model with the same rows and
+columns in the same order (the next re-linearization) can be handed in as a start too.
+
+The model is HiGHS through scipy's own bindings (``scipy.optimize._highspy._core``, the module
+``linprog(method="highs")`` itself uses; no separate ``highspy`` package is installed). Those are not
+public API: if they are missing or differ, ``LinprogLp`` solves the same problem by ``linprog`` every
+round, with the same tolerances. Units are whatever the caller's rows carry (the jerk LP: s̈ and ṡ²).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.optimize import linprog
+
+from vsgate.errors import InfeasibleError
+
+try:  # scipy's private HiGHS bindings (see the module docstring)
+    from scipy.optimize._highspy import _core as _hc
+    _HAVE_HIGHS = all(hasattr(_hc._Highs, m) for m in ("passModel", "addRows", "run", "getSolution", "getBasis",
+                                                        "setBasis", "setOptionValue", "getModelStatus"))
+except Exception:  # pragma: no cover - depends on the scipy build
+    _hc, _HAVE_HIGHS = None, False
+
+#: primal and dual feasibility tolerances of every solve (as the jerk LP always used)
+TOLERANCE = 1e-10
+
+
+class HighsLp:
+    """One HiGHS LP, rows added by ``add`` and re-solved warm (see the module docstring)."""
+
+    def __init__(self, cost: np.ndarray, lb: np.ndarray, ub: np.ndarray, A_eq: sparse.spmatrix, b_eq: np.ndarray,
+                 A: sparse.spmatrix, b: np.ndarray, basis=None):
+        self.n = len(cost)
+        h = self.highs = _hc._Highs()
+        for key, val in (("output_flag", False), ("presolve", "off"), ("solver", "simplex"),
+                         ("primal_feasibility_tolerance", TOLERANCE), ("dual_feasibility_tolerance", TOLERANCE),
+                         ("threads", 1), ("simplex_dual_edge_weight_strategy", 1)):
+            h.setOptionValue(key, val)
+        M = sparse.vstack([sparse.csr_matrix(A_eq), sparse.csr_matrix(A)]).tocsc()
+        lp = _hc.HighsLp()
+        lp.num_col_, lp.num_row_ = self.n, M.shape[0]
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = self.n, M.shape[0]
+        lp.a_matrix_.format_ = _hc.MatrixFormat.kColwise
+        lp.col_cost_ = np.asarray(cost, float)
+        lp.col_lower_, lp.col_upper_ = _finite(lb), _finite(ub)
+        lp.row_lower_ = np.concatenate([b_eq, np.full(len(b), -_hc.kHighsInf)])
+        lp.row_upper_ = np.concatenate([b_eq, b]).astype(float)
+        lp.a_matrix_.start_, lp.a_matrix_.index_ = M.indptr.astype(np.int32), M.indices.astype(np.int32)
+        lp.a_matrix_.value_ = M.data.astype(float)
+        h.passModel(lp)
+        if basis is not None:
+            h.setBasis(basis)
+
+    def add(self, A: sparse.spmatrix, b: np.ndarray) -> None:
+        """Rows A·z ≤ b (a CSR matrix over the model's columns)."""
+        A = sparse.csr_matrix(A)
+        self.highs.addRows(A.shape[0], np.full(A.shape[0], -_hc.kHighsInf), np.asarray(b, float), A.nnz,
+                           A.indptr[:-1].astype(np.int32), A.indices.astype(np.int32), A.data.astype(float))
+
+    def solve(self) -> np.ndarray:
+        """The optimal z; InfeasibleError unless HiGHS reports an optimum."""
+        self.highs.run()
+        status = self.highs.getModelStatus()
+        if status != _hc.HighsModelStatus.kOptimal:
+            raise InfeasibleError(f"jerk-limited profile: the LP failed ({self.highs.modelStatusToString(status)})")
+        return np.array(self.highs.getSolution().col_value)
+
+    def basis(self):
+        """The last optimal basis (a start for a model with the same columns and rows in the same order)."""
+        return self.highs.getBasis()
+
+
+class LinprogLp:
+    """The same interface by ``scipy.optimize.linprog`` (HiGHS dual simplex), a cold solve every round."""
+
+    def __init__(self, cost, lb, ub, A_eq, b_eq, A, b, basis=None):
+        self.cost, self.A_eq, self.b_eq = cost, A_eq, b_eq
+        self.bounds = [(None if not np.isfinite(lo) else float(lo), None if not np.isfinite(hi) else float(hi))
+                       for lo, hi in zip(lb, ub)]
+        self.A, self.b = [A], [np.asarray(b, float)]
+
+    def add(self, A, b) -> None:
+        self.A.append(A)
+        self.b.append(np.asarray(b, float))
+
+    def solve(self) -> np.ndarray:
+        res = linprog(self.cost, A_ub=sparse.vstack(self.A), b_ub=np.concatenate(self.b), A_eq=self.A_eq,
+                      b_eq=self.b_eq, bounds=self.bounds, method="highs-ds",
+                      options={"primal_feasibility_tolerance": TOLERANCE, "dual_feasibility_tolerance": TOLERANCE})
+        if res.status != 0:
+            raise InfeasibleError(f"jerk-limited profile: the LP failed ({res.message})")
+        return res.x
+
+    def basis(self):
+        return None
+
+
+def _finite(v: np.ndarray) -> np.ndarray:
+    """Bounds with ±inf as HiGHS's infinity."""
+    v = np.asarray(v, float)
+    return np.clip(v, -_hc.kHighsInf, _hc.kHighsInf)
+
+
+def make_lp(*args, **kwargs) -> HighsLp | LinprogLp:
+    """A ``HighsLp`` where scipy's HiGHS bindings are usable, else a ``LinprogLp`` (same arguments)."""
+    return HighsLp(*args, **kwargs) if _HAVE_HIGHS else LinprogLp(*args, **kwargs)
