@@ -204,7 +204,8 @@ def plan(request: dict | str | bytes | PlanRequest) -> Plan:
         problem = program_problem(req, profile)
     else:
         path = build_path(req, profile)
-        problem = Problem(profile, path, build_constraints(req, profile), req.grid, build_jerk(req, profile))
+        problem = Problem(profile, path, build_constraints(req, profile), req.grid, build_jerk(req, profile),
+                          jerk_method=req.method.jerk)
     t_path = time.perf_counter()
     return solve_problem(problem, req, timings={"request": t_req - t0, "path": t_path - t_req}, t0=t0)
 
@@ -275,7 +276,8 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "repair_rounds": rounds,
         "override": req.override,
         "compute_time": timings,
-        "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds},
+        "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds,
+                                                     "method": problem.jerk_method},
         "peak_utilization": peaks,
         "peak": float(max(max(v) for v in peaks.values())),
         **problem.describe(timed, samples),

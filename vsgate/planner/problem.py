@@ -12,7 +12,7 @@ import numpy as np
 
 from vsgate.planner.constraints import JointTorqueConstraint, Rows
 from vsgate.planner.grid_rows import grid_rows
-from vsgate.planner.jerk import ThirdOrder
+from vsgate.planner.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.paths import Path
 from vsgate.planner.sinking import VelocitySinking
 from vsgate.profile import Profile
@@ -27,13 +27,14 @@ class Problem:
     constraints: list
     grid: int
     jerk: np.ndarray | None = None  # (dof,) rad/s³ (inf: no limit on that joint); None: second order
+    jerk_method: str = "reduced"  # the jerk stage's method (JerkOptions.method): "reduced" | "lp"
 
     def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
         """The jerk stage on the same rows, or None without jerk limits."""
         if self.jerk is None:
             return None
         kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
-        return ThirdOrder(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
+        return ThirdOrder(self.path, s, rows, mid, self.jerk, JerkOptions(method=self.jerk_method), kinematic=kinematic)
 
     @property
     def torque(self) -> JointTorqueConstraint:

@@ -21,7 +21,8 @@ Schema (see README.md for examples)::
       "override": 1.0,                               # speed override, 0.01 … 1: f × the time-optimal speed
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
                  "sinking": "exact" | "step", "sink_step": 0.005,
-                 "discretization": "interpolation" | "collocation", "pmv": "full" | "paper"}
+                 "discretization": "interpolation" | "collocation", "pmv": "full" | "paper",
+                 "jerk": "reduced" | "lp"}                     # the jerk stage, with jerk limits
     }
 """
 from __future__ import annotations
@@ -45,7 +46,7 @@ PATH_FIELDS = {
     "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
     "program": PROGRAM_FIELDS,
 }
-METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv"}
+METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv", "jerk"}
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ class PlanRequest:
                        "torque_scale": self.torque_scale, "jerk_scale": self.jerk_scale},
             "servo_period": self.servo_period, "friction": self.friction, "override": self.override,
             "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
-                       "discretization": m.discretization, "pmv": m.pmv},
+                       "discretization": m.discretization, "pmv": m.pmv, "jerk": m.jerk},
             "label": self.label,
         }
 
@@ -157,7 +158,8 @@ def _parse_method(m: Any) -> VsOptions:
         _fail("method.variant", f"must be \"exact\" or \"paper\", got {variant!r}")
     opts = VsOptions.paper() if variant == "paper" else VsOptions()
     for key, allowed in (("atc", ("exact", "scan")), ("sinking", ("exact", "step")),
-                         ("discretization", ("interpolation", "collocation")), ("pmv", ("full", "paper"))):
+                         ("discretization", ("interpolation", "collocation")), ("pmv", ("full", "paper")),
+                         ("jerk", ("reduced", "lp"))):
         if key in m:
             if m[key] not in allowed:
                 _fail(f"method.{key}", f"must be one of {', '.join(allowed)}, got {m[key]!r}")

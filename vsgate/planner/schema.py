@@ -90,7 +90,9 @@ def _method() -> dict:
                     "scan_levels": {"type": "integer", "minimum": 2, "maximum": 100_000},
                     "sinking": {"enum": ["exact", "step"]},
                     "sink_step": _num("fraction of ṡ per iteration", minimum=1e-4, exclusiveMaximum=0.5),
-                    "discretization": {"enum": ["interpolation", "collocation"]}, "pmv": {"enum": ["full", "paper"]}})
+                    "discretization": {"enum": ["interpolation", "collocation"]}, "pmv": {"enum": ["full", "paper"]},
+                    "jerk": {"enum": ["reduced", "lp"],
+                             "description": "the jerk stage (profiles with jerk limits): the LP on a sub-grid or on the whole grid"}})
 
 
 def request_schema() -> dict:

@@ -57,6 +57,9 @@ class VsOptions:
     refine_tolerance: float = 1e-4  # stop re-splitting once a round gains less than this (relative duration)
     max_iterations: int = 100_000
     backend: str = "auto"  # "auto" (C kernel when built) | "c" | "python" (the reference)
+    #: the jerk stage's method where the profile has jerk limits (``vsgate.planner.jerk.JerkOptions.method``):
+    #: "reduced" (the LP on a sub-grid) | "lp" (the LP on the whole grid); no effect on second-order plans
+    jerk: str = "reduced"
 
     @classmethod
     def paper(cls) -> "VsOptions":
