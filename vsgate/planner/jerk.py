@@ -83,6 +83,14 @@ class JerkOptions:
 
 
 @dataclass
+class LpStart:
+    """Where a round of the LP ended: its candidate rows in the model's order, and its optimal basis."""
+
+    order: np.ndarray
+    basis: object
+
+
+@dataclass
 class JerkProfile:
     """The jerk-limited grid profile: x = ṡ², u = s̈ at the grid points, and its timing."""
 
@@ -179,6 +187,17 @@ class ThirdOrder:
 
     def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowSet:
         """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
+        sets = [self._second_order(x_upper)]
+        for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
+            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end))
+        return RowSet.concat(sets)
+
+    def _second_order(self, x_upper: np.ndarray) -> RowSet:
+        """The rows that depend on x_upper only (second order, x ≤ bound between nodes), kept for the next
+        round on the same x_upper: only the jerk tangents move with x0."""
+        cached = getattr(self, "_second_cache", None)
+        if cached is not None and np.array_equal(cached[0], x_upper):
+            return cached[1]
         node, mid = self.points[0], self.points[2]
         seg = np.arange(self.N)
         sets = [second_order_rows(self.node_rows, node, node.ref(x_upper), seg > 0),
@@ -189,10 +208,9 @@ class ThirdOrder:
         one = np.ones((self.N, 1))
         inside = ((seg > 0) & (seg < self.N - 1))[:, None]
         sets.append(RowSet.of(mid, 0.0 * one, one, 0.0 * one, mid.ref(x_upper)[:, None], inside))  # x ≤ bound between nodes
-        for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
-            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end))
         out = RowSet.concat(sets)
         out.rhs[:n_second] -= ROW_MARGIN * np.abs(out.rhs[:n_second])
+        self._second_cache = (np.array(x_upper), out)
         return out
 
     def _reference(self, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
@@ -203,31 +221,44 @@ class ThirdOrder:
         return np.concatenate([u[1:-1], x[1:-1]])
 
     def _solve_once(self, x_upper: np.ndarray, x0: np.ndarray, z_ref: np.ndarray,
-                    active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The LP linearized at x0 by cutting planes from the rows near binding at z_ref (plus ``active``,
-        the previous round's rows: the candidates keep their order); returns (x, u, the rows it used)."""
+                    active: np.ndarray | None = None, start: LpStart | None = None):
+        """The LP linearized at x0 by cutting planes from the rows near binding at z_ref (plus ``active``, the
+        previous round's rows: the candidates keep their order); ``start``: an earlier round's rows and
+        basis on the same candidates, its rows first. Returns (x, u, the rows it used, its LpStart)."""
         rows = self.candidates(x_upper, x0)
         near = rows.excess(z_ref) > -NEAR
         active = near if active is None else near | active
+        order, basis = (np.zeros(0, int), None) if start is None else (start.order, start.basis)
+        active[order] = True
+        in_order = np.zeros(len(active), bool)
+        in_order[order] = True
+        order = np.concatenate([order, np.flatnonzero(active & ~in_order)])
+        cost, lb, ub = self._objective(x_upper, x0)
+        A, b = rows.take(order, self.nv)
+        lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, sparse.vstack([self.end_rows[0], A]),
+                     np.concatenate([self.end_rows[1], b]), basis=basis)
+        for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
+            z = lp.solve()
+            violated = (rows.excess(z) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
+            if not violated.any():
+                break
+            new = np.flatnonzero(self._spread(rows, violated) & ~active)
+            lp.add(*rows.take(new, self.nv))  # re-solved from the last basis (jerk_lp)
+            active[new] = True
+            order = np.concatenate([order, new])
+        self.last_start = LpStart(order, lp.basis())  # the next re-linearization starts there
+        return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
+                np.concatenate([[0.0], z[: self.N - 1], [0.0]]), active, self.last_start)
+
+    def _objective(self, x_upper: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cost, lower, upper bounds) of the LP linearized at x0: the travel-time gain Σ w_i·x_i, maximized."""
         w = 0.5 * (self.h[:-1] + self.h[1:]) / np.maximum(x0[1:-1], 1e-300) ** 1.5
         cost = np.concatenate([np.zeros(self.N - 1), -w / w.max()])
         lb = np.concatenate([np.full(self.N - 1, -np.inf), np.zeros(self.N - 1)])
         ub = np.concatenate([np.full(self.N - 1, np.inf), x_upper[1:-1]])
         for col, (lo, hi) in self.end_bounds:
             lb[col], ub[col] = lo, hi
-        A, b = rows.matrix(active, self.nv)
-        lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, sparse.vstack([A, self.end_rows[0]]),
-                     np.concatenate([b, self.end_rows[1]]))
-        for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
-            z = lp.solve()
-            violated = (rows.excess(z) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
-            if not violated.any():
-                break
-            new = self._spread(rows, violated) & ~active
-            lp.add(*rows.matrix(new, self.nv))  # re-solved from the last basis (jerk_lp)
-            active |= new
-        return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
-                np.concatenate([[0.0], z[: self.N - 1], [0.0]]), active)
+        return cost, lb, ub
 
     def _spread(self, rows: RowSet, violated: np.ndarray) -> np.ndarray:
         """The rows of each violated kind on the CUT_SPREAD segments either side: the dip below the MVC
@@ -249,9 +280,9 @@ class ThirdOrder:
             return self._solve_reduced(np.asarray(x_upper, dtype=float))
         best: JerkProfile | None = None
         x_upper = np.asarray(x_upper, dtype=float)
-        x0, z_ref, active = x_upper, self._reference(x_upper, None), None
+        x0, z_ref, active, start = x_upper, self._reference(x_upper, None), None, None
         for r in range(1, self.options.rounds + 1):
-            x, u, active = self._solve_once(x_upper, x0, z_ref, active)
+            x, u, active, start = self._solve_once(x_upper, x0, z_ref, active, start)
             try:
                 cand = JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), r)
             except ValueError as exc:
@@ -270,7 +301,8 @@ class ThirdOrder:
         for r in range(options.rounds):
             if prof.duration() <= (1.0 + options.relinearize) * t2:
                 break
-            x, u, _ = self._solve_once(x_upper, np.maximum(prof.x, 1e-3 * x_upper), self._reference(prof.x, prof.u))
+            x, u, _, _ = self._solve_once(x_upper, np.maximum(prof.x, 1e-3 * x_upper), self._reference(prof.x, prof.u),
+                                          start=getattr(self, "last_start", None))
             try:
                 cand = JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), prof.rounds + 1)
             except ValueError:

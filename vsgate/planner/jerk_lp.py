@@ -54,8 +54,8 @@ class HighsLp:
         lp.a_matrix_.start_, lp.a_matrix_.index_ = M.indptr.astype(np.int32), M.indices.astype(np.int32)
         lp.a_matrix_.value_ = M.data.astype(float)
         h.passModel(lp)
-        if basis is not None:
-            h.setBasis(basis)
+        if basis is not None and len(basis.col_status) == self.n and len(basis.row_status) <= M.shape[0]:
+            h.setBasis(_extended(basis, M.shape[0]))
 
     def add(self, A: sparse.spmatrix, b: np.ndarray) -> None:
         """Rows A·z ≤ b (a CSR matrix over the model's columns)."""
@@ -99,6 +99,17 @@ class LinprogLp:
 
     def basis(self):
         return None
+
+
+def _extended(basis, n_row: int):
+    """``basis`` with the slacks of rows beyond its own basic (rows added after it: still a basis)."""
+    if len(basis.row_status) == n_row:
+        return basis
+    out = _hc.HighsBasis()
+    out.col_status = list(basis.col_status)
+    out.row_status = list(basis.row_status) + [_hc.HighsBasisStatus.kBasic] * (n_row - len(basis.row_status))
+    out.valid = True
+    return out
 
 
 def _finite(v: np.ndarray) -> np.ndarray:

@@ -92,6 +92,13 @@ class RowSet:
         """lhs − rhs at z, relative to max(|rhs|, 1e-9)."""
         return ((self.vals * z[self.cols]).sum(1) - self.rhs) / np.maximum(np.abs(self.rhs), 1e-9)
 
+    def take(self, idx: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
+        """(A, b) of rows idx, in that order."""
+        A = sparse.csr_matrix((self.vals[idx].ravel(), self.cols[idx].ravel(), np.arange(0, 4 * len(idx) + 1, 4)),
+                              shape=(len(idx), n_var))
+        A.sum_duplicates()  # the end segments' rows repeat a column (PointMap.build); HiGHS wants each once
+        return A, self.rhs[idx]
+
     def matrix(self, sel: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
         n = int(sel.sum())
         A = sparse.csr_matrix((self.vals[sel].ravel(), (np.repeat(np.arange(n), 4), self.cols[sel].ravel())),
