@@ -2,8 +2,8 @@
  *
  * Segment inequalities, row-major (N segments x K rows):
  *     p2*x_i + p1*sqrt(x_i) + q2*x_{i+1} + q1*sqrt(x_{i+1}) <= W
- * These functions are the C twins of forward_pass / backward_pass / sink in vsgate/vs.py
- * (the Python versions are the reference and the fallback; tests compare both).
+ * These functions are the C twins of forward_pass / backward_pass (vsgate/planner/pmv.py) and sink
+ * (vsgate/planner/sink.py) (the Python versions are the reference and the fallback; tests compare both).
  * Built as a CPython extension module only so that setuptools compiles and installs it;
  * it is called through ctypes.
  */
@@ -38,116 +38,9 @@ static double max_x(double rho, double gamma, double delta) {
     return y * y;
 }
 
-/* Largest value of one end of a segment given the other end x_fixed: the inequalities read
- * f2*x_fixed + f1*sqrt(x_fixed) + g2*x_free + g1*sqrt(x_free) <= W. Forward: (f, g) = (p, q);
- * backward: (f, g) = (q, p). Rows with no budget left at x_free = 0 are the other end's to fix. */
-static double end_bound(int K, const double *f2, const double *f1, const double *g2, const double *g1,
-                        const double *W, double x_fixed, int viscous) {
-    double y_fixed = viscous ? sqrt(x_fixed) : 0.0, best = INFINITY;
-    for (int k = 0; k < K; k++) {
-        double rho = W[k] - f2[k] * x_fixed - f1[k] * y_fixed;
-        if (rho >= 0) {
-            double b = max_x(rho, g2[k], g1[k]);
-            if (b < best) best = b;
-        }
-    }
-    return best;
-}
-
-/* x (N+1) holds the cap on entry; x[0] = x0 is set by the caller. With stop_at_cap the
- * integration ends where it first meets the cap (the paper's V1), else it runs to the end. */
-int vs_forward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                    const double *W, int viscous, double *x, int stop_at_cap) {
-    for (int i = 0; i < N; i++) {
-        size_t o = (size_t)i * K;
-        double b = end_bound(K, p2 + o, p1 + o, q2 + o, q1 + o, W + o, x[i], viscous);
-        if (b < x[i + 1]) x[i + 1] = b;
-        else if (stop_at_cap) break;
-    }
-    return 0;
-}
-
-int vs_backward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-                     const double *W, int viscous, double *x, int stop_at_cap) {
-    for (int i = N - 1; i >= 0; i--) {
-        size_t o = (size_t)i * K;
-        double b = end_bound(K, q2 + o, q1 + o, p2 + o, p1 + o, W + o, x[i + 1], viscous);
-        if (b < x[i]) x[i] = b;
-        else if (stop_at_cap) break;
-    }
-    return 0;
-}
-
-/* Exact sinking, Jacobi iterations over the active segments.
- * Returns 0 on success, 1 if a violated row cannot be fixed by lowering (stuck_* set),
- * 2 if max_iter was exceeded, 3 on allocation failure. */
-int vs_sink(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
-            const double *W, const unsigned char *upper, int viscous, double *x, int max_iter,
-            int *iterations, int *sunk, int *stuck_seg, int *stuck_row) {
-    int *active = malloc(sizeof(int) * (size_t)N), *next = malloc(sizeof(int) * (size_t)N);
-    unsigned char *mark = calloc((size_t)N, 1), *low = calloc((size_t)N + 1, 1);
-    double *xn = malloc(sizeof(double) * (size_t)(N + 1));
-    int n_active = N, iters = 0, status = 0;
-    if (!active || !next || !mark || !low || !xn) { status = 3; goto done; }
-    for (int i = 0; i < N; i++) active[i] = i;
-    while (n_active > 0) {
-        int any = 0, n_next = 0;
-        memcpy(xn, x, sizeof(double) * (size_t)(N + 1));
-        for (int a = 0; a < n_active; a++) {
-            int i = active[a];
-            size_t o = (size_t)i * K;
-            double xi = x[i], xj = x[i + 1];
-            double yi = viscous ? sqrt(xi) : 0.0, yj = viscous ? sqrt(xj) : 0.0;
-            double bf = INFINITY, bb = INFINITY;
-            for (int k = 0; k < K; k++) {
-                double P2 = p2[o + k], Q2 = q2[o + k], w = W[o + k];
-                double lhs = P2 * xi + p1[o + k] * yi + Q2 * xj + q1[o + k] * yj;
-                double scale = fabs(w) + fabs(P2) * xi + fabs(Q2) * xj;
-                if (!(lhs - w > VIOLATION_TOL * scale)) continue;
-                {
-                    double rho_b = w - Q2 * xj - q1[o + k] * yj;
-                    double rho_f = w - P2 * xi - p1[o + k] * yi;
-                    int can_b = P2 > 0 && rho_b >= 0, can_f = Q2 > 0;
-                    int use_f = can_f && (upper[k] || !can_b);
-                    any = 1;
-                    if (use_f) {
-                        double b = rho_f >= 0 ? max_x(rho_f, Q2, q1[o + k]) : 0.0;
-                        if (b < bf) bf = b;
-                    } else if (can_b) {
-                        double b = max_x(rho_b, P2, p1[o + k]);
-                        if (b < bb) bb = b;
-                    } else {
-                        *stuck_seg = i; *stuck_row = k; status = 1; goto done;
-                    }
-                }
-            }
-            if (bf < xn[i + 1]) xn[i + 1] = bf;
-            if (bb < xn[i]) xn[i] = bb;
-        }
-        if (!any) break;
-        if (++iters > max_iter) { status = 2; goto done; }
-        for (int p = 0; p <= N; p++) {
-            if (xn[p] < x[p]) {
-                low[p] = 1;
-                if (p - 1 >= 0 && !mark[p - 1]) { mark[p - 1] = 1; next[n_next++] = p - 1; }
-                if (p < N && !mark[p]) { mark[p] = 1; next[n_next++] = p; }
-                x[p] = xn[p];
-            }
-        }
-        for (int a = 0; a < n_next; a++) mark[next[a]] = 0;
-        { int *t = active; active = next; next = t; }
-        n_active = n_next;
-    }
-done:
-    *iterations = iters;
-    { int c = 0; if (low) for (int p = 0; p <= N; p++) c += low[p]; *sunk = c; }
-    free(active); free(next); free(mark); free(low); free(xn);
-    return status;
-}
-
 /* AVC^2 and ATC^2 per grid point from two-sided rows lo <= a*sdd + b*x + e*sd <= hi, (n x m).
  * Rows with a ~ 0 bound x alone; is_vel marks the velocity rows (they make the AVC).
- * work: 4*m doubles. The C twin of avc_atc_exact in vsgate/vs.py. */
+ * work: 4*m doubles. The C twin of avc_atc in vsgate/planner/limit_curves.py. */
 int vs_avc_atc(int n, int m, const double *a, const double *b, const double *e, const double *lo,
                const double *hi, const unsigned char *is_vel, double *avc, double *atc, double *work) {
     double *L = work, *H = work + m, *beta = work + 2 * m, *eps = work + 3 * m;
@@ -200,7 +93,7 @@ static double own_bound(int m, const double *b, const double *e, const double *l
 }
 
 /* Segment inequalities from point rows ((N+1) x m) and midpoint rows (N x m, or NULL), decoupled:
- * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/vs.py (same column layout).
+ * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/planner/segments.py (same column layout).
  * Outputs: p2, p1, q2, q1, W (N x K), upper and row (K), caps (N+1, set to +inf by the caller),
  * the coupled entries (at most c_capacity are written) and their count (all of them: if it exceeds
  * c_capacity the caller calls again with room for all). */
@@ -282,9 +175,10 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
     return 0;
 }
 
-/* ---- the segment inequalities compacted for vs_solve: neutral entries dropped, each pass sees only the
- * entries that bound its free end (forward: q2 > 0 or q1 > 0; backward: p2 > 0 or p1 > 0), the sinking
- * every non-neutral one. Same arithmetic as the full-width functions above, entry for entry. */
+/* ---- the segment inequalities compacted: neutral entries dropped, each pass sees only the entries that
+ * bound its free end (forward: q2 > 0 or q1 > 0; backward: p2 > 0 or p1 > 0), the sinking every
+ * non-neutral one. A dropped entry is one the full-width row scan would skip (it bounds nothing), so the
+ * results are those of the Python reference on the full-width layout, entry for entry. */
 typedef struct { double f2, f1, g2, g1, w; } vs_ent;
 typedef struct { double p2, p1, q2, q1, w; int k; } vs_sent;
 typedef struct {
@@ -353,12 +247,15 @@ static double c_end_bound(const vs_ent *e, int n, double x_fixed, int viscous) {
     return best;
 }
 
-static void c_passes(int N, const vs_compact *c, int viscous, double *x, double *v2, int stop_at_cap) {
+static void c_forward(int N, const vs_compact *c, int viscous, double *x, int stop_at_cap) {
     for (int i = 0; i < N; i++) {
         double b = c_end_bound(c->fw + c->fo[i], c->fo[i + 1] - c->fo[i], x[i], viscous);
         if (b < x[i + 1]) x[i + 1] = b;
         else if (stop_at_cap) break;
     }
+}
+
+static void c_backward(int N, const vs_compact *c, int viscous, double *v2, int stop_at_cap) {
     for (int i = N - 1; i >= 0; i--) {
         double b = c_end_bound(c->bw + c->bo[i], c->bo[i + 1] - c->bo[i], v2[i + 1], viscous);
         if (b < v2[i]) v2[i] = b;
@@ -366,7 +263,9 @@ static void c_passes(int N, const vs_compact *c, int viscous, double *x, double 
     }
 }
 
-/* vs_sink on the compacted entries (same iteration, same result). */
+/* Exact sinking, Jacobi iterations over the active segments, on the compacted entries.
+ * Returns 0 on success, 1 if a violated row cannot be fixed by lowering (stuck_* set),
+ * 2 if max_iter was exceeded, 3 on allocation failure. */
 static int c_sink(int N, const vs_compact *c, const unsigned char *upper, int viscous, double *x, int max_iter,
                   int *iterations, int *sunk, int *stuck_seg, int *stuck_row) {
     int *active = malloc(sizeof(int) * (size_t)N), *next = malloc(sizeof(int) * (size_t)N);
@@ -429,6 +328,41 @@ done:
     return status;
 }
 
+/* ---- the stage functions on the full-width (N x K) layout, for the backend's single stages: each compacts
+ * the inequalities once and runs the same code as vs_solve. x (N+1) holds the cap on entry; x[0] (forward) or
+ * x[N] (backward) is set by the caller. With stop_at_cap a pass ends where it first meets the cap (the paper's
+ * V1, V2), else it runs to the end. */
+static int one_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+                    const double *W, int viscous, double *x, int stop_at_cap, int backward) {
+    vs_compact cmp;
+    if (compact_build(N, K, p2, p1, q2, q1, W, &cmp)) return 3;
+    if (backward) c_backward(N, &cmp, viscous, x, stop_at_cap);
+    else c_forward(N, &cmp, viscous, x, stop_at_cap);
+    free(cmp.mem);
+    return 0;
+}
+
+int vs_forward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+                    const double *W, int viscous, double *x, int stop_at_cap) {
+    return one_pass(N, K, p2, p1, q2, q1, W, viscous, x, stop_at_cap, 0);
+}
+
+int vs_backward_pass(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+                     const double *W, int viscous, double *x, int stop_at_cap) {
+    return one_pass(N, K, p2, p1, q2, q1, W, viscous, x, stop_at_cap, 1);
+}
+
+int vs_sink(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
+            const double *W, const unsigned char *upper, int viscous, double *x, int max_iter,
+            int *iterations, int *sunk, int *stuck_seg, int *stuck_row) {
+    vs_compact cmp;
+    int status;
+    if (compact_build(N, K, p2, p1, q2, q1, W, &cmp)) return 3;
+    status = c_sink(N, &cmp, upper, viscous, x, max_iter, iterations, sunk, stuck_seg, stuck_row);
+    free(cmp.mem);
+    return status;
+}
+
 /* Duration of a grid profile, constant s-acceleration per segment: sum 2*ds / (sqrt(x_i) + sqrt(x_{i+1})). */
 static double grid_duration(int N, const double *ds, const double *x) {
     double t = 0.0;
@@ -471,7 +405,8 @@ static int run_once(int N, const vs_compact *c, const unsigned char *upper, int 
     memcpy(v2, mmv, sizeof(double) * (size_t)(N + 1));
     if (x_start < x[0]) x[0] = x_start;
     if (x_end < v2[N]) v2[N] = x_end;
-    c_passes(N, c, viscous, x, v2, stop_at_cap);
+    c_forward(N, c, viscous, x, stop_at_cap);
+    c_backward(N, c, viscous, v2, stop_at_cap);
     for (int p = 0; p <= N; p++) {
         double v = mmv[p];
         if (x[p] < v) v = x[p];

@@ -91,15 +91,17 @@ class CBackend:
             raise RuntimeError("the C kernel vsgate.planner._vskernel is not built (reinstall with a C compiler)")
 
     def forward_pass(self, seg_rows: SegmentRows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
-        a = _arrays(seg_rows)
-        x, xp = _ptr(x)
-        _lib.vs_forward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
-        return x
+        return self._pass(_lib.vs_forward_pass, seg_rows, x, stop_at_cap)
 
     def backward_pass(self, seg_rows: SegmentRows, x: np.ndarray, stop_at_cap: bool = False) -> np.ndarray:
+        return self._pass(_lib.vs_backward_pass, seg_rows, x, stop_at_cap)
+
+    @staticmethod
+    def _pass(fn, seg_rows: SegmentRows, x: np.ndarray, stop_at_cap: bool) -> np.ndarray:
         a = _arrays(seg_rows)
         x, xp = _ptr(x)
-        _lib.vs_backward_pass(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap))
+        if fn(a.N, a.K, *a.pointers, a.viscous, xp, int(stop_at_cap)):
+            raise MemoryError("velocity sinking kernel: out of memory")
         return x
 
     def sink(self, seg_rows: SegmentRows, x: np.ndarray, max_iterations: int, sink_step: float | None = None,
