@@ -216,6 +216,15 @@ class CartesianPath(Path):
 
     # ------------------------------------------------------------------ evaluation
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
+        return self._poly(self._locate(ss), order)
+
+    def derivatives(self, ss, orders=(0, 1, 2)) -> tuple[np.ndarray, ...]:
+        """``tuple(self(ss, k) for k in orders)`` for a 1-D ``ss``, the IK interval of each s looked up once."""
+        at = self._locate(np.atleast_1d(np.asarray(ss, dtype=float)))
+        return tuple(self._poly(at, k) for k in orders)
+
+    def _locate(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(coefficients (m, 6, dof), t (m, 1), h (m, 1)) of the IK sample interval of each s (m)."""
         s_end = self.path_interval[1]
         if not np.all(np.isfinite(ss)):
             raise PathError(f"s must be finite numbers (m), got {ss[~np.isfinite(ss)][0]!r}")
@@ -225,8 +234,11 @@ class CartesianPath(Path):
         ss = np.clip(ss, 0.0, s_end)
         k = np.clip(np.searchsorted(self.samples_s, ss, side="right") - 1, 0, len(self._h) - 1)
         h = self._h[k][:, None]
-        t = ((ss - self.samples_s[k]) / self._h[k])[:, None]
-        c = self._coeffs[k]  # (m, 6, dof)
+        return self._coeffs[k], (ss - self.samples_s[k])[:, None] / h, h
+
+    @staticmethod
+    def _poly(at: tuple[np.ndarray, np.ndarray, np.ndarray], order: int) -> np.ndarray:
+        c, t, h = at
         if order == 0:
             return c[:, 0] + t * (c[:, 1] + t * (c[:, 2] + t * (c[:, 3] + t * (c[:, 4] + t * c[:, 5]))))
         if order == 1:

@@ -42,7 +42,7 @@ def _standard_rows(path, vel: JointVelocityConstraint, acc: JointAccelerationCon
                    grid: int) -> tuple[np.ndarray, Rows, Rows]:
     """``rows_of`` for [velocity, acceleration, torque]: the same arrays, written into preallocated blocks."""
     s, s2 = _grids(path, grid)
-    q, dq, ddq = path(s2, 0), path(s2, 1), path(s2, 2)
+    q, dq, ddq = path.derivatives(s2) if hasattr(path, "derivatives") else (path(s2, 0), path(s2, 1), path(s2, 2))
     dof = dq.shape[1]
     kin_a, kin_b = np.zeros((len(s2), 2 * dof)), np.empty((len(s2), 2 * dof))
     kin_a[:, dof:] = dq

@@ -33,6 +33,10 @@ class Path:
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def derivatives(self, ss, orders=(0, 1, 2)) -> tuple[np.ndarray, ...]:
+        """``tuple(self(ss, k) for k in orders)``; a subclass may share work between the orders."""
+        return tuple(self(ss, k) for k in orders)
+
     # toppra's older accessors (its torque constraint calls them)
     def eval(self, ss):
         return self(ss, 0)
