@@ -38,7 +38,7 @@ from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
 from vsgate.planner.jerk_lp import make_lp
 from vsgate.planner.jerk_grid import on_grid, refine, sub_grid, sub_rows
-from vsgate.planner.jerk_rows import PointMap, RowSet, jerk_rows, second_order_rows
+from vsgate.planner.jerk_rows import Block, PointMap, RowBlocks, RowSet, jerk_rows, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 from vsgate.planner.trajectory import TimedProfile
 
@@ -185,14 +185,14 @@ class ThirdOrder:
         ends = RowSet.concat(parts)
         return ends.matrix(np.ones(len(ends.rhs), bool), self.nv), bounds
 
-    def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowSet:
+    def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowBlocks:
         """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
-        sets = [self._second_order(x_upper)]
+        blocks = list(self._second_order(x_upper))
         for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
-            sets.append(jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end))
-        return RowSet.concat(sets)
+            blocks += jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end)
+        return RowBlocks(blocks)
 
-    def _second_order(self, x_upper: np.ndarray) -> RowSet:
+    def _second_order(self, x_upper: np.ndarray) -> list[Block]:
         """The rows that depend on x_upper only (second order, x ≤ bound between nodes), kept for the next
         round on the same x_upper: only the jerk tangents move with x0."""
         cached = getattr(self, "_second_cache", None)
@@ -200,18 +200,17 @@ class ThirdOrder:
             return cached[1]
         node, mid = self.points[0], self.points[2]
         seg = np.arange(self.N)
-        sets = [second_order_rows(self.node_rows, node, node.ref(x_upper), seg > 0),
-                second_order_rows(self.mid_rows, mid, mid.ref(x_upper), seg >= 0)]
-        sets += [second_order_rows(r, self.points[k], self.points[k].ref(x_upper), seg >= 0)
-                 for r, k in zip(self.quarter_rows, _QUARTERS)]
-        n_second = sum(len(r.rhs) for r in sets)
+        blocks = (second_order_rows(self.node_rows, node, node.ref(x_upper), seg > 0)
+                  + second_order_rows(self.mid_rows, mid, mid.ref(x_upper), seg >= 0))
+        for r, k in zip(self.quarter_rows, _QUARTERS):
+            blocks += second_order_rows(r, self.points[k], self.points[k].ref(x_upper), seg >= 0)
+        for b in blocks:
+            b.rhs = b.rhs - ROW_MARGIN * np.abs(b.rhs)
         one = np.ones((self.N, 1))
         inside = ((seg > 0) & (seg < self.N - 1))[:, None]
-        sets.append(RowSet.of(mid, 0.0 * one, one, 0.0 * one, mid.ref(x_upper)[:, None], inside))  # x ≤ bound between nodes
-        out = RowSet.concat(sets)
-        out.rhs[:n_second] -= ROW_MARGIN * np.abs(out.rhs[:n_second])
-        self._second_cache = (np.array(x_upper), out)
-        return out
+        blocks.append(Block(mid, 0.0 * one, one, 0.0 * one, mid.ref(x_upper)[:, None], inside))  # x ≤ bound between nodes
+        self._second_cache = (np.array(x_upper), blocks)
+        return blocks
 
     def _reference(self, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
         """z of a reference state; without u, s̈ at a node = the mean of its two segments' (the VS profile)."""
@@ -232,11 +231,16 @@ class ThirdOrder:
         active[order] = True
         in_order = np.zeros(len(active), bool)
         in_order[order] = True
-        order = np.concatenate([order, np.flatnonzero(active & ~in_order)])
+        extra = np.flatnonzero(active & ~in_order)
+        if basis is None:  # no start: every row in the model at once
+            order, extra = np.concatenate([order, extra]), extra[:0]
         cost, lb, ub = self._objective(x_upper, x0)
         A, b = rows.take(order, self.nv)
         lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, sparse.vstack([self.end_rows[0], A]),
                      np.concatenate([self.end_rows[1], b]), basis=basis)
+        if len(extra):  # after the start's basis: their slacks join it as basic
+            lp.add(*rows.take(extra, self.nv))
+            order = np.concatenate([order, extra])
         for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
             z = lp.solve()
             violated = (rows.excess(z) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
@@ -260,7 +264,7 @@ class ThirdOrder:
             lb[col], ub[col] = lo, hi
         return cost, lb, ub
 
-    def _spread(self, rows: RowSet, violated: np.ndarray) -> np.ndarray:
+    def _spread(self, rows: RowBlocks, violated: np.ndarray) -> np.ndarray:
         """The rows of each violated kind on the CUT_SPREAD segments either side: the dip below the MVC
         that made them bind spreads along the same limit from there."""
         n_kind = int(rows.kind.max()) + 1

@@ -42,20 +42,18 @@ class HighsLp:
                          ("primal_feasibility_tolerance", TOLERANCE), ("dual_feasibility_tolerance", TOLERANCE),
                          ("threads", 1), ("simplex_dual_edge_weight_strategy", 1)):
             h.setOptionValue(key, val)
-        M = sparse.vstack([sparse.csr_matrix(A_eq), sparse.csr_matrix(A)]).tocsc()
-        lp = _hc.HighsLp()
-        lp.num_col_, lp.num_row_ = self.n, M.shape[0]
-        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = self.n, M.shape[0]
-        lp.a_matrix_.format_ = _hc.MatrixFormat.kColwise
-        lp.col_cost_ = np.asarray(cost, float)
-        lp.col_lower_, lp.col_upper_ = _finite(lb), _finite(ub)
-        lp.row_lower_ = np.concatenate([b_eq, np.full(len(b), -_hc.kHighsInf)])
-        lp.row_upper_ = np.concatenate([b_eq, b]).astype(float)
-        lp.a_matrix_.start_, lp.a_matrix_.index_ = M.indptr.astype(np.int32), M.indices.astype(np.int32)
-        lp.a_matrix_.value_ = M.data.astype(float)
-        h.passModel(lp)
-        if basis is not None and len(basis.col_status) == self.n and len(basis.row_status) <= M.shape[0]:
-            h.setBasis(_extended(basis, M.shape[0]))
+        M = sparse.vstack([sparse.csr_matrix(A_eq), sparse.csr_matrix(A)], format="csr")
+        m = M.shape[0]
+        # the overload taking arrays (a HighsLp's fields would be filled element by element)
+        status = h.passModel(self.n, m, M.nnz, int(_hc.MatrixFormat.kRowwise), int(_hc.ObjSense.kMinimize), 0.0,
+                             np.asarray(cost, float), _finite(lb), _finite(ub),
+                             np.concatenate([b_eq, np.full(len(b), -_hc.kHighsInf)]).astype(float),
+                             np.concatenate([b_eq, b]).astype(float), M.indptr[:-1].astype(np.int32),
+                             M.indices.astype(np.int32), M.data.astype(float), np.zeros(self.n, np.int32))
+        if status == _hc.HighsStatus.kError:
+            raise InfeasibleError("jerk-limited profile: HiGHS refused the LP")
+        if basis is not None and len(basis.col_status) == self.n and len(basis.row_status) == m:
+            h.setBasis(basis)
 
     def add(self, A: sparse.spmatrix, b: np.ndarray) -> None:
         """Rows A·z ≤ b (a CSR matrix over the model's columns)."""
@@ -101,17 +99,6 @@ class LinprogLp:
         return None
 
 
-def _extended(basis, n_row: int):
-    """``basis`` with the slacks of rows beyond its own basic (rows added after it: still a basis)."""
-    if len(basis.row_status) == n_row:
-        return basis
-    out = _hc.HighsBasis()
-    out.col_status = list(basis.col_status)
-    out.row_status = list(basis.row_status) + [_hc.HighsBasisStatus.kBasic] * (n_row - len(basis.row_status))
-    out.valid = True
-    return out
-
-
 def _finite(v: np.ndarray) -> np.ndarray:
     """Bounds with ±inf as HiGHS's infinity."""
     v = np.asarray(v, float)
@@ -120,4 +107,10 @@ def _finite(v: np.ndarray) -> np.ndarray:
 
 def make_lp(*args, **kwargs) -> HighsLp | LinprogLp:
     """A ``HighsLp`` where scipy's HiGHS bindings are usable, else a ``LinprogLp`` (same arguments)."""
-    return HighsLp(*args, **kwargs) if _HAVE_HIGHS else LinprogLp(*args, **kwargs)
+    global _HAVE_HIGHS
+    if _HAVE_HIGHS:
+        try:
+            return HighsLp(*args, **kwargs)
+        except (TypeError, AttributeError):  # bindings of another signature (private API): linprog from now on
+            _HAVE_HIGHS = False
+    return LinprogLp(*args, **kwargs)

@@ -92,13 +92,6 @@ class RowSet:
         """lhs − rhs at z, relative to max(|rhs|, 1e-9)."""
         return ((self.vals * z[self.cols]).sum(1) - self.rhs) / np.maximum(np.abs(self.rhs), 1e-9)
 
-    def take(self, idx: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
-        """(A, b) of rows idx, in that order."""
-        A = sparse.csr_matrix((self.vals[idx].ravel(), self.cols[idx].ravel(), np.arange(0, 4 * len(idx) + 1, 4)),
-                              shape=(len(idx), n_var))
-        A.sum_duplicates()  # the end segments' rows repeat a column (PointMap.build); HiGHS wants each once
-        return A, self.rhs[idx]
-
     def matrix(self, sel: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
         n = int(sel.sum())
         A = sparse.csr_matrix((self.vals[sel].ravel(), (np.repeat(np.arange(n), 4), self.cols[sel].ravel())),
@@ -106,7 +99,68 @@ class RowSet:
         return A, self.rhs[sel]
 
 
-def second_order_rows(rows: Rows, p: PointMap, xr: np.ndarray, keep_seg: np.ndarray) -> RowSet:
+@dataclass
+class Block:
+    """Rows α·s̈ + β·ṡ² + γ·k ≤ rhs at point p, one column per limit row: α…rhs, keep (N, m)."""
+
+    p: PointMap
+    alpha: np.ndarray
+    beta: np.ndarray
+    gamma: np.ndarray
+    rhs: np.ndarray
+    keep: np.ndarray
+
+
+class RowBlocks:
+    """The kept rows of several blocks as one candidate set (the interface of ``RowSet``: rhs, seg, kind,
+    excess, take), without the (R, 4) coefficient arrays: a row's lhs at z is α·s̈ + β·ṡ² + γ·k of its
+    point's state, and the coefficients are formed only for the rows taken into the LP. Row r of block
+    b is its r-th kept (segment, column) in row-major order, as ``RowSet.of`` numbers them."""
+
+    def __init__(self, blocks: list[Block], margin: np.ndarray | None = None):
+        self.blocks = blocks
+        self.flat = [np.flatnonzero(b.keep) for b in blocks]
+        self.start = np.concatenate([[0], np.cumsum([len(f) for f in self.flat])])
+        width = [b.keep.shape[1] for b in blocks]
+        kind0 = np.concatenate([[0], np.cumsum(width)])
+        self.rhs = np.concatenate([b.rhs.ravel()[f] for b, f in zip(blocks, self.flat)])
+        self.seg = np.concatenate([f // w for f, w in zip(self.flat, width)])
+        self.kind = np.concatenate([f % w + k for f, w, k in zip(self.flat, width, kind0)])
+        self.scale = np.maximum(np.abs(self.rhs), 1e-9)
+
+    def __len__(self) -> int:
+        return len(self.rhs)
+
+    def excess(self, z: np.ndarray) -> np.ndarray:
+        """lhs − rhs at z, relative to max(|rhs|, 1e-9)."""
+        lhs = np.empty(len(self.rhs))
+        states: dict[int, tuple] = {}  # (s̈, ṡ², k) at each point, shared by its blocks
+        for b, f, lo in zip(self.blocks, self.flat, self.start):
+            st = states.get(id(b.p))
+            if st is None:
+                zc = z[b.p.cols]
+                st = states[id(b.p)] = tuple(np.einsum("ij,ij->i", m, zc)[:, None] for m in (b.p.U, b.p.X, b.p.K))
+            lhs[lo:lo + len(f)] = (b.alpha * st[0] + b.beta * st[1] + b.gamma * st[2]).ravel()[f]
+        return (lhs - self.rhs) / self.scale
+
+    def take(self, idx: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
+        """(A, b) of rows idx, in that order (coefficients as ``RowSet.of`` forms them)."""
+        idx = np.asarray(idx, dtype=int)
+        which = np.searchsorted(self.start, idx, side="right") - 1
+        vals, cols = np.empty((len(idx), 4)), np.empty((len(idx), 4), dtype=int)
+        for k in np.unique(which):
+            b, sel = self.blocks[k], which == k
+            flat = self.flat[k][idx[sel] - self.start[k]]
+            r, c = np.divmod(flat, b.keep.shape[1])
+            vals[sel] = (b.alpha[r, c][:, None] * b.p.U[r] + b.beta[r, c][:, None] * b.p.X[r]
+                         + b.gamma[r, c][:, None] * b.p.K[r])
+            cols[sel] = b.p.cols[r]
+        A = sparse.csr_matrix((vals.ravel(), cols.ravel(), np.arange(0, 4 * len(idx) + 1, 4)), shape=(len(idx), n_var))
+        A.sum_duplicates()  # the end segments' rows repeat a column (PointMap.build); HiGHS wants each once
+        return A, self.rhs[idx]
+
+
+def second_order_rows(rows: Rows, p: PointMap, xr: np.ndarray, keep_seg: np.ndarray) -> list[Block]:
     """lo ≤ a·s̈ + b·ṡ² + e·ṡ ≤ hi at point p (rows (N, m) there); e·ṡ by the tangent or chord of √x at x_ref.
 
     √x ≤ (x + x_ref)/(2√x_ref) for every x, √x ≥ x/√x_ref for x ≤ x_ref (x_ref: the upper bound of x
@@ -120,12 +174,12 @@ def second_order_rows(rows: Rows, p: PointMap, xr: np.ndarray, keep_seg: np.ndar
         beta = sign * rows.b + np.where(tangent, se / (2.0 * root), se / root)
         rhs = sign * np.where(np.isfinite(bound), bound, 0.0) - np.where(tangent, 0.5 * se * root, 0.0)
         keep = np.isfinite(bound) & keep_seg[:, None]
-        sets.append(RowSet.of(p, sign * rows.a, beta, np.zeros_like(beta), rhs, keep))
-    return RowSet.concat(sets)
+        sets.append(Block(p, sign * rows.a, beta, np.zeros_like(beta), rhs, keep))
+    return sets
 
 
 def jerk_rows(p: PointMap, dq: np.ndarray, ddq: np.ndarray, dddq: np.ndarray, jerk: np.ndarray, x0: np.ndarray,
-              end_jerk: tuple[float, float]) -> RowSet:
+              end_jerk: tuple[float, float]) -> list[Block]:
     """|√x·L| ≤ J per limited joint at point p, L = q'·k + 3q''·s̈ + q'''·ṡ² (q-derivatives (N, dof) there).
 
     ±L ≤ J/√x is the hypograph of a convex function of x; its tangent at x0,
@@ -141,6 +195,5 @@ def jerk_rows(p: PointMap, dq: np.ndarray, ddq: np.ndarray, dddq: np.ndarray, je
     root = np.sqrt(np.maximum(x0, 1e-300))[:, None]
     slope = J / (2.0 * root * root)
     keep = np.broadcast_to(limited, dq.shape) & ~p.at_rest[:, None]
-    sets = [RowSet.of(p, sign * 3.0 * root * ddq, sign * root * dddq + slope, sign * root * dq, 1.5 * J, keep)
+    return [Block(p, sign * 3.0 * root * ddq, sign * root * dddq + slope, sign * root * dq, 1.5 * J, keep)
             for sign in (1.0, -1.0)]
-    return RowSet.concat(sets)
