@@ -65,11 +65,12 @@ def test_torque_limited_paths_keep_their_midpoint_rows():
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_planners_constraints_take_the_in_place_assembly_with_the_same_rows(name):
-    from vsgate.planner.grid_rows import rows_of
+    from vsgate.planner.grid_rows import grid_and_midpoints, rows_of
 
     path, constraints = problem(name)
-    for grid in (7, 200):
-        fast, ref = grid_rows(path, constraints, grid), rows_of(path, constraints, grid)
+    for grid, spacing in ((7, "uniform"), (200, "uniform"), (200, "graded")):
+        fast = grid_rows(path, constraints, grid, spacing)
+        ref = rows_of(path, constraints, *grid_and_midpoints(path, grid, spacing))
         np.testing.assert_array_equal(fast[0], ref[0])
         for got, want in zip(fast[1:], ref[1:]):
             for a, b in zip((got.a, got.b, got.e, got.lo, got.hi), (want.a, want.b, want.e, want.lo, want.hi)):

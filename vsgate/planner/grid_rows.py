@@ -15,33 +15,37 @@ import numpy as np
 
 from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
                                        PathPoints, Rows)
+from vsgate.planner.spacing import DEFAULT_SPACING, grid_points, with_midpoints
 
 #: relative slack a torque row must keep at both ends of a segment for its midpoint row to be left out
 MARGIN = 0.25
 
 
-def grid_rows(path, constraints: list, grid: int) -> tuple[np.ndarray, Rows, Rows]:
+def grid_rows(path, constraints: list, grid: int, spacing: str = DEFAULT_SPACING,
+              rest_ends: tuple[bool, bool] = (True, True)) -> tuple[np.ndarray, Rows, Rows]:
     """(s (N+1,), rows at the grid points (N+1, m), rows at the segment midpoints (N, m)); m in constraint order.
 
-    The planner's own constraint list (velocity, acceleration, torque, in that order) takes ``_standard_rows``,
+    The grid points: ``vsgate.planner.spacing.grid_points`` (``rest_ends``: where the path is at rest). The
+    planner's own constraint list (velocity, acceleration, torque, in that order) takes ``_standard_rows``,
     the same rows assembled in place with fewer array operations; any other list the generic ``rows_of``.
     """
+    s, s2 = grid_and_midpoints(path, grid, spacing, rest_ends)
     if [type(c) for c in constraints] == [JointVelocityConstraint, JointAccelerationConstraint, JointTorqueConstraint]:
-        return _standard_rows(path, *constraints, grid)
-    return rows_of(path, constraints, grid)
+        return _standard_rows(path, *constraints, s, s2)
+    return rows_of(path, constraints, s, s2)
 
 
-def _grids(path, grid: int) -> tuple[np.ndarray, np.ndarray]:
-    s = np.linspace(*path.path_interval, grid + 1)
-    s2 = np.linspace(s[0], s[-1], 2 * grid + 1)
-    s2[::2] = s  # even entries grid points, odd entries midpoints
-    return s, s2
+def grid_and_midpoints(path, grid: int, spacing: str = DEFAULT_SPACING,
+                       rest_ends: tuple[bool, bool] = (True, True)) -> tuple[np.ndarray, np.ndarray]:
+    """(the N + 1 grid points, the 2N + 1 grid points and midpoints alternating) of ``grid_rows``."""
+    s = grid_points(*path.path_interval, grid, spacing, rest_ends)
+    return s, with_midpoints(s, spacing)
 
 
 def _standard_rows(path, vel: JointVelocityConstraint, acc: JointAccelerationConstraint, tor: JointTorqueConstraint,
-                   grid: int) -> tuple[np.ndarray, Rows, Rows]:
+                   s: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, Rows, Rows]:
     """``rows_of`` for [velocity, acceleration, torque]: the same arrays, written into preallocated blocks."""
-    s, s2 = _grids(path, grid)
+    grid = len(s) - 1
     q, dq, ddq = path.derivatives(s2) if hasattr(path, "derivatives") else (path(s2, 0), path(s2, 1), path(s2, 2))
     dof = dq.shape[1]
     kin_a, kin_b = np.zeros((len(s2), 2 * dof)), np.empty((len(s2), 2 * dof))
@@ -73,11 +77,9 @@ def _standard_rows(path, vel: JointVelocityConstraint, acc: JointAccelerationCon
     return s, rows, Rows(am, bm, em, lom, him, limit, joint)
 
 
-def rows_of(path, constraints: list, grid: int) -> tuple[np.ndarray, Rows, Rows]:
-    """``grid_rows`` for any constraint list: each constraint's ``rows`` at the grid points and midpoints."""
-    s = np.linspace(*path.path_interval, grid + 1)
-    s2 = np.linspace(s[0], s[-1], 2 * grid + 1)
-    s2[::2] = s  # even entries grid points, odd entries midpoints
+def rows_of(path, constraints: list, s: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, Rows, Rows]:
+    """``grid_rows`` for any constraint list: each constraint's ``rows`` at the grid points s and at s2 (grid
+    points and midpoints alternating, ``grid_and_midpoints``)."""
     pts = PathPoints.of(path, s2)
     at_grid = PathPoints(s, pts.q[::2], pts.dq[::2], pts.ddq[::2])
     kinematic = [c for c in constraints if not isinstance(c, JointTorqueConstraint)]

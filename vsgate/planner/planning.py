@@ -215,7 +215,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     t0 = time.perf_counter() if t0 is None else t0
     timings = dict(timings or {})
     t = time.perf_counter()
-    s, rows, mid_rows = problem.grid_rows()
+    s, rows, mid_rows = problem.grid_rows(req.method.spacing)
     timings["constraints"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -269,7 +269,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "samples": len(samples),
         "servo_period": period,
         "method": {"atc": req.method.atc, "sinking": req.method.sinking,
-                   "discretization": req.method.discretization, "pmv": req.method.pmv,
+                   "discretization": req.method.discretization, "pmv": req.method.pmv, "spacing": req.method.spacing,
                    "kernel": algorithm.backend.name},
         "iterations": grid.iterations,
         "sunk_points": grid.sunk_points,

@@ -15,6 +15,7 @@ from vsgate.planner.grid_rows import grid_rows
 from vsgate.planner.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.paths import Path
 from vsgate.planner.sinking import VelocitySinking
+from vsgate.planner.spacing import DEFAULT_SPACING
 from vsgate.profile import Profile
 
 
@@ -40,13 +41,14 @@ class Problem:
     def torque(self) -> JointTorqueConstraint:
         return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
 
-    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
-        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``."""
-        return grid_rows(self.path, self.constraints, self.grid)
+    def grid_rows(self, spacing: str = DEFAULT_SPACING) -> tuple[np.ndarray, Rows, Rows]:
+        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``.
+        ``spacing``: the request's ``method.spacing`` (``vsgate.planner.spacing``); a single path rests at both ends."""
+        return grid_rows(self.path, self.constraints, self.grid, spacing)
 
     def algorithm(self, method) -> VelocitySinking:
         """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""
-        s, rows, mid = self.grid_rows()
+        s, rows, mid = self.grid_rows(method.spacing)
         return VelocitySinking(rows, s, method, mid_rows=mid, rest_points=self.rest_points)
 
     @property

@@ -16,6 +16,7 @@ from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorque
                                         Rows)
 from vsgate.planner.dynamics import InverseDynamics
 from vsgate.planner.grid_rows import grid_rows
+from vsgate.planner.spacing import DEFAULT_SPACING
 from vsgate.planner.problem import Problem
 from vsgate.planner.program_build import Program, build_program
 
@@ -48,7 +49,8 @@ class ProgramProblem(Problem):
     def rest_points(self) -> np.ndarray:
         return self._rest
 
-    def grid_rows(self) -> tuple[np.ndarray, Rows, Rows]:
+    def grid_rows(self, spacing: str = DEFAULT_SPACING) -> tuple[np.ndarray, Rows, Rows]:
+        """Each piece on its own grid, graded (``spacing``) only at the program's start, end and exact stops."""
         parts_s, parts_rows, parts_mid = [], [], []
         pieces = self.path.pieces
         cache: dict[tuple, list] = {}
@@ -58,7 +60,9 @@ class ProgramProblem(Problem):
             key = tuple(sorted(piece.limits.items()))
             if key not in cache:
                 cache[key] = limit_constraints(self.profile, piece.limits, self.friction, self._dynamics)
-            s, rows, mid = grid_rows(piece.path, cache[key], piece.grid)
+            starts_at_rest = i == 0 or round(piece.start, 12) in stops
+            ends_at_rest = i == len(pieces) - 1 or round(pieces[i + 1].start, 12) in stops
+            s, rows, mid = grid_rows(piece.path, cache[key], piece.grid, spacing, (starts_at_rest, ends_at_rest))
             if left_end is not None and round(piece.start, 12) in stops:
                 rows = _with_stop_row(left_end, rows)
             last = i == len(pieces) - 1

@@ -22,7 +22,8 @@ Schema (see README.md for examples)::
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
                  "sinking": "exact" | "step", "sink_step": 0.005,
                  "discretization": "interpolation" | "collocation", "pmv": "full" | "paper",
-                 "jerk": "reduced" | "lp"}                     # the jerk stage, with jerk limits
+                 "jerk": "reduced" | "lp",                     # the jerk stage, with jerk limits
+                 "spacing": "graded" | "uniform"}              # grid points (vsgate.planner.spacing)
     }
 """
 from __future__ import annotations
@@ -36,6 +37,7 @@ from vsgate.errors import RequestError
 from vsgate.planner.fields import LIMIT_FIELDS, check_fields, fail, jsonable, limit_scales, number, vector
 from vsgate.planner.program_request import PROGRAM_FIELDS, parse_program
 from vsgate.planner.sinking import VsOptions
+from vsgate.planner.spacing import SPACINGS
 
 MAX_GRID = 100_000
 TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples",
@@ -46,7 +48,7 @@ PATH_FIELDS = {
     "circle": {"kind", "center", "radius", "normal", "start_angle", "sweep", "orientation", "seed"},
     "program": PROGRAM_FIELDS,
 }
-METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv", "jerk"}
+METHOD_FIELDS = {"variant", "atc", "scan_levels", "sinking", "sink_step", "discretization", "pmv", "jerk", "spacing"}
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,8 @@ class PlanRequest:
                        "torque_scale": self.torque_scale, "jerk_scale": self.jerk_scale},
             "servo_period": self.servo_period, "friction": self.friction, "override": self.override,
             "method": {"atc": m.atc, "scan_levels": m.scan_levels, "sinking": m.sinking, "sink_step": m.sink_step,
-                       "discretization": m.discretization, "pmv": m.pmv, "jerk": m.jerk},
+                       "discretization": m.discretization, "pmv": m.pmv, "jerk": m.jerk,
+                       "spacing": m.spacing},
             "label": self.label,
         }
 
@@ -159,7 +162,7 @@ def _parse_method(m: Any) -> VsOptions:
     opts = VsOptions.paper() if variant == "paper" else VsOptions()
     for key, allowed in (("atc", ("exact", "scan")), ("sinking", ("exact", "step")),
                          ("discretization", ("interpolation", "collocation")), ("pmv", ("full", "paper")),
-                         ("jerk", ("reduced", "lp"))):
+                         ("jerk", ("reduced", "lp")), ("spacing", SPACINGS)):
         if key in m:
             if m[key] not in allowed:
                 _fail(f"method.{key}", f"must be one of {', '.join(allowed)}, got {m[key]!r}")

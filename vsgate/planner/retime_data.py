@@ -55,7 +55,7 @@ class RetimeData:
         problem = plan.problem
         if problem is None or problem.jerk is not None:
             return None
-        s, rows, mid = problem.grid_rows()
+        s, rows, mid = problem.grid_rows(plan.request.method.spacing)
         lam = plan.timed.duration / plan.samples.duration if plan.samples.duration > 0 else 1.0
         lam /= float(getattr(plan.request, "override", 1.0))  # the time-optimal profile, not the overridden one
         x = np.asarray(plan.timed.x, float) * lam * lam

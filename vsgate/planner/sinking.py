@@ -42,6 +42,7 @@ from vsgate.errors import InfeasibleError, StuckError
 from vsgate.planner.backend import Backend, make_backend
 from vsgate.planner.constraints import Rows
 from vsgate.planner.limit_curves import atc_scan, static_feasibility
+from vsgate.planner.spacing import DEFAULT_SPACING
 
 @dataclass
 class VsOptions:
@@ -60,10 +61,12 @@ class VsOptions:
     #: the jerk stage's method where the profile has jerk limits (``vsgate.planner.jerk.JerkOptions.method``):
     #: "reduced" (the LP on a sub-grid) | "lp" (the LP on the whole grid); no effect on second-order plans
     jerk: str = "reduced"
+    #: where the grid points lie (``vsgate.planner.spacing``): "graded" towards the rest ends | "uniform"
+    spacing: str = DEFAULT_SPACING
 
     @classmethod
     def paper(cls) -> "VsOptions":
-        return cls(atc="scan", sinking="step", discretization="collocation", pmv="paper")
+        return cls(atc="scan", sinking="step", discretization="collocation", pmv="paper", spacing="uniform")
 
 
 @dataclass
