@@ -187,12 +187,12 @@ class ThirdOrder:
 
     def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowBlocks:
         """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
-        blocks = list(self._second_order(x_upper))
+        blocks = []
         for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
             blocks += jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end)
-        return RowBlocks(blocks)
+        return self._second_order(x_upper).join(RowBlocks(blocks))
 
-    def _second_order(self, x_upper: np.ndarray) -> list[Block]:
+    def _second_order(self, x_upper: np.ndarray) -> RowBlocks:
         """The rows that depend on x_upper only (second order, x ≤ bound between nodes), kept for the next
         round on the same x_upper: only the jerk tangents move with x0."""
         cached = getattr(self, "_second_cache", None)
@@ -209,8 +209,8 @@ class ThirdOrder:
         one = np.ones((self.N, 1))
         inside = ((seg > 0) & (seg < self.N - 1))[:, None]
         blocks.append(Block(mid, 0.0 * one, one, 0.0 * one, mid.ref(x_upper)[:, None], inside))  # x ≤ bound between nodes
-        self._second_cache = (np.array(x_upper), blocks)
-        return blocks
+        self._second_cache = (np.array(x_upper), RowBlocks(blocks))
+        return self._second_cache[1]
 
     def _reference(self, x: np.ndarray, u: np.ndarray | None) -> np.ndarray:
         """z of a reference state; without u, s̈ at a node = the mean of its two segments' (the VS profile)."""

@@ -29,6 +29,11 @@ except Exception:  # pragma: no cover - depends on the scipy build
 
 #: primal and dual feasibility tolerances of every solve (as the jerk LP always used)
 TOLERANCE = 1e-10
+#: HiGHS options of every model: no presolve (it would drop the basis that warm-starts the next solve), dual
+#: simplex on one thread, Devex pricing (dual steepest edge recomputes its weights for every added batch of rows)
+OPTIONS = {"output_flag": False, "presolve": "off", "solver": "simplex", "threads": 1,
+           "primal_feasibility_tolerance": TOLERANCE, "dual_feasibility_tolerance": TOLERANCE,
+           "simplex_dual_edge_weight_strategy": 1}
 
 
 class HighsLp:
@@ -38,9 +43,7 @@ class HighsLp:
                  A: sparse.spmatrix, b: np.ndarray, basis=None):
         self.n = len(cost)
         h = self.highs = _hc._Highs()
-        for key, val in (("output_flag", False), ("presolve", "off"), ("solver", "simplex"),
-                         ("primal_feasibility_tolerance", TOLERANCE), ("dual_feasibility_tolerance", TOLERANCE),
-                         ("threads", 1), ("simplex_dual_edge_weight_strategy", 1)):
+        for key, val in OPTIONS.items():
             h.setOptionValue(key, val)
         M = sparse.vstack([sparse.csr_matrix(A_eq), sparse.csr_matrix(A)], format="csr")
         m = M.shape[0]

@@ -117,45 +117,51 @@ class RowBlocks:
     point's state, and the coefficients are formed only for the rows taken into the LP. Row r of block
     b is its r-th kept (segment, column) in row-major order, as ``RowSet.of`` numbers them."""
 
-    def __init__(self, blocks: list[Block], margin: np.ndarray | None = None):
-        self.blocks = blocks
-        self.flat = [np.flatnonzero(b.keep) for b in blocks]
-        self.start = np.concatenate([[0], np.cumsum([len(f) for f in self.flat])])
+    def __init__(self, blocks: list[Block]):
+        points: dict[int, int] = {}
+        for b in blocks:
+            points.setdefault(id(b.p), len(points))
+        maps = {id(b.p): b.p for b in blocks}
+        order = sorted(maps, key=points.get)
+        # each point's maps stacked (P·N, 4): row p·N + i is point p on segment i
+        self.U, self.X, self.K, self.cols = (np.concatenate([getattr(maps[k], a) for k in order])
+                                             for a in ("U", "X", "K", "cols"))
+        flat = [np.flatnonzero(b.keep) for b in blocks]
         width = [b.keep.shape[1] for b in blocks]
         kind0 = np.concatenate([[0], np.cumsum(width)])
-        self.rhs = np.concatenate([b.rhs.ravel()[f] for b, f in zip(blocks, self.flat)])
-        self.seg = np.concatenate([f // w for f, w in zip(self.flat, width)])
-        self.kind = np.concatenate([f % w + k for f, w, k in zip(self.flat, width, kind0)])
+        n = blocks[0].keep.shape[0]
+        self.alpha, self.beta, self.gamma, self.rhs = (np.concatenate([getattr(b, a).ravel()[f] for b, f in zip(blocks, flat)])
+                                                       for a in ("alpha", "beta", "gamma", "rhs"))
+        self.seg = np.concatenate([f // w for f, w in zip(flat, width)])
+        self.kind = np.concatenate([f % w + k for f, w, k in zip(flat, width, kind0)])
+        self.at = self.seg + n * np.concatenate([np.full(len(f), points[id(b.p)]) for b, f in zip(blocks, flat)])
         self.scale = np.maximum(np.abs(self.rhs), 1e-9)
 
     def __len__(self) -> int:
         return len(self.rhs)
 
+    def join(self, other: "RowBlocks") -> "RowBlocks":
+        """This set's rows, then other's (kinds and points renumbered after this set's)."""
+        out = RowBlocks.__new__(RowBlocks)
+        for a in ("U", "X", "K", "cols", "alpha", "beta", "gamma", "rhs", "seg", "scale"):
+            setattr(out, a, np.concatenate([getattr(self, a), getattr(other, a)]))
+        out.kind = np.concatenate([self.kind, other.kind + (int(self.kind.max()) + 1 if len(self.kind) else 0)])
+        out.at = np.concatenate([self.at, other.at + len(self.U)])
+        return out
+
     def excess(self, z: np.ndarray) -> np.ndarray:
         """lhs − rhs at z, relative to max(|rhs|, 1e-9)."""
-        lhs = np.empty(len(self.rhs))
-        states: dict[int, tuple] = {}  # (s̈, ṡ², k) at each point, shared by its blocks
-        for b, f, lo in zip(self.blocks, self.flat, self.start):
-            st = states.get(id(b.p))
-            if st is None:
-                zc = z[b.p.cols]
-                st = states[id(b.p)] = tuple(np.einsum("ij,ij->i", m, zc)[:, None] for m in (b.p.U, b.p.X, b.p.K))
-            lhs[lo:lo + len(f)] = (b.alpha * st[0] + b.beta * st[1] + b.gamma * st[2]).ravel()[f]
-        return (lhs - self.rhs) / self.scale
+        zc = z[self.cols]
+        su, sx, sk = (np.einsum("ij,ij->i", m, zc)[self.at] for m in (self.U, self.X, self.K))
+        return (self.alpha * su + self.beta * sx + self.gamma * sk - self.rhs) / self.scale
 
     def take(self, idx: np.ndarray, n_var: int) -> tuple[sparse.csr_matrix, np.ndarray]:
         """(A, b) of rows idx, in that order (coefficients as ``RowSet.of`` forms them)."""
-        idx = np.asarray(idx, dtype=int)
-        which = np.searchsorted(self.start, idx, side="right") - 1
-        vals, cols = np.empty((len(idx), 4)), np.empty((len(idx), 4), dtype=int)
-        for k in np.unique(which):
-            b, sel = self.blocks[k], which == k
-            flat = self.flat[k][idx[sel] - self.start[k]]
-            r, c = np.divmod(flat, b.keep.shape[1])
-            vals[sel] = (b.alpha[r, c][:, None] * b.p.U[r] + b.beta[r, c][:, None] * b.p.X[r]
-                         + b.gamma[r, c][:, None] * b.p.K[r])
-            cols[sel] = b.p.cols[r]
-        A = sparse.csr_matrix((vals.ravel(), cols.ravel(), np.arange(0, 4 * len(idx) + 1, 4)), shape=(len(idx), n_var))
+        at = self.at[idx]
+        vals = (self.alpha[idx, None] * self.U[at] + self.beta[idx, None] * self.X[at]
+                + self.gamma[idx, None] * self.K[at])
+        A = sparse.csr_matrix((vals.ravel(), self.cols[at].ravel(), np.arange(0, 4 * len(idx) + 1, 4)),
+                              shape=(len(idx), n_var))
         A.sum_duplicates()  # the end segments' rows repeat a column (PointMap.build); HiGHS wants each once
         return A, self.rhs[idx]
 

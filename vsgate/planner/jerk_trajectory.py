@@ -97,7 +97,10 @@ class JerkTimedProfile:
         tau = 2.0 * h / (sd0 + self.sd[2:-1])
         for _ in range(8):
             sigma, sd, _ = _segment_state(sd0, u0, k, tau)
-            tau = tau - (sigma - h) / sd
+            step = (sigma - h) / sd
+            tau = tau - step
+            if np.all(np.abs(step) <= 1e-9 * tau):  # quadratic convergence: the next step would be ~1e-16 relative
+                break
         return tau
 
     @property
