@@ -143,7 +143,8 @@ class ThirdOrder:
         """q', q'', q''' at fraction f of every segment, q''' from inside the segment (one-sided at knots)."""
         g = min(max(f, _INSIDE), 1.0 - _INSIDE)
         ss = self.s[:-1] + g * self.h
-        return path(ss, 1), path(ss, 2), path(ss, 3)
+        shared = getattr(path, "derivatives", None)  # paths that share work between the orders (one lookup)
+        return tuple(shared(ss, (1, 2, 3))) if shared is not None else (path(ss, 1), path(ss, 2), path(ss, 3))
 
     def _col(self, node: np.ndarray, which: str) -> np.ndarray:
         return (node - 1) + (0 if which == "u" else self.N - 1)
@@ -331,15 +332,22 @@ class ThirdOrder:
             at = np.clip(np.searchsorted(self.s, np.asarray(knots[1:-1])), 1, self.N - 1)
             idx = np.union1d(idx, np.clip(np.concatenate([at - 2, at - 1, at, at + 1]), 0, self.N))
         t2 = TimedProfile(self.s, x_upper).duration
-        for _ in range(REFINEMENTS + 1):
+        for n_pass in range(REFINEMENTS + 1):
             node, mid = sub_rows(self.rows, self.mid_rows, idx)
             opts = JerkOptions(rounds=1, tolerance=self.options.tolerance, method="lp")
             inner = ThirdOrder(self.path, self.s[idx], node, mid, self.jerk, opts, kinematic=self.kinematic)
             inner.cut_spread = max(2, CUT_SPREAD * len(idx) // max(self.N, 1))
-            coarse = inner.relinearize(x_upper[idx], inner.solve(x_upper[idx]), t2, self.options)
+            coarse = inner.solve(x_upper[idx])
             x, u = on_grid(self.s, idx, coarse.x, coarse.u)
             finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE)
-            if finer is None:
+            if finer is None or n_pass == REFINEMENTS:
+                # re-linearized only where this sub-grid's profile is the answer: a finer sub-grid starts again
+                # from x_upper, so re-linearizing one that is refined anyway would be wasted
+                first, coarse = coarse, inner.relinearize(x_upper[idx], coarse, t2, self.options)
+                if coarse is not first:
+                    x, u = on_grid(self.s, idx, coarse.x, coarse.u)
+                    finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE)
+            if finer is None or n_pass == REFINEMENTS:
                 break
             idx = finer
         x = np.minimum(x, x_upper)  # the sub-grid LP's x ≤ x_upper holds at its own points; 1 ulp here
