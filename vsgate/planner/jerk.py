@@ -38,7 +38,7 @@ from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
 from vsgate.planner.jerk_lp import make_lp
 from vsgate.planner.jerk_grid import on_grid, refine, sub_grid, sub_rows
-from vsgate.planner.jerk_rows import Block, PointMap, RowBlocks, RowSet, jerk_rows, second_order_rows
+from vsgate.planner.jerk_rows import Block, JerkTangents, PointMap, RowBlocks, RowSet, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 from vsgate.planner.trajectory import TimedProfile
 
@@ -188,10 +188,9 @@ class ThirdOrder:
 
     def candidates(self, x_upper: np.ndarray, x0: np.ndarray) -> RowBlocks:
         """Every row of the LP except the end segments' own: bound x_upper (N+1,), jerk tangents at x0 (N+1,)."""
-        blocks = []
-        for p, (dq, ddq, dddq) in zip(self.points, self.derivs):
-            blocks += jerk_rows(p, dq, ddq, dddq, self.jerk * (1.0 - ROW_MARGIN), p.ref(x0), self.j_end)
-        return self._second_order(x_upper).join(RowBlocks(blocks))
+        if getattr(self, "_tangents", None) is None:
+            self._tangents = JerkTangents(self.points, self.derivs, self.jerk * (1.0 - ROW_MARGIN), self.j_end)
+        return self._tangents.after(self._second_order(x_upper), x0)
 
     def _second_order(self, x_upper: np.ndarray) -> RowBlocks:
         """The rows that depend on x_upper only (second order, x ≤ bound between nodes), kept for the next

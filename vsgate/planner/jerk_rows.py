@@ -8,6 +8,7 @@ candidate z and turned into a sparse matrix without a Python loop over rows.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,12 +195,56 @@ def jerk_rows(p: PointMap, dq: np.ndarray, ddq: np.ndarray, dddq: np.ndarray, je
     path jerk is the ramp's constant j (≤ ``end_jerk``): |q'|·j is taken off J there, and k has no
     coefficient.
     """
+    J, keep = _jerk_limit(p, dq, jerk, end_jerk)
+    root = np.sqrt(np.maximum(x0, 1e-300))[:, None]
+    slope = J / (2.0 * root * root)
+    return [Block(p, sign * 3.0 * root * ddq, sign * root * dddq + slope, sign * root * dq, 1.5 * J, keep)
+            for sign in (1.0, -1.0)]
+
+
+def _jerk_limit(p: PointMap, dq: np.ndarray, jerk: np.ndarray, end_jerk: tuple[float, float]):
+    """(J (N, dof) rad/s³ less the end ramps' share, which (segment, joint) has a row) at point p."""
     limited = np.isfinite(jerk)
     J = np.broadcast_to(np.where(limited, jerk, 0.0), dq.shape).copy()
     J[0] -= np.abs(dq[0]) * end_jerk[0]
     J[-1] -= np.abs(dq[-1]) * end_jerk[1]
-    root = np.sqrt(np.maximum(x0, 1e-300))[:, None]
-    slope = J / (2.0 * root * root)
-    keep = np.broadcast_to(limited, dq.shape) & ~p.at_rest[:, None]
-    return [Block(p, sign * 3.0 * root * ddq, sign * root * dddq + slope, sign * root * dq, 1.5 * J, keep)
-            for sign in (1.0, -1.0)]
+    return J, np.broadcast_to(limited, dq.shape) & ~p.at_rest[:, None]
+
+
+class JerkTangents:
+    """The jerk rows of every point (``jerk_rows``) for any x0 of one grid: which rows exist, their
+    columns and bounds do not depend on x0, so that structure is built once and each x0 only forms the
+    tangents' coefficients (the same expressions as ``jerk_rows``, so the same numbers)."""
+
+    def __init__(self, points: list[PointMap], derivs: list[tuple], jerk: np.ndarray, end_jerk: tuple[float, float]):
+        self.points = points
+        parts = []
+        for k, (p, (dq, ddq, dddq)) in enumerate(zip(points, derivs)):
+            J, keep = _jerk_limit(p, dq, jerk, end_jerk)
+            r, c = np.divmod(np.flatnonzero(keep), keep.shape[1])
+            for side, sign in enumerate((1.0, -1.0)):  # jerk_rows' blocks, in its order
+                parts.append((np.full(len(r), sign), k * len(p.cols) + r, ddq[r, c], dddq[r, c], dq[r, c], J[r, c],
+                              r, (2 * k + side) * keep.shape[1] + c))
+        self.sign, self.at, self.ddq, self.dddq, self.dq, self.J, seg, kind = (np.concatenate(a) for a in zip(*parts))
+        # the RowBlocks of jerk_rows' blocks at every point, without forming them
+        rows = self.structure = RowBlocks.__new__(RowBlocks)
+        rows.U, rows.X, rows.K, rows.cols = (np.concatenate([getattr(p, a) for p in points]) for a in ("U", "X", "K", "cols"))
+        rows.rhs, rows.seg, rows.kind, rows.at = 1.5 * self.J, seg, kind, self.at
+        rows.scale = np.maximum(np.abs(rows.rhs), 1e-9)
+        rows.alpha = rows.beta = rows.gamma = np.zeros(len(rows.rhs))  # formed per x0 by after()
+        self._joined: tuple | None = None
+
+    def coefficients(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(α, β, γ) of every jerk row for tangents at x0 (N + 1,)."""
+        root = np.sqrt(np.maximum(np.concatenate([p.ref(x0) for p in self.points])[self.at], 1e-300))
+        slope = self.J / (2.0 * root * root)
+        return self.sign * 3.0 * root * self.ddq, self.sign * root * self.dddq + slope, self.sign * root * self.dq
+
+    def after(self, first: RowBlocks, x0: np.ndarray) -> RowBlocks:
+        """``first``'s rows, then the jerk rows with tangents at x0 (the join built once per ``first``)."""
+        if self._joined is None or self._joined[0] is not first:
+            self._joined = (first, first.join(self.structure))
+        out = copy.copy(self._joined[1])
+        for name, tail in zip(("alpha", "beta", "gamma"), self.coefficients(x0)):
+            setattr(out, name, np.concatenate([getattr(first, name), tail]))
+        return out
