@@ -10,6 +10,7 @@ import itertools
 import math
 import re
 import shutil
+import time
 
 import can
 import numpy as np
@@ -463,12 +464,26 @@ def stack_run(profile, traj):
                            sim_model="twin").open()
     try:
         result = session.loop.run(traj)
-        q = session.arm.twin.dynamics.q.copy()
+        q = settled_pose(session.arm.twin.dynamics)
         tau = None
         latched = [d.latched_targets for d in session.arm.drives]
     finally:
         session.close()
     return result, q, tau, latched
+
+
+def settled_pose(dynamics, deadline_s: float = 10.0):
+    """The twin's pose once the hold after the motion has settled it (two reads 50 ms apart agree to 1e-12 rad):
+    the loop keeps holding after run() returns, and the moment run() returns is not the same in two runs."""
+    q = dynamics.q.copy()
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        time.sleep(0.05)
+        now = dynamics.q.copy()
+        if np.allclose(now, q, rtol=0, atol=1e-12):
+            return now
+        q = now
+    return q
 
 
 def test_two_identical_runs_under_the_lockstep_clock_give_identical_figures():
@@ -481,8 +496,8 @@ def test_two_identical_runs_under_the_lockstep_clock_give_identical_figures():
     assert a.stats.peak_drive_following_error == b.stats.peak_drive_following_error
     assert a.stats.peak_following_error == b.stats.peak_following_error
     assert all(math.isfinite(x) and x > 0 for x in a.stats.peak_drive_following_error)
-    # the always-on loop keeps holding after run() returns, so the snapshot moment differs by a few hold
-    # cycles: compare the settled pose and the distinct targets each drive latched, in order
+    # the always-on loop keeps holding after run() returns: compare the pose the hold settles to and the
+    # distinct targets each drive latched, in order
     assert np.allclose(qa, qb, rtol=0, atol=1e-9)
     assert [dedupe(x) for x in la] == [dedupe(x) for x in lb]
 
