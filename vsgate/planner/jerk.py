@@ -18,7 +18,11 @@ it is exact where the profile stays on the MVC and conservative exactly where th
 would lower it (around the switches); the next round re-linearizes at the first round's x
 (sequential linear programming; every round is feasible, rounds stop when one gains less than
 ``tolerance``). Each round is one LP (HiGHS) maximizing the linearized travel-time gain
-Σ w_i·x_i, w_i = Δ̄_i / x0_i^1.5, solved by cutting planes over the rows that can bind.
+Σ w_i·x_i, w_i = Δ̄_i / x0_i^1.5, solved by cutting planes over the rows that can bind: one HiGHS
+model per round, each batch of cuts added to it and re-solved by dual simplex from the last basis
+(``jerk_lp``), and each re-linearization started from the last round's rows and basis (only the
+jerk tangents' coefficients change, ``jerk_rows.JerkTangents``): the rounds after the first cost a
+few pivots each.
 
 Rows, per segment at its start, midpoint and end (the midpoint from the exact quadratic x(s) and
 linear s̈(s)): every second-order row (velocity, acceleration, torque; viscous e·ṡ by the tangent

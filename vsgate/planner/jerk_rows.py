@@ -4,7 +4,10 @@ Variables z = (u_1 … u_{N−1}, x_1 … x_{N−1}): s̈ and ṡ² at the inner
 x_0 = x_N = 0). At a fraction f of each segment, (s̈, ṡ², path-jerk factor k) are linear in at most
 four variables, u_i, u_{i+1}, x_i, x_{i+1} (``PointMap``). Every row is α·s̈ + β·ṡ² + γ·k ≤ rhs there,
 so a set of rows is (R, 4) column indices and (R, 4) coefficients (``RowSet``): built, evaluated at a
-candidate z and turned into a sparse matrix without a Python loop over rows.
+candidate z and turned into a sparse matrix without a Python loop over rows. The LP's candidate rows
+(tens of thousands, of which the LP takes a few thousand) are kept as (α, β, γ, rhs) per row and the
+point they sit at (``RowBlocks``): evaluated from each point's (s̈, ṡ², k), the (R, 4) coefficients
+formed only for the rows taken; the jerk rows' structure is built once per grid (``JerkTangents``).
 """
 from __future__ import annotations
 
