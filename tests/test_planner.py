@@ -26,6 +26,7 @@ def joint_request(**kw):
 
 
 def toppra_duration(plan, N):
+    """TOPP-RA's duration on the plan's own N-segment grid (graded or uniform: the same discretization)."""
     import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as tc
@@ -43,7 +44,8 @@ def toppra_duration(plan, N):
           tc.JointAccelerationConstraint(np.vstack([-al, al]).T, discretization_scheme=interp),
           tc.JointTorqueConstraint(lambda q, v, a: pin.rnea(m, d, q, v, a), np.vstack([-tl, tl]).T, np.zeros(6),
                                    discretization_scheme=interp)]
-    inst = algo.TOPPRA(cs, path, gridpoints=np.linspace(*path.path_interval, N + 1),
+    grid = plan.grid.s if len(plan.grid.s) == N + 1 else np.linspace(*path.path_interval, N + 1)
+    inst = algo.TOPPRA(cs, path, gridpoints=grid,
                        parametrizer="ParametrizeConstAccel")
     sdd, sd, _ = inst.compute_parameterization(0, 0)
     from vsgate.planner.sinking import segment_durations
