@@ -134,8 +134,8 @@ class RowBlocks:
         width = [b.keep.shape[1] for b in blocks]
         kind0 = np.concatenate([[0], np.cumsum(width)])
         n = blocks[0].keep.shape[0]
-        self.alpha, self.beta, self.gamma, self.rhs = (np.concatenate([getattr(b, a).ravel()[f] for b, f in zip(blocks, flat)])
-                                                       for a in ("alpha", "beta", "gamma", "rhs"))
+        self.alpha, self.beta, self.gamma, self.rhs = (
+            np.concatenate([getattr(b, a).ravel()[f] for b, f in zip(blocks, flat)]) for a in ("alpha", "beta", "gamma", "rhs"))
         self.seg = np.concatenate([f // w for f, w in zip(flat, width)])
         self.kind = np.concatenate([f % w + k for f, w, k in zip(flat, width, kind0)])
         self.at = self.seg + n * np.concatenate([np.full(len(f), points[id(b.p)]) for b, f in zip(blocks, flat)])
@@ -231,7 +231,8 @@ class JerkTangents:
         self.sign, self.at, self.ddq, self.dddq, self.dq, self.J, seg, kind = (np.concatenate(a) for a in zip(*parts))
         # the RowBlocks of jerk_rows' blocks at every point, without forming them
         rows = self.structure = RowBlocks.__new__(RowBlocks)
-        rows.U, rows.X, rows.K, rows.cols = (np.concatenate([getattr(p, a) for p in points]) for a in ("U", "X", "K", "cols"))
+        rows.U, rows.X, rows.K, rows.cols = (np.concatenate([getattr(p, a) for p in points])
+                                             for a in ("U", "X", "K", "cols"))
         rows.rhs, rows.seg, rows.kind, rows.at = 1.5 * self.J, seg, kind, self.at
         rows.scale = np.maximum(np.abs(rows.rhs), 1e-9)
         rows.alpha = rows.beta = rows.gamma = np.zeros(len(rows.rhs))  # formed per x0 by after()
