@@ -1,5 +1,5 @@
 """Only the C kernel of the planner needs setup.py; everything else is in pyproject.toml."""
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("vsgate.planner._vskernel", sources=["vsgate/planner/_vskernel.c"], extra_compile_args=["-O3"],
+setup(ext_modules=[Extension("vsgate.planner._vskernel", sources=["vsgate/planner/_vskernel.c", "vsgate/planner/_vsrows.c"], extra_compile_args=["-O3"],
                              optional=True)])

@@ -76,3 +76,42 @@ def test_the_planners_constraints_take_the_in_place_assembly_with_the_same_rows(
             for a, b in zip((got.a, got.b, got.e, got.lo, got.hi), (want.a, want.b, want.e, want.lo, want.hi)):
                 np.testing.assert_array_equal(a, b)
             assert got.limit == want.limit and got.joint == want.joint
+
+
+@pytest.mark.parametrize("name", sorted(CASES) + ["ur10 joint, one joint still"])
+@pytest.mark.parametrize("spacing", ["uniform", "graded"])
+def test_the_c_rows_are_the_python_rows_to_the_last_bit(name, spacing):
+    """``rows_kernel.standard_rows`` (one C call) against ``_standard_rows`` (numpy), with friction, and a
+    joint that does not move (q'_j = 0 everywhere: no velocity bound from it, its acceleration rows left out of
+    may_bind's state bounds)."""
+    from vsgate.planner import grid_rows as gr
+    from vsgate.planner import rows_kernel
+
+    if name.endswith("still"):
+        req = {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
+                                                                          [1, -1, 1, 0, 1, 0.5]]}}
+        profile = cached_profile("ur10")
+        parsed = parse_request(dict(req, grid=200), profile)
+        path, constraints = build_path(parsed, profile), build_constraints(parsed, profile)
+    else:
+        path, constraints = problem(name)
+    vel, acc, tor = constraints
+    # Coulomb and viscous friction (the shipped profiles model none): their sign and ṡ terms in the torque rows
+    constraints = [vel, acc, JointTorqueConstraint(None, tor.tau_max, 0.03 * tor.tau_max, 0.01 * tor.tau_max,
+                                                   tor.dynamics)]
+    kernel = rows_kernel.kernel_of(constraints[2])
+    assert kernel is not None  # both shipped arms are chains the C sweep covers
+    s, s2 = gr.grid_and_midpoints(path, 200, spacing)
+    q, dq, ddq = path(s2, 0), path(s2, 1), path(s2, 2)
+    fast = rows_kernel.standard_rows(kernel, *constraints, q, dq, ddq, gr.MARGIN)
+    _, *ref = gr._standard_rows(path, *constraints, s, s2)
+    for got, want in zip(fast, ref):
+        for a, b in zip((got.a, got.b, got.e, got.lo, got.hi), (want.a, want.b, want.e, want.lo, want.hi)):
+            np.testing.assert_array_equal(a, b)
+        assert got.limit == want.limit and got.joint == want.joint
+    torque = [lim == "torque" for lim in fast[1].limit]
+    made = np.isfinite(fast[1].hi[:, torque]).all(axis=1)
+    assert made.any() or name != "paper line"  # the paper's line binds on torque: midpoint rows are made there
+    assert np.any(fast[0].e != 0) and np.any(fast[0].hi[:, torque] != -fast[0].lo[:, torque])  # friction is in
+    if name.endswith("still"):
+        assert np.all(fast[0].b[:, 3] == 0.0) and np.all(fast[0].a[:, 6 + 3] == 0.0)

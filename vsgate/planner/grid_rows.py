@@ -15,6 +15,7 @@ import numpy as np
 
 from vsgate.planner.constraints import (JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint,
                                        PathPoints, Rows)
+from vsgate.planner import rows_kernel
 from vsgate.planner.spacing import DEFAULT_SPACING, grid_points, with_midpoints
 
 #: relative slack a torque row must keep at both ends of a segment for its midpoint row to be left out
@@ -31,8 +32,16 @@ def grid_rows(path, constraints: list, grid: int, spacing: str = DEFAULT_SPACING
     """
     s, s2 = grid_and_midpoints(path, grid, spacing, rest_ends)
     if [type(c) for c in constraints] == [JointVelocityConstraint, JointAccelerationConstraint, JointTorqueConstraint]:
+        kernel = rows_kernel.kernel_of(constraints[2])
+        if kernel is not None:  # the same rows in one C call
+            q, dq, ddq = _derivatives(path, s2)
+            return (s, *rows_kernel.standard_rows(kernel, *constraints, q, dq, ddq, MARGIN))
         return _standard_rows(path, *constraints, s, s2)
     return rows_of(path, constraints, s, s2)
+
+
+def _derivatives(path, s2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return path.derivatives(s2) if hasattr(path, "derivatives") else (path(s2, 0), path(s2, 1), path(s2, 2))
 
 
 def grid_and_midpoints(path, grid: int, spacing: str = DEFAULT_SPACING,
@@ -46,7 +55,7 @@ def _standard_rows(path, vel: JointVelocityConstraint, acc: JointAccelerationCon
                    s: np.ndarray, s2: np.ndarray) -> tuple[np.ndarray, Rows, Rows]:
     """``rows_of`` for [velocity, acceleration, torque]: the same arrays, written into preallocated blocks."""
     grid = len(s) - 1
-    q, dq, ddq = path.derivatives(s2) if hasattr(path, "derivatives") else (path(s2, 0), path(s2, 1), path(s2, 2))
+    q, dq, ddq = _derivatives(path, s2)
     dof = dq.shape[1]
     kin_a, kin_b = np.zeros((len(s2), 2 * dof)), np.empty((len(s2), 2 * dof))
     kin_a[:, dof:] = dq
