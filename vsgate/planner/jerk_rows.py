@@ -134,8 +134,8 @@ class RowBlocks:
         width = [b.keep.shape[1] for b in blocks]
         kind0 = np.concatenate([[0], np.cumsum(width)])
         n = blocks[0].keep.shape[0]
-        kept = [(getattr(b, a).ravel()[f] for b, f in zip(blocks, flat)) for a in ("alpha", "beta", "gamma", "rhs")]
-        self.alpha, self.beta, self.gamma, self.rhs = (np.concatenate(list(k)) for k in kept)
+        kept = [[getattr(b, a).ravel()[f] for b, f in zip(blocks, flat)] for a in ("alpha", "beta", "gamma", "rhs")]
+        self.alpha, self.beta, self.gamma, self.rhs = (np.concatenate(k) for k in kept)
         self.seg = np.concatenate([f // w for f, w in zip(flat, width)])
         self.kind = np.concatenate([f % w + k for f, w, k in zip(flat, width, kind0)])
         self.at = self.seg + n * np.concatenate([np.full(len(f), points[id(b.p)]) for b, f in zip(blocks, flat)])
