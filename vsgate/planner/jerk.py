@@ -240,8 +240,8 @@ class ThirdOrder:
             order, extra = np.concatenate([order, extra]), extra[:0]
         cost, lb, ub = self._objective(x_upper, x0)
         A, b = rows.take(order, self.nv)
-        lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, sparse.vstack([self.end_rows[0], A]),
-                     np.concatenate([self.end_rows[1], b]), basis=basis)
+        lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, [self.end_rows[0], A], np.concatenate([self.end_rows[1], b]),
+                     basis=basis)
         if len(extra):  # after the start's basis: their slacks join it as basic
             lp.add(*rows.take(extra, self.nv))
             order = np.concatenate([order, extra])

@@ -40,19 +40,19 @@ class HighsLp:
     """One HiGHS LP, rows added by ``add`` and re-solved warm (see the module docstring)."""
 
     def __init__(self, cost: np.ndarray, lb: np.ndarray, ub: np.ndarray, A_eq: sparse.spmatrix, b_eq: np.ndarray,
-                 A: sparse.spmatrix, b: np.ndarray, basis=None):
+                 A: sparse.spmatrix | list, b: np.ndarray, basis=None):
+        """min cost·z, A_eq·z = b_eq, A·z ≤ b (A: a matrix or a list of them, stacked), lb ≤ z ≤ ub."""
         self.n = len(cost)
         h = self.highs = _hc._Highs()
         for key, val in OPTIONS.items():
             h.setOptionValue(key, val)
-        M = sparse.vstack([sparse.csr_matrix(A_eq), sparse.csr_matrix(A)], format="csr")
-        m = M.shape[0]
+        start, index, value = _csr_rows([A_eq, *(A if isinstance(A, (list, tuple)) else [A])])
+        m = len(start)
         # the overload taking arrays (a HighsLp's fields would be filled element by element)
-        status = h.passModel(self.n, m, M.nnz, int(_hc.MatrixFormat.kRowwise), int(_hc.ObjSense.kMinimize), 0.0,
+        status = h.passModel(self.n, m, len(index), int(_hc.MatrixFormat.kRowwise), int(_hc.ObjSense.kMinimize), 0.0,
                              np.asarray(cost, float), _finite(lb), _finite(ub),
                              np.concatenate([b_eq, np.full(len(b), -_hc.kHighsInf)]).astype(float),
-                             np.concatenate([b_eq, b]).astype(float), M.indptr[:-1].astype(np.int32),
-                             M.indices.astype(np.int32), M.data.astype(float), np.zeros(self.n, np.int32))
+                             np.concatenate([b_eq, b]).astype(float), start, index, value, np.zeros(self.n, np.int32))
         if status == _hc.HighsStatus.kError:
             raise InfeasibleError("jerk-limited profile: HiGHS refused the LP")
         if basis is not None and len(basis.col_status) == self.n and len(basis.row_status) == m:
@@ -60,9 +60,9 @@ class HighsLp:
 
     def add(self, A: sparse.spmatrix, b: np.ndarray) -> None:
         """Rows A·z ≤ b (a CSR matrix over the model's columns)."""
-        A = sparse.csr_matrix(A)
-        self.highs.addRows(A.shape[0], np.full(A.shape[0], -_hc.kHighsInf), np.asarray(b, float), A.nnz,
-                           A.indptr[:-1].astype(np.int32), A.indices.astype(np.int32), A.data.astype(float))
+        start, index, value = _csr_rows([A])
+        self.highs.addRows(len(start), np.full(len(start), -_hc.kHighsInf), np.asarray(b, float), len(index),
+                           start, index, value)
 
     def solve(self) -> np.ndarray:
         """The optimal z; InfeasibleError unless HiGHS reports an optimum."""
@@ -84,7 +84,7 @@ class LinprogLp:
         self.cost, self.A_eq, self.b_eq = cost, A_eq, b_eq
         self.bounds = [(None if not np.isfinite(lo) else float(lo), None if not np.isfinite(hi) else float(hi))
                        for lo, hi in zip(lb, ub)]
-        self.A, self.b = [A], [np.asarray(b, float)]
+        self.A, self.b = list(A) if isinstance(A, (list, tuple)) else [A], [np.asarray(b, float)]
 
     def add(self, A, b) -> None:
         self.A.append(A)
@@ -100,6 +100,15 @@ class LinprogLp:
 
     def basis(self):
         return None
+
+
+def _csr_rows(mats: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HiGHS's row-wise (start, index, value) of the matrices stacked (no scipy vstack: the rows just follow)."""
+    mats = [sparse.csr_matrix(M) for M in mats]
+    offsets = np.cumsum([0] + [M.nnz for M in mats[:-1]])
+    start = np.concatenate([M.indptr[:-1] + o for M, o in zip(mats, offsets)]).astype(np.int32)
+    index = np.concatenate([M.indices for M in mats]).astype(np.int32)
+    return start, index, np.concatenate([M.data for M in mats]).astype(float)
 
 
 def _finite(v: np.ndarray) -> np.ndarray:
