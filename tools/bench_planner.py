@@ -18,6 +18,11 @@ the paper's line and circle on ``paper-arm``. Every case is solved at each grid 
 * **Third order** (``tools/bench_third_order.py``, skipped with ``--no-jerk``): jerk limits of 10× and 50× the
   acceleration limits at N = 1000, vsgate against COPP's TOPP3-LP.
 
+VS plans on its default grid (``method.spacing``: graded towards the rest ends, ``vsgate.planner.spacing``),
+TOPP-RA and COPP on the uniform grid they are given here, all with N segments: the targets compare plans
+at equal N. Where VS's grid is not uniform, a TOPP-RA solve on VS's own grid is printed beside them
+(duration, peak sampled utilization; not a target), so what the grid alone is worth can be read off.
+
 Compute times are the minimum over ``--repeats`` runs (wall clock, ``time.perf_counter``; VS and TOPP-RA
 alternate, so load from other processes hits both); they are
 reported beside each other and as the ratio VS / TOPP-RA measured in the same run, because absolute
@@ -55,6 +60,7 @@ from vsgate.planner.planning import Plan, Problem, build_constraints, build_path
 from vsgate.profile import Profile  # noqa: E402
 from vsgate.planner.request import PlanRequest, parse_request  # noqa: E402
 from vsgate.planner.sinking import segment_durations  # noqa: E402
+from vsgate.planner.spacing import grid_points  # noqa: E402
 from tools import bench_copp, bench_third_order  # noqa: E402
 
 #: the paper's line (m, paper-arm base frame)
@@ -231,12 +237,13 @@ def toppra_constraints(profile: Profile) -> list:
                                      np.zeros(profile.dof), discretization_scheme=interp)]
 
 
-def toppra_solve(built: Built, n: int, constraints: list | None = None):
-    """One TOPP-RA solve on N segments. Returns (instance, gridpoints, ṡ at the gridpoints, seconds)."""
+def toppra_solve(built: Built, n: int, constraints: list | None = None, grid: np.ndarray | None = None):
+    """One TOPP-RA solve on N segments (uniform unless ``grid`` gives the N + 1 points).
+    Returns (instance, gridpoints, ṡ at the gridpoints, seconds)."""
     import toppra.algorithm as ta
 
     constraints = constraints if constraints is not None else toppra_constraints(built.profile)
-    grid = np.linspace(*built.path.path_interval, n + 1)
+    grid = np.linspace(*built.path.path_interval, n + 1) if grid is None else grid
     t0 = time.perf_counter()
     instance = ta.TOPPRA(constraints, built.path, gridpoints=grid, solver_wrapper="seidel",
                          parametrizer="ParametrizeConstAccel")
@@ -260,21 +267,35 @@ def sample_trajectory(traj, period: float) -> tuple[np.ndarray, np.ndarray, np.n
     return t, traj(t, 0), traj(t, 1), traj(t, 2)
 
 
-def run_toppra(built: Built, n: int, repeats: int, period: float) -> tuple[Result, tuple | None]:
+def run_toppra(built: Built, n: int, repeats: int, period: float,
+               grid: np.ndarray | None = None) -> tuple[Result, tuple | None]:
     cons = toppra_constraints(built.profile)
     times = []
     try:
         for _ in range(repeats):
-            instance, grid, sd, elapsed = toppra_solve(built, n, cons)
+            instance, grid_s, sd, elapsed = toppra_solve(built, n, cons, grid)
             times.append(elapsed)
     except Exception as exc:  # toppra raises its own and numpy errors: report, don't hide
         return Result("TOPP-RA", n, False, error=f"{type(exc).__name__}: {exc}"), None
     traj = toppra_trajectory(instance)
     _, q, qd, qdd = sample_trajectory(traj, period)
     peaks = peak_utilization(built.constraints, q, qd, qdd)
-    duration = float(segment_durations(grid, sd * sd).sum())
+    duration = float(segment_durations(grid_s, sd * sd).sum())
     return Result("TOPP-RA", n, True, duration=duration, compute_time=min(times), compute_times=times,
-                  peak_utilization=max(peaks.values()), peak_by_limit=peaks, samples=len(q)), (grid, sd, traj)
+                  peak_utilization=max(peaks.values()), peak_by_limit=peaks, samples=len(q)), (grid_s, sd, traj)
+
+
+def toppra_on_vs_grid(built: Built, n: int, variant: str, period: float, vs: Result) -> dict | None:
+    """TOPP-RA on the grid VS planned on, where that is not TOPP-RA's uniform one (VS's graded spacing):
+    what the grid alone is worth, beside the targets' comparison at equal N (duration, peak utilization)."""
+    spacing = plan_request(built.case, n, variant).method.spacing
+    if spacing == "uniform" or not vs.ok:
+        return None
+    tp, _ = run_toppra(built, n, 1, period, grid_points(*built.path.path_interval, n, spacing))
+    if not tp.ok:
+        return {"spacing": spacing, "error": tp.error}
+    return {"spacing": spacing, "duration": tp.duration, "peak_utilization": tp.peak_utilization,
+            "gap_vs": (vs.duration - tp.duration) / tp.duration}
 
 
 def run_copp(built: Built, n: int) -> Result:
@@ -343,6 +364,7 @@ def run_benchmark(cases: list[Case], sizes: list[int], repeats: int, reference_n
             run["time_ratio"] = vs.compute_time / tp.compute_time if vs.ok and tp.ok else float("nan")
             run["copp_ratio"] = vs.compute_time / cp.compute_time if vs.ok and cp.ok else float("nan")
             run["gap_to_toppra"] = (vs.duration - tp.duration) / tp.duration if vs.ok and tp.ok else float("nan")
+            run["toppra_vs_grid"] = toppra_on_vs_grid(built, n, variant, period, vs)
             entry["runs"].append(run)
             log(format_run(case.name, run))
         out["cases"].append(entry)
@@ -442,6 +464,12 @@ def format_run(name: str, run: dict) -> str:
         lines.append(f"  {label:8s} duration {r['duration']:.6f} s  gap {_pct(r['gap'])}  compute {_ms(r['compute_time'])} ms"
                      f"  peak util {r['peak_utilization']:.5f} "
                      f"({', '.join(f'{k[:3]} {v:.4f}' for k, v in r['peak_by_limit'].items())}){extra}")
+    same = run.get("toppra_vs_grid")
+    if same and "error" in same:
+        lines.append(f"  TOPP-RA on VS's {same['spacing']} grid FAILED: {same['error']}")
+    elif same:
+        lines.append(f"  TOPP-RA on VS's {same['spacing']} grid: duration {same['duration']:.6f} s  peak util "
+                     f"{same['peak_utilization']:.5f}  (VS vs it {_pct(same['gap_vs'])}; not a target)")
     lines.append(f"  compute time ratio VS/TOPP-RA {run['time_ratio']:.3f}  VS/COPP {run['copp_ratio']:.3f}  "
                  f"duration VS vs TOPP-RA {_pct(run['gap_to_toppra'])}")
     return "\n".join(lines)
