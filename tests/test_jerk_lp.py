@@ -72,3 +72,32 @@ def test_the_jerk_stage_gives_the_same_profile_with_the_linprog_fallback(method,
     _, cold = tj.jerk_limited(*args)
     assert warm.duration() == pytest.approx(cold.duration(), rel=1e-7)
     np.testing.assert_allclose(warm.x, cold.x, rtol=1e-5, atol=1e-9 * cold.x.max())
+
+
+@needs_highs
+@pytest.mark.parametrize("waypoints", [[[0.0, 0.0], [1.0, -0.5], [2.0, 0.3]], [[0.0], [3.0]]])
+def test_the_chain_start_gives_the_all_slack_starts_profile_in_fewer_pivots(waypoints, monkeypatch):
+    import test_jerk as tj
+    from vsgate.planner import jerk
+    from vsgate.planner.paths import JointSplinePath
+
+    pivots = []
+    solve = HighsLp.solve
+
+    def counting(self):
+        z = solve(self)
+        pivots.append(self.highs.getInfo().simplex_iteration_count)
+        return z
+
+    monkeypatch.setattr(HighsLp, "solve", counting)
+    dof = len(waypoints[0])
+    args = (JointSplinePath(waypoints), 400, [1.0] * dof, [2.0] * dof, [20.0] * dof)
+    results = {}
+    for chain in (True, False):
+        monkeypatch.setattr(jerk, "CHAIN_START_MAX", 10 ** 6 if chain else 0)
+        pivots.clear()
+        results[chain] = (tj.jerk_limited(*args)[1], pivots[0])  # the first solve is a cold start
+    (chained, n_chain), (slack, n_slack) = results[True], results[False]
+    assert chained.duration() == pytest.approx(slack.duration(), rel=1e-9)
+    np.testing.assert_allclose(chained.x, slack.x, rtol=1e-6, atol=1e-9 * slack.x.max())
+    assert n_chain < n_slack

@@ -65,6 +65,9 @@ REFINE_TOLERANCE = 2e-4
 REFINEMENTS = 2
 #: segments on each side of a violated row whose rows join the next LP
 CUT_SPREAD = 25
+#: up to this many segments, the first solve of a round starts from jerk_lp's chain basis (about half the pivots
+#: of the all-slack start, each dearer as N grows: faster up to ~130 segments, slower at ~200, measured)
+CHAIN_START_MAX = 128
 #: fractions along the segment where rows are imposed
 _POINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: of them, where the kinematic rows (velocity, acceleration: no dynamics needed) are added to the grid's
@@ -240,6 +243,8 @@ class ThirdOrder:
             order, extra = np.concatenate([order, extra]), extra[:0]
         cost, lb, ub = self._objective(x_upper, x0)
         A, b = rows.take(order, self.nv)
+        if basis is None and self.N <= CHAIN_START_MAX:
+            basis = "chain"  # a cold start with the s̈ columns basic (jerk_lp._chain_basis)
         lp = make_lp(cost, lb, ub, self.A_eq, self.b_eq, [self.end_rows[0], A], np.concatenate([self.end_rows[1], b]),
                      basis=basis)
         if len(extra):  # after the start's basis: their slacks join it as basic

@@ -55,6 +55,8 @@ class HighsLp:
                              np.concatenate([b_eq, b]).astype(float), start, index, value, np.zeros(self.n, np.int32))
         if status == _hc.HighsStatus.kError:
             raise InfeasibleError("jerk-limited profile: HiGHS refused the LP")
+        if isinstance(basis, str) and basis == "chain":
+            basis = _chain_basis(self.n, len(b_eq), m)
         if basis is not None and len(basis.col_status) == self.n and len(basis.row_status) == m:
             h.setBasis(basis)
 
@@ -100,6 +102,21 @@ class LinprogLp:
 
     def basis(self):
         return None
+
+
+def _chain_basis(n_col: int, n_eq: int, n_row: int):
+    """A start for the jerk LP's first solve (columns u_1…u_{N−1} then x_1…x_{N−1}, the n_eq = N − 2 continuity
+    rows first): u_1…u_{N−2} basic on the continuity rows (an upper bidiagonal block: nonsingular), u_{N−1} and
+    every x at their upper bounds (0 and x_upper: the second-order profile), every inequality's slack basic.
+    The costs are on x only, so this basis is dual feasible like the all-slack one, but the free s̈ columns,
+    which dual simplex would otherwise pivot in one by one, start basic: about half the pivots. Its inverse
+    is dense along the chain, so each pivot costs more as N grows (see ``CHAIN_START_MAX``)."""
+    n_u = n_col // 2
+    out = _hc.HighsBasis()
+    out.col_status = [_hc.HighsBasisStatus.kBasic] * (n_u - 1) + [_hc.HighsBasisStatus.kUpper] * (n_col - n_u + 1)
+    out.row_status = [_hc.HighsBasisStatus.kLower] * n_eq + [_hc.HighsBasisStatus.kBasic] * (n_row - n_eq)
+    out.valid = True
+    return out
 
 
 def _csr_rows(mats: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
