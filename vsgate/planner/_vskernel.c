@@ -78,6 +78,44 @@ int vs_avc_atc(int n, int m, const double *a, const double *b, const double *e, 
     return 0;
 }
 
+/* ---- the segment inequalities compacted: neutral entries dropped, each pass sees only the entries that
+ * bound its free end (forward: q2 > 0 or q1 > 0; backward: p2 > 0 or p1 > 0), the sinking every
+ * non-neutral one. A dropped entry is one the full-width row scan would skip (it bounds nothing), so the
+ * results are those of the Python reference on the full-width layout, entry for entry. */
+typedef struct { double f2, f1, g2, g1, w; } vs_ent;
+typedef struct { double p2, p1, q2, q1, w; int k; } vs_sent;
+typedef struct {
+    int *fo, *bo, *so;          /* offsets, N + 1 each */
+    vs_ent *fw, *bw;            /* forward and backward entries */
+    vs_sent *se;                /* sinking entries */
+    void *mem;
+} vs_compact;
+
+/* A compact form with room for every entry of N x K (built alongside vs_build); NULL without memory. */
+static vs_compact *compact_alloc(int N, int K) {
+    size_t NK = (size_t)N * K, head = (sizeof(vs_compact) + 7) / 8 * 8;
+    char *mem = malloc(head + sizeof(vs_ent) * 2 * (NK + 1) + sizeof(vs_sent) * (NK + 1) + sizeof(int) * 3 * (size_t)(N + 1));
+    vs_compact *c = (vs_compact *)mem;
+    if (!mem) return NULL;
+    c->mem = mem;
+    c->fw = (vs_ent *)(mem + head); c->bw = c->fw + NK + 1; c->se = (vs_sent *)(c->bw + NK + 1);
+    c->fo = (int *)(c->se + NK + 1); c->bo = c->fo + N + 1; c->so = c->bo + N + 1;
+    return c;
+}
+
+/* Append one finished entry of segment i, column k (vs_build), unless it is neutral; counts in n[0..2]. */
+static void compact_add(vs_compact *c, size_t *n, int k, double P2, double P1, double Q2, double Q1, double w) {
+    if (P2 == 0 && P1 == 0 && Q2 == 0 && Q1 == 0 && w >= 0) return;
+    { vs_sent s = {P2, P1, Q2, Q1, w, k}; c->se[n[2]++] = s; }
+    if (Q2 > 0 || Q1 > 0) { vs_ent f = {P2, P1, Q2, Q1, w}; c->fw[n[0]++] = f; }
+    if (P2 > 0 || P1 > 0) { vs_ent g = {Q2, Q1, P2, P1, w}; c->bw[n[1]++] = g; }
+}
+
+/* Free a compact form made by vs_build (NULL is fine). */
+void vs_compact_free(void *compact) {
+    if (compact) free(((vs_compact *)compact)->mem);
+}
+
 /* ṡ²-only bound of point row r at grid point pt, on the upper or lower side (+inf if none; 0 if
  * the side is unbounded, which the caller treats as "no estimate"). Twin of SegmentRows._own_bound. */
 static double own_bound(int m, const double *b, const double *e, const double *lo, const double *hi,
@@ -102,10 +140,13 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
              const unsigned char *is_vel, const double *ds, int interpolation, const double *mmv, int K,
              double *p2, double *p1, double *q2, double *q1, double *W, unsigned char *upper, int *row,
              double *caps, int c_capacity, int *c_seg, double *c_W, double *c_p2, double *c_q2, double *c_p1,
-             double *c_q1, int *n_coupled) {
+             double *c_q1, int *n_coupled, void **compact_out) {
     int nv = 0, k = 0, nc = 0;
+    size_t cn[3] = {0, 0, 0};
     int *idx = malloc(sizeof(int) * (size_t)(m > 0 ? m : 1));
-    if (!idx) return 3;
+    vs_compact *cmp = compact_out ? compact_alloc(N, K) : NULL;
+    if (compact_out) *compact_out = NULL;
+    if (!idx || (compact_out && !cmp)) { free(idx); vs_compact_free(cmp); return 3; }
     for (int r = 0; r < m; r++) if (!is_vel[r]) idx[nv++] = r;
     /* column layout */
     for (int blk = 0; blk < 6; blk++) {
@@ -117,11 +158,12 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
             row[k] = blk < 4 ? idx[c] : c;
         }
     }
-    if (k != K) { free(idx); return 4; }
+    if (k != K) { free(idx); vs_compact_free(cmp); return 4; }
     for (int i = 0; i < N; i++) {
         double two_d = 2.0 * ds[i], half = ds[i];
         size_t oi = (size_t)i * m, oj = (size_t)(i + 1) * m, orow = (size_t)i * K;
         k = 0;
+        if (cmp) { cmp->fo[i] = (int)cn[0]; cmp->bo[i] = (int)cn[1]; cmp->so[i] = (int)cn[2]; }
         for (int blk = 0; blk < 6; blk++) {
             if ((blk == 2 || blk == 3) && !interpolation) continue;
             if (blk >= 4 && am == NULL) continue;
@@ -167,26 +209,15 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
                     P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;
                 }
                 p2[orow + k] = P2; p1[orow + k] = P1; q2[orow + k] = Q2; q1[orow + k] = Q1; W[orow + k] = w;
+                if (cmp) compact_add(cmp, cn, k, P2, P1, Q2, Q1, w);
             }
         }
     }
+    if (cmp) { cmp->fo[N] = (int)cn[0]; cmp->bo[N] = (int)cn[1]; cmp->so[N] = (int)cn[2]; *compact_out = cmp; }
     *n_coupled = nc;
     free(idx);
     return 0;
 }
-
-/* ---- the segment inequalities compacted: neutral entries dropped, each pass sees only the entries that
- * bound its free end (forward: q2 > 0 or q1 > 0; backward: p2 > 0 or p1 > 0), the sinking every
- * non-neutral one. A dropped entry is one the full-width row scan would skip (it bounds nothing), so the
- * results are those of the Python reference on the full-width layout, entry for entry. */
-typedef struct { double f2, f1, g2, g1, w; } vs_ent;
-typedef struct { double p2, p1, q2, q1, w; int k; } vs_sent;
-typedef struct {
-    int *fo, *bo, *so;          /* offsets, N + 1 each */
-    vs_ent *fw, *bw;            /* forward and backward entries */
-    vs_sent *se;                /* sinking entries */
-    void *mem;
-} vs_compact;
 
 static int compact_build(int N, int K, const double *p2, const double *p1, const double *q2, const double *q1,
                          const double *W, vs_compact *c) {
@@ -424,17 +455,22 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
              const unsigned char *upper, int viscous, const double *ds, const double *base, const double *caps,
              const unsigned char *rest, double x_start, double x_end, int stop_at_cap, int max_iter, int nc,
              const int *c_seg, const double *c_W, const double *c_p2, const double *c_q2, const double *c_p1,
-             const double *c_q1, int refine_rounds, double refine_tol, double *x, double *pmv, double *cap_out, int *info) {
+             const double *c_q1, int refine_rounds, double refine_tol, double *x, double *pmv, double *cap_out, int *info,
+             const void *compact) {
     size_t n1 = (size_t)(N + 1);
     double *buf = malloc(sizeof(double) * n1 * 4), t_best = INFINITY;
     double *cap = buf, *cx = buf + n1, *cpmv = buf + 2 * n1, *work = buf + 3 * n1;
     int status, cinfo[5];
-    vs_compact cmp;
+    vs_compact own, *cmp = (vs_compact *)compact;
     if (!buf) return 3;
-    if (compact_build(N, K, p2, p1, q2, q1, W, &cmp)) { free(buf); return 3; }
+    own.mem = NULL;
+    if (!cmp) {  /* no compact form from vs_build: make one from the full-width rows */
+        if (compact_build(N, K, p2, p1, q2, q1, W, &own)) { free(buf); return 3; }
+        cmp = &own;
+    }
     for (size_t p = 0; p < n1; p++) cap[p] = caps[p] < base[p] ? caps[p] : base[p];
     info[2] = 0;
-    status = run_once(N, &cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, x, pmv, work, info);
+    status = run_once(N, cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, x, pmv, work, info);
     memcpy(cap_out, cap, sizeof(double) * n1);
     t_best = status ? INFINITY : grid_duration(N, ds, x);
     if (!status && !is_moving(N, x, rest, t_best)) status = 4;
@@ -442,7 +478,7 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
         double t, gain;
         refined_caps(N, nc, c_seg, c_W, c_p2, c_q2, c_p1, c_q1, x, cap);
         for (size_t p = 0; p < n1; p++) if (base[p] < cap[p]) cap[p] = base[p];
-        status = run_once(N, &cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, cx, cpmv, work,
+        status = run_once(N, cmp, upper, viscous, cap, x_start, x_end, stop_at_cap, max_iter, cx, cpmv, work,
                           cinfo);
         if (status) { info[3] = cinfo[3]; info[4] = cinfo[4]; break; }
         t = grid_duration(N, ds, cx);
@@ -458,7 +494,7 @@ int vs_solve(int N, int K, const double *p2, const double *p1, const double *q2,
         if (gain < refine_tol) break;
     }
     free(buf);
-    free(cmp.mem);
+    free(own.mem);
     return status;
 }
 

@@ -8,6 +8,7 @@ compiler at install time), only slower. ``AVAILABLE`` says whether it was.
 from __future__ import annotations
 
 import ctypes
+import weakref
 
 import numpy as np
 
@@ -40,11 +41,13 @@ if _lib is not None:
     _lib.vs_avc_atc.argtypes = [_i, _i, _d, _d, _d, _d, _d, _u8, _d, _d, _d]
     _lib.vs_avc_atc.restype = _i
     _lib.vs_build.argtypes = [_i, _i] + [_d] * 10 + [_u8, _d, _i, _d, _i] + [_d] * 5 + [_u8, _d, _d, _i, _d] \
-        + [_d] * 5 + [_pi]
+        + [_d] * 5 + [_pi, ctypes.POINTER(ctypes.c_void_p)]
     _lib.vs_build.restype = _i
     _lib.vs_solve.argtypes = [_i, _i] + [_d] * 5 + [_u8, _i, _d, _d, _d, _u8, ctypes.c_double, ctypes.c_double, _i, _i,
-                                                   _i, _d] + [_d] * 5 + [_i, ctypes.c_double, _d, _d, _d, _pi]
+                                                   _i, _d] + [_d] * 5 + [_i, ctypes.c_double, _d, _d, _d, _pi, _d]
     _lib.vs_solve.restype = _i
+    _lib.vs_compact_free.argtypes = [_d]
+    _lib.vs_compact_free.restype = None
 
 
 def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
@@ -141,7 +144,7 @@ class CBackend:
                                caps.ctypes.data, None if rest is None else rest.ctypes.data, x_start, x_end,
                                int(stop_at_cap), int(max_iterations), a.nc, *a.coupled_ptrs, int(refine_rounds),
                                refine_tolerance, x.ctypes.data, pmv.ctypes.data, cap.ctypes.data,
-                               info.ctypes.data_as(_pi))
+                               info.ctypes.data_as(_pi), getattr(seg_rows, "_c_compact", None))
         if status == 1:
             raise StuckError(int(info[3]), int(seg_rows.row[info[4]]))
         if status == 2:
@@ -187,13 +190,15 @@ class CBackend:
             caps = np.full(N + 1, np.inf)
             c_seg = np.empty(capacity, dtype=np.int32)
             coupled = {name: np.empty(capacity) for name in ("W", "p2", "q2", "p1", "q1")}
-            n_c = ctypes.c_int(0)
+            n_c, compact = ctypes.c_int(0), ctypes.c_void_p(None)
             status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
                                    int(interpolation), mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
                                    upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
-                                   *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c))
+                                   *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c),
+                                   ctypes.byref(compact))
             if status or n_c.value <= capacity:
                 break
+            _lib.vs_compact_free(compact)
             capacity = n_c.value
         if status:
             raise RuntimeError(f"vs_build failed with status {status}")
@@ -203,4 +208,7 @@ class CBackend:
                                row.astype(np.intp), viscous, caps)
         if nc:
             seg_rows._coupled = (c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in ("W", "p2", "q2", "p1", "q1"))
+        # the kernel's compact form of these rows, made alongside them, for vs_solve (freed with seg_rows)
+        seg_rows._c_compact = compact.value
+        weakref.finalize(seg_rows, _lib.vs_compact_free, compact.value)
         return seg_rows
