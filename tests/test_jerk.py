@@ -89,6 +89,23 @@ def test_profile_needs_motion_at_both_ends():
         JerkTimedProfile(np.linspace(0, 1, 4), np.zeros(4), np.zeros(4))
 
 
+@pytest.mark.parametrize("method", METHODS)
+def test_an_upper_bound_that_stops_inside_the_path_is_a_planner_error(method):
+    # x_upper = 0 at an interior grid point (e.g. caps of repair rounds driven to zero): no jerk-limited
+    # profile passes a stop with s̈ continuous and ṡ > 0 inside; InfeasibleError, not a ValueError or a crash
+    from vsgate.errors import InfeasibleError
+
+    path, N = JointSplinePath([[0.0], [10.0]]), 200
+    s = np.linspace(*path.path_interval, N + 1)
+    rows, mid = rows_for(path, s, [1.0], [1.0]), rows_for(path, 0.5 * (s[1:] + s[:-1]), [1.0], [1.0])
+    x_upper = vs.VelocitySinking(rows, s, vs.VsOptions(), mid_rows=mid).run().x.copy()
+    x_upper[N // 2] = 0.0
+    third = ThirdOrder(path, s, rows, mid, np.array([10.0]), JerkOptions(method=method),
+                       kinematic=[JointVelocityConstraint([1.0]), JointAccelerationConstraint([1.0])])
+    with np.errstate(all="ignore"), pytest.raises(InfeasibleError, match="jerk-limited profile"):
+        third.solve(x_upper)
+
+
 # ------------------------------------------------------------------ properties over random paths and limits
 @settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 10_000), k=st.sampled_from([10.0, 50.0]), method=st.sampled_from(METHODS))

@@ -359,4 +359,7 @@ class ThirdOrder:
                 break
             idx = finer
         x = np.minimum(x, x_upper)  # the sub-grid LP's x ≤ x_upper holds at its own points; 1 ulp here
-        return JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), coarse.rounds)
+        try:
+            return JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), coarse.rounds)
+        except ValueError as exc:  # as the whole-grid LP says it (a planner error, not a crash)
+            raise InfeasibleError(f"jerk-limited profile: {exc}; use more grid segments") from None
