@@ -35,6 +35,8 @@ def test_the_request_chooses_the_jerk_stage_and_both_plans_hold_every_limit(jerk
     lp = vsgate.plan(_request(jerk_profile, jerk="lp"))
     assert reduced.report["third_order"]["method"] == "reduced"
     assert lp.report["third_order"]["method"] == "lp"
+    # "auto" spacing is uniform with jerk limits (the jerk stage grades its own sub-grid)
+    assert reduced.report["method"]["spacing"] == lp.report["method"]["spacing"] == "uniform"
     for p in (reduced, lp):
         assert "jerk" in p.report["peak_utilization"]
         assert p.report["peak"] <= 1.001

@@ -34,7 +34,7 @@ def test_only_rest_ends_are_graded_and_short_grids_grade_less():
     np.testing.assert_array_equal(grid_points(0.0, 1.0, 3, "graded"), np.linspace(0.0, 1.0, 4))
     h8 = np.diff(grid_points(0.0, 1.0, 8, "graded"))
     assert h8[0] < h8[3] and len(h8) == 8
-    with pytest.raises(ValueError, match="grid spacing: one of graded, uniform, got 'log'"):
+    with pytest.raises(ValueError, match="grid spacing: one of auto, graded, uniform, got 'log'"):
         grid_points(0.0, 1.0, 10, "log")
 
 
@@ -66,7 +66,9 @@ def test_spacing_is_a_request_field_named_in_errors():
     req = {"profile": "ur10", "path": {"kind": "joint", "waypoints": WAYPOINTS}}
     assert parse_request(dict(req, method={"variant": "paper"}), ur10).method.spacing == "uniform"
     assert parse_request(dict(req, method={"spacing": "uniform"}), ur10).to_dict()["method"]["spacing"] == "uniform"
-    with pytest.raises(RequestError, match=r"method\.spacing: must be one of graded, uniform, got 'chebyshev'"):
+    assert parse_request(req, ur10).method.spacing == "auto"
+    assert vsgate.plan(dict(req, grid=100)).report["method"]["spacing"] == "graded"  # auto, second order
+    with pytest.raises(RequestError, match=r"method\.spacing: must be one of auto, graded, uniform, got 'chebyshev'"):
         parse_request(dict(req, method={"spacing": "chebyshev"}), ur10)
 
 

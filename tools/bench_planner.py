@@ -18,7 +18,7 @@ the paper's line and circle on ``paper-arm``. Every case is solved at each grid 
 * **Third order** (``tools/bench_third_order.py``, skipped with ``--no-jerk``): jerk limits of 10× and 50× the
   acceleration limits at N = 1000, vsgate against COPP's TOPP3-LP.
 
-VS plans on its default grid (``method.spacing``: graded towards the rest ends, ``vsgate.planner.spacing``),
+VS plans on its default grid (``method.spacing`` "auto": graded towards the rest ends, ``vsgate.planner.spacing``),
 TOPP-RA and COPP on the uniform grid they are given here, all with N segments: the targets compare plans
 at equal N. Where VS's grid is not uniform, a TOPP-RA solve on VS's own grid is printed beside them
 (duration, peak sampled utilization; not a target), so what the grid alone is worth can be read off.

@@ -30,6 +30,7 @@ from vsgate.errors import InfeasibleError, PathError, VsgateError
 from vsgate.planner.paths import JointSplinePath, Path, position_limit_excursion
 from vsgate.profile import Profile, load_profile
 from vsgate.planner.request import PlanRequest, decode, parse_request
+from vsgate.planner.spacing import resolve
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.trajectory import TimedProfile, resample
 from vsgate.planner.problem import Problem
@@ -269,7 +270,8 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "samples": len(samples),
         "servo_period": period,
         "method": {"atc": req.method.atc, "sinking": req.method.sinking,
-                   "discretization": req.method.discretization, "pmv": req.method.pmv, "spacing": req.method.spacing,
+                   "discretization": req.method.discretization, "pmv": req.method.pmv,
+                   "spacing": resolve(req.method.spacing, problem.jerk is not None),
                    "kernel": algorithm.backend.name},
         "iterations": grid.iterations,
         "sunk_points": grid.sunk_points,

@@ -15,7 +15,7 @@ from vsgate.planner.grid_rows import grid_rows
 from vsgate.planner.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.paths import Path
 from vsgate.planner.sinking import VelocitySinking
-from vsgate.planner.spacing import DEFAULT_SPACING
+from vsgate.planner.spacing import DEFAULT_SPACING, resolve
 from vsgate.profile import Profile
 
 
@@ -44,7 +44,7 @@ class Problem:
     def grid_rows(self, spacing: str = DEFAULT_SPACING) -> tuple[np.ndarray, Rows, Rows]:
         """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``.
         ``spacing``: the request's ``method.spacing`` (``vsgate.planner.spacing``); a single path rests at both ends."""
-        return grid_rows(self.path, self.constraints, self.grid, spacing)
+        return grid_rows(self.path, self.constraints, self.grid, resolve(spacing, self.jerk is not None))
 
     def algorithm(self, method) -> VelocitySinking:
         """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""

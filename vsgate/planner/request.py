@@ -23,7 +23,7 @@ Schema (see README.md for examples)::
                  "sinking": "exact" | "step", "sink_step": 0.005,
                  "discretization": "interpolation" | "collocation", "pmv": "full" | "paper",
                  "jerk": "reduced" | "lp",                     # the jerk stage, with jerk limits
-                 "spacing": "graded" | "uniform"}              # grid points (vsgate.planner.spacing)
+                 "spacing": "auto" | "graded" | "uniform"}     # grid points (vsgate.planner.spacing)
     }
 """
 from __future__ import annotations

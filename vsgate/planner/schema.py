@@ -91,8 +91,9 @@ def _method() -> dict:
                     "sinking": {"enum": ["exact", "step"]},
                     "sink_step": _num("fraction of ṡ per iteration", minimum=1e-4, exclusiveMaximum=0.5),
                     "discretization": {"enum": ["interpolation", "collocation"]}, "pmv": {"enum": ["full", "paper"]},
-                    "spacing": {"enum": ["graded", "uniform"],
-                                "description": "grid points graded towards the path's rest ends, or uniform"},
+                    "spacing": {"enum": ["auto", "graded", "uniform"],
+                                "description": "grid points graded towards the path's rest ends, or uniform; auto: "
+                                               "graded for second-order plans, uniform with jerk limits"},
                     "jerk": {"enum": ["reduced", "lp"],
                              "description": "the jerk stage (profiles with jerk limits): the LP on a sub-grid or on the whole grid"}})
 

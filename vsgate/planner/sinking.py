@@ -61,7 +61,7 @@ class VsOptions:
     #: the jerk stage's method where the profile has jerk limits (``vsgate.planner.jerk.JerkOptions.method``):
     #: "reduced" (the LP on a sub-grid) | "lp" (the LP on the whole grid); no effect on second-order plans
     jerk: str = "reduced"
-    #: where the grid points lie (``vsgate.planner.spacing``): "graded" towards the rest ends | "uniform"
+    #: where the grid points lie (``vsgate.planner.spacing``): "auto" | "graded" towards the rest ends | "uniform"
     spacing: str = DEFAULT_SPACING
 
     @classmethod

@@ -10,19 +10,32 @@ loses). ``"graded"`` makes the segments at a rest end geometrically shorter (rat
 start and the stop; every row and check is the same on any grid. At a large N the acceleration distance
 spans many segments anyway and grading changes little (N = 1000: below 0.01 % on the benchmark cases).
 
-``"uniform"`` is the paper's grid (and the paper variant's default). Units: those of s.
+``"uniform"`` is the paper's grid (and the paper variant's default). ``"auto"`` (the default) is "graded" for
+second-order plans and "uniform" for jerk-limited ones: a jerk-limited profile ramps its acceleration up from
+rest over a distance the uniform grid resolves, the jerk stage grades its own sub-grid at the ends
+(``jerk_grid``), and on the benchmark's cases a graded planner grid made the jerk-limited plans 0.2–1.6 %
+longer. Units: those of s.
 """
 from __future__ import annotations
 
 import numpy as np
 
-SPACINGS = ("graded", "uniform")
+SPACINGS = ("auto", "graded", "uniform")
 #: what a plan uses unless its request's method says otherwise (the paper variant: "uniform")
-DEFAULT_SPACING = "uniform"
+DEFAULT_SPACING = "auto"
 #: segments graded at each rest end (fewer on a short grid, see ``_levels``)
 LEVELS = 10
 #: length ratio of neighbouring graded segments
 RATIO = 1.4
+
+
+def resolve(spacing: str, third_order: bool) -> str:
+    """The spacing a plan uses: "auto" made concrete ("uniform" with jerk limits, else "graded")."""
+    if spacing not in SPACINGS:
+        raise ValueError(f"grid spacing: one of {', '.join(SPACINGS)}, got {spacing!r}")
+    if spacing != "auto":
+        return spacing
+    return "uniform" if third_order else "graded"
 
 
 def _levels(n: int, ends: int) -> int:
@@ -32,13 +45,13 @@ def _levels(n: int, ends: int) -> int:
 
 def grid_points(lo: float, hi: float, n: int, spacing: str = DEFAULT_SPACING,
                 rest_ends: tuple[bool, bool] = (True, True)) -> np.ndarray:
-    """The n + 1 grid points from lo to hi (both included, increasing).
+    """The n + 1 grid points from lo to hi (both included, increasing); "auto" is "graded" here (the caller
+    resolves it for jerk-limited plans, ``resolve``).
 
     ``rest_ends`` says at which ends the path is at rest (a plan's start and end, a program's exact stops);
     only those are graded. ``"uniform"`` ignores it.
     """
-    if spacing not in SPACINGS:
-        raise ValueError(f"grid spacing: one of {', '.join(SPACINGS)}, got {spacing!r}")
+    spacing = resolve(spacing, third_order=False)
     m = _levels(n, sum(rest_ends)) if spacing == "graded" else 0
     if m == 0:
         return np.linspace(lo, hi, n + 1)
