@@ -41,7 +41,7 @@ from scipy import sparse
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
 from vsgate.planner.jerk_lp import make_lp
-from vsgate.planner.jerk_grid import on_grid, refine, sub_grid, sub_rows
+from vsgate.planner.jerk_grid import on_grid, refine, row_bounds, sub_grid, sub_rows
 from vsgate.planner.jerk_rows import Block, JerkTangents, PointMap, RowBlocks, RowSet, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
 from vsgate.planner.trajectory import TimedProfile
@@ -340,6 +340,7 @@ class ThirdOrder:
             at = np.clip(np.searchsorted(self.s, np.asarray(knots[1:-1])), 1, self.N - 1)
             idx = np.union1d(idx, np.clip(np.concatenate([at - 2, at - 1, at, at + 1]), 0, self.N))
         t2 = TimedProfile(self.s, x_upper).duration
+        bounds = (row_bounds(self.rows), row_bounds(self.mid_rows))  # refine checks the planner's rows each pass
         for n_pass in range(REFINEMENTS + 1):
             node, mid = sub_rows(self.rows, self.mid_rows, idx)
             opts = JerkOptions(rounds=1, tolerance=self.options.tolerance, method="lp")
@@ -347,14 +348,14 @@ class ThirdOrder:
             inner.cut_spread = max(2, CUT_SPREAD * len(idx) // max(self.N, 1))
             coarse = inner.solve(x_upper[idx])
             x, u = on_grid(self.s, idx, coarse.x, coarse.u)
-            finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE)
+            finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE, bounds)
             if finer is None or n_pass == REFINEMENTS:
                 # re-linearized only where this sub-grid's profile is the answer: a finer sub-grid starts again
                 # from x_upper, so re-linearizing one that is refined anyway would be wasted
                 first, coarse = coarse, inner.relinearize(x_upper[idx], coarse, t2, self.options)
                 if coarse is not first:
                     x, u = on_grid(self.s, idx, coarse.x, coarse.u)
-                    finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE)
+                    finer = refine(idx, self.s, self.rows, self.mid_rows, x, u, REFINE_TOLERANCE, bounds)
             if finer is None or n_pass == REFINEMENTS:
                 break
             idx = finer

@@ -76,24 +76,30 @@ def on_grid(s: np.ndarray, idx: np.ndarray, x_sub: np.ndarray, u_sub: np.ndarray
     return np.maximum(x, 0.0), u
 
 
-def row_excess(rows: Rows, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Largest relative excess over every row's bound (n_points,) at states (ṡ² = x, s̈ = u)."""
+def row_bounds(rows: Rows) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(hi, its scale, lo, its scale) of rows for ``row_excess``: a missing bound as ∓inf (its excess −inf)."""
+    hi_ok, lo_ok = np.isfinite(rows.hi), np.isfinite(rows.lo)
+    return (np.where(hi_ok, rows.hi, np.inf), np.where(hi_ok, np.maximum(np.abs(rows.hi), 1e-9), 1.0),
+            np.where(lo_ok, rows.lo, -np.inf), np.where(lo_ok, np.maximum(np.abs(rows.lo), 1e-9), 1.0))
+
+
+def row_excess(rows: Rows, x: np.ndarray, u: np.ndarray, bounds: tuple | None = None) -> np.ndarray:
+    """Largest relative excess over every row's bound (n_points,) at states (ṡ² = x, s̈ = u); ``bounds``:
+    ``row_bounds(rows)``, for rows checked more than once."""
+    hi, hi_scale, lo, lo_scale = row_bounds(rows) if bounds is None else bounds
     v = rows.a * u[:, None] + rows.b * x[:, None] + rows.e * np.sqrt(np.maximum(x, 0.0))[:, None]
-    with np.errstate(invalid="ignore"):
-        over = np.maximum(np.where(np.isfinite(rows.hi), (v - rows.hi) / np.maximum(np.abs(rows.hi), 1e-9), -np.inf),
-                          np.where(np.isfinite(rows.lo), (rows.lo - v) / np.maximum(np.abs(rows.lo), 1e-9), -np.inf))
-    return over.max(axis=1)
+    return np.maximum((v - hi) / hi_scale, (lo - v) / lo_scale).max(axis=1)
 
 
 def refine(idx: np.ndarray, s: np.ndarray, rows: Rows, mid_rows: Rows, x: np.ndarray, u: np.ndarray,
-           tolerance: float) -> np.ndarray | None:
+           tolerance: float, bounds: tuple = (None, None)) -> np.ndarray | None:
     """The sub-grid with every planner grid point of each sub-grid segment where a planner row (at a grid point or
     a segment midpoint, on the profile (x, u) at every grid point) exceeds its bound by more than ``tolerance``;
-    None if none does."""
+    None if none does. ``bounds``: ``row_bounds`` of rows and mid_rows, if at hand."""
     h = np.diff(s)
     x_mid = x[:-1] + 0.75 * h * u[:-1] + 0.25 * h * u[1:]
-    bad = row_excess(rows, x, u) > tolerance
-    bad[:-1] |= row_excess(mid_rows, x_mid, 0.5 * (u[:-1] + u[1:])) > tolerance
+    bad = row_excess(rows, x, u, bounds[0]) > tolerance
+    bad[:-1] |= row_excess(mid_rows, x_mid, 0.5 * (u[:-1] + u[1:]), bounds[1]) > tolerance
     bad[[0, -1]] = False  # at rest
     if not bad.any():
         return None
