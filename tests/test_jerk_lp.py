@@ -101,3 +101,19 @@ def test_the_chain_start_gives_the_all_slack_starts_profile_in_fewer_pivots(wayp
     assert chained.duration() == pytest.approx(slack.duration(), rel=1e-9)
     np.testing.assert_allclose(chained.x, slack.x, rtol=1e-6, atol=1e-9 * slack.x.max())
     assert n_chain < n_slack
+
+
+@needs_highs
+def test_dropping_rows_far_from_binding_keeps_the_optimal_basis_a_basis():
+    from vsgate.planner.jerk_lp import drop_rows
+
+    cost, lb, ub, A_eq, b_eq, A, b = _random_lp(3)
+    full = HighsLp(cost, lb, ub, A_eq, b_eq, A, b)
+    z = full.solve()
+    slack = (b - A @ z) / np.maximum(np.abs(b), 1e-9)
+    keep = slack < 0.05
+    assert 0 < keep.sum() < len(keep)  # some rows go, some stay
+    small = HighsLp(cost, lb, ub, A_eq, b_eq, A[np.flatnonzero(keep)], b[keep],
+                    basis=drop_rows(full.basis(), A_eq.shape[0], keep))
+    np.testing.assert_allclose(small.solve(), z, atol=1e-9)
+    assert small.highs.getInfo().simplex_iteration_count == 0  # the dropped basis is the small model's optimum

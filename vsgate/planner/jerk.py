@@ -40,7 +40,7 @@ from scipy import sparse
 
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraints import PathPoints, Rows
-from vsgate.planner.jerk_lp import make_lp
+from vsgate.planner.jerk_lp import drop_rows, make_lp
 from vsgate.planner.jerk_grid import on_grid, refine, row_bounds, sub_grid, sub_rows
 from vsgate.planner.jerk_rows import Block, JerkTangents, PointMap, RowBlocks, RowSet, second_order_rows
 from vsgate.planner.jerk_trajectory import JerkTimedProfile
@@ -95,6 +95,13 @@ class LpStart:
 
     order: np.ndarray
     basis: object
+    near: np.ndarray  # (len(order),) bool: the row was within NEAR of its bound at the round's solution
+
+    def rows(self, n_first: int) -> tuple[np.ndarray, object]:
+        """(order, basis) without the rows far from binding: those are basic (not at a bound), so the rest is
+        a basis of the smaller model, and the cutting planes put back any that the next round violates.
+        n_first: the model's rows before the candidates' (continuity, end segments)."""
+        return self.order[self.near], drop_rows(self.basis, n_first, self.near)
 
 
 @dataclass
@@ -234,7 +241,7 @@ class ThirdOrder:
         rows = self.candidates(x_upper, x0)
         near = rows.excess(z_ref) > -NEAR
         active = near if active is None else near | active
-        order, basis = (np.zeros(0, int), None) if start is None else (start.order, start.basis)
+        order, basis = (np.zeros(0, int), None) if start is None else start.rows(len(self.b_eq) + len(self.end_rows[1]))
         active[order] = True
         in_order = np.zeros(len(active), bool)
         in_order[order] = True
@@ -252,14 +259,15 @@ class ThirdOrder:
             order = np.concatenate([order, extra])
         for n_lp in range(1, MAX_CUTTING_ROUNDS + 1):
             z = lp.solve()
-            violated = (rows.excess(z) > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
+            excess = rows.excess(z)
+            violated = (excess > CUT_TOLERANCE) & ~active  # the LP's own rows hold to its tolerance
             if not violated.any():
                 break
             new = np.flatnonzero(self._spread(rows, violated) & ~active)
             lp.add(*rows.take(new, self.nv))  # re-solved from the last basis (jerk_lp)
             active[new] = True
             order = np.concatenate([order, new])
-        self.last_start = LpStart(order, lp.basis())  # the next re-linearization starts there
+        self.last_start = LpStart(order, lp.basis(), excess[order] > -NEAR)  # the next re-linearization starts there
         return (np.concatenate([[0.0], np.maximum(z[self.N - 1:], 0.0), [0.0]]),
                 np.concatenate([[0.0], z[: self.N - 1], [0.0]]), active, self.last_start)
 

@@ -104,6 +104,19 @@ class LinprogLp:
         return None
 
 
+def drop_rows(basis, n_first: int, keep: np.ndarray):
+    """``basis`` without the rows after the first n_first where keep (one flag per such row) is False; those
+    rows must be basic (not at a bound), so what remains is a basis of the model without them. None stays None."""
+    if basis is None or keep.all():
+        return basis
+    rows = basis.row_status
+    out = _hc.HighsBasis()
+    out.col_status = basis.col_status
+    out.row_status = rows[:n_first] + [r for r, k in zip(rows[n_first:], keep.tolist()) if k]
+    out.valid = True
+    return out
+
+
 def _chain_basis(n_col: int, n_eq: int, n_row: int):
     """A start for the jerk LP's first solve (columns u_1…u_{N−1} then x_1…x_{N−1}, the n_eq = N − 2 continuity
     rows first): u_1…u_{N−2} basic on the continuity rows (an upper bidiagonal block: nonsingular), u_{N−1} and
