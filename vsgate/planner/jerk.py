@@ -264,6 +264,11 @@ class ThirdOrder:
             if not violated.any():
                 break
             new = np.flatnonzero(self._spread(rows, violated) & ~active)
+            far = excess[order] < -NEAR  # basic, so the basis stays one; no longer active, so checked again
+            if far.any():
+                lp.delete(len(self.end_rows[1]) + np.flatnonzero(far))
+                active[order[far]] = False
+                order = order[~far]
             lp.add(*rows.take(new, self.nv))  # re-solved from the last basis (jerk_lp)
             active[new] = True
             order = np.concatenate([order, new])

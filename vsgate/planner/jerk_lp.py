@@ -42,7 +42,7 @@ class HighsLp:
     def __init__(self, cost: np.ndarray, lb: np.ndarray, ub: np.ndarray, A_eq: sparse.spmatrix, b_eq: np.ndarray,
                  A: sparse.spmatrix | list, b: np.ndarray, basis=None):
         """min cost·z, A_eq·z = b_eq, A·z ≤ b (A: a matrix or a list of them, stacked), lb ≤ z ≤ ub."""
-        self.n = len(cost)
+        self.n, self.n_eq = len(cost), len(b_eq)
         h = self.highs = _hc._Highs()
         for key, val in OPTIONS.items():
             h.setOptionValue(key, val)
@@ -65,6 +65,12 @@ class HighsLp:
         start, index, value = _csr_rows([A])
         self.highs.addRows(len(start), np.full(len(start), -_hc.kHighsInf), np.asarray(b, float), len(index),
                            start, index, value)
+
+    def delete(self, idx: np.ndarray) -> None:
+        """Drop inequality rows idx (positions among the A rows, in the order they were given and added); a basis
+        stays one if they are basic, and the next solve starts from it."""
+        idx = np.asarray(idx, dtype=np.int32) + self.n_eq
+        self.highs.deleteRows(len(idx), idx)
 
     def solve(self) -> np.ndarray:
         """The optimal z; InfeasibleError unless HiGHS reports an optimum."""
@@ -91,6 +97,11 @@ class LinprogLp:
     def add(self, A, b) -> None:
         self.A.append(A)
         self.b.append(np.asarray(b, float))
+
+    def delete(self, idx: np.ndarray) -> None:
+        keep = np.ones(sum(M.shape[0] for M in self.A), bool)
+        keep[idx] = False
+        self.A, self.b = [sparse.vstack(self.A, format="csr")[keep]], [np.concatenate(self.b)[keep]]
 
     def solve(self) -> np.ndarray:
         res = linprog(self.cost, A_ub=sparse.vstack(self.A), b_ub=np.concatenate(self.b), A_eq=self.A_eq,
