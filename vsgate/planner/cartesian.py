@@ -200,8 +200,16 @@ class CartesianPath(Path):
         c[:, 3] = -10 * q0 - 6 * d0 - 1.5 * a0 + 10 * q1 - 4 * d1 + 0.5 * a1
         c[:, 4] = 15 * q0 + 8 * d0 + 1.5 * a0 - 15 * q1 + 7 * d1 - a1
         c[:, 5] = -6 * q0 - 3 * d0 - 0.5 * a0 + 6 * q1 - 3 * d1 + 0.5 * a1
-        self._coeffs = c
         self._h = h[:, 0]
+        # the same polynomials as coefficients of t^i for the orders 0..3 side by side, (n-1, 6, 4*dof):
+        # several orders at many s are then one batched product with the powers of t (``derivatives``)
+        dof, hh = self.dof, self._h[:, None]
+        e = np.zeros((len(hh), 6, 4 * dof))
+        for order in range(4):
+            scale = hh ** order
+            for i in range(order, 6):
+                e[:, i - order, order * dof:(order + 1) * dof] = math.perm(i, order) * c[:, i] / scale
+        self._by_power = e
 
     def _check_limits_between_samples(self) -> None:
         mids = 0.5 * (self.samples_s[:-1] + self.samples_s[1:])
@@ -216,15 +224,20 @@ class CartesianPath(Path):
 
     # ------------------------------------------------------------------ evaluation
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
-        return self._poly(self._locate(ss), order)
+        return self.derivatives(ss, (order,))[0]
 
     def derivatives(self, ss, orders=(0, 1, 2)) -> tuple[np.ndarray, ...]:
-        """``tuple(self(ss, k) for k in orders)`` for a 1-D ``ss``, the IK interval of each s looked up once."""
-        at = self._locate(np.atleast_1d(np.asarray(ss, dtype=float)))
-        return tuple(self._poly(at, k) for k in orders)
+        """``tuple(self(ss, k) for k in orders)`` for a 1-D ``ss``: each s's IK interval looked up once, and
+        every order from one product of the powers of t with the interval's coefficients. The third
+        derivative is continuous inside an IK sample interval and jumps at the samples."""
+        k, t = self._locate(np.atleast_1d(np.asarray(ss, dtype=float)))
+        dof, lo, hi = self.dof, min(orders), max(orders) + 1
+        powers = t[:, None] ** np.arange(6)
+        both = np.einsum("mi,mij->mj", powers, self._by_power[k, :, lo * dof:hi * dof])
+        return tuple(both[:, (o - lo) * dof:(o - lo + 1) * dof] for o in orders)
 
-    def _locate(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(coefficients (m, 6, dof), t (m, 1), h (m, 1)) of the IK sample interval of each s (m)."""
+    def _locate(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(IK sample interval index, t = (s - s_k) / h in it) of each s (m)."""
         s_end = self.path_interval[1]
         if not np.all(np.isfinite(ss)):
             raise PathError(f"s must be finite numbers (m), got {ss[~np.isfinite(ss)][0]!r}")
@@ -233,20 +246,7 @@ class CartesianPath(Path):
             raise PathError(f"s = {float(bad)!r} m is outside the path interval [0, {s_end:.6g}] m")
         ss = np.clip(ss, 0.0, s_end)
         k = np.clip(np.searchsorted(self.samples_s, ss, side="right") - 1, 0, len(self._h) - 1)
-        h = self._h[k][:, None]
-        return self._coeffs[k], (ss - self.samples_s[k])[:, None] / h, h
-
-    @staticmethod
-    def _poly(at: tuple[np.ndarray, np.ndarray, np.ndarray], order: int) -> np.ndarray:
-        c, t, h = at
-        if order == 0:
-            return c[:, 0] + t * (c[:, 1] + t * (c[:, 2] + t * (c[:, 3] + t * (c[:, 4] + t * c[:, 5]))))
-        if order == 1:
-            return (c[:, 1] + t * (2 * c[:, 2] + t * (3 * c[:, 3] + t * (4 * c[:, 4] + t * 5 * c[:, 5])))) / h
-        if order == 2:
-            return (2 * c[:, 2] + t * (6 * c[:, 3] + t * (12 * c[:, 4] + t * 20 * c[:, 5]))) / (h * h)
-        # the third derivative (jerk limits): continuous inside an IK sample interval, jumps at the samples
-        return (6 * c[:, 3] + t * (24 * c[:, 4] + t * 60 * c[:, 5])) / (h * h * h)
+        return k, (ss - self.samples_s[k]) / self._h[k]
 
 
 class LinePath(CartesianPath):
