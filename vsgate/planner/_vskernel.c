@@ -132,9 +132,9 @@ static double own_bound(int m, const double *b, const double *e, const double *l
 
 /* Segment inequalities from point rows ((N+1) x m) and midpoint rows (N x m, or NULL), decoupled:
  * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/planner/segments.py (same column layout).
- * Outputs: p2, p1, q2, q1, W (N x K), upper and row (K), caps (N+1, set to +inf by the caller),
- * the coupled entries (at most c_capacity are written) and their count (all of them: if it exceeds
- * c_capacity the caller calls again with room for all). */
+ * Outputs: p2, p1, q2, q1, W (N x K; all NULL: not made), upper and row (K), caps (N+1, set to +inf by the
+ * caller), the coupled entries (at most c_capacity are written) and their count (all of them: if it exceeds
+ * c_capacity the caller calls again with room for all), and with compact_out the compact form (vs_solve's). */
 int vs_build(int N, int m, const double *a, const double *b, const double *e, const double *lo, const double *hi,
              const double *am, const double *bm, const double *em, const double *lom, const double *him,
              const unsigned char *is_vel, const double *ds, int interpolation, const double *mmv, int K,
@@ -208,7 +208,7 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
                 } else if (P2 <= 0 && Q2 <= 0 && P1 <= 0 && Q1 <= 0 && w >= 0) {  /* never violated */
                     P2 = P1 = Q2 = Q1 = 0.0; w = 1.0;
                 }
-                p2[orow + k] = P2; p1[orow + k] = P1; q2[orow + k] = Q2; q1[orow + k] = Q1; W[orow + k] = w;
+                if (p2) { p2[orow + k] = P2; p1[orow + k] = P1; q2[orow + k] = Q2; q1[orow + k] = Q1; W[orow + k] = w; }
                 if (cmp) compact_add(cmp, cn, k, P2, P1, Q2, Q1, w);
             }
         }

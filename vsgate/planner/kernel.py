@@ -163,52 +163,81 @@ class CBackend:
 
     def build_segments(self, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None,
                        mmv: np.ndarray) -> SegmentRows:
-        """The C twin of ``SegmentRows.build`` (rows of every segment, coupled rows replaced by caps)."""
+        """The C twin of ``SegmentRows.build`` (rows of every segment, coupled rows replaced by caps).
+
+        Only the kernel's compact form, the caps and the coupled entries are made here: ``vs_solve`` needs no
+        more. The full-width arrays (p2 … W) are made on first use (``_CSegmentRows``), by the same build.
+        """
         if discretization not in ("interpolation", "collocation"):
             raise ValueError(f"unknown discretization {discretization!r}")
-        interpolation = discretization == "interpolation"
-        n1, m = rows.a.shape
-        N = n1 - 1
-        is_vel = rows.velocity_mask.astype(np.uint8)
-        nv = int(m - is_vel.sum())
-        K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
-        pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-        if mid_rows is not None:
-            mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)]
-            mid_ptrs = [p for _, p in mids]
-        else:
-            mid_ptrs = [None] * 5
-        ds, ds_ptr = _ptr(np.diff(s))
-        mmv_arr, mmv_ptr = _ptr(mmv)
-        # coupled entries: near zero crossings of q'_j and on midpoint velocity rows, up to ~N·K/10 on a
-        # long multi-joint spline; room for them at once (a second call to vs_build costs a whole build)
-        capacity = N * K // 8 + 64
-        while True:
-            out = {name: np.empty((N, K)) for name in ("p2", "p1", "q2", "q1", "W")}
-            upper = np.empty(K, dtype=np.uint8)
-            row = np.empty(K, dtype=np.int32)
-            caps = np.full(N + 1, np.inf)
-            c_seg = np.empty(capacity, dtype=np.int32)
-            coupled = {name: np.empty(capacity) for name in ("W", "p2", "q2", "p1", "q1")}
-            n_c, compact = ctypes.c_int(0), ctypes.c_void_p(None)
-            status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
-                                   int(interpolation), mmv_ptr, K, *(out[k].ctypes.data for k in ("p2", "p1", "q2", "q1", "W")),
-                                   upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
-                                   *(coupled[k].ctypes.data for k in ("W", "p2", "q2", "p1", "q1")), ctypes.byref(n_c),
-                                   ctypes.byref(compact))
-            if status or n_c.value <= capacity:
-                break
-            _lib.vs_compact_free(compact)
-            capacity = n_c.value
-        if status:
-            raise RuntimeError(f"vs_build failed with status {status}")
-        nc = n_c.value
-        viscous = bool(np.any(rows.e != 0)) or (mid_rows is not None and bool(np.any(mid_rows.e != 0)))
-        seg_rows = SegmentRows(out["p2"], out["p1"], out["q2"], out["q1"], out["W"], upper.astype(bool),
-                               row.astype(np.intp), viscous, caps)
-        if nc:
-            seg_rows._coupled = (c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in ("W", "p2", "q2", "p1", "q1"))
-        # the kernel's compact form of these rows, made alongside them, for vs_solve (freed with seg_rows)
-        seg_rows._c_compact = compact.value
-        weakref.finalize(seg_rows, _lib.vs_compact_free, compact.value)
+        out = _build(rows, s, discretization == "interpolation", mid_rows, mmv, dense=False)
+        seg_rows = _CSegmentRows.made(out, (rows, s, discretization == "interpolation", mid_rows, mmv))
+        # the kernel's compact form of these rows, for vs_solve (freed with seg_rows)
+        seg_rows._c_compact = out["compact"]
+        weakref.finalize(seg_rows, _lib.vs_compact_free, out["compact"])
         return seg_rows
+
+
+class _CSegmentRows(SegmentRows):
+    """Segment rows from ``vs_build`` whose full-width arrays are built when something reads them (the Python
+    stages, the single C stages); the planner's solve runs on the compact form alone."""
+
+    _DENSE = ("p2", "p1", "q2", "q1", "W")
+
+    @classmethod
+    def made(cls, out: dict, args: tuple) -> "_CSegmentRows":
+        self = object.__new__(cls)  # the dense fields stay unset until read (__getattr__)
+        self.upper, self.row, self.viscous, self.caps = out["upper"], out["row"], out["viscous"], out["caps"]
+        if out["coupled"] is not None:
+            self._coupled = out["coupled"]
+        self._args = args
+        return self
+
+    def __getattr__(self, name: str):
+        if name not in _CSegmentRows._DENSE:
+            raise AttributeError(name)
+        dense = _build(*self._args, dense=True)
+        for key in _CSegmentRows._DENSE:
+            setattr(self, key, dense[key])
+        return dense[name]
+
+
+def _build(rows: Rows, s: np.ndarray, interpolation: bool, mid_rows: Rows | None, mmv: np.ndarray,
+           dense: bool) -> dict:
+    """One ``vs_build``: the full-width arrays (``dense``) or the compact form, with caps and coupled entries."""
+    n1, m = rows.a.shape
+    N = n1 - 1
+    is_vel = rows.velocity_mask.astype(np.uint8)
+    nv = int(m - is_vel.sum())
+    K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
+    pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+    mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)] if mid_rows else []
+    mid_ptrs = [p for _, p in mids] if mids else [None] * 5
+    ds, ds_ptr = _ptr(np.diff(s))
+    mmv_arr, mmv_ptr = _ptr(mmv)
+    names, c_names = ("p2", "p1", "q2", "q1", "W"), ("W", "p2", "q2", "p1", "q1")
+    # coupled entries: near zero crossings of q'_j and on midpoint velocity rows, up to ~N·K/10 on a
+    # long multi-joint spline; room for them at once (a second call to vs_build costs a whole build)
+    capacity = N * K // 8 + 64
+    while True:
+        out = {name: np.empty((N, K)) for name in names} if dense else {}
+        upper, row, caps = np.empty(K, dtype=np.uint8), np.empty(K, dtype=np.int32), np.full(N + 1, np.inf)
+        c_seg = np.empty(capacity, dtype=np.int32)
+        coupled = {name: np.empty(capacity) for name in c_names}
+        n_c, compact = ctypes.c_int(0), ctypes.c_void_p(None)
+        status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
+                               int(interpolation), mmv_ptr, K, *(out[k].ctypes.data if dense else None for k in names),
+                               upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
+                               *(coupled[k].ctypes.data for k in c_names), ctypes.byref(n_c),
+                               None if dense else ctypes.byref(compact))
+        if status or n_c.value <= capacity:
+            break
+        _lib.vs_compact_free(compact)
+        capacity = n_c.value
+    if status:
+        raise RuntimeError(f"vs_build failed with status {status}")
+    nc = n_c.value
+    viscous = bool(np.any(rows.e != 0)) or (mid_rows is not None and bool(np.any(mid_rows.e != 0)))
+    out.update(upper=upper.astype(bool), row=row.astype(np.intp), viscous=viscous, caps=caps, compact=compact.value,
+               coupled=(c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in c_names) if nc else None)
+    return out
