@@ -101,3 +101,25 @@ def test_whole_solve_in_one_call_matches_the_stage_by_stage_reference(case):
     np.testing.assert_allclose(b.pmv, a.pmv, rtol=1e-11, atol=1e-14)
     np.testing.assert_allclose(b.mmv, a.mmv, rtol=1e-11, atol=1e-14)
     assert (b.iterations, b.sunk_points, b.refine_rounds) == (a.iterations, a.sunk_points, a.refine_rounds)
+
+
+def test_the_c_segment_rows_build_their_full_width_arrays_on_use_and_copy_as_plain_rows():
+    """``CBackend.build_segments`` keeps only the kernel's compact form until the full-width arrays are read;
+    they are then those of the reference build, and a pickle or copy is a plain SegmentRows (no kernel address)."""
+    import copy
+    import pickle
+
+    from vsgate.planner.segments import SegmentRows
+
+    s, rows, mid = viscous_rows(60)
+    mmv = np.minimum(*C.avc_atc(rows))
+    c = C.build_segments(rows, s, "interpolation", mid, mmv)
+    assert "p2" not in vars(c) and c._c_compact
+    ref = SegmentRows.build(rows, s, "interpolation", mid, mmv)
+    for name in ("p2", "p1", "q2", "q1", "W"):
+        np.testing.assert_allclose(getattr(c, name), getattr(ref, name), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(c.caps, ref.caps, rtol=1e-13)
+    for clone in (pickle.loads(pickle.dumps(c)), copy.copy(c)):
+        assert type(clone) is SegmentRows and not hasattr(clone, "_c_compact")
+        np.testing.assert_array_equal(clone.W, c.W)
+        assert clone.has_coupled == ref.has_coupled

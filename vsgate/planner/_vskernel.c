@@ -134,7 +134,8 @@ static double own_bound(int m, const double *b, const double *e, const double *l
  * the C twin of SegmentRows._build + SegmentRows.decouple in vsgate/planner/segments.py (same column layout).
  * Outputs: p2, p1, q2, q1, W (N x K; all NULL: not made), upper and row (K), caps (N+1, set to +inf by the
  * caller), the coupled entries (at most c_capacity are written) and their count (all of them: if it exceeds
- * c_capacity the caller calls again with room for all), and with compact_out the compact form (vs_solve's). */
+ * c_capacity the caller calls again with room for all) in n_coupled[0], whether any row has a viscous term
+ * (e != 0) in n_coupled[1], and with compact_out the compact form (vs_solve's). */
 int vs_build(int N, int m, const double *a, const double *b, const double *e, const double *lo, const double *hi,
              const double *am, const double *bm, const double *em, const double *lom, const double *him,
              const unsigned char *is_vel, const double *ds, int interpolation, const double *mmv, int K,
@@ -214,7 +215,10 @@ int vs_build(int N, int m, const double *a, const double *b, const double *e, co
         }
     }
     if (cmp) { cmp->fo[N] = (int)cn[0]; cmp->bo[N] = (int)cn[1]; cmp->so[N] = (int)cn[2]; *compact_out = cmp; }
-    *n_coupled = nc;
+    n_coupled[0] = nc;
+    n_coupled[1] = 0;
+    for (size_t o = 0; o < (size_t)(N + 1) * m; o++) if (e[o] != 0) { n_coupled[1] = 1; break; }
+    if (em) for (size_t o = 0; !n_coupled[1] && o < (size_t)N * m; o++) if (em[o] != 0) n_coupled[1] = 1;
     free(idx);
     return 0;
 }

@@ -8,7 +8,7 @@ compiler at install time), only slower. ``AVAILABLE`` says whether it was.
 from __future__ import annotations
 
 import ctypes
-import weakref
+import dataclasses
 
 import numpy as np
 
@@ -171,11 +171,7 @@ class CBackend:
         if discretization not in ("interpolation", "collocation"):
             raise ValueError(f"unknown discretization {discretization!r}")
         out = _build(rows, s, discretization == "interpolation", mid_rows, mmv, dense=False)
-        seg_rows = _CSegmentRows.made(out, (rows, s, discretization == "interpolation", mid_rows, mmv))
-        # the kernel's compact form of these rows, for vs_solve (freed with seg_rows)
-        seg_rows._c_compact = out["compact"]
-        weakref.finalize(seg_rows, _lib.vs_compact_free, out["compact"])
-        return seg_rows
+        return _CSegmentRows.made(out, (rows, s, discretization == "interpolation", mid_rows, mmv))
 
 
 class _CSegmentRows(SegmentRows):
@@ -191,7 +187,18 @@ class _CSegmentRows(SegmentRows):
         if out["coupled"] is not None:
             self._coupled = out["coupled"]
         self._args = args
+        self._c_compact = out["compact"]  # the kernel's compact form of these rows, for vs_solve
         return self
+
+    def __reduce__(self):
+        # a copy or a pickle is a plain SegmentRows: the compact form's address means nothing elsewhere
+        state = {"_coupled": self._coupled} if self._coupled else None
+        return SegmentRows, tuple(getattr(self, f.name) for f in dataclasses.fields(SegmentRows)), state
+
+    def __del__(self):
+        compact, self._c_compact = getattr(self, "_c_compact", None), None
+        if compact and _lib is not None:
+            _lib.vs_compact_free(compact)
 
     def __getattr__(self, name: str):
         if name not in _CSegmentRows._DENSE:
@@ -221,23 +228,26 @@ def _build(rows: Rows, s: np.ndarray, interpolation: bool, mid_rows: Rows | None
     capacity = N * K // 8 + 64
     while True:
         out = {name: np.empty((N, K)) for name in names} if dense else {}
-        upper, row, caps = np.empty(K, dtype=np.uint8), np.empty(K, dtype=np.int32), np.full(N + 1, np.inf)
-        c_seg = np.empty(capacity, dtype=np.int32)
-        coupled = {name: np.empty(capacity) for name in c_names}
-        n_c, compact = ctypes.c_int(0), ctypes.c_void_p(None)
+        # small outputs in two allocations (each array's address costs a ctypes lookup): the caps and the
+        # coupled entries' five columns; the row indices, the coupled segments, the upper flags
+        floats, ints = np.empty(N + 1 + 5 * capacity), np.empty(K + capacity + (K + 3) // 4, dtype=np.int32)
+        f_ptr, i_ptr = floats.ctypes.data, ints.ctypes.data
+        caps, coupled = floats[:N + 1], floats[N + 1:].reshape(5, capacity)
+        caps.fill(np.inf)
+        row, c_seg, upper = ints[:K], ints[K:K + capacity], ints[K + capacity:].view(np.uint8)[:K]
+        n_c, compact = (ctypes.c_int * 2)(), ctypes.c_void_p(None)
         status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
                                int(interpolation), mmv_ptr, K, *(out[k].ctypes.data if dense else None for k in names),
-                               upper.ctypes.data, row.ctypes.data, caps.ctypes.data, capacity, c_seg.ctypes.data,
-                               *(coupled[k].ctypes.data for k in c_names), ctypes.byref(n_c),
+                               i_ptr + 4 * (K + capacity), i_ptr, f_ptr, capacity, i_ptr + 4 * K,
+                               *(f_ptr + 8 * (N + 1 + j * capacity) for j in range(5)), n_c,
                                None if dense else ctypes.byref(compact))
-        if status or n_c.value <= capacity:
+        if status or n_c[0] <= capacity:
             break
         _lib.vs_compact_free(compact)
-        capacity = n_c.value
+        capacity = n_c[0]
     if status:
         raise RuntimeError(f"vs_build failed with status {status}")
-    nc = n_c.value
-    viscous = bool(np.any(rows.e != 0)) or (mid_rows is not None and bool(np.any(mid_rows.e != 0)))
-    out.update(upper=upper.astype(bool), row=row.astype(np.intp), viscous=viscous, caps=caps, compact=compact.value,
-               coupled=(c_seg[:nc].astype(np.intp),) + tuple(coupled[k][:nc] for k in c_names) if nc else None)
+    nc, viscous = n_c[0], bool(n_c[1])
+    out.update(upper=upper.view(bool), row=row, viscous=viscous, caps=caps, compact=compact.value,
+               coupled=(c_seg[:nc],) + tuple(coupled[j, :nc] for j in range(5)) if nc else None)
     return out
