@@ -8,13 +8,13 @@ Every request and reply body is a UTF-8 JSON object. Errors travel as a Zenoh
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from vsgate.errors import RequestError, VsgateError
+from vsgate.gateway.jsonbytes import to_json_bytes
 
 #: largest request payload accepted (bytes); bigger ones are answered ``too_large`` without being parsed
 MAX_PAYLOAD_BYTES = 1 << 20
@@ -150,23 +150,6 @@ def query_json(query: zenoh.Query, *, required: bool = True, limit: int = MAX_PA
                               None if enc is None else str(enc), required=required, limit=limit)
 
 
-def to_json_bytes(obj: Any) -> bytes:
-    """Strict JSON (no NaN/Infinity: they become null) as UTF-8 bytes."""
-    return json.dumps(_finite(obj), separators=(",", ":"), allow_nan=False).encode()
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if hasattr(obj, "tolist"):  # numpy arrays and scalars
-        return _finite(obj.tolist())
-    return obj
-
-
 def error_body(exc: BaseException) -> dict[str, str]:
     """``{"code", "message"}`` for any exception; unexpected ones become ``internal``."""
     if isinstance(exc, VsgateError):
@@ -174,8 +157,10 @@ def error_body(exc: BaseException) -> dict[str, str]:
     return InternalError(f"{type(exc).__name__}: {exc}").to_dict()
 
 
-def reply_ok(query: zenoh.Query, key: str, body: dict) -> None:
-    query.reply(key, to_json_bytes(body), encoding=zenoh.Encoding.APPLICATION_JSON)
+def reply_ok(query: zenoh.Query, key: str, body: dict | bytes) -> None:
+    """Answer ``query`` with ``body``: a dict to encode, or a JSON object already encoded (bytes)."""
+    payload = body if isinstance(body, (bytes, bytearray)) else to_json_bytes(body)
+    query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
 
 
 def reply_error(query: zenoh.Query, exc: BaseException) -> None:
