@@ -10,10 +10,12 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.planner_pool import Planner
+from vsgate.gateway.planner_pool import PLANNER_NICENESS, Planner, plan_request
+from vsgate.planner.samples import SampledTrajectory
 
 REPO = Path(__file__).resolve().parents[1]
 REQUEST = {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
@@ -26,7 +28,7 @@ PARENT = textwrap.dedent("""
     from vsgate.gateway.planner_pool import Planner
 
     if __name__ == "__main__":
-        planner = Planner(2)
+        planner = Planner(2, express=True)
         planner.plan(json.loads(sys.argv[1]))  # workers up and planning
         tracker = resource_tracker._resource_tracker._pid
         print(json.dumps({"workers": planner.worker_pids(), "tracker": tracker}), flush=True)
@@ -49,7 +51,7 @@ def test_workers_and_resource_tracker_die_with_a_sigkilled_parent():
     try:
         pids = json.loads(parent.stdout.readline())
         children = pids["workers"] + ([pids["tracker"]] if pids["tracker"] else [])
-        assert len(pids["workers"]) == 2 and not any(_gone(p) for p in children)
+        assert len(pids["workers"]) == 3 and not any(_gone(p) for p in children)  # 2 niced + the express one
         parent.send_signal(signal.SIGKILL)  # no atexit, no pool shutdown: only the children's own watch
         parent.wait(10)
         deadline = time.monotonic() + 20.0  # generous: a loaded CI machine
@@ -64,12 +66,13 @@ def test_workers_and_resource_tracker_die_with_a_sigkilled_parent():
 def test_plans_in_workers_and_reports_planner_errors():
     planner = Planner(1, timeout=120)
     try:
+        assert planner.wait_warm(120)
         result = planner.plan(REQUEST)
         assert result.duration > 0 and result.samples.q.shape[1] == 6
         with pytest.raises(VsgateError, match="profile"):
             planner.plan({**REQUEST, "profile": "no-such-robot"})
         assert planner.plan(REQUEST).duration == pytest.approx(result.duration)  # the worker survived the error
-        assert len(planner.worker_pids()) == 1
+        assert len(planner.worker_pids()) == 1 + planner.express
     finally:
         planner.close()
     with pytest.raises(VsgateError, match="shut down"):
@@ -77,7 +80,7 @@ def test_plans_in_workers_and_reports_planner_errors():
 
 
 def test_a_killed_worker_is_replaced():
-    planner = Planner(1, timeout=120)
+    planner = Planner(1, timeout=120, express=False)
     try:
         planner.plan(REQUEST)
         (pid,) = planner.worker_pids()
@@ -89,3 +92,71 @@ def test_a_killed_worker_is_replaced():
         assert planner.worker_pids() and planner.worker_pids() != [pid]
     finally:
         planner.close()
+
+
+def _cpu_ticks(pid: int) -> int:
+    """utime + stime of process ``pid`` (clock ticks)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
+def test_lone_requests_go_to_the_express_worker_and_concurrent_ones_to_the_niced_workers():
+    planner = Planner(1, timeout=120, express=True)
+    try:
+        nice = {w.niceness: w.process.pid for w in planner._workers}
+        assert planner.plan(REQUEST).duration > 0  # a lone request: the express worker
+        held = planner._take(time.monotonic() + 60)  # as if it were planning: the next request is not lone
+        assert held.niceness == 0
+        assert planner.plan(REQUEST).duration > 0  # the niced worker (both are warm after this)
+        planner._give_back(held)
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        assert {n: os.getpriority(os.PRIO_PROCESS, pid) - base for n, pid in nice.items()} == \
+            {0: 0, PLANNER_NICENESS: PLANNER_NICENESS}
+        before = {n: _cpu_ticks(pid) for n, pid in nice.items()}
+        for _ in range(30):  # one at a time: every one a lone request
+            planner.plan({**REQUEST, "grid": 400})
+        after = {n: _cpu_ticks(pid) for n, pid in nice.items()}
+        assert after[0] > before[0] and after[PLANNER_NICENESS] == before[PLANNER_NICENESS]
+    finally:
+        planner.close()
+
+
+def test_results_cross_the_pipe_as_planned():
+    """Body, samples (and the servo-period samples when the request plans at another period) arrive intact."""
+    planner = Planner(1, timeout=120, express=False)
+    try:
+        for request in (REQUEST, {**REQUEST, "servo_period": 0.002}):
+            local = plan_request(request, samples_json=True)
+            remote = planner.plan(request, samples_json=True)
+            assert remote.duration == local.duration and remote.profile == local.profile
+            assert remote.report["samples"] == local.report["samples"] and remote.summary["grid"] == 50
+            assert json.loads(remote.samples_json)["q"] == json.loads(local.samples_json)["q"]
+            for name in ("samples", "servo_samples"):
+                a, b = getattr(remote, name), getattr(local, name)
+                assert a.period == b.period
+                for key in ("q", "qd", "qdd", "tau", "s", "sd", "sdd"):
+                    np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+            assert (remote.servo_samples is remote.samples) == (request is REQUEST)
+            reply = json.loads(remote.reply_bytes("plan-0"))
+            assert list(reply) == ["plan_id", "duration", "summary", "report", "samples"]
+            assert planner.plan(request).samples_json is None
+    finally:
+        planner.close()
+
+
+def test_sampled_trajectory_bytes_round_trip():
+    rng = np.random.default_rng(0)
+    full = SampledTrajectory(q=rng.random((7, 6)), period=0.004, qd=rng.random((7, 6)), qdd=rng.random((7, 6)),
+                             tau=rng.random((7, 6)), s=rng.random(7), sd=rng.random(7), sdd=rng.random(7))
+    for traj in (full, SampledTrajectory(q=rng.random((3, 2)), period=0.002), SampledTrajectory(np.zeros((0, 6)), 1.0)):
+        back = SampledTrajectory.from_bytes(traj.to_bytes())
+        assert back.period == traj.period
+        for key, value in traj._arrays().items():
+            if value is None:
+                assert getattr(back, key) is None
+            else:
+                np.testing.assert_array_equal(getattr(back, key), value)
+                assert getattr(back, key).flags.writeable
+    with pytest.raises(ValueError):
+        SampledTrajectory.from_bytes(full.to_bytes()[:-8])

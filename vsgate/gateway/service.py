@@ -4,7 +4,8 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
 
 - ``vsgate/ROBOT/plan`` (queryable): a ``vsgate plan`` request (``profile`` defaults to the
   gateway's; naming another profile is refused) plus the gateway-only field
-  ``"return_samples": true``. Reply ``{"plan_id", "duration", "summary", "report"[, "samples"]}``.
+  ``"return_samples": true``. Reply ``{"plan_id", "duration", "summary", "report"[, "samples"]}``, whose
+  body the planner process encoded (the gateway adds the plan id and forwards the bytes).
 - ``vsgate/ROBOT/execute`` (queryable): ``{"plan_id": ...}`` or ``{"request": {...}}``, optional
   ``"approach": true``. Reply ``{"accepted": true, "execution_id", "plan_id", "duration", "approach"}``
   or an error: ``refused`` (drives not enabled, fault, another motion running, far from the path
@@ -219,6 +220,14 @@ class Gateway(ControlHandlers):
             self._session = None
         self._planner.close()
 
+    def wait_planners_warm(self, timeout: float = 60.0) -> bool:
+        """Wait up to ``timeout`` (s) for the planner processes (and the re-timing process, if any) to finish
+        warming up; True if the planners did."""
+        warm = self._planner.wait_warm(timeout)
+        if self.path is not None:
+            self.path.retimers.ping()
+        return warm
+
     @property
     def lanes(self) -> dict:
         """The worker lanes by name (``plan``, ``execute``, ``stop``), for diagnostics."""
@@ -232,7 +241,7 @@ class Gateway(ControlHandlers):
         with self._counter_lock:
             self.counters[key] += 1
 
-    def _dispatcher(self, lane: str, key: str, handler: Callable[[zenoh.Query], dict]):
+    def _dispatcher(self, lane: str, key: str, handler: Callable[[zenoh.Query], dict | bytes]):
         """The Zenoh callback for one queryable: never blocks, always leads to exactly one answer + drop."""
 
         def job(query: zenoh.Query) -> None:
@@ -274,20 +283,19 @@ class Gateway(ControlHandlers):
             raise RequestError(f"profile: this gateway drives {self.profile.name!r}, the request names {profile!r}")
         return request
 
-    def _plan(self, request: dict) -> PlanRecord:
-        result = self._planner.plan(request)
+    def _plan(self, request: dict, samples_json: bool = False) -> PlanRecord:
+        result = self._planner.plan(request, samples_json=samples_json)
         record = PlanRecord(new_id("plan"), request, result)
         self.plans.put(record.plan_id, record)
         return record
 
-    def _handle_plan(self, query: zenoh.Query) -> dict:
+    def _handle_plan(self, query: zenoh.Query) -> bytes:
         body = query_json(query, limit=self.options.max_payload)
         return_samples = pop_bool(body, "return_samples")
-        record = self._plan(self._checked_request(body))
-        reply = {"plan_id": record.plan_id, "duration": record.result.duration,
-                 "summary": record.result.summary, "report": record.result.report}
-        if return_samples:
-            reply["samples"] = record.result.samples.to_dict()
+        record = self._plan(self._checked_request(body), samples_json=return_samples)
+        # the planner encoded the body (and the samples, if asked for); they are forwarded, not re-encoded here
+        reply = record.result.reply_bytes(record.plan_id)
+        record.result.samples_json = None  # sent once; the store keeps the arrays only
         return reply
 
     # ------------------------------------------------------------------ execute
