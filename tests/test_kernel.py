@@ -123,3 +123,12 @@ def test_the_c_segment_rows_build_their_full_width_arrays_on_use_and_copy_as_pla
         assert type(clone) is SegmentRows and not hasattr(clone, "_c_compact")
         np.testing.assert_array_equal(clone.W, c.W)
         assert clone.has_coupled == ref.has_coupled
+
+
+def test_the_whole_solve_never_builds_the_full_width_arrays():
+    path, s, rows = multi_joint_rows(300)
+    algo = vs.VelocitySinking(rows, s, vs.VsOptions(backend="c"))
+    got = algo.run()
+    assert "p2" not in vars(algo.seg_rows) and "W" not in vars(algo.seg_rows)  # the compact form was enough
+    ref = vs.solve(rows, s, vs.VsOptions(backend="python"))
+    np.testing.assert_allclose(got.x, ref.x, rtol=1e-12, atol=1e-15)

@@ -56,14 +56,21 @@ def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
 
 
 class _Args:
-    """The segment arrays as C-contiguous float64 plus their addresses, kept alive together."""
+    """The segment arrays as C-contiguous float64 plus their addresses, kept alive together.
 
-    def __init__(self, seg_rows):
-        arrays = [_ptr(a) for a in (seg_rows.p2, seg_rows.p1, seg_rows.q2, seg_rows.q1, seg_rows.W)]
-        self.keep = [a for a, _ in arrays]
+    ``dense=False``: where the rows have the kernel's compact form (``_CSegmentRows``), which is all ``vs_solve``
+    reads, the full-width arrays are left alone (their pointers None), so they are never built for a solve.
+    """
+
+    def __init__(self, seg_rows, dense: bool = True):
+        if dense:
+            arrays = [_ptr(a) for a in (seg_rows.p2, seg_rows.p1, seg_rows.q2, seg_rows.q1, seg_rows.W)]
+            self.keep = [a for a, _ in arrays]
+            self.pointers = [p for _, p in arrays]
+        else:
+            self.keep, self.pointers = [], [None] * 5
         self.upper, upper_ptr = _ptr(seg_rows.upper, np.uint8)
-        self.N, self.K = seg_rows.W.shape
-        self.pointers = [p for _, p in arrays]
+        self.N, self.K = len(seg_rows.caps) - 1, len(seg_rows.upper)
         self.upper_ptr = upper_ptr
         self.viscous = int(seg_rows.viscous)
         coupled = seg_rows._coupled
@@ -77,10 +84,13 @@ class _Args:
             self.coupled_ptrs = [None] * 6
 
 
-def _arrays(seg_rows) -> _Args:
-    args = getattr(seg_rows, "_c_args", None)
+def _arrays(seg_rows, dense: bool = True) -> _Args:
+    """The kernel's arguments for these rows, made once (``dense=False``: for ``vs_solve`` on the compact form)."""
+    key = "_c_args" if dense else "_c_solve_args"
+    args = seg_rows.__dict__.get(key)
     if args is None:
-        args = seg_rows._c_args = _Args(seg_rows)
+        args = _Args(seg_rows, dense)
+        setattr(seg_rows, key, args)
     return args
 
 
@@ -135,7 +145,8 @@ class CBackend:
         run came to rest inside the path (x is that run). The Python reference is ``VelocitySinking.run`` on the
         stage functions.
         """
-        a = _arrays(seg_rows)
+        compact = seg_rows.__dict__.get("_c_compact")
+        a = _arrays(seg_rows, dense=compact is None)
         base, base_ptr = _ptr(base)
         n1 = a.N + 1
         x, pmv, cap, info = np.empty(n1), np.empty(n1), np.empty(n1), np.zeros(5, dtype=np.int32)
@@ -144,7 +155,7 @@ class CBackend:
                                caps.ctypes.data, None if rest is None else rest.ctypes.data, x_start, x_end,
                                int(stop_at_cap), int(max_iterations), a.nc, *a.coupled_ptrs, int(refine_rounds),
                                refine_tolerance, x.ctypes.data, pmv.ctypes.data, cap.ctypes.data,
-                               info.ctypes.data_as(_pi), getattr(seg_rows, "_c_compact", None))
+                               info.ctypes.data_as(_pi), compact)
         if status == 1:
             raise StuckError(int(info[3]), int(seg_rows.row[info[4]]))
         if status == 2:
