@@ -375,7 +375,9 @@ class Planner:
             self._express_idle = worker
         else:
             self._idle.append(worker)
-        self._cond.notify_all()
+        # one waiter, not all: under load up to a lane's worth of threads wait here, and waking them all for
+        # one worker is a round of GIL hand-offs in the servo process per plan (servo-cycle lateness)
+        self._cond.notify()
 
     def _take(self, deadline: float) -> _Worker:
         """An idle worker for one request: the express one if no plan is running, else a niced one."""
@@ -394,6 +396,8 @@ class Planner:
                     self._cond.wait(remaining)
                     continue
                 self._running += 1
+                if self._idle:  # more than one became free: pass the word on to the next waiter
+                    self._cond.notify()
                 return worker
 
     def _give_back(self, worker: _Worker) -> None:
