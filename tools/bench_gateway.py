@@ -2,14 +2,18 @@
 
 1. Plan-request latency over Zenoh (median, p99) vs. a bare Zenoh echo queryable, and vs. the same
    request planned locally with ``vsgate.plan``, alternating with it (so the gateway's own overhead is
-   visible; target: at most 1 ms at the median, printed PASS/MISS).
+   visible; target: at most 1 ms at the median, printed PASS/MISS). Both sides plan the same request at
+   the same grid and servo period; the gateway side also encodes the reply (in the planner process),
+   hands it over and decodes it in the client, which is the overhead measured. The echo is timed twice:
+   back to back, and alternating with local plans as the gateway plans are (``echo_after_plan``: what a
+   Zenoh round trip costs once its threads have slept while this process computed, part of the overhead).
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
    lateness with no clients: (a) the real CSP streamer's own statistics, streaming to the profile's
    simulated drives in the gateway's process, and (b) a bare probe thread without any bus work. The probe is an absolute-deadline sleep at the profile's servo period,
    SCHED_FIFO when allowed, as the CSP streamer does.
 
-    .venv/bin/python tools/bench_gateway.py [--profile ur10] [--seconds 5]
+    .venv/bin/python tools/bench_gateway.py [--profile ur10] [--seconds 5] > docs/bench-gateway.json
 
 Figures are ratios against the baselines; absolute times depend on the machine.
 """
@@ -126,11 +130,77 @@ def run_clients(endpoint: str, robot: str, profile, n_clients: int, seconds: flo
     return {"clients": n_clients, "plans": sum(counts), "errors": sum(errors), "plans_per_s": sum(counts) / elapsed}
 
 
+#: the stages of one plan request, in the order a request passes them (see plan_stages)
+STAGES = ("client_to_callback", "callback_to_lane", "lane_to_planner", "planner_call", "planner_to_reply",
+          "reply", "reply_to_client")
+
+
+def plan_stages(gw, client, profile, n: int) -> dict:
+    """Where a plan request's time goes, median per stage (ms), timed apart from the figures above (the
+    stamps wrap gateway internals): client query -> Zenoh callback -> plan lane thread -> planner call
+    (pipe to the planner process, planning, result back) -> reply handed to Zenoh -> reply in the
+    client. ``planner_call_minus_local`` is the planner call less the same plan in-process (alternating)."""
+    import vsgate.gateway.planner_pool as pool
+    import vsgate.gateway.service as service
+
+    stamps: dict[str, float] = {}
+    originals = (pool.Planner._call, service.reply_ok)
+
+    def call(self, *args):
+        stamps["planner_in"] = time.perf_counter()
+        try:
+            return originals[0](self, *args)
+        finally:
+            stamps["planner_out"] = time.perf_counter()
+
+    def reply_ok(query, key, body):
+        stamps["reply_in"] = time.perf_counter()
+        originals[1](query, key, body)
+        stamps["reply_out"] = time.perf_counter()
+
+    def lane_job(job):
+        stamps["lane"] = time.perf_counter()
+        job()
+
+    rows: dict[str, list[float]] = {k: [] for k in STAGES + ("local", "total")}
+    pool.Planner._call, service.reply_ok = call, reply_ok
+    dispatch = gw._pools["plan"].submit
+    gw._pools["plan"].submit = lambda job: (stamps.__setitem__("callback", time.perf_counter()),
+                                            dispatch(lambda: lane_job(job)))[1]
+    try:
+        for i in range(n):
+            rows["local"] += time_calls(lambda _: vsgate_plan(joint_request(profile, i)), 1)
+            stamps.clear()
+            t0 = time.perf_counter()
+            client.plan(joint_request(profile, i))
+            t1 = time.perf_counter()
+            marks = [t0, stamps["callback"], stamps["lane"], stamps["planner_in"], stamps["planner_out"],
+                     stamps["reply_in"], stamps["reply_out"], t1]
+            for name, a, b in zip(STAGES, marks, marks[1:]):
+                rows[name].append(b - a)
+            rows["total"].append(t1 - t0)
+    finally:
+        pool.Planner._call, service.reply_ok = originals
+        del gw._pools["plan"].submit  # the class's method again
+    out = {k: float(np.median(v) * 1e3) for k, v in rows.items()}
+    out["planner_call_minus_local"] = out["planner_call"] - out["local"]
+    out["note"] = ("client_to_callback: client encode, Zenoh, the callback up to the lane hand-off; "
+                   "callback_to_lane: the lane thread's wake-up; lane_to_planner: decode and checks; "
+                   "planner_to_reply: result decode and plan store")
+    return out
+
+
+def vsgate_plan(request: dict):
+    import vsgate
+
+    return vsgate.plan(request)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--profile", default="ur10")
     parser.add_argument("--seconds", type=float, default=5.0, help="duration of each throughput/lateness phase")
-    parser.add_argument("--n", type=int, default=50, help="plan requests for the latency figures")
+    parser.add_argument("--n", type=int, default=200, help="plan requests for the latency figures")
     parser.add_argument("--plan-processes", type=int, default=2)
     parser.add_argument("--skip-streaming", action="store_true", help="skip the streamer-on-simulated-drives phase")
     args = parser.parse_args(argv)
@@ -146,23 +216,30 @@ def main(argv: list[str] | None = None) -> int:
     echo = zenoh.open(build_config(ZenohSettings(listen=(loopback_endpoint(echo_port),), loopback_only=True)))
     echo_q = echo.declare_queryable("bench/echo", lambda q: (q.reply(q.key_expr, q.payload or b""), q.drop()))
     payload = json.dumps(joint_request(profile)).encode()
+    time_calls(lambda i: vsgate.plan(joint_request(profile, i)), 5)  # warm-up: profile load, imports
     with Client("bench", connect=[loopback_endpoint(echo_port)]) as c:
         def echo_call(_i):
             for r in c.session.get("bench/echo", payload=payload, timeout=10):
                 assert r.ok is not None
         time_calls(echo_call, 20)
         results["echo"] = percentiles(time_calls(echo_call, max(200, args.n)))
+        after_plan = []
+        for i in range(args.n):
+            vsgate.plan(joint_request(profile, i))
+            after_plan += time_calls(echo_call, 1)
+        results["echo_after_plan"] = percentiles(after_plan)
     echo_q.undeclare()
     echo.close()
-
-    time_calls(lambda i: vsgate.plan(joint_request(profile, i)), 5)  # warm-up: profile load, imports
 
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
                                                        plan_queue=64, plan_workers=8)) as gw:
         with Client("bench", connect=[endpoint], timeout=60) as c:
             c.wait_alive()
-            time_calls(lambda i: c.plan(joint_request(profile, i)), 5)  # warm the planner processes
+            # every planner process warm before timing: one still warming takes a CPU for about a second,
+            # which the first figures (a few hundred ms of alternating plans) would otherwise measure
+            assert gw.wait_planners_warm(120), "planner processes did not warm up"
+            time_calls(lambda i: c.plan(joint_request(profile, i)), 5)
             # the same requests planned locally (vsgate.plan in this process) and over Zenoh, alternately,
             # so drift in the shared machine's load hits both
             local, remote = [], []
@@ -172,9 +249,12 @@ def main(argv: list[str] | None = None) -> int:
             results["local_plan"], results["gateway_plan"] = percentiles(local), percentiles(remote)
         gp = results["gateway_plan"]
         gp["ratio_median_vs_echo"] = gp["median_ms"] / results["echo"]["median_ms"]
+        gp["echo_after_plan_median_ms"] = results["echo_after_plan"]["median_ms"]
         gp["overhead_median_ms_vs_local"] = gp["median_ms"] - results["local_plan"]["median_ms"]
         gp["overhead_target_ms"] = OVERHEAD_TARGET_MS
         gp["overhead_result"] = "PASS" if gp["overhead_median_ms_vs_local"] <= OVERHEAD_TARGET_MS else "MISS"
+        with Client("bench", connect=[endpoint], timeout=60) as c:
+            results["gateway_plan_stages"] = plan_stages(gw, c, profile, args.n)
         results["throughput_1"] = run_clients(endpoint, "bench", profile, 1, args.seconds)
         results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
         results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
@@ -223,6 +303,7 @@ def bench_streaming(profile, seconds: float) -> dict:
                                                          plan_workers=8)) as gw, \
             Client("bench", connect=[endpoint], timeout=120) as c:
         c.wait_alive()
+        assert gw.wait_planners_warm(120), "planner processes did not warm up"
         q0 = np.asarray(c.next_state(5.0)["q"])
         q1 = np.clip(q0 + np.array([1.0, 0.3, -0.3, 0.8, 0.8, 1.0])[: profile.dof],
                      profile.position_limits[:, 0] + 0.05, profile.position_limits[:, 1] - 0.05)
