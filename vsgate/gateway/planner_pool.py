@@ -342,8 +342,9 @@ class Planner:
 
     Each worker has its own pipe: the calling thread sends the request and receives the result itself, with
     no executor threads or queues in between. A request waits for an idle worker; it gets the express worker
-    only if no other plan is running then. ``timeout`` (s) covers the wait and the planning. A worker that
-    overruns the timeout is killed and replaced, so it cannot hold up the next requests.
+    only if no other plan is running and no other request is waiting then. ``timeout`` (s) covers the wait
+    and the planning. A worker that overruns the timeout is killed and replaced, so it cannot hold up the
+    next requests.
     """
 
     def __init__(self, processes: int = 1, timeout: float = 60.0, express: bool | None = None):
@@ -356,7 +357,8 @@ class Planner:
         # would rotate through the workers and hand each request to the one idle longest)
         self._idle: list[_Worker] = []
         self._express_idle: _Worker | None = None
-        self._running = 0
+        self._running = 0  # workers planning
+        self._waiting = 0  # requests waiting for a worker: while any do, the load is on and express is off
         self._workers: list[_Worker] = []
         self._closed = False
         for _ in range(processes):  # spawned (and warming) now, not on the first requests
@@ -380,12 +382,13 @@ class Planner:
         self._cond.notify()
 
     def _take(self, deadline: float) -> _Worker:
-        """An idle worker for one request: the express one if no plan is running, else a niced one."""
+        """An idle worker for one request: the express one if no plan is running and no other request waits,
+        else a niced one."""
         with self._cond:
             while True:
                 if self._closed:
                     raise VsgateError("planner is shut down")
-                if self._running == 0 and self._express_idle is not None:
+                if self._running == 0 and self._waiting == 0 and self._express_idle is not None:
                     worker, self._express_idle = self._express_idle, None
                 elif self._idle:
                     worker = self._idle.pop()
@@ -393,7 +396,11 @@ class Planner:
                     remaining = deadline - time.monotonic()
                     if remaining <= 0:
                         raise PlanTimeout(f"no planner process became free within {self.timeout:g} s")
-                    self._cond.wait(remaining)
+                    self._waiting += 1
+                    try:
+                        self._cond.wait(remaining)
+                    finally:
+                        self._waiting -= 1
                     continue
                 self._running += 1
                 if self._idle:  # more than one became free: pass the word on to the next waiter
