@@ -15,6 +15,7 @@ Cartesian paths); ṡ in s-units/s; rows are in the constrained quantity's unit
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,7 +53,7 @@ class Rows:
     limit: tuple[str, ...]
     joint: tuple[int, ...]
 
-    @property
+    @functools.cached_property  # the rows' arrays never change; cached in the instance __dict__ (frozen is fine)
     def velocity_mask(self) -> np.ndarray:
         """(n_rows,) bool: the rows of joint velocity limits (x-only rows that make the AVC)."""
         return np.array([lim == "velocity" for lim in self.limit], dtype=bool)

@@ -28,6 +28,8 @@ def static_feasibility(rows: Rows, s: np.ndarray) -> None:
 
     Otherwise (e.g. gravity alone exceeds a torque limit) raise InfeasibleError naming s and joint.
     """
+    if not (rows.lo.max(initial=-np.inf) > 0 or rows.hi.min(initial=np.inf) < 0):
+        return  # the common case in two reductions; where it fails, find the first point and row
     bad = (rows.lo > 0) | (rows.hi < 0)
     if np.any(bad):
         i, r = np.argwhere(bad)[0]

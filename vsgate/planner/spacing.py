@@ -18,6 +18,8 @@ longer. Units: those of s.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 SPACINGS = ("auto", "graded", "uniform")
@@ -55,15 +57,23 @@ def grid_points(lo: float, hi: float, n: int, spacing: str = DEFAULT_SPACING,
     m = _levels(n, sum(rest_ends)) if spacing == "graded" else 0
     if m == 0:
         return np.linspace(lo, hi, n + 1)
+    s = lo + (hi - lo) * _unit_graded(n, m, tuple(bool(e) for e in rest_ends))
+    s[-1] = hi  # exactly, not to rounding
+    return s
+
+
+@functools.lru_cache(maxsize=64)
+def _unit_graded(n: int, m: int, rest_ends: tuple[bool, bool]) -> np.ndarray:
+    """The graded grid on [0, 1] (read only: callers scale a copy)."""
     graded = RATIO ** -np.arange(m, 0, -1.0)  # shortest first, in units of the middle segment
     head = graded if rest_ends[0] else np.zeros(0)
     tail = graded[::-1] if rest_ends[1] else np.zeros(0)
     middle = n - len(head) - len(tail)
-    h_mid = (hi - lo) / (middle + head.sum() + tail.sum())
-    h = np.concatenate([head, np.ones(middle), tail]) * h_mid
-    s = lo + np.concatenate([[0.0], np.cumsum(h)])
-    s[-1] = hi  # exactly, not to rounding
-    return s
+    h = np.concatenate([head, np.ones(middle), tail]) / (middle + head.sum() + tail.sum())
+    unit = np.concatenate([[0.0], np.cumsum(h)])
+    unit[-1] = 1.0
+    unit.flags.writeable = False
+    return unit
 
 
 def with_midpoints(s: np.ndarray, spacing: str) -> np.ndarray:
