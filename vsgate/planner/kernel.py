@@ -149,12 +149,14 @@ class CBackend:
         a = _arrays(seg_rows, dense=compact is None)
         base, base_ptr = _ptr(base)
         n1 = a.N + 1
-        x, pmv, cap, info = np.empty(n1), np.empty(n1), np.empty(n1), np.zeros(5, dtype=np.int32)
+        out = np.empty(3 * n1)  # x, its PMV and cap: one allocation, one address
+        at, x, pmv, cap = out.ctypes.data, out[:n1], out[n1:2 * n1], out[2 * n1:]
+        info = np.zeros(5, dtype=np.int32)
         caps, _ = _ptr(seg_rows.caps)
         status = _lib.vs_solve(a.N, a.K, *a.pointers, a.upper_ptr, a.viscous, ds.ctypes.data, base_ptr,
                                caps.ctypes.data, None if rest is None else rest.ctypes.data, x_start, x_end,
                                int(stop_at_cap), int(max_iterations), a.nc, *a.coupled_ptrs, int(refine_rounds),
-                               refine_tolerance, x.ctypes.data, pmv.ctypes.data, cap.ctypes.data,
+                               refine_tolerance, at, at + 8 * n1, at + 16 * n1,
                                info.ctypes.data_as(_pi), compact)
         if status == 1:
             raise StuckError(int(info[3]), int(seg_rows.row[info[4]]))
@@ -167,10 +169,11 @@ class CBackend:
     def avc_atc(self, rows: Rows) -> tuple[np.ndarray, np.ndarray]:
         n, m = rows.a.shape
         arrs = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-        is_vel, is_vel_ptr = _ptr(rows.velocity_mask, np.uint8)
-        avc, atc, work = np.empty(n), np.empty(n), np.empty(4 * max(m, 1))
-        _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, avc.ctypes.data, atc.ctypes.data, work.ctypes.data)
-        return avc, atc
+        is_vel, is_vel_ptr = _ptr(rows.velocity_mask.view(np.uint8), np.uint8)
+        buf = np.empty(2 * n + 4 * max(m, 1))  # AVC², ATC², the kernel's work space: one allocation, one address
+        at = buf.ctypes.data
+        _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, at, at + 8 * n, at + 16 * n)
+        return buf[:n], buf[n:2 * n]
 
     def build_segments(self, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None,
                        mmv: np.ndarray) -> SegmentRows:
@@ -225,7 +228,7 @@ def _build(rows: Rows, s: np.ndarray, interpolation: bool, mid_rows: Rows | None
     """One ``vs_build``: the full-width arrays (``dense``) or the compact form, with caps and coupled entries."""
     n1, m = rows.a.shape
     N = n1 - 1
-    is_vel = rows.velocity_mask.astype(np.uint8)
+    is_vel = rows.velocity_mask.view(np.uint8)
     nv = int(m - is_vel.sum())
     K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
     pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
