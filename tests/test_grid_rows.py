@@ -115,3 +115,22 @@ def test_the_c_rows_are_the_python_rows_to_the_last_bit(name, spacing):
     assert np.any(fast[0].e != 0) and np.any(fast[0].hi[:, torque] != -fast[0].lo[:, torque])  # friction is in
     if name.endswith("still"):
         assert np.all(fast[0].b[:, 3] == 0.0) and np.all(fast[0].a[:, 6 + 3] == 0.0)
+
+
+def test_rows_from_the_c_call_carry_their_addresses_but_a_pickle_or_copy_does_not():
+    """The C kernel reads the addresses ``rows_kernel`` stored on its rows; in another process (the re-timing
+    process gets rows by pickle) or on a copy they must be looked up again, and the results are the same."""
+    import copy
+    import pickle
+
+    from vsgate.planner.kernel import CBackend, row_pointers
+
+    path, constraints = problem("paper line", grid=60)
+    _, rows, mid = grid_rows(path, constraints, 60)
+    assert "c_addresses" in vars(rows) and "c_addresses" in vars(mid)
+    assert row_pointers(rows)[1] == [rows.a.ctypes.data, rows.b.ctypes.data, rows.e.ctypes.data,
+                                     rows.lo.ctypes.data, rows.hi.ctypes.data]
+    for clone in (pickle.loads(pickle.dumps(rows)), copy.copy(rows), copy.deepcopy(rows)):
+        assert "c_addresses" not in vars(clone)
+        for got, want in zip(CBackend().avc_atc(clone), CBackend().avc_atc(rows)):
+            np.testing.assert_array_equal(got, want)

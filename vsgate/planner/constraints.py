@@ -53,6 +53,11 @@ class Rows:
     limit: tuple[str, ...]
     joint: tuple[int, ...]
 
+    def __getstate__(self) -> dict:
+        # a copy or a pickle (the re-timing process gets rows this way) drops the C kernel's addresses of these
+        # arrays (``c_addresses``, set by ``rows_kernel``): they mean nothing in another process or for new arrays
+        return {k: v for k, v in self.__dict__.items() if k != "c_addresses"}
+
     @functools.cached_property  # the rows' arrays never change; cached in the instance __dict__ (frozen is fine)
     def velocity_mask(self) -> np.ndarray:
         """(n_rows,) bool: the rows of joint velocity limits (x-only rows that make the AVC)."""

@@ -55,6 +55,17 @@ def _ptr(a: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, int]:
     return a, a.ctypes.data
 
 
+def row_pointers(rows: Rows) -> tuple[list, list[int]]:
+    """(arrays to keep alive, the addresses of a, b, e, lo, hi as the kernel reads them). Rows made by
+    ``rows_kernel.standard_rows`` carry the addresses of their own arrays (``c_addresses``: a Rows is frozen
+    and its arrays are C-contiguous float64, so they hold as long as the object); others are converted here."""
+    known = rows.__dict__.get("c_addresses")
+    if known is not None:
+        return [], list(known)
+    arrays = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+    return [a for a, _ in arrays], [p for _, p in arrays]
+
+
 class _Args:
     """The segment arrays as C-contiguous float64 plus their addresses, kept alive together.
 
@@ -168,11 +179,11 @@ class CBackend:
 
     def avc_atc(self, rows: Rows) -> tuple[np.ndarray, np.ndarray]:
         n, m = rows.a.shape
-        arrs = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
+        keep, ptrs = row_pointers(rows)
         is_vel, is_vel_ptr = _ptr(rows.velocity_mask.view(np.uint8), np.uint8)
         buf = np.empty(2 * n + 4 * max(m, 1))  # AVC², ATC², the kernel's work space: one allocation, one address
         at = buf.ctypes.data
-        _lib.vs_avc_atc(n, m, *(p for _, p in arrs), is_vel_ptr, at, at + 8 * n, at + 16 * n)
+        _lib.vs_avc_atc(n, m, *ptrs, is_vel_ptr, at, at + 8 * n, at + 16 * n)
         return buf[:n], buf[n:2 * n]
 
     def build_segments(self, rows: Rows, s: np.ndarray, discretization: str, mid_rows: Rows | None,
@@ -231,9 +242,8 @@ def _build(rows: Rows, s: np.ndarray, interpolation: bool, mid_rows: Rows | None
     is_vel = rows.velocity_mask.view(np.uint8)
     nv = int(m - is_vel.sum())
     K = (4 if interpolation else 2) * nv + (2 * m if mid_rows is not None else 0)
-    pts = [_ptr(x) for x in (rows.a, rows.b, rows.e, rows.lo, rows.hi)]
-    mids = [_ptr(x) for x in (mid_rows.a, mid_rows.b, mid_rows.e, mid_rows.lo, mid_rows.hi)] if mid_rows else []
-    mid_ptrs = [p for _, p in mids] if mids else [None] * 5
+    keep, pt_ptrs = row_pointers(rows)
+    keep_mid, mid_ptrs = row_pointers(mid_rows) if mid_rows is not None else ([], [None] * 5)
     ds, ds_ptr = _ptr(np.diff(s))
     mmv_arr, mmv_ptr = _ptr(mmv)
     names, c_names = ("p2", "p1", "q2", "q1", "W"), ("W", "p2", "q2", "p1", "q1")
@@ -250,7 +260,7 @@ def _build(rows: Rows, s: np.ndarray, interpolation: bool, mid_rows: Rows | None
         caps.fill(np.inf)
         row, c_seg, upper = ints[:K], ints[K:K + capacity], ints[K + capacity:].view(np.uint8)[:K]
         n_c, compact = (ctypes.c_int * 2)(), ctypes.c_void_p(None)
-        status = _lib.vs_build(N, m, *(p for _, p in pts), *mid_ptrs, is_vel.ctypes.data, ds_ptr,
+        status = _lib.vs_build(N, m, *pt_ptrs, *mid_ptrs, is_vel.ctypes.data, ds_ptr,
                                int(interpolation), mmv_ptr, K, *(out[k].ctypes.data if dense else None for k in names),
                                i_ptr + 4 * (K + capacity), i_ptr, f_ptr, capacity, i_ptr + 4 * K,
                                *(f_ptr + 8 * (N + 1 + j * capacity) for j in range(5)), n_c,

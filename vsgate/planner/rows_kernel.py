@@ -40,18 +40,26 @@ def standard_rows(kernel: RneaKernel, vel, acc, tor, q: np.ndarray, dq: np.ndarr
     q, dq, ddq = (np.ascontiguousarray(x, dtype=float) for x in (q, dq, ddq))
     n, dof = (len(q) - 1) // 2, q.shape[1]
     m = 3 * dof
-    point = [np.empty((n + 1, m)) for _ in range(5)]
-    mid = [np.empty((n, m)) for _ in range(5)]
-    need = np.empty(n, dtype=np.uint8)
-    work, acc_col = np.empty(2 * (n + 1) * dof), np.empty(dof, dtype=np.uint8)
-    limits = [np.ascontiguousarray(x, dtype=float) for x in
-              (vel.vmax ** 2, acc.amax, tor.tau_max, tor.coulomb, tor.viscous)]
+    # the ten row arrays, the limits and the work space in one allocation: one address lookup, the others
+    # by offset (each ``.ctypes.data`` costs about a microsecond, a tenth of this call at N = 100)
+    sizes = [(n + 1) * m] * 5 + [n * m] * 5 + [dof] * 5 + [2 * (n + 1) * dof]
+    buf = np.empty(sum(sizes))
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    base = buf.ctypes.data
+    addresses = [base + 8 * o for o in offsets[:-1]]
+    point = [buf[offsets[k]:offsets[k + 1]].reshape(n + 1, m) for k in range(5)]
+    mid = [buf[offsets[k]:offsets[k + 1]].reshape(n, m) for k in range(5, 10)]
+    for k, src in enumerate((vel.vmax ** 2, acc.amax, tor.tau_max, tor.coulomb, tor.viscous)):
+        buf[offsets[10 + k]:offsets[11 + k]] = src
+    flags = np.empty(n + dof, dtype=np.uint8)  # need (n), then the acceleration columns (dof)
     status = _lib.vs_standard_rows(n, dof, *kernel._ptrs, q.ctypes.data, dq.ctypes.data, ddq.ctypes.data,
-                                   *(x.ctypes.data for x in limits), margin, *(x.ctypes.data for x in point),
-                                   *(x.ctypes.data for x in mid), need.ctypes.data, work.ctypes.data,
-                                   acc_col.ctypes.data)
+                                   *addresses[10:15], margin, *addresses[:10], flags.ctypes.data, addresses[15],
+                                   flags.ctypes.data + n)
     if status:
         raise RuntimeError(f"vs_standard_rows failed with status {status}")
     limit = (vel.limit,) * dof + (acc.limit,) * dof + (tor.limit,) * dof
     joint = tuple(range(dof)) * 3
-    return Rows(*point, limit, joint), Rows(*mid, limit, joint)
+    rows, mids = Rows(*point, limit, joint), Rows(*mid, limit, joint)
+    rows.__dict__["c_addresses"] = tuple(addresses[:5])  # the kernel reads them from here (kernel.row_pointers)
+    mids.__dict__["c_addresses"] = tuple(addresses[5:10])
+    return rows, mids
