@@ -216,3 +216,26 @@ int vs_standard_rows(int n, int dof, const int *parent, const int *axis, const d
     }
     return 0;
 }
+
+/* ---- a cubic spline's q, q', q'' at many s (JointSplinePath.derivatives) ----
+ * c: scipy's PPoly coefficients (4 x pieces x dof, row-major; c[0] multiplies t^3), knots (pieces + 1),
+ * ss (n, increasing or not). At a knot the piece to its right, outside the knots the end pieces extended
+ * (as scipy evaluates). q, dq, ddq: n x dof. */
+int vs_spline_eval(int pieces, int dof, const double *c, const double *knots, int n, const double *ss,
+                   double *q, double *dq, double *ddq) {
+    size_t stride = (size_t)pieces * dof;
+    for (int p = 0; p < n; p++) {
+        double s = ss[p], t;
+        int lo = 0, hi = pieces;  /* the last k with knots[k] <= s, clipped to [0, pieces - 1] */
+        while (hi - lo > 1) { int mid = (lo + hi) / 2; if (knots[mid] <= s) lo = mid; else hi = mid; }
+        t = s - knots[lo];
+        for (int j = 0; j < dof; j++) {
+            size_t o = (size_t)lo * dof + j;
+            double c3 = c[o], c2 = c[stride + o], c1 = c[2 * stride + o], c0 = c[3 * stride + o];
+            q[(size_t)p * dof + j] = ((c3 * t + c2) * t + c1) * t + c0;
+            dq[(size_t)p * dof + j] = (3.0 * c3 * t + 2.0 * c2) * t + c1;
+            ddq[(size_t)p * dof + j] = 6.0 * c3 * t + 2.0 * c2;
+        }
+    }
+    return 0;
+}

@@ -9,12 +9,22 @@ in metres). Such an object can be handed to toppra directly.
 """
 from __future__ import annotations
 
+import ctypes
 from typing import Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
 from vsgate.errors import PathError
+
+try:  # q, q', q'' of a spline in one C call (the planner's kernel extension; scipy's evaluation without it)
+    from vsgate.planner import _vskernel
+
+    _spline_eval = ctypes.CDLL(_vskernel.__file__).vs_spline_eval
+    _spline_eval.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4
+    _spline_eval.restype = ctypes.c_int
+except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the install
+    _spline_eval = None
 
 
 class Path:
@@ -88,6 +98,19 @@ class JointSplinePath(Path):
 
     def _eval(self, ss: np.ndarray, order: int) -> np.ndarray:
         return self._derivs[order](ss)
+
+    def derivatives(self, ss, orders=(0, 1, 2)) -> tuple[np.ndarray, ...]:
+        """``tuple(self(ss, k) for k in orders)``; q, q', q'' for a 1-D ``ss`` in one C call where the kernel
+        is built (``vs_spline_eval``, scipy's pieces evaluated the same way to rounding)."""
+        if tuple(orders) != (0, 1, 2) or _spline_eval is None:
+            return super().derivatives(ss, orders)
+        ss = np.ascontiguousarray(ss, dtype=float)
+        c, knots = self._spline.c, self._spline.x
+        out = np.empty((3, len(ss), self.dof))
+        at = out.ctypes.data
+        _spline_eval(c.shape[1], self.dof, c.ctypes.data, knots.ctypes.data, len(ss), ss.ctypes.data,
+                     at, at + 8 * out[0].size, at + 16 * out[0].size)
+        return out[0], out[1], out[2]
 
 
 def position_limit_excursion(path: JointSplinePath, position_limits: np.ndarray) -> tuple[float, int, float] | None:
