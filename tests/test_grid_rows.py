@@ -102,7 +102,7 @@ def test_the_c_rows_are_the_python_rows_to_the_last_bit(name, spacing):
     kernel = rows_kernel.kernel_of(constraints[2])
     assert kernel is not None  # both shipped arms are chains the C sweep covers
     s, s2 = gr.grid_and_midpoints(path, 200, spacing)
-    q, dq, ddq = path(s2, 0), path(s2, 1), path(s2, 2)
+    q, dq, ddq = path.derivatives(s2)  # what _standard_rows evaluates too
     fast = rows_kernel.standard_rows(kernel, *constraints, q, dq, ddq, gr.MARGIN)
     _, *ref = gr._standard_rows(path, *constraints, s, s2)
     for got, want in zip(fast, ref):

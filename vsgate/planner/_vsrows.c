@@ -239,3 +239,25 @@ int vs_spline_eval(int pieces, int dof, const double *c, const double *knots, in
     }
     return 0;
 }
+
+/* ---- a quintic Hermite interpolant's q, q', q'' at many s (CartesianPath.derivatives) ----
+ * c: coefficients of t^i, i = 0..5, per interval ((pieces) x 6 x dof, row-major) in t = (s - knots[k]) / h[k];
+ * ss already inside [knots[0], knots[pieces]]. q, dq, ddq: n x dof. */
+int vs_quintic_eval(int pieces, int dof, const double *c, const double *knots, const double *h, int n,
+                    const double *ss, double *q, double *dq, double *ddq) {
+    for (int p = 0; p < n; p++) {
+        double s = ss[p], t, ih, ih2;
+        int lo = 0, hi = pieces;  /* the last k with knots[k] <= s, clipped to [0, pieces - 1] */
+        while (hi - lo > 1) { int mid = (lo + hi) / 2; if (knots[mid] <= s) lo = mid; else hi = mid; }
+        t = (s - knots[lo]) / h[lo];
+        ih = 1.0 / h[lo]; ih2 = ih * ih;
+        for (int j = 0; j < dof; j++) {
+            const double *k = c + (size_t)lo * 6 * dof + j;
+            double c0 = k[0], c1 = k[dof], c2 = k[2 * dof], c3 = k[3 * dof], c4 = k[4 * dof], c5 = k[5 * dof];
+            q[(size_t)p * dof + j] = c0 + t * (c1 + t * (c2 + t * (c3 + t * (c4 + t * c5))));
+            dq[(size_t)p * dof + j] = (c1 + t * (2 * c2 + t * (3 * c3 + t * (4 * c4 + t * 5 * c5)))) * ih;
+            ddq[(size_t)p * dof + j] = (2 * c2 + t * (6 * c3 + t * (12 * c4 + t * 20 * c5))) * ih2;
+        }
+    }
+    return 0;
+}

@@ -33,7 +33,7 @@ import pinocchio as pin
 from vsgate.errors import PathError
 from vsgate.planner.ik import IKOptions, ToolKinematics
 from vsgate.planner.orientation import FixedOrientation
-from vsgate.planner.paths import Path
+from vsgate.planner.paths import Path, quintic_eval as _quintic_eval
 from vsgate.profile import Profile
 
 #: fewest IK samples on any Cartesian path
@@ -201,6 +201,7 @@ class CartesianPath(Path):
         c[:, 4] = 15 * q0 + 8 * d0 + 1.5 * a0 - 15 * q1 + 7 * d1 - a1
         c[:, 5] = -6 * q0 - 3 * d0 - 0.5 * a0 + 6 * q1 - 3 * d1 + 0.5 * a1
         self._h = h[:, 0]
+        self._coeffs = c  # (n-1, 6, dof), C-contiguous: the kernel's quintic evaluation reads it
         # the same polynomials as coefficients of t^i for the orders 0..3 side by side, (n-1, 6, 4*dof):
         # several orders at many s are then one batched product with the powers of t (``derivatives``)
         dof, hh = self.dof, self._h[:, None]
@@ -230,21 +231,33 @@ class CartesianPath(Path):
         """``tuple(self(ss, k) for k in orders)`` for a 1-D ``ss``: each s's IK interval looked up once, and
         every order from one product of the powers of t with the interval's coefficients. The third
         derivative is continuous inside an IK sample interval and jumps at the samples."""
-        k, t = self._locate(np.atleast_1d(np.asarray(ss, dtype=float)))
+        ss = np.atleast_1d(np.asarray(ss, dtype=float))
+        if tuple(orders) == (0, 1, 2) and _quintic_eval is not None:  # the planner's grid rows: one C call
+            ss = np.ascontiguousarray(self._checked(ss))
+            out = np.empty((3, len(ss), self.dof))
+            at, size = out.ctypes.data, 8 * out[0].size
+            _quintic_eval(len(self._h), self.dof, self._coeffs.ctypes.data, self.samples_s.ctypes.data,
+                          self._h.ctypes.data, len(ss), ss.ctypes.data, at, at + size, at + 2 * size)
+            return out[0], out[1], out[2]
+        k, t = self._locate(ss)
         dof, lo, hi = self.dof, min(orders), max(orders) + 1
         powers = t[:, None] ** np.arange(6)
         both = np.einsum("mi,mij->mj", powers, self._by_power[k, :, lo * dof:hi * dof])
         return tuple(both[:, (o - lo) * dof:(o - lo + 1) * dof] for o in orders)
 
-    def _locate(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(IK sample interval index, t = (s - s_k) / h in it) of each s (m)."""
+    def _checked(self, ss: np.ndarray) -> np.ndarray:
+        """``ss`` clipped to the path interval; PathError for a non-finite s or one outside it (m)."""
         s_end = self.path_interval[1]
         if not np.all(np.isfinite(ss)):
             raise PathError(f"s must be finite numbers (m), got {ss[~np.isfinite(ss)][0]!r}")
         if np.any(ss < -S_TOLERANCE) or np.any(ss > s_end + S_TOLERANCE):
             bad = ss[(ss < -S_TOLERANCE) | (ss > s_end + S_TOLERANCE)][0]
             raise PathError(f"s = {float(bad)!r} m is outside the path interval [0, {s_end:.6g}] m")
-        ss = np.clip(ss, 0.0, s_end)
+        return np.clip(ss, 0.0, s_end)
+
+    def _locate(self, ss: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(IK sample interval index, t = (s - s_k) / h in it) of each s (m)."""
+        ss = self._checked(ss)
         k = np.clip(np.searchsorted(self.samples_s, ss, side="right") - 1, 0, len(self._h) - 1)
         return k, (ss - self.samples_s[k]) / self._h[k]
 

@@ -34,7 +34,9 @@ class PathPoints:
 
     @classmethod
     def of(cls, path, s: np.ndarray) -> "PathPoints":
-        return cls(s, path(s, 0), path(s, 1), path(s, 2))
+        # derivatives(): all three at once where the path has it, the same values grid_rows uses
+        q, dq, ddq = path.derivatives(s) if hasattr(path, "derivatives") else (path(s, 0), path(s, 1), path(s, 2))
+        return cls(s, q, dq, ddq)
 
 
 @dataclass(frozen=True)

@@ -17,14 +17,19 @@ from scipy.interpolate import CubicSpline
 
 from vsgate.errors import PathError
 
-try:  # q, q', q'' of a spline in one C call (the planner's kernel extension; scipy's evaluation without it)
+try:  # q, q', q'' of a path's pieces in one C call (the planner's kernel extension; numpy/scipy without it)
     from vsgate.planner import _vskernel
 
-    _spline_eval = ctypes.CDLL(_vskernel.__file__).vs_spline_eval
+    _lib = ctypes.CDLL(_vskernel.__file__)
+    _spline_eval = _lib.vs_spline_eval
     _spline_eval.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 2 + [ctypes.c_int] + [ctypes.c_void_p] * 4
     _spline_eval.restype = ctypes.c_int
+    #: the same for quintic pieces in t = (s - s_k) / h_k (``vsgate.planner.cartesian``)
+    quintic_eval = _lib.vs_quintic_eval
+    quintic_eval.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 3 + [ctypes.c_int] + [ctypes.c_void_p] * 4
+    quintic_eval.restype = ctypes.c_int
 except (ImportError, OSError, AttributeError):  # pragma: no cover - depends on the install
-    _spline_eval = None
+    _spline_eval = quintic_eval = None
 
 
 class Path:
