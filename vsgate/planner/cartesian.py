@@ -204,12 +204,14 @@ class CartesianPath(Path):
         self._coeffs = c  # (n-1, 6, dof), C-contiguous: the kernel's quintic evaluation reads it
         # the same polynomials as coefficients of t^i for the orders 0..3 side by side, (n-1, 6, 4*dof):
         # several orders at many s are then one batched product with the powers of t (``derivatives``)
+        # (a zero-length interval, where two samples coincide, gets no finite entries: no s ever falls in it)
         dof, hh = self.dof, self._h[:, None]
         e = np.zeros((len(hh), 6, 4 * dof))
-        for order in range(4):
-            scale = hh ** order
-            for i in range(order, 6):
-                e[:, i - order, order * dof:(order + 1) * dof] = math.perm(i, order) * c[:, i] / scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for order in range(4):
+                scale = hh ** order
+                for i in range(order, 6):
+                    e[:, i - order, order * dof:(order + 1) * dof] = math.perm(i, order) * c[:, i] / scale
         self._by_power = e
 
     def _check_limits_between_samples(self) -> None:
