@@ -7,20 +7,15 @@ Every request and reply body is a UTF-8 JSON object. Errors travel as a Zenoh
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
 
 from vsgate.errors import RequestError, VsgateError
-from vsgate.gateway.jsonbytes import to_json_bytes
-
-#: largest request payload accepted (bytes); bigger ones are answered ``too_large`` without being parsed
-MAX_PAYLOAD_BYTES = 1 << 20
-
-#: encodings accepted for a JSON request (zenoh/bytes is what a client sends when it sets none)
-JSON_ENCODINGS = {"application/json", "text/json", "zenoh/bytes", "zenoh/string", "text/plain", "text/json5"}
+# the decoding lives beside the encoding, without Zenoh, so planner processes can decode a request too
+from vsgate.gateway.jsonbytes import (JSON_ENCODINGS, MAX_PAYLOAD_BYTES, PayloadTooLarge,  # noqa: F401 - re-exported
+                                     decode_json_object, pop_bool, to_json_bytes)
 
 
 @dataclass(frozen=True)
@@ -75,10 +70,6 @@ class Keys:
         return f"{self.prefix}/alive"
 
 
-class PayloadTooLarge(RequestError):
-    code = "too_large"
-
-
 class Busy(VsgateError):
     """The gateway's bounded request queue is full; retry later."""
 
@@ -99,47 +90,11 @@ class InternalError(VsgateError):
     code = "internal"
 
 
-def _reject_constant(name: str):
-    raise RequestError(f"payload contains {name}, which is not a number; send finite numbers only")
-
-
 def check_payload_size(query: zenoh.Query, limit: int = MAX_PAYLOAD_BYTES) -> None:
     payload = query.payload
     size = 0 if payload is None else len(payload)
     if size > limit:
         raise PayloadTooLarge(f"payload of {size} bytes exceeds the limit of {limit} bytes")
-
-
-def decode_json_object(payload: bytes | None, encoding: str | None, *, required: bool = True,
-                       limit: int = MAX_PAYLOAD_BYTES) -> dict[str, Any]:
-    """Parse a request body into a JSON object; raise :class:`RequestError` naming the problem.
-
-    NaN and ±Infinity (which Python's json accepts) are refused, as are non-object
-    top levels, non-UTF-8 bytes and encodings other than JSON/text.
-    """
-    if payload is None or len(payload) == 0:
-        if required:
-            raise RequestError("empty payload: send a JSON object")
-        return {}
-    if len(payload) > limit:
-        raise PayloadTooLarge(f"payload of {len(payload)} bytes exceeds the limit of {limit} bytes")
-    if encoding:
-        base = encoding.split(";", 1)[0].strip().lower()
-        if base not in JSON_ENCODINGS:
-            raise RequestError(f"payload encoding {encoding!r} not supported; send application/json")
-    try:
-        text = bytes(payload).decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise RequestError(f"payload is not UTF-8 text (byte {exc.start}); send a JSON object") from None
-    try:
-        obj = json.loads(text, parse_constant=_reject_constant)
-    except RecursionError:
-        raise RequestError("payload JSON is nested too deeply") from None
-    except json.JSONDecodeError as exc:
-        raise RequestError(f"payload is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-    if not isinstance(obj, dict):
-        raise RequestError(f"payload must be a JSON object, got {type(obj).__name__}")
-    return obj
 
 
 def query_json(query: zenoh.Query, *, required: bool = True, limit: int = MAX_PAYLOAD_BYTES) -> dict[str, Any]:
@@ -165,13 +120,3 @@ def reply_ok(query: zenoh.Query, key: str, body: dict | bytes) -> None:
 
 def reply_error(query: zenoh.Query, exc: BaseException) -> None:
     query.reply_err(to_json_bytes(error_body(exc)), encoding=zenoh.Encoding.APPLICATION_JSON)
-
-
-def pop_bool(obj: dict, key: str, default: bool = False) -> bool:
-    """Remove a gateway-only boolean field from a request; raise :class:`RequestError` if not a bool."""
-    if key not in obj:
-        return default
-    value = obj.pop(key)
-    if not isinstance(value, bool):
-        raise RequestError(f"{key} must be true or false, got {value!r}")
-    return value
