@@ -129,3 +129,77 @@ def test_plans_are_kept_in_a_bounded_lru_store():
         with pytest.raises(GatewayError, match="evicted") as info:
             c.execute(plan_id=ids[1])
         assert info.value.code == "unknown_plan"
+
+
+def _local_error(payload: bytes, encoding: str | None) -> VsgateError:
+    """What the gateway's own checks, then the planner, say about a plan body, in this process."""
+    from vsgate.gateway.plan_wire import parse_plan_payload
+
+    with pytest.raises(VsgateError) as info:
+        request, _ = parse_plan_payload(payload, encoding, "ur10")
+        vsgate.plan(request)
+    return info.value
+
+
+BAD_BODIES = [
+    (b"{not json", None, "not valid JSON"),
+    (b'{"grid": NaN}', None, "NaN"),
+    (b"\xc3\x28", None, "UTF-8"),
+    (b"42", None, "JSON object"),
+    (b"{}", "application/cbor", "encoding"),
+    (b'{"profile": "paper-arm"}', None, "drives 'ur10'"),
+    (b'{"return_samples": "yes"}', None, "return_samples"),
+    (b'{"path": {"kind": "joint", "waypoints": [[0, 0, 0, 0, 0, 0]]}}', None, "waypoints"),
+    (b'{"path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 0, 0], [0.5, -1.2, 1.2, 0.3, 0.3, 0.3]]}, '
+     b'"grid": "many"}', None, "grid"),
+]
+
+
+@pytest.mark.parametrize("pad", [0, 40_000], ids=["straight-to-a-worker", "through-the-lane"])
+def test_a_bad_plan_body_parsed_in_the_planner_process_gets_the_gateways_error_naming_the_field(
+        client, gateway_and_port, pad):
+    """The planner process decodes and checks a plan body with the gateway's functions: the same code and
+    message as those checks in-process, whichever way the query went (a payload over the direct limit
+    goes through the lane thread)."""
+    gw, _ = gateway_and_port
+    assert gw.wait_planners_warm(120)
+    for payload, encoding, match in BAD_BODIES:
+        body = payload + b" " * pad
+        local = _local_error(body, encoding)
+        with pytest.raises(GatewayError, match=match) as remote:
+            client.query(client.keys.plan, payload=body, encoding=encoding)
+        assert (remote.value.code, str(remote.value)) == (local.code, str(local)), body[:80]
+    with pytest.raises(GatewayError, match="empty payload"):
+        client.query(client.keys.plan)
+    assert client.alive()
+
+
+def test_an_idle_worker_gets_the_query_from_the_callback_and_the_plan_is_kept_for_execute(client, gateway_and_port):
+    """An idle, warm worker takes a plan query straight from the Zenoh callback; one over the direct limit
+    goes through the lane; both plans are the same, and the stored request is the checked request (the
+    gateway's profile set, the gateway-only field taken out), decoded when first asked for."""
+    import json
+
+    from vsgate.gateway.planner_pool import DISPATCH_MAX_BYTES
+
+    gw, _ = gateway_and_port
+    assert gw.wait_planners_warm(120)
+    dispatched = []
+    original = gw._planner.dispatch
+    gw._planner.dispatch = lambda *args: dispatched.append(original(*args)) or dispatched[-1]
+    try:
+        request = joint_request(UR10_A, UR10_B)
+        del request["profile"]
+        body = json.dumps({**request, "return_samples": False}).encode()
+        direct = client.query(client.keys.plan, payload=body)
+        assert len(dispatched) == 1 and dispatched[0] is not None
+        padded = body + b" " * (DISPATCH_MAX_BYTES + 1)
+        through_lane = client.query(client.keys.plan, payload=padded)
+        assert len(dispatched) == 1  # too large to copy in the callback: not offered to a worker there
+    finally:
+        del gw._planner.dispatch
+    assert direct["duration"] == through_lane["duration"] > 0
+    for reply in (direct, through_lane):
+        record = gw.plans.get(reply["plan_id"])
+        assert record.request == {**request, "profile": "ur10"}
+        assert record.result.servo_samples is not None

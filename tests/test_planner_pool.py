@@ -160,3 +160,34 @@ def test_sampled_trajectory_bytes_round_trip():
                 assert getattr(back, key).flags.writeable
     with pytest.raises(ValueError):
         SampledTrajectory.from_bytes(full.to_bytes()[:-8])
+
+
+def test_dispatch_takes_only_an_idle_warm_worker_and_a_cancelled_one_goes_back():
+    """Planner.dispatch never waits: a request gets a worker that is idle and warm now, or None; a
+    dispatched request that is never sent gives its worker back; a sent one plans like plan_payload."""
+    import json as json_
+
+    from vsgate.gateway.planner_pool import DISPATCH_MAX_BYTES
+
+    body = json_.dumps({**REQUEST, "return_samples": True}).encode()
+    planner = Planner(1, timeout=120, express=False)
+    try:
+        assert planner.wait_warm(120)
+        first = planner.dispatch(body, "application/json", "ur10")
+        assert first is not None and planner.dispatch(body, None, "ur10") is None  # the only worker is taken
+        first.send()
+        result = first.result()
+        assert result.samples_json is not None and result.duration == planner.plan(REQUEST).duration
+        cancelled = planner.dispatch(body, None, "ur10")
+        cancelled.cancel()
+        again = planner.dispatch(b'{"profile": "ur10", "grid": 1}', None, "ur10")
+        assert again is not None
+        again.send()
+        with pytest.raises(VsgateError, match="path"):
+            again.result()
+        assert planner.dispatch(b" " * (DISPATCH_MAX_BYTES + 1), None, "ur10") is None
+        with pytest.raises(VsgateError, match="drives 'ur10'"):
+            planner.plan_payload(b'{"profile": "paper-arm"}', None, "ur10")
+    finally:
+        planner.close()
+    assert Planner(0).dispatch(body, None, "ur10") is None

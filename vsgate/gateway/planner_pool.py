@@ -13,99 +13,29 @@ priority and takes a request only when no other plan is running: a lone plan on 
 machine is not slowed by the niceness (it uses one CPU and leaves the others to the servo side), while
 under load (a plan already running) every plan goes to the niced workers, as before.
 
-A worker answers with one binary message: a small header, the reply body (duration, summary, report)
-encoded as JSON once, in the worker, so the gateway forwards the bytes, and the sample arrays as raw
-float64 (:meth:`SampledTrajectory.to_bytes`): no pickling of arrays, no JSON encoding in the servo
-process.
+A plan query's body goes to a worker as the bytes Zenoh delivered (:meth:`Planner.plan_payload`,
+:meth:`Planner.dispatch`): the worker decodes and checks it, so the servo process does no JSON work for a
+plan. A worker answers with one binary message: a small header, the reply body (duration, summary,
+report) encoded as JSON once, in the worker, so the gateway forwards the bytes, and the sample arrays as
+raw float64 (:meth:`SampledTrajectory.to_bytes`): no pickling of arrays, no JSON encoding in the servo
+process. The messages are in :mod:`vsgate.gateway.plan_wire`.
 """
 from __future__ import annotations
 
-import json
 import multiprocessing
 import os
-import pickle
-import struct
 import threading
 import time
-from dataclasses import dataclass
-from typing import Any
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.jsonbytes import to_json_bytes
-from vsgate.planner.samples import SampledTrajectory
+from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
+from vsgate.gateway.plan_wire import (QUIT, WARM, PlanResult, answer, pack_dict_request,  # noqa: F401 - re-exported
+                                      pack_payload_request, parse_plan_payload, plan_request, send_whole,
+                                      unpack_result)
 
 
 class PlanTimeout(VsgateError):
     code = "timeout"
-
-
-@dataclass
-class PlanResult:
-    """What the gateway keeps of a plan: the servo-rate samples and the reply body, JSON encoded once.
-
-    duration: trajectory duration (s). samples: the planner's :class:`SampledTrajectory` (q rad, qd rad/s,
-    qdd rad/s², tau N·m), sampled at the request's servo period (the profile's by default). body: the JSON
-    object ``{"duration", "summary", "report"}`` (UTF-8 bytes); :attr:`summary` and :attr:`report` decode it.
-    samples_json: ``samples.to_dict()`` as JSON, only when the caller asked for it (the gateway sends it once
-    and drops it).
-    """
-
-    duration: float
-    samples: SampledTrajectory
-    profile: str
-    servo_samples: SampledTrajectory | None = None
-    servo_error: dict[str, Any] | None = None
-    body: bytes = b"{}"
-    samples_json: bytes | None = None
-
-    @property
-    def summary(self) -> dict[str, Any]:
-        return self._decoded()["summary"]
-
-    @property
-    def report(self) -> dict[str, Any]:
-        return self._decoded()["report"]
-
-    def _decoded(self) -> dict[str, Any]:
-        decoded = self.__dict__.get("_body_dict")
-        if decoded is None:  # decoded on demand: the gateway itself only forwards the bytes
-            decoded = self.__dict__["_body_dict"] = json.loads(self.body)
-        return decoded
-
-    def reply_bytes(self, plan_id: str) -> bytes:
-        """The plan reply ``{"plan_id", "duration", "summary", "report"[, "samples"]}`` as JSON bytes, built
-        around the body without decoding it."""
-        parts = [b'"plan_id":' + json.dumps(plan_id).encode()]
-        inner = self.body.strip()[1:-1]
-        if inner.strip():
-            parts.append(inner)
-        if self.samples_json is not None:
-            parts.append(b'"samples":' + self.samples_json)
-        return b"{" + b",".join(parts) + b"}"
-
-
-def plan_request(request: dict, samples_json: bool = False) -> PlanResult:
-    """Plan ``request`` (the ``vsgate plan`` schema) here and now. Raises the planner's ``VsgateError``s.
-
-    ``samples`` are at the request's servo period; ``servo_samples`` at the profile's servo period, the
-    cycle the drives are configured for (the same object when the periods agree). When resampling at the
-    profile's period breaks a limit, ``servo_samples`` is None and ``servo_error`` says why (the plan can
-    still be returned, but not executed). ``samples_json``: also encode the samples for the reply.
-    """
-    import vsgate
-
-    plan = vsgate.plan(request)
-    samples = plan.sample()
-    servo_samples, servo_error = samples, None
-    if abs(plan.profile.servo_period - samples.period) > 1e-12:
-        try:
-            servo_samples = plan.sample(plan.profile.servo_period)
-        except VsgateError as exc:
-            servo_samples, servo_error = None, exc.to_dict()
-    body = to_json_bytes({"duration": float(plan.duration), "summary": plan.summary(), "report": plan.report})
-    return PlanResult(duration=float(plan.duration), samples=samples, profile=plan.profile.name,
-                      servo_samples=servo_samples, servo_error=servo_error, body=body,
-                      samples_json=to_json_bytes(samples.to_dict()) if samples_json else None)
 
 
 def retime_request(request: dict):
@@ -122,6 +52,10 @@ def retime_request(request: dict):
         data = None  # planned at another servo period than the drives'; re-timing works at the plan's own
     return data, samples
 
+
+#: largest plan payload (bytes) :meth:`Planner.dispatch` writes to a worker from a Zenoh callback: far under
+#: a Unix socket's send buffer (about 200 kB on Linux), so the write never blocks that thread
+DISPATCH_MAX_BYTES = 32 * 1024
 
 #: niceness added to planner worker processes: planning is background work next to the servo thread
 PLANNER_NICENESS = 10
@@ -202,94 +136,23 @@ def _warm_up() -> bool:
 warm_up = _warm_up
 
 
-#: result message: tag b"R", header length, pickled header (small: numbers, names, part sizes), parts;
-#: b"E" + a pickled exception; b"W" alone, once, when the worker has warmed up
-_RESULT, _ERROR, _WARM = b"R", b"E", b"W"
-_LENGTH = struct.Struct("<I")
-
-
-def _pack_result(result: PlanResult) -> bytes:
-    """One message for ``result``: the body and samples JSON as they are, the trajectories as raw arrays."""
-    servo = result.servo_samples
-    servo_kind = "none" if servo is None else "same" if servo is result.samples else "own"
-    parts = [result.body, result.samples_json or b"", result.samples.to_bytes(),
-             servo.to_bytes() if servo_kind == "own" else b""]
-    header = pickle.dumps({"duration": result.duration, "profile": result.profile,
-                           "servo_error": result.servo_error, "servo": servo_kind,
-                           "samples_json": result.samples_json is not None, "sizes": [len(p) for p in parts]},
-                          protocol=pickle.HIGHEST_PROTOCOL)
-    return b"".join([_RESULT, _LENGTH.pack(len(header)), header, *parts])
-
-
-def _unpack_result(message: bytes) -> PlanResult:
-    view = memoryview(message)
-    (size,) = _LENGTH.unpack_from(view, 1)
-    offset = 1 + _LENGTH.size + size
-    header = pickle.loads(view[1 + _LENGTH.size:offset])
-    parts = []
-    for size in header["sizes"]:
-        parts.append(view[offset:offset + size])
-        offset += size
-    samples = SampledTrajectory.from_bytes(parts[2])
-    servo = None
-    if header["servo"] != "none":
-        servo = samples if header["servo"] == "same" else SampledTrajectory.from_bytes(parts[3])
-    return PlanResult(duration=header["duration"], samples=samples, profile=header["profile"],
-                      servo_samples=servo, servo_error=header["servo_error"], body=bytes(parts[0]),
-                      samples_json=bytes(parts[1]) if header["samples_json"] else None)
-
-
-def _pack_error(exc: BaseException) -> bytes:
-    """The planner's exception, pickled; one that does not survive the round trip goes as its message."""
-    try:
-        message = _ERROR + pickle.dumps(exc, protocol=pickle.HIGHEST_PROTOCOL)
-        pickle.loads(message[1:])  # an exception class with its own __init__ may pickle but not unpickle
-        return message
-    except Exception:  # noqa: BLE001 - whatever the reason, the caller still gets the message
-        return _ERROR + pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
-
-
-#: multiprocessing.Connection's frame header (the message length, big-endian), for messages under 2 GiB
-_FRAME = struct.Struct("!i")
-
-
-def send_whole(conn, data: bytes) -> None:
-    """``conn.send_bytes(data)`` in as few writes as the socket takes (one, for a plan result).
-
-    ``Connection.send_bytes`` writes a message over 16 kB as two, its length and then the data; the first
-    wakes the reader, which reads the length and sleeps again until the second: two wake-ups (each a
-    cross-CPU interrupt on a virtual machine) where one does."""
-    if len(data) > 0x7FFFFFFF:  # pragma: no cover - another frame format; never a plan result
-        conn.send_bytes(data)
-        return
-    fd = conn.fileno()
-    pending = memoryview(_FRAME.pack(len(data)) + data)
-    while pending:
-        pending = pending[os.write(fd, pending):]
-
-
 def _worker_main(conn, niceness: int = PLANNER_NICENESS) -> None:
-    """A planner worker: ``(request, samples_json)`` over its own pipe, one at a time, until None or the
-    pipe closes; each answered with one :func:`_pack_result` or :func:`_pack_error` message."""
+    """A planner worker: requests (:mod:`vsgate.gateway.plan_wire` messages) over its own pipe, one at a
+    time, until :data:`~vsgate.gateway.plan_wire.QUIT` or the pipe closes; each answered with one message."""
     _init_worker(niceness)
     try:
-        conn.send_bytes(_WARM)
+        conn.send_bytes(WARM)
     except OSError:
         return
     while True:
         try:
-            message = conn.recv()
+            message = conn.recv_bytes()
         except (EOFError, OSError):
             return
-        if message is None:
+        if message == QUIT:
             return
-        request, samples_json = message
         try:
-            reply = _pack_result(plan_request(request, samples_json))
-        except Exception as exc:  # noqa: BLE001 - every error goes back to the caller, who raises it
-            reply = _pack_error(exc)
-        try:
-            send_whole(conn, reply)
+            send_whole(conn, answer(message))
         except OSError:  # the gateway is gone or gave up on this worker
             return
 
@@ -320,12 +183,12 @@ class _Worker:
         while not self.warm:
             if not self.conn.poll(max(0.0, deadline - time.monotonic())):
                 return False
-            self.warm = self.conn.recv_bytes() == _WARM
+            self.warm = self.conn.recv_bytes() == WARM
         return True
 
     def stop(self, wait: bool) -> None:
         try:
-            self.conn.send(None)
+            self.conn.send_bytes(QUIT)
         except OSError:
             pass
         if wait:
@@ -336,12 +199,55 @@ class _Worker:
         self.conn.close()
 
 
+def _ready(worker: _Worker) -> bool:
+    """True if ``worker`` has warmed up (its warm-up message read now, without waiting) and lives."""
+    try:
+        return worker.wait_warm(0.0)
+    except (EOFError, OSError):  # died: left to a blocking request, which replaces it
+        return False
+
+
+class Dispatched:
+    """A plan request handed to a planner worker from a Zenoh callback (:meth:`Planner.dispatch`); a lane
+    thread collects it with :meth:`result`. The callback's thread only writes one small message to the
+    worker's pipe (at most :data:`DISPATCH_MAX_BYTES`, which the socket buffer takes without blocking), so
+    the request is on its way before the lane thread has woken: that wake-up, and the lane thread's work,
+    overlap the planning instead of preceding it."""
+
+    def __init__(self, planner: "Planner", worker: _Worker, message: bytes, deadline: float):
+        self._planner, self._worker, self._message, self._deadline = planner, worker, message, deadline
+        self._sent = threading.Event()
+        self._failed = False
+
+    def send(self) -> None:
+        """Write the request to the worker (the callback, once the collecting job is queued)."""
+        try:
+            send_whole(self._worker.conn, self._message)
+        except OSError:  # the worker died; result() says so
+            self._failed = True
+        finally:
+            self._message = b""
+            self._sent.set()
+
+    def cancel(self) -> None:
+        """Never sent (the lane was full or closed): the worker goes back to the idle ones."""
+        self._planner._give_back(self._worker)
+
+    def result(self) -> PlanResult:
+        """The plan (raises its planner error, :class:`PlanTimeout`, or a VsgateError if the worker died)."""
+        if not self._sent.wait(max(0.0, self._deadline - time.monotonic())) or self._failed:
+            self._planner._replace(self._worker)
+            raise VsgateError("the planner process died while planning this request (request not executed)")
+        return self._planner._collect(self._worker, self._deadline)
+
+
 class Planner:
     """Plans requests in ``processes`` spawned worker processes at :data:`PLANNER_NICENESS` (0: in the calling
     thread), plus the express worker at full priority when ``express`` (default: 2 or more usable CPUs).
 
     Each worker has its own pipe: the calling thread sends the request and receives the result itself, with
-    no executor threads or queues in between. A request waits for an idle worker; it gets the express worker
+    no executor threads or queues in between (or a Zenoh callback sends it, :meth:`dispatch`, and a lane
+    thread receives it). A request waits for an idle worker; it gets the express worker
     only if no other plan is running and no other request is waiting then. ``timeout`` (s) covers the wait
     and the planning. A worker that overruns the timeout is killed and replaced, so it cannot hold up the
     next requests.
@@ -432,13 +338,61 @@ class Planner:
         """Plan ``request``; ``samples_json``: the result also carries the samples encoded for a reply."""
         if self.processes == 0:
             return plan_request(request, samples_json)
-        return self._call(request, samples_json)
+        return self._call(pack_dict_request(request, samples_json))
 
-    def _call(self, request: dict, samples_json: bool) -> PlanResult:
+    def plan_payload(self, payload: bytes, encoding: str | None, profile: str,
+                     limit: int = MAX_PAYLOAD_BYTES) -> PlanResult:
+        """Plan a plan query's body as it came (bytes, at most ``limit``) for the gateway of ``profile``:
+        decoded and checked where it is planned (:func:`~vsgate.gateway.plan_wire.parse_plan_payload`), so
+        once, with the errors the gateway's own checks would give."""
+        if self.processes == 0:
+            return plan_request(*parse_plan_payload(payload, encoding, profile, limit))
+        return self._call(pack_payload_request(payload, encoding, profile, limit))
+
+    def dispatch(self, payload: bytes, encoding: str | None, profile: str,
+                 limit: int = MAX_PAYLOAD_BYTES) -> "Dispatched | None":
+        """Without blocking (for a Zenoh callback): a :class:`Dispatched` plan of ``payload`` (as
+        :meth:`plan_payload`) on a worker that is idle and warm now, or None: no such worker, a request
+        waiting for one, a payload over :data:`DISPATCH_MAX_BYTES`, or planning in-thread. The caller
+        queues whoever collects the result, then calls :meth:`Dispatched.send` (or :meth:`Dispatched.cancel`
+        if it could not queue it)."""
+        if self.processes == 0 or len(payload) > DISPATCH_MAX_BYTES:
+            return None
+        worker = self._take_now()
+        if worker is None:
+            return None
+        return Dispatched(self, worker, pack_payload_request(payload, encoding, profile, limit),
+                          time.monotonic() + self.timeout)
+
+    def _take_now(self) -> _Worker | None:
+        """The worker :meth:`_take` would give one request now, if it is idle and warm; else None."""
+        with self._cond:
+            if self._closed or self._waiting:
+                return None
+            if self._running == 0 and self._express_idle is not None:
+                if not _ready(self._express_idle):
+                    return None
+                worker, self._express_idle = self._express_idle, None
+            elif self._idle and _ready(self._idle[-1]):
+                worker = self._idle.pop()
+            else:
+                return None
+            self._running += 1
+            return worker
+
+    def _call(self, message: bytes) -> PlanResult:
         deadline = time.monotonic() + self.timeout
         worker = self._take(deadline)
         try:
-            worker.conn.send((request, samples_json))
+            send_whole(worker.conn, message)
+        except OSError:
+            self._replace(worker)
+            raise VsgateError("the planner process died while planning this request (request not executed)") from None
+        return self._collect(worker, deadline)
+
+    def _collect(self, worker: _Worker, deadline: float) -> PlanResult:
+        """The answer to the request sent to ``worker``, which goes back to the idle ones (or is replaced)."""
+        try:
             if not worker.wait_warm(deadline) or not worker.conn.poll(max(0.0, deadline - time.monotonic())):
                 self._replace(worker)
                 raise PlanTimeout(f"planning took longer than {self.timeout:g} s")
@@ -447,9 +401,7 @@ class Planner:
             self._replace(worker)
             raise VsgateError("the planner process died while planning this request (request not executed)") from None
         self._give_back(worker)
-        if message[:1] == _ERROR:
-            raise pickle.loads(message[1:])
-        return _unpack_result(message)
+        return unpack_result(message)
 
     def wait_warm(self, timeout: float = 60.0) -> bool:
         """Wait up to ``timeout`` (s) until every idle worker has finished its warm-up; True if all did (a busy

@@ -25,7 +25,9 @@ Key expressions (ROBOT = profile name or ``--name``), all bodies JSON:
 
 Threading: Zenoh callbacks only size-check a query and hand it to a bounded
 :class:`~vsgate.gateway.lanes.WorkerPool` (plan lane, execute lane, stop
-lane, so a queue of plans never delays a stop). A full lane is answered
+lane, so a queue of plans never delays a stop); a plan query's callback also
+writes its payload to an idle planner process, if there is one
+(:mod:`vsgate.gateway.plan_queries`), so the lane thread only collects the result. A full lane is answered
 ``busy`` at once. Every query is answered (reply or ``reply_err`` with
 ``{code, message}``) and then dropped, so no client waits for a timeout.
 Planning runs in spawned processes (:mod:`vsgate.gateway.planner_pool`) so it does
@@ -53,6 +55,7 @@ from vsgate.gateway.config import ZenohConfigError
 from vsgate.gateway.control import ControlHandlers
 from vsgate.gateway.path_control import Leg, PathControl
 from vsgate.gateway.motion import MotionController, MotionSnapshot
+from vsgate.gateway.plan_queries import PlanHandlers, PlanRecord
 from vsgate.gateway.planner_pool import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
@@ -92,13 +95,6 @@ class GatewayOptions:
 
 
 @dataclass
-class PlanRecord:
-    plan_id: str
-    request: dict[str, Any]
-    result: PlanResult
-
-
-@dataclass
 class ExecutionRecord:
     execution_id: str
     plan_id: str | None
@@ -106,7 +102,7 @@ class ExecutionRecord:
     approach_duration: float
 
 
-class Gateway(ControlHandlers):
+class Gateway(ControlHandlers, PlanHandlers):
     """One arm's gateway. Use as a context manager, or :meth:`start` / :meth:`close`.
 
     motion: the drive side (``None``: plan-only gateway; execute answers ``refused``).
@@ -244,7 +240,7 @@ class Gateway(ControlHandlers):
     def _dispatcher(self, lane: str, key: str, handler: Callable[[zenoh.Query], dict | bytes]):
         """The Zenoh callback for one queryable: never blocks, always leads to exactly one answer + drop."""
 
-        def job(query: zenoh.Query) -> None:
+        def job(query: zenoh.Query, handler: Callable[[zenoh.Query], dict | bytes]) -> None:
             try:
                 body = handler(query)
                 reply_ok(query, key, body)
@@ -264,39 +260,20 @@ class Gateway(ControlHandlers):
                 if key == self.keys.stop and not wants_path_stop(query):
                     self._request_stop_now()  # before anything can fail or queue: the arm stops even if busy
                 check_payload_size(query, self.options.max_payload)
-                if not self._pools[lane].submit(lambda: job(query)):
+                direct = self._dispatch_plan(query) if key == self.keys.plan else None
+                run = handler if direct is None else direct.handle
+                if not self._pools[lane].submit(lambda: job(query, run)):
+                    if direct is not None:
+                        direct.cancel()
                     self._count("busy")
                     raise Busy(f"gateway {self.options.robot} is busy ({lane} queue full); retry later")
+                if direct is not None:  # after the job is queued: a failure to queue leaves nothing sent
+                    direct.send()
             except Exception as exc:  # noqa: BLE001
                 _safe(lambda: reply_error(query, exc))
                 _safe(query.drop)
 
         return callback
-
-    # ------------------------------------------------------------------ plan
-    def _checked_request(self, request: Any) -> dict:
-        if not isinstance(request, dict):
-            raise RequestError(f"request must be a JSON object, got {type(request).__name__}")
-        request = dict(request)
-        profile = request.setdefault("profile", self.profile.name)
-        if profile != self.profile.name:
-            raise RequestError(f"profile: this gateway drives {self.profile.name!r}, the request names {profile!r}")
-        return request
-
-    def _plan(self, request: dict, samples_json: bool = False) -> PlanRecord:
-        result = self._planner.plan(request, samples_json=samples_json)
-        record = PlanRecord(new_id("plan"), request, result)
-        self.plans.put(record.plan_id, record)
-        return record
-
-    def _handle_plan(self, query: zenoh.Query) -> bytes:
-        body = query_json(query, limit=self.options.max_payload)
-        return_samples = pop_bool(body, "return_samples")
-        record = self._plan(self._checked_request(body), samples_json=return_samples)
-        # the planner encoded the body (and the samples, if asked for); they are forwarded, not re-encoded here
-        reply = record.result.reply_bytes(record.plan_id)
-        record.result.samples_json = None  # sent once; the store keeps the arrays only
-        return reply
 
     # ------------------------------------------------------------------ execute
     def _handle_execute(self, query: zenoh.Query) -> dict:
