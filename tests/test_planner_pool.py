@@ -162,9 +162,10 @@ def test_sampled_trajectory_bytes_round_trip():
         SampledTrajectory.from_bytes(full.to_bytes()[:-8])
 
 
-def test_dispatch_takes_only_an_idle_warm_worker_and_a_cancelled_one_goes_back():
+def test_dispatch_takes_only_an_idle_warm_worker_and_an_abandoned_one_comes_back():
     """Planner.dispatch never waits: a request gets a worker that is idle and warm now, or None; a
-    dispatched request that is never sent gives its worker back; a sent one plans like plan_payload."""
+    dispatched request nobody collects is drained and its worker comes back; a collected one plans like
+    plan_payload."""
     import json as json_
 
     from vsgate.gateway.planner_pool import DISPATCH_MAX_BYTES
@@ -175,14 +176,15 @@ def test_dispatch_takes_only_an_idle_warm_worker_and_a_cancelled_one_goes_back()
         assert planner.wait_warm(120)
         first = planner.dispatch(body, "application/json", "ur10")
         assert first is not None and planner.dispatch(body, None, "ur10") is None  # the only worker is taken
-        first.send()
         result = first.result()
         assert result.samples_json is not None and result.duration == planner.plan(REQUEST).duration
-        cancelled = planner.dispatch(body, None, "ur10")
-        cancelled.cancel()
-        again = planner.dispatch(b'{"profile": "ur10", "grid": 1}', None, "ur10")
+        planner.dispatch(body, None, "ur10").abandon()
+        deadline = time.monotonic() + 60
+        again = None
+        while again is None and time.monotonic() < deadline:  # back once the drain has read its answer
+            again = planner.dispatch(b'{"profile": "ur10", "grid": 1}', None, "ur10")
+            time.sleep(0.01)
         assert again is not None
-        again.send()
         with pytest.raises(VsgateError, match="path"):
             again.result()
         assert planner.dispatch(b" " * (DISPATCH_MAX_BYTES + 1), None, "ur10") is None
@@ -191,3 +193,4 @@ def test_dispatch_takes_only_an_idle_warm_worker_and_a_cancelled_one_goes_back()
     finally:
         planner.close()
     assert Planner(0).dispatch(body, None, "ur10") is None
+

@@ -52,13 +52,13 @@ def query_payload(query: zenoh.Query) -> tuple[bytes, str | None]:
 
 
 class DirectPlan:
-    """A plan query already on a planner worker (sent from the Zenoh callback): :meth:`handle` is the lane
-    job's handler, which waits for the result and keeps the plan."""
+    """A plan query already on a planner worker (written there by the Zenoh callback): :meth:`handle` is the
+    lane job's handler, which waits for the result and keeps the plan."""
 
     def __init__(self, gateway: "PlanHandlers", dispatched: Dispatched, payload: bytes, encoding: str | None):
         self._gateway, self._dispatched = gateway, dispatched
         self._payload, self._encoding = payload, encoding
-        self.send, self.cancel = dispatched.send, dispatched.cancel
+        self.abandon = dispatched.abandon
 
     def handle(self, query: zenoh.Query) -> bytes:
         return self._gateway._keep_plan(self._dispatched.result(), self._payload, self._encoding)

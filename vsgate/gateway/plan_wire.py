@@ -20,15 +20,16 @@ import json
 import os
 import pickle
 import struct
-from dataclasses import dataclass
+import threading
 from typing import Any
 
 from vsgate.errors import RequestError, VsgateError
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES, decode_json_object, pop_bool, to_json_bytes
 from vsgate.planner.samples import SampledTrajectory
 
+_UNPACK_LOCK = threading.Lock()
 
-@dataclass
+
 class PlanResult:
     """What the gateway keeps of a plan: the servo-rate samples and the reply body, JSON encoded once.
 
@@ -36,16 +37,40 @@ class PlanResult:
     qdd rad/s², tau N·m), sampled at the request's servo period (the profile's by default). body: the JSON
     object ``{"duration", "summary", "report"}`` (UTF-8 bytes); :attr:`summary` and :attr:`report` decode it.
     samples_json: ``samples.to_dict()`` as JSON, only when the caller asked for it (the gateway sends it once
-    and drops it).
+    and drops it). A result read from a worker's message (:func:`unpack_result`) decodes its trajectories on
+    first use: the plan reply needs only the body, and decoding the arrays in the servo process took about
+    80 us right after the result's wake-up, on the reply's path.
     """
 
-    duration: float
-    samples: SampledTrajectory
-    profile: str
-    servo_samples: SampledTrajectory | None = None
-    servo_error: dict[str, Any] | None = None
-    body: bytes = b"{}"
-    samples_json: bytes | None = None
+    def __init__(self, duration: float, samples: SampledTrajectory | None, profile: str,
+                 servo_samples: SampledTrajectory | None = None, servo_error: dict[str, Any] | None = None,
+                 body: bytes = b"{}", samples_json: bytes | None = None, *, packed: tuple | None = None):
+        self.duration = duration
+        self.profile = profile
+        self.servo_error = servo_error
+        self.body = body
+        self.samples_json = samples_json
+        # (samples, servo_samples), or None while ``packed`` (the two raw parts and how servo relates) waits
+        self._trajectories = None if packed is not None else (samples, servo_samples)
+        self._packed = packed
+
+    @property
+    def samples(self) -> SampledTrajectory:
+        return self._unpacked()[0]
+
+    @property
+    def servo_samples(self) -> SampledTrajectory | None:
+        return self._unpacked()[1]
+
+    def _unpacked(self) -> tuple:
+        with _UNPACK_LOCK:  # one decoding, so servo_samples is samples when they are the same trajectory
+            if self._trajectories is None:
+                samples_part, servo_part, servo_kind = self._packed
+                samples = SampledTrajectory.from_bytes(samples_part)
+                servo = None if servo_kind == "none" else samples if servo_kind == "same" else \
+                    SampledTrajectory.from_bytes(servo_part)
+                self._trajectories, self._packed = (samples, servo), None
+            return self._trajectories
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -176,13 +201,10 @@ def unpack_result(message: bytes) -> PlanResult:
     for size in header["sizes"]:
         parts.append(view[offset:offset + size])
         offset += size
-    samples = SampledTrajectory.from_bytes(parts[2])
-    servo = None
-    if header["servo"] != "none":
-        servo = samples if header["servo"] == "same" else SampledTrajectory.from_bytes(parts[3])
-    return PlanResult(duration=header["duration"], samples=samples, profile=header["profile"],
-                      servo_samples=servo, servo_error=header["servo_error"], body=bytes(parts[0]),
-                      samples_json=bytes(parts[1]) if header["samples_json"] else None)
+    return PlanResult(duration=header["duration"], samples=None, profile=header["profile"],
+                      servo_error=header["servo_error"], body=bytes(parts[0]),
+                      samples_json=bytes(parts[1]) if header["samples_json"] else None,
+                      packed=(parts[2], parts[3], header["servo"]))
 
 
 def pack_error(exc: BaseException) -> bytes:

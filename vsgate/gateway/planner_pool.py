@@ -208,37 +208,37 @@ def _ready(worker: _Worker) -> bool:
 
 
 class Dispatched:
-    """A plan request handed to a planner worker from a Zenoh callback (:meth:`Planner.dispatch`); a lane
+    """A plan request written to a planner worker from a Zenoh callback (:meth:`Planner.dispatch`); a lane
     thread collects it with :meth:`result`. The callback's thread only writes one small message to the
-    worker's pipe (at most :data:`DISPATCH_MAX_BYTES`, which the socket buffer takes without blocking), so
-    the request is on its way before the lane thread has woken: that wake-up, and the lane thread's work,
-    overlap the planning instead of preceding it."""
+    worker's pipe (at most :data:`DISPATCH_MAX_BYTES`, which the socket buffer takes without blocking), before
+    it queues the collecting job: the worker's wake-up is on the reply's path, the lane thread's is not (it
+    overlaps the planning)."""
 
     def __init__(self, planner: "Planner", worker: _Worker, message: bytes, deadline: float):
-        self._planner, self._worker, self._message, self._deadline = planner, worker, message, deadline
-        self._sent = threading.Event()
-        self._failed = False
-
-    def send(self) -> None:
-        """Write the request to the worker (the callback, once the collecting job is queued)."""
+        self._planner, self._worker, self._deadline = planner, worker, deadline
         try:
-            send_whole(self._worker.conn, self._message)
+            send_whole(worker.conn, message)
+            self._failed = False
         except OSError:  # the worker died; result() says so
             self._failed = True
-        finally:
-            self._message = b""
-            self._sent.set()
-
-    def cancel(self) -> None:
-        """Never sent (the lane was full or closed): the worker goes back to the idle ones."""
-        self._planner._give_back(self._worker)
 
     def result(self) -> PlanResult:
         """The plan (raises its planner error, :class:`PlanTimeout`, or a VsgateError if the worker died)."""
-        if not self._sent.wait(max(0.0, self._deadline - time.monotonic())) or self._failed:
+        if self._failed:
             self._planner._replace(self._worker)
             raise VsgateError("the planner process died while planning this request (request not executed)")
         return self._planner._collect(self._worker, self._deadline)
+
+    def abandon(self) -> None:
+        """Nobody will collect the result (the lane was full or closed): a thread of its own reads and drops
+        it, and the worker goes back to the idle ones (rare: the callback dispatches only to an empty lane)."""
+        def drain() -> None:
+            try:
+                self.result()
+            except Exception:  # noqa: BLE001 - the query was answered busy; this plan is nobody's
+                pass
+
+        threading.Thread(target=drain, name="vsgate-planner-drain", daemon=True).start()
 
 
 class Planner:
@@ -351,11 +351,10 @@ class Planner:
 
     def dispatch(self, payload: bytes, encoding: str | None, profile: str,
                  limit: int = MAX_PAYLOAD_BYTES) -> "Dispatched | None":
-        """Without blocking (for a Zenoh callback): a :class:`Dispatched` plan of ``payload`` (as
-        :meth:`plan_payload`) on a worker that is idle and warm now, or None: no such worker, a request
-        waiting for one, a payload over :data:`DISPATCH_MAX_BYTES`, or planning in-thread. The caller
-        queues whoever collects the result, then calls :meth:`Dispatched.send` (or :meth:`Dispatched.cancel`
-        if it could not queue it)."""
+        """Without blocking (for a Zenoh callback): ``payload`` (as :meth:`plan_payload`) written to a worker
+        that is idle and warm now, as a :class:`Dispatched` whose result the caller has collected (or
+        :meth:`Dispatched.abandon`); None if there is no such worker, a request waits for one, the payload
+        is over :data:`DISPATCH_MAX_BYTES`, or planning is in-thread."""
         if self.processes == 0 or len(payload) > DISPATCH_MAX_BYTES:
             return None
         worker = self._take_now()

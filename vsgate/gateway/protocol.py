@@ -112,7 +112,7 @@ def error_body(exc: BaseException) -> dict[str, str]:
     return InternalError(f"{type(exc).__name__}: {exc}").to_dict()
 
 
-def reply_ok(query: zenoh.Query, key: str, body: dict | bytes) -> None:
+def reply_ok(query: zenoh.Query, key: str | zenoh.KeyExpr, body: dict | bytes) -> None:
     """Answer ``query`` with ``body``: a dict to encode, or a JSON object already encoded (bytes)."""
     payload = body if isinstance(body, (bytes, bytearray)) else to_json_bytes(body)
     query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)

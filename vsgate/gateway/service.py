@@ -239,11 +239,12 @@ class Gateway(ControlHandlers, PlanHandlers):
 
     def _dispatcher(self, lane: str, key: str, handler: Callable[[zenoh.Query], dict | bytes]):
         """The Zenoh callback for one queryable: never blocks, always leads to exactly one answer + drop."""
+        reply_key = zenoh.KeyExpr(key)  # parsed once, not on every reply
 
         def job(query: zenoh.Query, handler: Callable[[zenoh.Query], dict | bytes]) -> None:
             try:
                 body = handler(query)
-                reply_ok(query, key, body)
+                reply_ok(query, reply_key, body)
             except Exception as exc:  # noqa: BLE001 - every failure becomes a reply_err
                 if not isinstance(exc, VsgateError):
                     log.exception("%s: unexpected error", key)
@@ -260,15 +261,15 @@ class Gateway(ControlHandlers, PlanHandlers):
                 if key == self.keys.stop and not wants_path_stop(query):
                     self._request_stop_now()  # before anything can fail or queue: the arm stops even if busy
                 check_payload_size(query, self.options.max_payload)
+                # a plan for an idle worker is written to it here, before the lane job is queued: the worker's
+                # wake-up is on the reply's path, the lane thread's overlaps the planning
                 direct = self._dispatch_plan(query) if key == self.keys.plan else None
                 run = handler if direct is None else direct.handle
                 if not self._pools[lane].submit(lambda: job(query, run)):
                     if direct is not None:
-                        direct.cancel()
+                        direct.abandon()
                     self._count("busy")
                     raise Busy(f"gateway {self.options.robot} is busy ({lane} queue full); retry later")
-                if direct is not None:  # after the job is queued: a failure to queue leaves nothing sent
-                    direct.send()
             except Exception as exc:  # noqa: BLE001
                 _safe(lambda: reply_error(query, exc))
                 _safe(query.drop)
