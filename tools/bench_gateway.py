@@ -131,42 +131,62 @@ def run_clients(endpoint: str, robot: str, profile, n_clients: int, seconds: flo
 
 
 #: the stages of one plan request, in the order a request passes them (see plan_stages)
-STAGES = ("client_to_callback", "callback_to_lane", "lane_to_planner", "planner_call", "planner_to_reply",
-          "reply", "reply_to_client")
+STAGES = ("client_to_callback", "callback_to_planner", "planner_call", "planner_to_reply", "reply", "reply_to_client")
 
 
 def plan_stages(gw, client, profile, n: int) -> dict:
     """Where a plan request's time goes, median per stage (ms), timed apart from the figures above (the
-    stamps wrap gateway internals): client query -> Zenoh callback -> plan lane thread -> planner call
-    (pipe to the planner process, planning, result back) -> reply handed to Zenoh -> reply in the
-    client. ``planner_call_minus_local`` is the planner call less the same plan in-process (alternating)."""
+    stamps wrap gateway internals): client query -> Zenoh callback -> request written to a planner process
+    (by the callback itself when a worker is idle, else by the plan lane thread) -> planner call (the
+    worker's wake-up, planning, the result back and decoded) -> reply handed to Zenoh -> reply in the
+    client. ``planner_call_minus_local`` is the planner call less the same plan in-process (alternating);
+    ``lane_start_after_send`` when the lane thread started the job, from the request's write (it overlaps
+    the planning when the callback wrote the request); ``direct`` the share of requests the callback wrote."""
+    import vsgate.gateway.plan_queries as queries
     import vsgate.gateway.planner_pool as pool
     import vsgate.gateway.service as service
 
     stamps: dict[str, float] = {}
-    originals = (pool.Planner._call, service.reply_ok)
+    originals = {"dispatch": queries.PlanHandlers._dispatch_plan, "send": pool.Dispatched.__init__,
+                 "call": pool.Planner._call, "collect": pool.Planner._collect, "reply_ok": service.reply_ok}
+
+    def stamp(name):
+        stamps[name] = time.perf_counter()
+
+    def dispatch(self, query):
+        stamp("callback")
+        return originals["dispatch"](self, query)
+
+    def send(self, *args):  # Dispatched.__init__ writes the request
+        stamp("planner_in")
+        stamps["direct"] = stamps["planner_in"]
+        return originals["send"](self, *args)
 
     def call(self, *args):
-        stamps["planner_in"] = time.perf_counter()
+        stamp("planner_in")
+        return originals["call"](self, *args)
+
+    def collect(self, *args):
         try:
-            return originals[0](self, *args)
+            return originals["collect"](self, *args)
         finally:
-            stamps["planner_out"] = time.perf_counter()
+            stamp("planner_out")
 
     def reply_ok(query, key, body):
-        stamps["reply_in"] = time.perf_counter()
-        originals[1](query, key, body)
-        stamps["reply_out"] = time.perf_counter()
+        stamp("reply_in")
+        originals["reply_ok"](query, key, body)
+        stamp("reply_out")
 
     def lane_job(job):
-        stamps["lane"] = time.perf_counter()
+        stamp("lane")
         job()
 
-    rows: dict[str, list[float]] = {k: [] for k in STAGES + ("local", "total")}
-    pool.Planner._call, service.reply_ok = call, reply_ok
-    dispatch = gw._pools["plan"].submit
-    gw._pools["plan"].submit = lambda job: (stamps.__setitem__("callback", time.perf_counter()),
-                                            dispatch(lambda: lane_job(job)))[1]
+    rows: dict[str, list[float]] = {k: [] for k in STAGES + ("local", "total", "lane_start_after_send")}
+    direct: list[bool] = []
+    queries.PlanHandlers._dispatch_plan, pool.Dispatched.__init__ = dispatch, send
+    pool.Planner._call, pool.Planner._collect, service.reply_ok = call, collect, reply_ok
+    submit = gw._pools["plan"].submit
+    gw._pools["plan"].submit = lambda job: submit(lambda: lane_job(job))
     try:
         for i in range(n):
             rows["local"] += time_calls(lambda _: vsgate_plan(joint_request(profile, i)), 1)
@@ -174,19 +194,25 @@ def plan_stages(gw, client, profile, n: int) -> dict:
             t0 = time.perf_counter()
             client.plan(joint_request(profile, i))
             t1 = time.perf_counter()
-            marks = [t0, stamps["callback"], stamps["lane"], stamps["planner_in"], stamps["planner_out"],
-                     stamps["reply_in"], stamps["reply_out"], t1]
+            marks = [t0, stamps["callback"], stamps["planner_in"], stamps["planner_out"], stamps["reply_in"],
+                     stamps["reply_out"], t1]
             for name, a, b in zip(STAGES, marks, marks[1:]):
                 rows[name].append(b - a)
             rows["total"].append(t1 - t0)
+            rows["lane_start_after_send"].append(stamps["lane"] - stamps["planner_in"])
+            direct.append("direct" in stamps)
     finally:
-        pool.Planner._call, service.reply_ok = originals
+        queries.PlanHandlers._dispatch_plan, pool.Dispatched.__init__ = originals["dispatch"], originals["send"]
+        pool.Planner._call, pool.Planner._collect, service.reply_ok = (originals["call"], originals["collect"],
+                                                                       originals["reply_ok"])
         del gw._pools["plan"].submit  # the class's method again
     out = {k: float(np.median(v) * 1e3) for k, v in rows.items()}
+    out["direct"] = float(np.mean(direct))
     out["planner_call_minus_local"] = out["planner_call"] - out["local"]
-    out["note"] = ("client_to_callback: client encode, Zenoh, the callback up to the lane hand-off; "
-                   "callback_to_lane: the lane thread's wake-up; lane_to_planner: decode and checks; "
-                   "planner_to_reply: result decode and plan store")
+    out["note"] = ("client_to_callback: client encode, Zenoh, the callback up to the plan dispatch; "
+                   "callback_to_planner: to the request's write to a planner process (the callback's own "
+                   "write when direct, else the lane thread's wake-up too); planner_call: the worker's wake-up, "
+                   "decode, planning, encode, the result back and decoded; planner_to_reply: plan store")
     return out
 
 
