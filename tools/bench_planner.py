@@ -60,7 +60,7 @@ from vsgate.planner.planning import Plan, Problem, build_constraints, build_path
 from vsgate.profile import Profile  # noqa: E402
 from vsgate.planner.request import PlanRequest, parse_request  # noqa: E402
 from vsgate.planner.sinking import segment_durations  # noqa: E402
-from vsgate.planner.spacing import grid_points  # noqa: E402
+from vsgate.planner.spacing import grid_points, resolve  # noqa: E402
 from tools import bench_copp, bench_third_order  # noqa: E402
 
 #: the paper's line (m, paper-arm base frame)
@@ -288,7 +288,7 @@ def run_toppra(built: Built, n: int, repeats: int, period: float,
 def toppra_on_vs_grid(built: Built, n: int, variant: str, period: float, vs: Result) -> dict | None:
     """TOPP-RA on the grid VS planned on, where that is not TOPP-RA's uniform one (VS's graded spacing):
     what the grid alone is worth, beside the targets' comparison at equal N (duration, peak utilization)."""
-    spacing = plan_request(built.case, n, variant).method.spacing
+    spacing = resolve(plan_request(built.case, n, variant).method.spacing, third_order=False)
     if spacing == "uniform" or not vs.ok:
         return None
     tp, _ = run_toppra(built, n, 1, period, grid_points(*built.path.path_interval, n, spacing))
