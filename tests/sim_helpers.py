@@ -6,12 +6,14 @@ import itertools
 import shutil
 
 import can
+import numpy as np
 import yaml
 
 from drivers.cia402_objects import RPDO1_STRUCT
 from drivers.master import Cia402Master
 from drivers.sim.arm import SimArm
 from drivers.sim.clock import Lockstep, ManualClock
+from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import PROFILES_DIR
 
 _channels = itertools.count()
@@ -68,3 +70,11 @@ def quintic(q0, delta, period: float, duration: float = 0.4):
     s = np.linspace(0.0, 1.0, n)
     s = 10 * s**3 - 15 * s**4 + 6 * s**5
     return q0 + np.outer(s, delta)
+
+
+def joint_move(profile, start, delta, seconds) -> SampledTrajectory:
+    """A smooth rest-to-rest move (cosine blend) from ``start`` by ``delta`` (rad) in ``seconds``."""
+    period = profile.servo_period
+    t = np.arange(int(round(seconds / period)) + 1) * period
+    shape = 0.5 - 0.5 * np.cos(np.pi * t / seconds)
+    return SampledTrajectory(np.asarray(start) + np.outer(shape, delta), period)

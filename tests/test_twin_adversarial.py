@@ -5,7 +5,6 @@ determinism under the lock-step clock. Real python-can virtual bus and canopen s
 here asserts wall-clock time."""
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import re
@@ -19,15 +18,13 @@ from canopen.sdo import SdoAbortedError
 
 from drivers.cia402_objects import DEFAULT_EDS, FOREIGN_EDS, Cia402State
 from drivers.sim.arm import SimArm
-from drivers.sim.cascade import LoopTuning
 from drivers.sim.clock import Lockstep
 from drivers.sim.dynamics import ArmDynamics, Payload
 from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import DriveError, ProfileError, RequestError
-from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
-from sim_helpers import Rig, profile_copy
+from sim_helpers import Rig, joint_move, profile_copy
 
 _channels = itertools.count()
 FOLLOWING_ERROR_EMCY = 0x8611
@@ -58,13 +55,6 @@ def rigs():
     yield make
     for r in made:
         r.close()
-
-
-def joint_move(profile, start, delta, seconds) -> SampledTrajectory:
-    period = profile.servo_period
-    t = np.arange(int(round(seconds / period)) + 1) * period
-    shape = 0.5 - 0.5 * np.cos(np.pi * t / seconds)
-    return SampledTrajectory(np.asarray(start) + np.outer(shape, delta), period)
 
 
 # --------------------------------------------------------------------------- 4. any standard EDS, per joint

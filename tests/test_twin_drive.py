@@ -18,10 +18,9 @@ from drivers.sim.arm import SimArm
 from drivers.sim.clock import Lockstep, ManualClock
 from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import ProfileError
-from vsgate.planner.samples import SampledTrajectory
 from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
-from sim_helpers import Rig, profile_copy
+from sim_helpers import Rig, joint_move, profile_copy
 
 _channels = itertools.count()
 
@@ -111,14 +110,6 @@ def test_weak_motor_stays_below_a_generous_max_torque():
         assert arm.drives[0].axis.torque_per_mille(0.0) == 0.0
     finally:
         arm.close()
-
-
-def joint_move(profile, start, delta, seconds) -> SampledTrajectory:
-    """A smooth rest-to-rest move (cosine blend) from ``start`` by ``delta`` (rad) in ``seconds``."""
-    period = profile.servo_period
-    t = np.arange(int(round(seconds / period)) + 1) * period
-    shape = 0.5 - 0.5 * np.cos(np.pi * t / seconds)
-    return SampledTrajectory(np.asarray(start) + np.outer(shape, delta), period)
 
 
 def test_servo_loop_collects_the_drives_following_error_from_tpdo2():
