@@ -78,3 +78,15 @@ def joint_move(profile, start, delta, seconds) -> SampledTrajectory:
     t = np.arange(int(round(seconds / period)) + 1) * period
     shape = 0.5 - 0.5 * np.cos(np.pi * t / seconds)
     return SampledTrajectory(np.asarray(start) + np.outer(shape, delta), period)
+
+
+def track_peak(twin, profile, traj: SampledTrajectory, settle_cycles: int) -> float:
+    """Drive the twin's axes through ``traj`` and ``settle_cycles`` more periods at its end; the peak of
+    |servo demand - twin position| over all joints (rad)."""
+    axes = [twin.axis(j) for j in range(profile.dof)]
+    peak = 0.0
+    for q in list(traj.q) + [traj.q[-1]] * settle_cycles:
+        for a in axes:
+            a.track(a._counts(q[a.joint]), profile.servo_period)
+        peak = max(peak, max(abs(s.demand() - x) for s, x in zip(twin.servos, twin.dynamics.q)))
+    return peak

@@ -24,7 +24,7 @@ from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import DriveError, ProfileError, RequestError
 from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
-from sim_helpers import Rig, joint_move, profile_copy
+from sim_helpers import Rig, joint_move, profile_copy, track_peak
 
 _channels = itertools.count()
 FOLLOWING_ERROR_EMCY = 0x8611
@@ -394,13 +394,7 @@ def test_unknown_payload_worsens_tracking_and_a_known_one_restores_it():
     for label, opts in (("none", TwinOptions()), ("unknown", TwinOptions(payload=Payload(10.0, (0, 0, 0.05)))),
                         ("known", TwinOptions(payload=Payload(10.0, (0, 0, 0.05)), payload_known=True))):
         twin = twin_for_profile(profile, home, opts)
-        axes = [twin.axis(j) for j in range(profile.dof)]
-        peak = 0.0
-        for q in list(traj.q) + [traj.q[-1]] * 25:
-            for a in axes:
-                a.track(a._counts(q[a.joint]), profile.servo_period)
-            peak = max(peak, max(abs(s.demand() - x) for s, x in zip(twin.servos, twin.dynamics.q)))
-        peaks[label] = peak
+        peaks[label] = track_peak(twin, profile, traj, 25)
         assert np.max(np.abs(twin.dynamics.q - traj.q[-1])) < 1e-4  # all settle at the end
     assert peaks["unknown"] > 3 * peaks["none"]
     assert peaks["known"] < 2 * peaks["none"]

@@ -20,7 +20,7 @@ from drivers.sim.twin import TwinOptions, twin_for_profile
 from vsgate.errors import ProfileError
 from vsgate.profile import load_profile
 from vsgate.streaming.session import DriveSession
-from sim_helpers import Rig, joint_move, profile_copy
+from sim_helpers import Rig, joint_move, profile_copy, track_peak
 
 _channels = itertools.count()
 
@@ -165,12 +165,6 @@ def test_feed_forward_tracks_a_fast_coupled_move(options, bound):
     peaks = {}
     for ff in (True, False):
         twin = twin_for_profile(profile, home, dataclasses.replace(options, feed_forward=ff))
-        axes = [twin.axis(j) for j in range(profile.dof)]
-        peak = 0.0
-        for q in list(traj.q) + [traj.q[-1]] * 50:
-            for a in axes:
-                a.track(a._counts(q[a.joint]), profile.servo_period)
-            peak = max(peak, max(abs(s.demand() - x) for s, x in zip(twin.servos, twin.dynamics.q)))
-        peaks[ff] = peak
+        peaks[ff] = track_peak(twin, profile, traj, 50)
     assert peaks[True] < bound
     assert peaks[False] > 20 * peaks[True]
