@@ -194,3 +194,53 @@ def test_dispatch_takes_only_an_idle_warm_worker_and_an_abandoned_one_comes_back
         planner.close()
     assert Planner(0).dispatch(body, None, "ur10") is None
 
+
+
+def test_a_results_arrays_are_read_when_needed_even_after_later_plans_on_the_same_worker():
+    """The reply needs only a result's first message; its arrays stay in the worker's pipe until asked for,
+    or until that worker's next result is collected, and every result still gets its own arrays."""
+    import threading
+
+    planner = Planner(1, timeout=120, express=False)
+    try:
+        requests = [{**REQUEST, "grid": 40 + 10 * k} for k in range(4)]
+        results = [planner.plan(r) for r in requests[:3]]  # one worker: each result's arrays wait in its pipe
+        worker = planner._workers[0]
+        assert len(worker.unread) == 1  # only the last one's: collecting the next drained the one before
+        later = []
+        reader = threading.Thread(target=lambda: later.append(planner.plan(requests[3])))
+        reader.start()  # the worker plans while this thread reads the arrays of the results before
+        for request, result in zip(requests, results):
+            local = plan_request(request)
+            np.testing.assert_array_equal(result.servo_samples.q, local.servo_samples.q)
+            np.testing.assert_array_equal(result.samples.tau, local.samples.tau)
+        reader.join(60)
+        np.testing.assert_array_equal(later[0].samples.qd, plan_request(requests[3]).samples.qd)
+    finally:
+        planner.close()
+
+
+def test_arrays_lost_with_their_worker_raise_a_clear_error_and_nothing_is_wedged():
+    """A worker that died between a result and its arrays (a pipe closed after the first message): asking for
+    the arrays names it, every result still unread gets the same error, and the next read does not hang."""
+    import collections
+    import multiprocessing
+    import threading
+
+    from vsgate.gateway.plan_wire import PendingSamples, pack_head, plan_request as plan_here, unpack_head
+
+    ours, theirs = multiprocessing.Pipe()
+    worker = type("W", (), {})()
+    worker.conn, worker.reads, worker.unread = ours, threading.Lock(), collections.deque()
+    local = plan_here(REQUEST)
+    theirs.send_bytes(pack_head(local))
+    results = []
+    for _ in range(2):
+        pending = PendingSamples(worker)
+        worker.unread.append(pending)
+        results.append(unpack_head(ours.recv_bytes() if not results else pack_head(local), pending))
+    theirs.close()
+    for result in results:
+        with pytest.raises(VsgateError, match="died before sending a plan's samples"):
+            result.servo_samples
+    assert not worker.unread and results[0].duration == local.duration

@@ -10,9 +10,12 @@ No Zenoh here: the planner processes import this module. Gateway -> worker, one 
   an execute's inline request);
 - ``b"Q"``: exit.
 
-Worker -> gateway: ``b"R"`` + a header length + a pickled header (numbers, names, part sizes) + the parts
-(the reply body JSON, the samples JSON when asked for, the sample arrays raw); ``b"E"`` + a pickled
-exception; ``b"W"`` once, when the worker has warmed up.
+Worker -> gateway, per request either ``b"E"`` + a pickled exception, or two messages: first ``b"R"`` + a
+header length + a pickled header (numbers, names, part sizes) + the parts the reply needs (the reply body
+JSON, the samples JSON when asked for), then ``b"S"`` + a header length + a pickled header + the sample
+arrays raw. The reply goes out on the first message: the arrays (tens of kB, packed after the first message
+is written) are read from the pipe later, by whoever needs them first (:class:`PlanResult`); ``b"W"`` once,
+when the worker has warmed up.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ import os
 import pickle
 import struct
 import threading
-from typing import Any
+from typing import Any, Callable, Iterator
 
 from vsgate.errors import RequestError, VsgateError
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES, decode_json_object, pop_bool, to_json_bytes
@@ -37,20 +40,23 @@ class PlanResult:
     qdd rad/s², tau N·m), sampled at the request's servo period (the profile's by default). body: the JSON
     object ``{"duration", "summary", "report"}`` (UTF-8 bytes); :attr:`summary` and :attr:`report` decode it.
     samples_json: ``samples.to_dict()`` as JSON, only when the caller asked for it (the gateway sends it once
-    and drops it). A result read from a worker's message (:func:`unpack_result`) decodes its trajectories on
-    first use: the plan reply needs only the body, and decoding the arrays in the servo process took about
-    80 us right after the result's wake-up, on the reply's path.
+    and drops it). A result read from a worker's messages (:func:`unpack_head`) decodes its trajectories on
+    first use: the plan reply needs only the body, so the arrays are read from the worker's pipe and decoded
+    only when asked for (:attr:`samples`, :attr:`servo_samples`: they raise a :class:`VsgateError` if the
+    worker died before writing them).
     """
 
     def __init__(self, duration: float, samples: SampledTrajectory | None, profile: str,
                  servo_samples: SampledTrajectory | None = None, servo_error: dict[str, Any] | None = None,
-                 body: bytes = b"{}", samples_json: bytes | None = None, *, packed: tuple | None = None):
+                 body: bytes = b"{}", samples_json: bytes | None = None, *,
+                 packed: Callable[[], tuple] | None = None):
         self.duration = duration
         self.profile = profile
         self.servo_error = servo_error
         self.body = body
         self.samples_json = samples_json
-        # (samples, servo_samples), or None while ``packed`` (the two raw parts and how servo relates) waits
+        # (samples, servo_samples), or None while ``packed`` (which gives the two raw parts and how servo
+        # relates, read from the worker's pipe on the first call) waits
         self._trajectories = None if packed is not None else (samples, servo_samples)
         self._packed = packed
 
@@ -63,14 +69,17 @@ class PlanResult:
         return self._unpacked()[1]
 
     def _unpacked(self) -> tuple:
-        with _UNPACK_LOCK:  # one decoding, so servo_samples is samples when they are the same trajectory
-            if self._trajectories is None:
-                samples_part, servo_part, servo_kind = self._packed
-                samples = SampledTrajectory.from_bytes(samples_part)
-                servo = None if servo_kind == "none" else samples if servo_kind == "same" else \
-                    SampledTrajectory.from_bytes(servo_part)
-                self._trajectories, self._packed = (samples, servo), None
-            return self._trajectories
+        if self._trajectories is None:
+            packed = self._packed  # read from the pipe outside the lock: it may wait for the worker
+            parts = packed() if packed is not None else None
+            with _UNPACK_LOCK:  # one decoding, so servo_samples is samples when they are the same trajectory
+                if self._trajectories is None:
+                    samples_part, servo_part, servo_kind = parts
+                    samples = SampledTrajectory.from_bytes(samples_part)
+                    servo = None if servo_kind == "none" else samples if servo_kind == "same" else \
+                        SampledTrajectory.from_bytes(servo_part)
+                    self._trajectories, self._packed = (samples, servo), None
+        return self._trajectories
 
     @property
     def summary(self) -> dict[str, Any]:
@@ -96,6 +105,57 @@ class PlanResult:
         if self.samples_json is not None:
             parts.append(b'"samples":' + self.samples_json)
         return b"{" + b",".join(parts) + b"}"
+
+
+class PlanTimeout(VsgateError):
+    code = "timeout"
+
+
+#: how long (s) the arrays of a result may take to follow it: they are written right after it
+SAMPLES_TIMEOUT = 10.0
+
+
+class PendingSamples:
+    """A result's arrays, still in its worker's pipe: called (by :class:`PlanResult`), it reads them (and those
+    of earlier results before them) if nobody has yet, and returns ``(samples part, servo part, servo kind)``."""
+
+    def __init__(self, worker: Any):
+        self._worker = worker  # the planner pool's worker: its ``conn``, ``reads`` (a lock) and ``unread`` (a deque)
+        self.parts: tuple | None = None
+        self.error: BaseException | None = None
+
+    def __call__(self) -> tuple:
+        if self.parts is None and self.error is None:
+            with self._worker.reads:
+                try:
+                    while self.parts is None and self.error is None:
+                        self._worker.unread[0].read_locked()
+                except (EOFError, OSError, PlanTimeout):  # self.error is set: raised below
+                    pass
+        if self.error is not None:
+            raise self.error
+        return self.parts
+
+    def read_locked(self) -> None:
+        """Read this result's message, the next in the pipe (the worker's ``reads`` held); on a broken pipe every
+        unread result gets the error, which is raised."""
+        worker = self._worker
+        try:
+            if not worker.conn.poll(SAMPLES_TIMEOUT):
+                raise PlanTimeout(f"the planner process did not send a plan's samples within {SAMPLES_TIMEOUT:g} s")
+            message = worker.conn.recv_bytes()
+        except (EOFError, OSError, PlanTimeout) as exc:
+            failure = exc if isinstance(exc, PlanTimeout) else VsgateError(
+                "the planner process died before sending a plan's samples (that plan cannot be executed)")
+            for pending in worker.unread:
+                pending.error = failure
+            worker.unread.clear()
+            raise
+        worker.unread.popleft()
+        try:
+            self.parts = unpack_samples(message)
+        except Exception as exc:  # noqa: BLE001 - the planner's error packing them; raised to whoever asks
+            self.error = exc
 
 
 def plan_request(request: dict, samples_json: bool = False) -> PlanResult:
@@ -145,7 +205,7 @@ def parse_plan_payload(payload: bytes | None, encoding: str | None, profile: str
 
 
 _PAYLOAD, _DICT, QUIT = b"P", b"D", b"Q"
-_RESULT, _ERROR, WARM = b"R", b"E", b"W"
+_RESULT, _SAMPLES, _ERROR, WARM = b"R", b"S", b"E", b"W"
 _LENGTH = struct.Struct("<I")
 
 
@@ -160,39 +220,34 @@ def pack_dict_request(request: dict, samples_json: bool) -> bytes:
     return _DICT + pickle.dumps((request, samples_json), protocol=pickle.HIGHEST_PROTOCOL)
 
 
-def answer(message: bytes) -> bytes:
-    """Worker side: plan what ``message`` asks for; the :func:`pack_result` or :func:`pack_error` reply."""
+def answer(message: bytes) -> Iterator[bytes]:
+    """Worker side: plan what ``message`` asks for; yields the :func:`pack_error` message, or the
+    :func:`pack_head` message and then (packed only once the first is written) the :func:`pack_samples` one."""
     try:
         if message[:1] == _PAYLOAD:
             view = memoryview(message)
             (size,) = _LENGTH.unpack_from(view, 1)
             encoding, profile, limit = pickle.loads(view[1 + _LENGTH.size:1 + _LENGTH.size + size])
-            request, samples_json = parse_plan_payload(bytes(view[1 + _LENGTH.size + size:]), encoding, profile,
-                                                       limit)
+            request, samples_json = parse_plan_payload(view[1 + _LENGTH.size + size:], encoding, profile, limit)
         else:
             request, samples_json = pickle.loads(message[1:])
-        return pack_result(plan_request(request, samples_json))
+        result = plan_request(request, samples_json)
     except Exception as exc:  # noqa: BLE001 - every error goes back to the caller, who raises it
-        return pack_error(exc)
+        yield pack_error(exc)
+        return
+    yield pack_head(result)
+    try:
+        yield pack_samples(result)
+    except Exception as exc:  # noqa: BLE001 - never expected; the reader raises it when the samples are asked for
+        yield pack_error(exc)
 
 
-def pack_result(result: PlanResult) -> bytes:
-    """One message for ``result``: the body and samples JSON as they are, the trajectories as raw arrays."""
-    servo = result.servo_samples
-    servo_kind = "none" if servo is None else "same" if servo is result.samples else "own"
-    parts = [result.body, result.samples_json or b"", result.samples.to_bytes(),
-             servo.to_bytes() if servo_kind == "own" else b""]
-    header = pickle.dumps({"duration": result.duration, "profile": result.profile,
-                           "servo_error": result.servo_error, "servo": servo_kind,
-                           "samples_json": result.samples_json is not None, "sizes": [len(p) for p in parts]},
-                          protocol=pickle.HIGHEST_PROTOCOL)
-    return b"".join([_RESULT, _LENGTH.pack(len(header)), header, *parts])
+def _pack(kind: bytes, header: dict, parts: list[bytes]) -> bytes:
+    head = pickle.dumps({**header, "sizes": [len(p) for p in parts]}, protocol=pickle.HIGHEST_PROTOCOL)
+    return b"".join([kind, _LENGTH.pack(len(head)), head, *parts])
 
 
-def unpack_result(message: bytes) -> PlanResult:
-    """Gateway side: the :class:`PlanResult` of a :func:`pack_result` message; raises a packed error."""
-    if message[:1] == _ERROR:
-        raise pickle.loads(message[1:])
+def _unpack(message: bytes) -> tuple[dict, list[memoryview]]:
     view = memoryview(message)
     (size,) = _LENGTH.unpack_from(view, 1)
     offset = 1 + _LENGTH.size + size
@@ -201,10 +256,49 @@ def unpack_result(message: bytes) -> PlanResult:
     for size in header["sizes"]:
         parts.append(view[offset:offset + size])
         offset += size
+    return header, parts
+
+
+def pack_head(result: PlanResult) -> bytes:
+    """The first message for ``result``: what the plan reply needs (the body and samples JSON as they are)."""
+    return _pack(_RESULT, {"duration": result.duration, "profile": result.profile, "servo_error": result.servo_error,
+                           "samples_json": result.samples_json is not None},
+                 [result.body, result.samples_json or b""])
+
+
+def pack_samples(result: PlanResult) -> bytes:
+    """The second message for ``result``: its trajectories as raw arrays (:meth:`SampledTrajectory.to_bytes`)."""
+    servo = result.servo_samples
+    servo_kind = "none" if servo is None else "same" if servo is result.samples else "own"
+    return _pack(_SAMPLES, {"servo": servo_kind},
+                 [result.samples.to_bytes(), servo.to_bytes() if servo_kind == "own" else b""])
+
+
+def is_head(message: bytes) -> bool:
+    """True for a :func:`pack_head` message (a :func:`pack_samples` one follows it on the pipe)."""
+    return message[:1] == _RESULT
+
+
+def unpack_head(message: bytes, samples: Callable[[], tuple]) -> PlanResult:
+    """Gateway side: the :class:`PlanResult` of a :func:`pack_head` message, whose trajectories ``samples``
+    gives when first asked for (:func:`unpack_samples` of the message that follows); raises a packed error."""
+    if message[:1] == _ERROR:
+        raise pickle.loads(message[1:])
+    header, parts = _unpack(message)
     return PlanResult(duration=header["duration"], samples=None, profile=header["profile"],
                       servo_error=header["servo_error"], body=bytes(parts[0]),
-                      samples_json=bytes(parts[1]) if header["samples_json"] else None,
-                      packed=(parts[2], parts[3], header["servo"]))
+                      samples_json=bytes(parts[1]) if header["samples_json"] else None, packed=samples)
+
+
+def unpack_samples(message: bytes) -> tuple:
+    """Gateway side: ``(samples part, servo part, servo kind)`` of a :func:`pack_samples` message; raises a
+    packed error."""
+    if message[:1] == _ERROR:
+        raise pickle.loads(message[1:])
+    if message[:1] != _SAMPLES:
+        raise VsgateError("planner process: expected the plan's samples, got another message")
+    header, parts = _unpack(message)
+    return parts[0], parts[1], header["servo"]
 
 
 def pack_error(exc: BaseException) -> bytes:

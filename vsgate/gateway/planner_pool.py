@@ -18,10 +18,14 @@ A plan query's body goes to a worker as the bytes Zenoh delivered (:meth:`Planne
 plan. A worker answers with one binary message: a small header, the reply body (duration, summary,
 report) encoded as JSON once, in the worker, so the gateway forwards the bytes, and the sample arrays as
 raw float64 (:meth:`SampledTrajectory.to_bytes`): no pickling of arrays, no JSON encoding in the servo
-process. The messages are in :mod:`vsgate.gateway.plan_wire`.
+process. The reply goes out as soon as the first message (header and body) is read; the arrays follow in a
+second message, which stays in the pipe until someone needs them (an execute, :class:`PendingSamples`) or the
+next request to that worker is collected, while the worker plans it. The messages are in
+:mod:`vsgate.gateway.plan_wire`.
 """
 from __future__ import annotations
 
+import collections
 import multiprocessing
 import os
 import threading
@@ -29,13 +33,9 @@ import time
 
 from vsgate.errors import VsgateError
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
-from vsgate.gateway.plan_wire import (QUIT, WARM, PlanResult, answer, pack_dict_request,  # noqa: F401 - re-exported
-                                      pack_payload_request, parse_plan_payload, plan_request, send_whole,
-                                      unpack_result)
-
-
-class PlanTimeout(VsgateError):
-    code = "timeout"
+from vsgate.gateway.plan_wire import (QUIT, WARM, PendingSamples, PlanResult, PlanTimeout, answer,  # noqa: F401
+                                      is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
+                                      plan_request, send_whole, unpack_head)
 
 
 def retime_request(request: dict):
@@ -138,7 +138,8 @@ warm_up = _warm_up
 
 def _worker_main(conn, niceness: int = PLANNER_NICENESS) -> None:
     """A planner worker: requests (:mod:`vsgate.gateway.plan_wire` messages) over its own pipe, one at a
-    time, until :data:`~vsgate.gateway.plan_wire.QUIT` or the pipe closes; each answered with one message."""
+    time, until :data:`~vsgate.gateway.plan_wire.QUIT` or the pipe closes; each answered with an error or a
+    result's two messages."""
     _init_worker(niceness)
     try:
         conn.send_bytes(WARM)
@@ -152,7 +153,8 @@ def _worker_main(conn, niceness: int = PLANNER_NICENESS) -> None:
         if message == QUIT:
             return
         try:
-            send_whole(conn, answer(message))
+            for part in answer(message):  # the reply's part first, the arrays packed after it is written
+                send_whole(conn, part)
         except OSError:  # the gateway is gone or gave up on this worker
             return
 
@@ -171,6 +173,9 @@ class _Worker:
     def __init__(self, ctx, niceness: int):
         self.niceness = niceness
         self.warm = False  # its warm-up message read
+        # results whose arrays are still in the pipe, oldest first, and the lock of whoever reads them
+        self.unread: collections.deque[PendingSamples] = collections.deque()
+        self.reads = threading.Lock()
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_worker_main, args=(child, niceness), name="vsgate-planner",
                                    daemon=True)
@@ -186,11 +191,22 @@ class _Worker:
             self.warm = self.conn.recv_bytes() == WARM
         return True
 
+    def drain(self) -> None:
+        """Read the arrays of every earlier result still in the pipe (they come right after their result, so
+        this does not wait for a plan). Raises EOFError/OSError/PlanTimeout if the pipe broke."""
+        with self.reads:
+            while self.unread:
+                self.unread[0].read_locked()
+
     def stop(self, wait: bool) -> None:
         try:
             self.conn.send_bytes(QUIT)
         except OSError:
             pass
+        with self.reads:  # arrays nobody read are lost with the worker; a reader gets the error
+            for pending in self.unread:
+                pending.error = VsgateError("the planner process stopped before its plan's samples were read")
+            self.unread.clear()
         if wait:
             self.process.join(5.0)
         if self.process.is_alive():
@@ -392,15 +408,25 @@ class Planner:
     def _collect(self, worker: _Worker, deadline: float) -> PlanResult:
         """The answer to the request sent to ``worker``, which goes back to the idle ones (or is replaced)."""
         try:
-            if not worker.wait_warm(deadline) or not worker.conn.poll(max(0.0, deadline - time.monotonic())):
-                self._replace(worker)
-                raise PlanTimeout(f"planning took longer than {self.timeout:g} s")
-            message = worker.conn.recv_bytes()
+            worker.drain()  # the arrays of its last result, if nobody has read them: they come first in the pipe
+            ready = worker.wait_warm(deadline) and worker.conn.poll(max(0.0, deadline - time.monotonic()))
+            message = worker.conn.recv_bytes() if ready else None
         except (EOFError, OSError):
             self._replace(worker)
             raise VsgateError("the planner process died while planning this request (request not executed)") from None
+        except PlanTimeout:  # from drain: the worker stopped in the middle of its last answer
+            self._replace(worker)
+            raise VsgateError("the planner process stopped answering (request not executed)") from None
+        if message is None:
+            self._replace(worker)
+            raise PlanTimeout(f"planning took longer than {self.timeout:g} s")
+        pending = None
+        if is_head(message):  # its arrays follow; read on demand, or before this worker's next result
+            pending = PendingSamples(worker)
+            with worker.reads:
+                worker.unread.append(pending)
         self._give_back(worker)
-        return unpack_result(message)
+        return unpack_head(message, pending)
 
     def wait_warm(self, timeout: float = 60.0) -> bool:
         """Wait up to ``timeout`` (s) until every idle worker has finished its warm-up; True if all did (a busy
