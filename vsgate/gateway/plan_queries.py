@@ -61,7 +61,8 @@ class DirectPlan:
         self.abandon = dispatched.abandon
 
     def handle(self, query: zenoh.Query) -> bytes:
-        return self._gateway._keep_plan(self._dispatched.result(), self._payload, self._encoding)
+        plan_id = new_id("plan")  # while the worker plans: nothing left to do between its answer and the reply
+        return self._gateway._keep_plan(self._dispatched.result(), self._payload, self._encoding, plan_id)
 
 
 class PlanHandlers:
@@ -82,9 +83,10 @@ class PlanHandlers:
         lane thread sends it): a plan already queued in the lane goes first, and a large payload is not
         copied in this thread."""
         payload = query.payload
-        if self._pools["plan"].pending or (payload is not None and len(payload) > DISPATCH_MAX_BYTES):
-            return None
-        data, encoding = query_payload(query)
+        if payload is None or len(payload) > DISPATCH_MAX_BYTES or self._pools["plan"].pending:
+            return None  # an empty body's error comes from the lane, which checks it as every other
+        data, encoding = payload.to_bytes(), query.encoding
+        encoding = None if encoding is None else str(encoding)
         dispatched = self._planner.dispatch(data, encoding, self.profile.name, self.options.max_payload)
         return None if dispatched is None else DirectPlan(self, dispatched, data, encoding)
 
@@ -93,9 +95,9 @@ class PlanHandlers:
         result = self._planner.plan_payload(data, encoding, self.profile.name, self.options.max_payload)
         return self._keep_plan(result, data, encoding)
 
-    def _keep_plan(self, result: PlanResult, payload: bytes, encoding: str | None) -> bytes:
-        """Store a planned query's result; its reply (JSON bytes)."""
-        record = PlanRecord(new_id("plan"), None, result, payload=payload, encoding=encoding,
+    def _keep_plan(self, result: PlanResult, payload: bytes, encoding: str | None, plan_id: str | None = None) -> bytes:
+        """Store a planned query's result (as ``plan_id``, a new id by default); its reply (JSON bytes)."""
+        record = PlanRecord(plan_id or new_id("plan"), None, result, payload=payload, encoding=encoding,
                             profile=self.profile.name)
         self.plans.put(record.plan_id, record)
         # the planner encoded the body (and the samples, if asked for); they are forwarded, not re-encoded here

@@ -19,6 +19,7 @@ when the worker has warmed up.
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import pickle
@@ -211,8 +212,14 @@ _LENGTH = struct.Struct("<I")
 
 def pack_payload_request(payload: bytes, encoding: str | None, profile: str, limit: int) -> bytes:
     """The message asking a worker to parse and plan a plan query's ``payload``."""
+    return _payload_prefix(encoding, profile, limit) + payload
+
+
+@functools.lru_cache(maxsize=64)
+def _payload_prefix(encoding: str | None, profile: str, limit: int) -> bytes:
+    # the same few (encoding, profile, limit) on every request: pickled once, not in every Zenoh callback
     header = pickle.dumps((encoding, profile, limit), protocol=pickle.HIGHEST_PROTOCOL)
-    return b"".join([_PAYLOAD, _LENGTH.pack(len(header)), header, payload])
+    return _PAYLOAD + _LENGTH.pack(len(header)) + header
 
 
 def pack_dict_request(request: dict, samples_json: bool) -> bytes:

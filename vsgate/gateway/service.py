@@ -253,17 +253,19 @@ class Gateway(ControlHandlers, PlanHandlers):
             finally:
                 _safe(query.drop)
 
+        is_plan, is_stop = key == self.keys.plan, key == self.keys.stop
+
         def callback(query: zenoh.Query) -> None:
-            self._count("queries")
             try:
                 if self._closing.is_set():
                     raise GatewayClosing(f"gateway {self.options.robot} is shutting down")
-                if key == self.keys.stop and not wants_path_stop(query):
+                if is_stop and not wants_path_stop(query):
                     self._request_stop_now()  # before anything can fail or queue: the arm stops even if busy
-                check_payload_size(query, self.options.max_payload)
-                # a plan for an idle worker is written to it here, before the lane job is queued: the worker's
-                # wake-up is on the reply's path, the lane thread's overlaps the planning
-                direct = self._dispatch_plan(query) if key == self.keys.plan else None
+                # a plan for an idle worker is written to it first thing (its size checked on the way): the
+                # worker's wake-up is on the reply's path, the lane thread's overlaps the planning
+                direct = self._dispatch_plan(query) if is_plan else None
+                if direct is None:
+                    check_payload_size(query, self.options.max_payload)
                 run = handler if direct is None else direct.handle
                 if not self._pools[lane].submit(lambda: job(query, run)):
                     if direct is not None:
@@ -273,6 +275,8 @@ class Gateway(ControlHandlers, PlanHandlers):
             except Exception as exc:  # noqa: BLE001
                 _safe(lambda: reply_error(query, exc))
                 _safe(query.drop)
+            finally:
+                self._count("queries")
 
         return callback
 
