@@ -7,6 +7,9 @@
    hands it over and decodes it in the client, which is the overhead measured. The echo is timed twice:
    back to back, and alternating with local plans as the gateway plans are (``echo_after_plan``: what a
    Zenoh round trip costs once its threads have slept while this process computed, part of the overhead).
+   The gateway runs as ``vsgate serve`` runs it, with the CPU split (:mod:`vsgate.gateway.cpus`: this process
+   on one CPU, the express planner on the others); the client is in this process too, so it shares that
+   CPU. Its peer, ``gateway_plan_no_cpu_split``, is the same measurement on a gateway without the split.
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
    lateness with no clients: (a) the real CSP streamer's own statistics, streaming to the profile's
@@ -216,6 +219,46 @@ def plan_stages(gw, client, profile, n: int) -> dict:
     return out
 
 
+def alternate(client, profile, n: int) -> tuple[list[float], list[float], list[float]]:
+    """The same requests planned locally (vsgate.plan in this process) and over Zenoh, alternately, so drift
+    in the shared machine's load hits both: (local, remote) call times (s), and per pair the remote plan's
+    compute time less the local one's, each as the planner reports it (``compute_time.total``, s)."""
+    import vsgate
+
+    local, remote, compute_gap = [], [], []
+    for i in range(n):
+        t0 = time.perf_counter()
+        plan = vsgate.plan(joint_request(profile, i))
+        t1 = time.perf_counter()
+        reply = client.plan(joint_request(profile, i))
+        t2 = time.perf_counter()
+        local.append(t1 - t0)
+        remote.append(t2 - t1)
+        compute_gap.append(reply["report"]["compute_time"]["total"] - plan.report["compute_time"]["total"])
+    return local, remote, compute_gap
+
+
+def overhead_figures(results: dict, local: list[float], remote: list[float], compute_gap: list[float]) -> dict:
+    """The remote plans' percentiles with the overhead over the local ones (median, ms) and PASS/MISS.
+
+    ``overhead_median_ms_vs_local`` is the difference of the medians, the target's figure. The planner process
+    and this one may plan at different speeds (another CPU, other threads beside it), which that difference
+    counts as overhead, or hides: ``compute_gap_median_ms`` is the median of the remote plan's compute time
+    less the local one's, and ``overhead_beyond_compute_median_ms`` the median per pair of the wall-time
+    difference less that compute difference: the gateway's overhead alone."""
+    out = percentiles(remote)
+    out["local_median_ms"] = percentiles(local)["median_ms"]
+    gap = np.asarray(compute_gap)
+    out["compute_gap_median_ms"] = float(np.median(gap) * 1e3)
+    out["overhead_beyond_compute_median_ms"] = float(np.median(np.asarray(remote) - np.asarray(local) - gap) * 1e3)
+    out["ratio_median_vs_echo"] = out["median_ms"] / results["echo"]["median_ms"]
+    out["echo_after_plan_median_ms"] = results["echo_after_plan"]["median_ms"]
+    out["overhead_median_ms_vs_local"] = out["median_ms"] - out["local_median_ms"]
+    out["overhead_target_ms"] = OVERHEAD_TARGET_MS
+    out["overhead_result"] = "PASS" if out["overhead_median_ms_vs_local"] <= OVERHEAD_TARGET_MS else "MISS"
+    return out
+
+
 def vsgate_plan(request: dict):
     import vsgate
 
@@ -258,58 +301,59 @@ def main(argv: list[str] | None = None) -> int:
     echo.close()
 
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
-    with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
-                                                       plan_queue=64, plan_workers=8)) as gw:
-        with Client("bench", connect=[endpoint], timeout=60) as c:
-            c.wait_alive()
-            # every planner process warm before timing: one still warming takes a CPU for about a second,
-            # which the first figures (a few hundred ms of alternating plans) would otherwise measure
-            assert gw.wait_planners_warm(120), "planner processes did not warm up"
-            time_calls(lambda i: c.plan(joint_request(profile, i)), 5)
-            # the same requests planned locally (vsgate.plan in this process) and over Zenoh, alternately,
-            # so drift in the shared machine's load hits both
-            local, remote = [], []
-            for i in range(args.n):
-                local += time_calls(lambda _: vsgate.plan(joint_request(profile, i)), 1)
-                remote += time_calls(lambda _: c.plan(joint_request(profile, i)), 1)
-            results["local_plan"], results["gateway_plan"] = percentiles(local), percentiles(remote)
-        gp = results["gateway_plan"]
-        gp["ratio_median_vs_echo"] = gp["median_ms"] / results["echo"]["median_ms"]
-        gp["echo_after_plan_median_ms"] = results["echo_after_plan"]["median_ms"]
-        gp["overhead_median_ms_vs_local"] = gp["median_ms"] - results["local_plan"]["median_ms"]
-        gp["overhead_target_ms"] = OVERHEAD_TARGET_MS
-        gp["overhead_result"] = "PASS" if gp["overhead_median_ms_vs_local"] <= OVERHEAD_TARGET_MS else "MISS"
-        with Client("bench", connect=[endpoint], timeout=60) as c:
-            results["gateway_plan_stages"] = plan_stages(gw, c, profile, args.n)
-        results["throughput_1"] = run_clients(endpoint, "bench", profile, 1, args.seconds)
-        results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
-        results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
-                                                        / max(1e-9, results["throughput_1"]["plans_per_s"]))
-        # alternate idle and loaded phases (twice) so drift in the machine's background load hits both
-        idle, busy = ServoProbe(profile.servo_period), ServoProbe(profile.servo_period)
-        loads = []
-        for _ in range(2):
-            probe = ServoProbe(profile.servo_period)
-            with probe:
-                time.sleep(args.seconds / 2)
-            idle.lateness += probe.lateness
-            idle.realtime = probe.realtime
-            probe = ServoProbe(profile.servo_period)
-            with probe:
-                loads.append(run_clients(endpoint, "bench", profile, 8, args.seconds / 2))
-            busy.lateness += probe.lateness
-            busy.realtime = probe.realtime
-        results["lateness_load"] = {"clients": 8, "plans": sum(x["plans"] for x in loads),
-                                    "plans_per_s": sum(x["plans_per_s"] for x in loads) / len(loads)}
-        results["lateness_idle"] = idle.summary()
-        results["lateness_busy"] = busy.summary()
-        results["lateness_busy"]["ratio_p99_vs_idle"] = (results["lateness_busy"]["p99_ms"]
-                                                         / max(1e-6, results["lateness_idle"]["p99_ms"]))
+    for split in (False, True):  # the peer without the CPU split first, then the gateway as `vsgate serve` runs
+        with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
+                                                           plan_queue=64, plan_workers=8, cpu_split=split)) as gw:
+            with Client("bench", connect=[endpoint], timeout=60) as c:
+                c.wait_alive()
+                # every planner process warm before timing: one still warming takes a CPU for about a second,
+                # which the first figures (a few hundred ms of alternating plans) would otherwise measure
+                assert gw.wait_planners_warm(120), "planner processes did not warm up"
+                time_calls(lambda i: c.plan(joint_request(profile, i)), 5)
+                local, remote, gap = alternate(c, profile, args.n)
+            pin = gw.cpu_pin
+            results["cpu_split" if split else "no_cpu_split"] = sorted(pin.cpus) if pin is not None else None
+            results["local_plan" if split else "local_plan_no_cpu_split"] = percentiles(local)
+            results["gateway_plan" if split else "gateway_plan_no_cpu_split"] = overhead_figures(results, local,
+                                                                                              remote, gap)
+            if not split:
+                continue
+            run_rest(results, gw, endpoint, profile, args)
     if not args.skip_streaming:
         results.update(bench_streaming(profile, args.seconds))
     results["load_average_1min"] = os.getloadavg()[0]  # other processes' load at the end of the run
     print(json.dumps(results, indent=2))
     return 0
+
+
+def run_rest(results: dict, gw, endpoint: str, profile, args) -> None:
+    """The stages, throughput and servo-lateness figures on the running gateway ``gw``."""
+    with Client("bench", connect=[endpoint], timeout=60) as c:
+        results["gateway_plan_stages"] = plan_stages(gw, c, profile, args.n)
+    results["throughput_1"] = run_clients(endpoint, "bench", profile, 1, args.seconds)
+    results["throughput_8"] = run_clients(endpoint, "bench", profile, 8, args.seconds)
+    results["throughput_8"]["ratio_vs_1_client"] = (results["throughput_8"]["plans_per_s"]
+                                                    / max(1e-9, results["throughput_1"]["plans_per_s"]))
+    # alternate idle and loaded phases (twice) so drift in the machine's background load hits both
+    idle, busy = ServoProbe(profile.servo_period), ServoProbe(profile.servo_period)
+    loads = []
+    for _ in range(2):
+        probe = ServoProbe(profile.servo_period)
+        with probe:
+            time.sleep(args.seconds / 2)
+        idle.lateness += probe.lateness
+        idle.realtime = probe.realtime
+        probe = ServoProbe(profile.servo_period)
+        with probe:
+            loads.append(run_clients(endpoint, "bench", profile, 8, args.seconds / 2))
+        busy.lateness += probe.lateness
+        busy.realtime = probe.realtime
+    results["lateness_load"] = {"clients": 8, "plans": sum(x["plans"] for x in loads),
+                                "plans_per_s": sum(x["plans_per_s"] for x in loads) / len(loads)}
+    results["lateness_idle"] = idle.summary()
+    results["lateness_busy"] = busy.summary()
+    results["lateness_busy"]["ratio_p99_vs_idle"] = (results["lateness_busy"]["p99_ms"]
+                                                     / max(1e-6, results["lateness_idle"]["p99_ms"]))
 
 
 def bench_streaming(profile, seconds: float) -> dict:
@@ -326,7 +370,7 @@ def bench_streaming(profile, seconds: float) -> dict:
     motion = open_drive_side(profile, f"virtual:bench-{secrets.token_hex(4)}", sim_drives=True)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     with Gateway(config, profile, motion, GatewayOptions(robot="bench", plan_processes=2, plan_queue=64,
-                                                         plan_workers=8)) as gw, \
+                                                         plan_workers=8, cpu_split=True)) as gw, \
             Client("bench", connect=[endpoint], timeout=120) as c:
         c.wait_alive()
         assert gw.wait_planners_warm(120), "planner processes did not warm up"

@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or ./recordings)")
     parser.add_argument("--keep", type=int, metavar="N", help="recordings to keep (default $VSGATE_RECORDINGS_KEEP or 20)")
     parser.add_argument("--no-record", action="store_true", help="do not record executions")
+    parser.add_argument("--no-cpu-split", action="store_true",
+                        help="do not pin this process to one CPU and the express planner to the others "
+                             "(default with 2 or more CPUs; see vsgate.gateway.cpus)")
     parser.add_argument("-v", "--verbose", action="store_true")
 
 
@@ -93,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             gateway = Gateway(config, profile, motion,
                               GatewayOptions(robot=robot, plan_processes=args.plan_processes,
-                                             plan_store=args.plan_store))
+                                             plan_store=args.plan_store, cpu_split=not args.no_cpu_split))
         except BaseException:
             motion.close()
             raise

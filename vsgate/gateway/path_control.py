@@ -96,11 +96,13 @@ class Tracked:
 
 class PathControl:
     """Path stop, override and resume over ``motion`` (a :class:`vsgate.gateway.loop_motion.LoopMotion`); the
-    Retimers in one spawned process (``processes`` 1) or in this one (0: tests, debugging)."""
+    Retimers in one spawned process (``processes`` 1, on ``cpus``, None: as inherited) or in this one (0: tests,
+    debugging)."""
 
-    def __init__(self, profile, motion, *, processes: int = 1, data_timeout: float = 2.0, stop_timeout: float = 10.0):
+    def __init__(self, profile, motion, *, processes: int = 1, data_timeout: float = 2.0, stop_timeout: float = 10.0,
+                 cpus: frozenset[int] | None = None):
         self.profile = profile
-        self.retimers = RetimeWorker() if processes else LocalRetimers()
+        self.retimers = RetimeWorker(cpus=cpus) if processes else LocalRetimers()
         self._closed = threading.Event()
         self.motion = motion
         self.data_timeout = data_timeout

@@ -32,6 +32,7 @@ import threading
 import time
 
 from vsgate.errors import VsgateError
+from vsgate.gateway.cpus import CpuSplit, pin_this_process
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
 from vsgate.gateway.plan_wire import (QUIT, WARM, PendingSamples, PlanResult, PlanTimeout, answer,  # noqa: F401
                                       is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
@@ -61,15 +62,17 @@ DISPATCH_MAX_BYTES = 32 * 1024
 PLANNER_NICENESS = 10
 
 
-def _init_worker(niceness: int = PLANNER_NICENESS) -> None:
+def _init_worker(niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None) -> None:
     """Worker process setup: die with the gateway; lower priority by ``niceness`` (0 for the express
     worker); ignore SIGINT (a Ctrl-C in the terminal reaches the whole process group; the gateway process
     decides when its planners stop); warm the planner, always at :data:`PLANNER_NICENESS`: the express
     worker warms up in a thread of its own at that niceness (Linux nices threads one by one), because a
     warm-up at full priority takes a CPU for about a second while the gateway starts its drives (simulated
-    drives in the gateway's process missed heartbeats that way)."""
+    drives in the gateway's process missed heartbeats that way). ``cpus``: the CPUs to run on (None: as
+    inherited; see :mod:`vsgate.gateway.cpus`), set first, so every thread started here inherits them."""
     import signal
 
+    pin_this_process(cpus)
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if niceness:
@@ -136,11 +139,11 @@ def _warm_up() -> bool:
 warm_up = _warm_up
 
 
-def _worker_main(conn, niceness: int = PLANNER_NICENESS) -> None:
+def _worker_main(conn, niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None) -> None:
     """A planner worker: requests (:mod:`vsgate.gateway.plan_wire` messages) over its own pipe, one at a
     time, until :data:`~vsgate.gateway.plan_wire.QUIT` or the pipe closes; each answered with an error or a
     result's two messages."""
-    _init_worker(niceness)
+    _init_worker(niceness, cpus)
     try:
         conn.send_bytes(WARM)
     except OSError:
@@ -170,14 +173,14 @@ def usable_cpus() -> int:
 class _Worker:
     """One spawned planner process at ``niceness`` and the parent's end of its pipe."""
 
-    def __init__(self, ctx, niceness: int):
+    def __init__(self, ctx, niceness: int, cpus: frozenset[int] | None = None):
         self.niceness = niceness
         self.warm = False  # its warm-up message read
         # results whose arrays are still in the pipe, oldest first, and the lock of whoever reads them
         self.unread: collections.deque[PendingSamples] = collections.deque()
         self.reads = threading.Lock()
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child, niceness), name="vsgate-planner",
+        self.process = ctx.Process(target=_worker_main, args=(child, niceness, cpus), name="vsgate-planner",
                                    daemon=True)
         self.process.start()
         child.close()
@@ -266,11 +269,14 @@ class Planner:
     thread receives it). A request waits for an idle worker; it gets the express worker
     only if no other plan is running and no other request is waiting then. ``timeout`` (s) covers the wait
     and the planning. A worker that overruns the timeout is killed and replaced, so it cannot hold up the
-    next requests.
+    next requests. ``cpus``: where the express and the niced workers run (:mod:`vsgate.gateway.cpus`; None:
+    wherever the scheduler puts them).
     """
 
-    def __init__(self, processes: int = 1, timeout: float = 60.0, express: bool | None = None):
+    def __init__(self, processes: int = 1, timeout: float = 60.0, express: bool | None = None,
+                 cpus: CpuSplit | None = None):
         self.processes = processes
+        self.cpus = cpus
         self.timeout = timeout
         self.express = processes > 0 and (usable_cpus() >= 2 if express is None else express)
         self._ctx = multiprocessing.get_context("spawn")
@@ -289,7 +295,8 @@ class Planner:
             self._add(0)
 
     def _add(self, niceness: int) -> None:
-        worker = _Worker(self._ctx, niceness)
+        cpus = None if self.cpus is None else self.cpus.planners if niceness else self.cpus.express
+        worker = _Worker(self._ctx, niceness, cpus)
         with self._cond:
             self._workers.append(worker)
             self._put_idle(worker)

@@ -125,14 +125,16 @@ class LocalRetimers:
         pass
 
 
-def _serve(conn) -> None:
-    """The worker process: answer messages until None or the pipe closes."""
+def _serve(conn, cpus: frozenset[int] | None = None) -> None:
+    """The worker process (on ``cpus``, None: as inherited): answer messages until None or the pipe closes."""
     import signal
 
     import os
 
+    from vsgate.gateway.cpus import pin_this_process
     from vsgate.gateway.planner_pool import PLANNER_NICENESS, die_with_parent, warm_up
 
+    pin_this_process(cpus)
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the gateway decides when its helpers stop
     try:  # precomputing stops is background work next to the servo process, as planning is
@@ -165,8 +167,9 @@ class RetimeWorker:
     """The same interface as :class:`LocalRetimers`, answered by one spawned process (see the module docstring).
     A call that finds the process dead raises VsgateError and starts a new one for the next call."""
 
-    def __init__(self, timeout: float = 30.0):
+    def __init__(self, timeout: float = 30.0, cpus: frozenset[int] | None = None):
         self.timeout = timeout
+        self.cpus = cpus  # where the process runs (vsgate.gateway.cpus; None: as inherited)
         self._ctx = multiprocessing.get_context("spawn")
         self._lock = threading.Lock()
         self._closed = False
@@ -174,7 +177,8 @@ class RetimeWorker:
 
     def _start(self) -> None:
         self._conn, child = self._ctx.Pipe()
-        self._process = self._ctx.Process(target=_serve, args=(child,), name="vsgate-retimer", daemon=True)
+        self._process = self._ctx.Process(target=_serve, args=(child, self.cpus), name="vsgate-retimer",
+                                          daemon=True)
         self._process.start()
         child.close()
 

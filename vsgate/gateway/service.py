@@ -60,6 +60,7 @@ from vsgate.gateway.planner_pool import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
 from vsgate.gateway.control import wants_path_stop
+from vsgate.gateway.cpus import ProcessPin, split_cpus
 from vsgate.gateway.store import LruStore, new_id
 from vsgate.profile import Profile
 
@@ -92,6 +93,9 @@ class GatewayOptions:
     plan_store: int = 64
     state_period: float = 0.02
     stop_timeout: float = 2.0
+    #: with 2 or more usable CPUs, this process on one and the express planner on the others
+    #: (:mod:`vsgate.gateway.cpus`; ``vsgate serve`` sets it); the process's threads get their mask back on close
+    cpu_split: bool = False
 
 
 @dataclass
@@ -117,7 +121,14 @@ class Gateway(ControlHandlers, PlanHandlers):
         self.options = options
         self.keys = Keys(options.robot)
         self._zenoh_config = zenoh_config
-        self._planner = planner if planner is not None else Planner(options.plan_processes, options.plan_timeout)
+        split = split_cpus() if options.cpu_split else None
+        self._pin = ProcessPin(split.gateway) if split is not None else None
+        try:
+            self._planner = planner if planner is not None else \
+                Planner(options.plan_processes, options.plan_timeout, cpus=split)
+        except BaseException:
+            self._unpin()
+            raise
         self._clock = clock
         self._sleep = sleep
         self.plans: LruStore[PlanRecord] = LruStore(options.plan_store)
@@ -135,8 +146,18 @@ class Gateway(ControlHandlers, PlanHandlers):
         self._counter_lock = threading.Lock()
         #: stop along the path, override, resume (only over the servo loop's drive side)
         self.path = PathControl(profile, motion, processes=1 if options.plan_processes else 0,
-                                stop_timeout=max(10.0, options.stop_timeout)) \
+                                stop_timeout=max(10.0, options.stop_timeout),
+                                cpus=None if split is None else split.planners) \
             if motion is not None and hasattr(motion, "loop") else None
+
+    def _unpin(self) -> None:
+        if self._pin is not None:
+            self._pin.restore()
+
+    @property
+    def cpu_pin(self) -> ProcessPin | None:
+        """The CPU pin of this process while the gateway runs with ``cpu_split`` (None without)."""
+        return self._pin
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Gateway":
@@ -215,6 +236,7 @@ class Gateway(ControlHandlers, PlanHandlers):
             self._session.close()
             self._session = None
         self._planner.close()
+        self._unpin()
 
     def wait_planners_warm(self, timeout: float = 60.0) -> bool:
         """Wait up to ``timeout`` (s) for the planner processes (and the re-timing process, if any) to finish
