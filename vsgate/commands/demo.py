@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--figures", metavar="DIR", default="demo-figures",
                         help="write each program's tool-path and ṡ(s) PNGs here (default ./demo-figures)")
     parser.add_argument("--no-figures", action="store_true", help="do not write figures")
+    parser.add_argument("--no-cpu-split", action="store_true",
+                        help="do not pin this process to one CPU and the express planner to the others "
+                             "(as vsgate serve; see vsgate.gateway.cpus)")
 
 
 def paper_program(profile) -> dict:
@@ -171,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     motion = open_drive_side(profile, bus, sim_drives=True, sim_model=args.sim_model, recordings=recordings)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     ok = True
-    with Gateway(config, profile, motion, GatewayOptions(robot=profile.name)) as gateway, \
+    with Gateway(config, profile, motion, GatewayOptions(robot=profile.name, cpu_split=not args.no_cpu_split)) as gateway, \
             Client(profile.name, connect=[endpoint], timeout=120) as client:
         client.wait_alive()
         for label, request in requests:
