@@ -9,7 +9,9 @@
    Zenoh round trip costs once its threads have slept while this process computed, part of the overhead).
    The gateway runs as ``vsgate serve`` runs it, with the CPU split (:mod:`vsgate.gateway.cpus`: this process
    on one CPU, the express planner on the others); the client is in this process too, so it shares that
-   CPU. Its peer, ``gateway_plan_no_cpu_split``, is the same measurement on a gateway without the split.
+   CPU. Its peer, ``gateway_plan_no_cpu_split``, is the same measurement on a gateway without the split, and
+   ``gateway_plan_client_process`` the same again with the client (and its local plans) in a process of its
+   own on any CPU, as a client on the same machine runs: each process's Zenoh has its own threads there.
 2. Plans per second with 8 concurrent clients (each its own Zenoh session) vs. 1 client.
 3. Servo-cycle lateness in the gateway process while 8 clients plan at full rate, beside the
    lateness with no clients: (a) the real CSP streamer's own statistics, streaming to the profile's
@@ -259,6 +261,40 @@ def overhead_figures(results: dict, local: list[float], remote: list[float], com
     return out
 
 
+def _client_process(endpoint: str, profile_name: str, n: int, cpus, out) -> None:
+    """A client in a process of its own (on ``cpus``): warm up, then :func:`alternate`; the times to ``out``."""
+    import vsgate
+    from vsgate.gateway.cpus import pin_this_process
+
+    pin_this_process(cpus)
+    profile = load_profile(profile_name)
+    time_calls(lambda i: vsgate.plan(joint_request(profile, i)), 5)
+    with Client("bench", connect=[endpoint], timeout=60) as c:
+        c.wait_alive()
+        time_calls(lambda i: c.plan(joint_request(profile, i)), 5)
+        out.put(alternate(c, profile, n))
+
+
+def client_process_figures(results: dict, endpoint: str, profile, n: int) -> dict:
+    """The overhead figures with the client in a spawned process of its own, on any usable CPU."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    proc = ctx.Process(target=_client_process, args=(endpoint, profile.name, n, all_cpus(), out))
+    proc.start()
+    try:
+        local, remote, gap = out.get(timeout=600)
+    finally:
+        proc.join(60)
+    return overhead_figures(results, local, remote, gap)
+
+
+def all_cpus() -> frozenset[int]:
+    """Every CPU this machine has online (this thread may be pinned to fewer)."""
+    return frozenset(range(os.cpu_count() or 1))
+
+
 def vsgate_plan(request: dict):
     import vsgate
 
@@ -318,6 +354,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                                               remote, gap)
             if not split:
                 continue
+            results["gateway_plan_client_process"] = client_process_figures(results, endpoint, profile, args.n)
             run_rest(results, gw, endpoint, profile, args)
     if not args.skip_streaming:
         results.update(bench_streaming(profile, args.seconds))
