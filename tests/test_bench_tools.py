@@ -80,6 +80,8 @@ def test_bench_third_order_part(bench):
     for r in third["results"]:
         assert r["duration"] >= r["second_order"] * (1 - 1e-9)  # never faster than the second-order optimum
         assert r["peak"] <= 1.001 and "jerk" in r["peak_by_limit"]
+        if "copp_time" in r:  # the ratio is of the minimum times over the repeats, both sides
+            assert r["ratio"] == r["compute_time"] / r["copp_time"]
     assert set(third["summary"]) == {"gap", "utilization", "ratio", "t3_over_t2"}
 
 

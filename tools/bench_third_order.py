@@ -7,7 +7,9 @@ profile); peak utilization over every 1 ms sample and every limit, jerk by finit
 analytic q̈. COPP: ``tools/bench_copp.topp3_lp`` (robot + constraints + its TOPP2-RA linearization +
 TOPP3-LP). Printed per case: both durations, T3/T2 (vsgate's own second-order duration), the gap to
 COPP, both compute times and their ratio. Targets (issue 11): duration within 1 % of COPP's, every
-sample within 1.001 of every limit, compute ≤ 0.1 × COPP's TOPP3-LP.
+sample within 1.001 of every limit, compute ≤ 0.1 × COPP's TOPP3-LP. Both compute times are the minimum
+over :data:`REPEATS` runs, VS and COPP alternately (as the second-order part takes the minimum over its
+repeats); the whole-grid LP, a reference, runs once.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ TARGET_GAP = 0.01  # VS duration ≤ (1 + this) × COPP TOPP3-LP's
 TARGET_UTILIZATION = 1.001
 TARGET_RATIO = 0.1  # VS compute ≤ this × COPP TOPP3-LP's
 STAGES = ("constraints", "vs", "jerk")
+REPEATS = 3  # runs of VS (the default method) and of COPP per case; compute time = the minimum
 METHODS = ("reduced", "lp")  # vsgate's jerk stage: the LP on a sub-grid (default), the LP on the whole grid
 
 
@@ -51,8 +54,9 @@ def run_vs(built, req, n: int, jerk, method: str) -> dict:
                 peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
 
 
-def run_case(built, n: int, k: float) -> dict:
-    """One case at one N and jerk factor k: vsgate and COPP (JSON-able dict)."""
+def run_case(built, n: int, k: float, repeats: int = REPEATS) -> dict:
+    """One case at one N and jerk factor k: vsgate and COPP (JSON-able dict), compute times the minimum over
+    ``repeats`` alternating runs."""
     jerk = k * built.profile.acceleration_limits
     req = parse_request(dict(built.case.request, grid=n, friction=False, servo_period=SAMPLE_PERIOD), built.profile)
     out = {"name": built.case.name, "n": n, "k": k}
@@ -68,14 +72,21 @@ def run_case(built, n: int, k: float) -> dict:
         return out
     try:
         c = bench_copp.topp3_lp(built, n, jerk)
+        copp_time = c.compute_time
+        for _ in range(repeats - 1):  # planning is deterministic: only the times differ
+            out["compute_time"] = min(out["compute_time"], run_vs(built, req, n, jerk, METHODS[0])["compute_time"])
+            copp_time = min(copp_time, bench_copp.topp3_lp(built, n, jerk).compute_time)
+    except VsgateError as exc:
+        out["error"] = f"vsgate {type(exc).__name__}: {exc}"
+        return out
     except Exception as exc:  # COPP's own errors: report them
         out["error"] = f"COPP {type(exc).__name__}: {exc}"
         return out
-    out.update(copp_duration=c.duration, copp_time=c.compute_time, copp_second_order=c.second_order_duration,
-               gap=out["duration"] / c.duration - 1.0, ratio=out["compute_time"] / c.compute_time)
+    out.update(copp_duration=c.duration, copp_time=copp_time, copp_second_order=c.second_order_duration,
+               gap=out["duration"] / c.duration - 1.0, ratio=out["compute_time"] / copp_time)
     for method in METHODS[1:]:
         out[method].update(gap=out[method]["duration"] / c.duration - 1.0,
-                           ratio=out[method]["compute_time"] / c.compute_time)
+                           ratio=out[method]["compute_time"] / copp_time)
     return out
 
 
