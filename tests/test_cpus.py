@@ -16,8 +16,14 @@ REQUEST = {"path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
 
 
 def _masks() -> dict[int, frozenset[int]]:
-    """Every thread of this process and the CPUs it may run on."""
-    return {int(t): frozenset(os.sched_getaffinity(int(t))) for t in os.listdir("/proc/self/task")}
+    """Every thread of this process and the CPUs it may run on (a thread that exits meanwhile is left out)."""
+    out = {}
+    for t in os.listdir("/proc/self/task"):
+        try:
+            out[int(t)] = frozenset(os.sched_getaffinity(int(t)))
+        except OSError:
+            continue
+    return out
 
 
 def test_the_split_gives_the_gateway_one_cpu_the_express_worker_the_others_and_the_niced_ones_all():
@@ -76,7 +82,23 @@ def test_a_gateway_with_the_cpu_split_pins_this_process_while_it_runs_and_plans(
         else:
             assert gw.cpu_pin is not None and gw.cpu_pin.cpus == split.gateway
             assert set(_masks().values()) == {split.gateway}  # Zenoh's threads and the lanes included
+            # the express worker runs, on the CPUs the gateway left it, although this thread now has one CPU
+            assert gw.wait_planners_warm(120) and gw._planner.express
+            placed = {w.niceness: frozenset(os.sched_getaffinity(w.process.pid)) for w in gw._planner._workers}
+            assert placed == {0: split.express, 10: split.planners}
         with Client("cpus", connect=[loopback_endpoint(port)], timeout=60) as client:
             client.wait_alive()
             assert client.plan(REQUEST)["duration"] > 0
     assert set(_masks().values()) == {before}
+
+
+def test_a_gateway_that_fails_to_start_leaves_this_process_as_it_was():
+    import pytest
+
+    before = _masks()
+    config = build_config(ZenohSettings(listen=(loopback_endpoint(free_port()),), loopback_only=True))
+    with pytest.raises(ValueError):
+        Gateway(config, load_profile("ur10"), None, GatewayOptions(robot="cpus", cpu_split=True, plan_store=0,
+                                                                    plan_processes=0))
+    after = _masks()
+    assert all(after[t] == mask for t, mask in before.items() if t in after)

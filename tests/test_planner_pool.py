@@ -244,3 +244,34 @@ def test_arrays_lost_with_their_worker_raise_a_clear_error_and_nothing_is_wedged
         with pytest.raises(VsgateError, match="died before sending a plan's samples"):
             result.servo_samples
     assert not worker.unread and results[0].duration == local.duration
+
+
+def test_a_long_plans_arrays_in_the_pipe_do_not_block_the_next_large_request():
+    """A plan's arrays larger than the pipe holds keep its worker writing until someone reads them; a request
+    larger than the pipe holds, sent to that worker next, must still get through (the arrays are read first)."""
+    import socket
+    import threading
+
+    from vsgate.gateway.plan_wire import pack_samples
+
+    planner = Planner(1, timeout=120, express=False)
+    try:
+        pipe = socket.socket(fileno=os.dup(planner._workers[0].conn.fileno()))
+        try:
+            held = pipe.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF)  # what the pipe takes before a writer waits
+        finally:
+            pipe.close()
+        slow = {**REQUEST, "servo_period": 0.001, "limits": {"velocity_scale": 0.05, "acceleration_scale": 0.05}}
+        first = planner.plan(slow)  # its arrays stay in the pipe: nothing here reads them before the next request
+        body = json.dumps(slow).encode()
+        padded = body[:-1] + b" " * (2 * held) + b"}"  # JSON whitespace: more than the pipe takes, too
+        done = []
+        t = threading.Thread(target=lambda: done.append(planner.plan_payload(padded, None, "ur10", 4 << 20)),
+                             daemon=True)
+        t.start()
+        t.join(60)
+        assert done and done[0].duration == first.duration
+        assert len(pack_samples(first)) > held  # the first plan's arrays were indeed more than the pipe takes
+        np.testing.assert_array_equal(first.servo_samples.q, done[0].servo_samples.q)
+    finally:
+        planner.close()

@@ -7,7 +7,11 @@ default) on a machine with at least 2 usable CPUs:
   on one CPU, the first usable one;
 - the express planner worker, the one that takes a lone plan request, runs on the others;
 - the niced planner workers and the re-timing process run anywhere: at niceness +10 they yield the gateway's
-  CPU to the gateway.
+  CPU to the gateway (a process that starts, or restarts, gets its CPUs from the gateway as it starts,
+  before it lowers its niceness).
+
+One gateway per process: a second one started while the first runs sees only the first's CPU (so it does not
+split), and the first one's close gives every thread its old mask back.
 
 Why: a plan request passes through about six threads (Zenoh's, the callback, the plan lane, the worker and
 back). Each hand-over between threads on different CPUs is a wake-up across CPUs, which on a virtual machine
@@ -53,6 +57,16 @@ def pin_this_process(cpus: frozenset[int] | None) -> None:
         try:
             os.sched_setaffinity(0, cpus)
         except (AttributeError, OSError):  # pragma: no cover - not Linux, or a CPU taken away meanwhile
+            pass
+
+
+def pin_child(pid: int, cpus: frozenset[int] | None) -> None:
+    """A helper process just started (by ``pid``) on ``cpus`` at once, not only once it has set them itself:
+    a child started from a pinned thread would otherwise import and warm up on the gateway's CPU first."""
+    if cpus:
+        try:
+            os.sched_setaffinity(pid, cpus)
+        except (AttributeError, OSError):  # pragma: no cover - not Linux, or already gone (its own error)
             pass
 
 

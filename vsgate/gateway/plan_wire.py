@@ -13,9 +13,11 @@ No Zenoh here: the planner processes import this module. Gateway -> worker, one 
 Worker -> gateway, per request either ``b"E"`` + a pickled exception, or two messages: first ``b"R"`` + a
 header length + a pickled header (numbers, names, part sizes) + the parts the reply needs (the reply body
 JSON, the samples JSON when asked for), then ``b"S"`` + a header length + a pickled header + the sample
-arrays raw. The reply goes out on the first message: the arrays (tens of kB, packed after the first message
-is written) are read from the pipe later, by whoever needs them first (:class:`PlanResult`); ``b"W"`` once,
-when the worker has warmed up.
+arrays raw. The reply goes out on the first message: the arrays (about 216 bytes per servo sample, so MB
+for a long motion; packed after the first message is written) are read from the pipe later, by whoever needs
+them first (:class:`PlanResult`) or before that worker's next request is sent or its next result read: a
+worker writing more than the pipe holds waits for that read before it reads anything; ``b"W"`` once, when
+the worker has warmed up.
 """
 from __future__ import annotations
 
@@ -72,7 +74,7 @@ class PlanResult:
     def _unpacked(self) -> tuple:
         if self._trajectories is None:
             packed = self._packed  # read from the pipe outside the lock: it may wait for the worker
-            parts = packed() if packed is not None else None
+            parts = packed() if packed is not None else None  # None: another thread has just decoded them
             with _UNPACK_LOCK:  # one decoding, so servo_samples is samples when they are the same trajectory
                 if self._trajectories is None:
                     samples_part, servo_part, servo_kind = parts
@@ -151,12 +153,15 @@ class PendingSamples:
             for pending in worker.unread:
                 pending.error = failure
             worker.unread.clear()
+            if isinstance(exc, PlanTimeout):  # its pipe is out of step now: it must not answer anyone again
+                worker.process.kill()
             raise
         worker.unread.popleft()
         try:
             self.parts = unpack_samples(message)
         except Exception as exc:  # noqa: BLE001 - the planner's error packing them; raised to whoever asks
-            self.error = exc
+            self.error = exc if isinstance(exc, VsgateError) else VsgateError(
+                f"planner process: the plan's samples could not be read: {type(exc).__name__}: {exc}")
 
 
 def plan_request(request: dict, samples_json: bool = False) -> PlanResult:
@@ -239,14 +244,15 @@ def answer(message: bytes) -> Iterator[bytes]:
         else:
             request, samples_json = pickle.loads(message[1:])
         result = plan_request(request, samples_json)
+        head = pack_head(result)
     except Exception as exc:  # noqa: BLE001 - every error goes back to the caller, who raises it
         yield pack_error(exc)
         return
-    yield pack_head(result)
+    yield head
     try:
         yield pack_samples(result)
     except Exception as exc:  # noqa: BLE001 - never expected; the reader raises it when the samples are asked for
-        yield pack_error(exc)
+        yield pack_error(VsgateError(f"planner process: the plan's samples could not be packed: {exc}"))
 
 
 def _pack(kind: bytes, header: dict, parts: list[bytes]) -> bytes:
@@ -279,6 +285,11 @@ def pack_samples(result: PlanResult) -> bytes:
     servo_kind = "none" if servo is None else "same" if servo is result.samples else "own"
     return _pack(_SAMPLES, {"servo": servo_kind},
                  [result.samples.to_bytes(), servo.to_bytes() if servo_kind == "own" else b""])
+
+
+def is_error(message: bytes) -> bool:
+    """True for a :func:`pack_error` message."""
+    return message[:1] == _ERROR
 
 
 def is_head(message: bytes) -> bool:

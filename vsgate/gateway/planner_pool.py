@@ -15,8 +15,8 @@ under load (a plan already running) every plan goes to the niced workers, as bef
 
 A plan query's body goes to a worker as the bytes Zenoh delivered (:meth:`Planner.plan_payload`,
 :meth:`Planner.dispatch`): the worker decodes and checks it, so the servo process does no JSON work for a
-plan. A worker answers with one binary message: a small header, the reply body (duration, summary,
-report) encoded as JSON once, in the worker, so the gateway forwards the bytes, and the sample arrays as
+plan. A worker answers with two binary messages: a small header with the reply body (duration, summary,
+report) encoded as JSON once, in the worker, so the gateway forwards the bytes; then the sample arrays as
 raw float64 (:meth:`SampledTrajectory.to_bytes`): no pickling of arrays, no JSON encoding in the servo
 process. The reply goes out as soon as the first message (header and body) is read; the arrays follow in a
 second message, which stays in the pipe until someone needs them (an execute, :class:`PendingSamples`) or the
@@ -32,10 +32,10 @@ import threading
 import time
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.cpus import CpuSplit, pin_this_process
+from vsgate.gateway.cpus import CpuSplit, pin_child, pin_this_process, usable_cpus
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
 from vsgate.gateway.plan_wire import (QUIT, WARM, PendingSamples, PlanResult, PlanTimeout, answer,  # noqa: F401
-                                      is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
+                                      is_error, is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
                                       plan_request, send_whole, unpack_head)
 
 
@@ -162,14 +162,6 @@ def _worker_main(conn, niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | 
             return
 
 
-def usable_cpus() -> int:
-    """CPUs this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
 class _Worker:
     """One spawned planner process at ``niceness`` and the parent's end of its pipe."""
 
@@ -183,6 +175,7 @@ class _Worker:
         self.process = ctx.Process(target=_worker_main, args=(child, niceness, cpus), name="vsgate-planner",
                                    daemon=True)
         self.process.start()
+        pin_child(self.process.pid, cpus)
         child.close()
 
     def wait_warm(self, deadline: float) -> bool:
@@ -202,13 +195,16 @@ class _Worker:
                 self.unread[0].read_locked()
 
     def stop(self, wait: bool) -> None:
-        try:
+        try:  # never waits: a worker that reads nothing (hung, or writing to a full pipe) is killed instead
+            os.set_blocking(self.conn.fileno(), False)
             self.conn.send_bytes(QUIT)
-        except OSError:
-            pass
+        except OSError:  # BlockingIOError included
+            self.process.kill()
         with self.reads:  # arrays nobody read are lost with the worker; a reader gets the error
             for pending in self.unread:
                 pending.error = VsgateError("the planner process stopped before its plan's samples were read")
+            if self.unread:  # it may be blocked writing them, and would not read the QUIT
+                self.process.kill()
             self.unread.clear()
         if wait:
             self.process.join(5.0)
@@ -262,7 +258,8 @@ class Dispatched:
 
 class Planner:
     """Plans requests in ``processes`` spawned worker processes at :data:`PLANNER_NICENESS` (0: in the calling
-    thread), plus the express worker at full priority when ``express`` (default: 2 or more usable CPUs).
+    thread), plus the express worker at full priority when ``express`` (default: with ``cpus``, or 2 or more
+    usable CPUs).
 
     Each worker has its own pipe: the calling thread sends the request and receives the result itself, with
     no executor threads or queues in between (or a Zenoh callback sends it, :meth:`dispatch`, and a lane
@@ -278,7 +275,9 @@ class Planner:
         self.processes = processes
         self.cpus = cpus
         self.timeout = timeout
-        self.express = processes > 0 and (usable_cpus() >= 2 if express is None else express)
+        # with a CPU split the express worker has CPUs of its own, whatever this thread is pinned to now
+        self.express = processes > 0 and ((cpus is not None or len(usable_cpus()) >= 2) if express is None
+                                          else express)
         self._ctx = multiprocessing.get_context("spawn")
         self._cond = threading.Condition()
         # last in, first out: a lone request goes to the worker that planned last, whose caches are warm (a FIFO
@@ -406,8 +405,10 @@ class Planner:
         deadline = time.monotonic() + self.timeout
         worker = self._take(deadline)
         try:
+            # the arrays of its last result first: a worker still writing a large one reads no request
+            worker.drain()
             send_whole(worker.conn, message)
-        except OSError:
+        except (EOFError, OSError, PlanTimeout):
             self._replace(worker)
             raise VsgateError("the planner process died while planning this request (request not executed)") from None
         return self._collect(worker, deadline)
@@ -427,6 +428,9 @@ class Planner:
         if message is None:
             self._replace(worker)
             raise PlanTimeout(f"planning took longer than {self.timeout:g} s")
+        if not (is_head(message) or is_error(message)):  # out of step with its answers: never trust it again
+            self._replace(worker)
+            raise VsgateError("the planner process answered out of turn and was replaced (request not executed)")
         pending = None
         if is_head(message):  # its arrays follow; read on demand, or before this worker's next result
             pending = PendingSamples(worker)

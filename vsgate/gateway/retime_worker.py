@@ -28,6 +28,7 @@ from collections import OrderedDict, deque
 import numpy as np
 
 from vsgate.errors import VsgateError
+from vsgate.gateway.cpus import pin_child
 from vsgate.planner.samples import SampledTrajectory
 
 #: legs kept (an execution has at most two; a resumed one reuses them)
@@ -180,6 +181,7 @@ class RetimeWorker:
         self._process = self._ctx.Process(target=_serve, args=(child, self.cpus), name="vsgate-retimer",
                                           daemon=True)
         self._process.start()
+        pin_child(self._process.pid, self.cpus)
         child.close()
 
     def _call(self, *msg):

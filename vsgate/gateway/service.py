@@ -122,13 +122,9 @@ class Gateway(ControlHandlers, PlanHandlers):
         self.keys = Keys(options.robot)
         self._zenoh_config = zenoh_config
         split = split_cpus() if options.cpu_split else None
-        self._pin = ProcessPin(split.gateway) if split is not None else None
-        try:
-            self._planner = planner if planner is not None else \
-                Planner(options.plan_processes, options.plan_timeout, cpus=split)
-        except BaseException:
-            self._unpin()
-            raise
+        self._pin: ProcessPin | None = None  # set last: nothing is pinned if construction fails
+        self._planner = planner if planner is not None else \
+            Planner(options.plan_processes, options.plan_timeout, cpus=split)
         self._clock = clock
         self._sleep = sleep
         self.plans: LruStore[PlanRecord] = LruStore(options.plan_store)
@@ -149,6 +145,9 @@ class Gateway(ControlHandlers, PlanHandlers):
                                 stop_timeout=max(10.0, options.stop_timeout),
                                 cpus=None if split is None else split.planners) \
             if motion is not None and hasattr(motion, "loop") else None
+        # last: the helper processes above were started from threads not yet pinned, and a failure above
+        # leaves this process as it was
+        self._pin = ProcessPin(split.gateway) if split is not None else None
 
     def _unpin(self) -> None:
         if self._pin is not None:
@@ -207,10 +206,20 @@ class Gateway(ControlHandlers, PlanHandlers):
         log.info("gateway %s serving on %s/*", o.robot, self.keys.prefix)
 
     def close(self) -> None:
-        """Safe stop of any motion, then undeclare everything and close the Zenoh session."""
+        """Safe stop of any motion, then undeclare everything and close the Zenoh session; the planners and the
+        CPU pin go last, whatever failed before them."""
         if self._closing.is_set():
             return
         self._closing.set()
+        try:
+            self._close_serving()
+        finally:
+            try:
+                self._planner.close()
+            finally:
+                self._unpin()
+
+    def _close_serving(self) -> None:
         if self.motion is not None:
             try:
                 self.motion.close()
@@ -235,8 +244,6 @@ class Gateway(ControlHandlers, PlanHandlers):
                     pass
             self._session.close()
             self._session = None
-        self._planner.close()
-        self._unpin()
 
     def wait_planners_warm(self, timeout: float = 60.0) -> bool:
         """Wait up to ``timeout`` (s) for the planner processes (and the re-timing process, if any) to finish
