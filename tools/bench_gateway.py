@@ -287,6 +287,9 @@ def client_process_figures(results: dict, endpoint: str, profile, n: int) -> dic
         local, remote, gap = out.get(timeout=600)
     finally:
         proc.join(60)
+        if proc.is_alive():  # a hung client must not outlive the benchmark
+            proc.kill()
+            proc.join(5)
     return overhead_figures(results, local, remote, gap)
 
 
