@@ -311,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=200, help="plan requests for the latency figures")
     parser.add_argument("--plan-processes", type=int, default=2)
     parser.add_argument("--skip-streaming", action="store_true", help="skip the streamer-on-simulated-drives phase")
+    parser.add_argument("--no-cpu-split", action="store_true",
+                        help="run the main gateway (stages, throughput, lateness, streaming) without the CPU split too")
     args = parser.parse_args(argv)
     import vsgate
 
@@ -340,7 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     echo.close()
 
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
-    for split in (False, True):  # the peer without the CPU split first, then the gateway as `vsgate serve` runs
+    # the peer without the CPU split first, then the main gateway as `vsgate serve` runs it
+    for main_phase, split in ((False, False), (True, not args.no_cpu_split)):
         with Gateway(config, profile, None, GatewayOptions(robot="bench", plan_processes=args.plan_processes,
                                                            plan_queue=64, plan_workers=8, cpu_split=split)) as gw:
             with Client("bench", connect=[endpoint], timeout=60) as c:
@@ -351,16 +354,17 @@ def main(argv: list[str] | None = None) -> int:
                 time_calls(lambda i: c.plan(joint_request(profile, i)), 5)
                 local, remote, gap = alternate(c, profile, args.n)
             pin = gw.cpu_pin
-            results["cpu_split" if split else "no_cpu_split"] = sorted(pin.cpus) if pin is not None else None
-            results["local_plan" if split else "local_plan_no_cpu_split"] = percentiles(local)
-            results["gateway_plan" if split else "gateway_plan_no_cpu_split"] = overhead_figures(results, local,
-                                                                                              remote, gap)
-            if not split:
+            suffix = "" if main_phase else "_no_cpu_split"
+            if main_phase:  # the main gateway's pin: its CPUs, or None without the split
+                results["cpu_split"] = sorted(pin.cpus) if pin is not None else None
+            results["local_plan" + suffix] = percentiles(local)
+            results["gateway_plan" + suffix] = overhead_figures(results, local, remote, gap)
+            if not main_phase:
                 continue
             results["gateway_plan_client_process"] = client_process_figures(results, endpoint, profile, args.n)
             run_rest(results, gw, endpoint, profile, args)
     if not args.skip_streaming:
-        results.update(bench_streaming(profile, args.seconds))
+        results.update(bench_streaming(profile, args.seconds, not args.no_cpu_split))
     results["load_average_1min"] = os.getloadavg()[0]  # other processes' load at the end of the run
     print(json.dumps(results, indent=2))
     return 0
@@ -396,7 +400,7 @@ def run_rest(results: dict, gw, endpoint: str, profile, args) -> None:
                                                      / max(1e-6, results["lateness_idle"]["p99_ms"]))
 
 
-def bench_streaming(profile, seconds: float) -> dict:
+def bench_streaming(profile, seconds: float, cpu_split: bool = True) -> dict:
     """The real CSP streamer on simulated drives (virtual bus, same process as the gateway): its own
     cycle-lateness statistics for one trajectory with no clients, then the same trajectory (back) while
     8 clients plan at full rate, alternating twice."""
@@ -410,7 +414,7 @@ def bench_streaming(profile, seconds: float) -> dict:
     motion = open_drive_side(profile, f"virtual:bench-{secrets.token_hex(4)}", sim_drives=True)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     with Gateway(config, profile, motion, GatewayOptions(robot="bench", plan_processes=2, plan_queue=64,
-                                                         plan_workers=8, cpu_split=True)) as gw, \
+                                                         plan_workers=8, cpu_split=cpu_split)) as gw, \
             Client("bench", connect=[endpoint], timeout=120) as c:
         c.wait_alive()
         assert gw.wait_planners_warm(120), "planner processes did not warm up"
