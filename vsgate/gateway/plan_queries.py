@@ -84,7 +84,7 @@ class PlanHandlers:
         copied in this thread."""
         payload = query.payload
         if payload is None or len(payload) > DISPATCH_MAX_BYTES or self._pools["plan"].pending:
-            return None  # an empty body's error comes from the lane, which checks it as every other
+            return None  # no body: the lane answers it (the same error as an empty one gets from the planner)
         data, encoding = payload.to_bytes(), query.encoding
         encoding = None if encoding is None else str(encoding)
         dispatched = self._planner.dispatch(data, encoding, self.profile.name, self.options.max_payload)

@@ -58,6 +58,9 @@ def retime_request(request: dict):
 #: a Unix socket's send buffer (about 200 kB on Linux), so the write never blocks that thread
 DISPATCH_MAX_BYTES = 32 * 1024
 
+#: the error of a request whose planner process died before answering it
+DIED_PLANNING = "the planner process died while planning this request (request not executed)"
+
 #: niceness added to planner worker processes: planning is background work next to the servo thread
 PLANNER_NICENESS = 10
 
@@ -241,7 +244,7 @@ class Dispatched:
         """The plan (raises its planner error, :class:`PlanTimeout`, or a VsgateError if the worker died)."""
         if self._failed:
             self._planner._replace(self._worker)
-            raise VsgateError("the planner process died while planning this request (request not executed)")
+            raise VsgateError(DIED_PLANNING)
         return self._planner._collect(self._worker, self._deadline)
 
     def abandon(self) -> None:
@@ -410,7 +413,7 @@ class Planner:
             send_whole(worker.conn, message)
         except (EOFError, OSError, PlanTimeout):
             self._replace(worker)
-            raise VsgateError("the planner process died while planning this request (request not executed)") from None
+            raise VsgateError(DIED_PLANNING) from None
         return self._collect(worker, deadline)
 
     def _collect(self, worker: _Worker, deadline: float) -> PlanResult:
@@ -421,7 +424,7 @@ class Planner:
             message = worker.conn.recv_bytes() if ready else None
         except (EOFError, OSError):
             self._replace(worker)
-            raise VsgateError("the planner process died while planning this request (request not executed)") from None
+            raise VsgateError(DIED_PLANNING) from None
         except PlanTimeout:  # from drain: the worker stopped in the middle of its last answer
             self._replace(worker)
             raise VsgateError("the planner process stopped answering (request not executed)") from None
