@@ -275,3 +275,78 @@ def test_a_long_plans_arrays_in_the_pipe_do_not_block_the_next_large_request():
         np.testing.assert_array_equal(first.servo_samples.q, done[0].servo_samples.q)
     finally:
         planner.close()
+
+
+class _DummyProcess:
+    """Stands in for a worker process in the tests that drive a pipe by hand: records kill()."""
+
+    pid = 0
+
+    def __init__(self):
+        self.killed = False
+
+    def kill(self):
+        self.killed = True
+
+    def is_alive(self):
+        return not self.killed
+
+    def join(self, timeout=None):
+        pass
+
+
+def _hand_worker(conn):
+    """A planner-pool worker record around ``conn`` (one end of a real pipe), warm, with a dummy process."""
+    import collections
+    import threading
+
+    from vsgate.gateway.planner_pool import _Worker
+
+    worker = _Worker.__new__(_Worker)
+    worker.niceness, worker.warm, worker.conn = PLANNER_NICENESS, True, conn
+    worker.unread, worker.reads, worker.process = collections.deque(), threading.Lock(), _DummyProcess()
+    return worker
+
+
+def test_arrays_that_do_not_follow_their_result_in_time_fail_and_the_worker_is_killed(monkeypatch):
+    """A worker that sent a result but not its arrays within the timeout is out of step with its pipe: the
+    plans waiting for arrays get the timeout, and the worker is killed, so it never answers anyone again."""
+    import multiprocessing
+
+    import vsgate.gateway.plan_wire as wire
+
+    monkeypatch.setattr(wire, "SAMPLES_TIMEOUT", 0.05)
+    ours, theirs = multiprocessing.Pipe()
+    worker = _hand_worker(ours)
+    local = plan_request(REQUEST)
+    pending = wire.PendingSamples(worker)
+    worker.unread.append(pending)
+    result = wire.unpack_head(wire.pack_head(local), pending)
+    with pytest.raises(wire.PlanTimeout, match="did not send a plan's samples"):
+        result.servo_samples
+    assert worker.process.killed and not worker.unread
+    theirs.close()
+
+
+def test_a_worker_answering_out_of_turn_is_replaced_and_the_request_fails_clearly():
+    """A result is collected where arrays come first (a pipe out of step): the request gets a clear error, not
+    another request's plan, and the worker is taken out of the pool."""
+    import multiprocessing
+    import time as time_
+
+    from vsgate.gateway.plan_wire import pack_samples
+
+    planner = Planner(1, timeout=120, express=False)
+    try:
+        ours, theirs = multiprocessing.Pipe()
+        worker = _hand_worker(ours)
+        theirs.send_bytes(pack_samples(plan_request(REQUEST)))  # arrays where a result should be
+        with planner._cond:
+            planner._running += 1  # as _take would have counted it
+        with pytest.raises(VsgateError, match="out of turn"):
+            planner._collect(worker, time_.monotonic() + 10)
+        assert worker.process.killed or ours.closed
+        assert worker not in planner._workers and planner._running == 0
+        assert planner.plan(REQUEST).duration > 0  # the pool itself still plans
+    finally:
+        planner.close()
