@@ -174,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     motion = open_drive_side(profile, bus, sim_drives=True, sim_model=args.sim_model, recordings=recordings)
     config = build_config(ZenohSettings(listen=(endpoint,), loopback_only=True))
     ok = True
-    with Gateway(config, profile, motion, GatewayOptions(robot=profile.name, cpu_split=not args.no_cpu_split)) as gateway, \
+    options = GatewayOptions(robot=profile.name, cpu_split=not args.no_cpu_split)
+    with Gateway(config, profile, motion, options) as gateway, \
             Client(profile.name, connect=[endpoint], timeout=120) as client:
         client.wait_alive()
         for label, request in requests:

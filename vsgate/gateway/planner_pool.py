@@ -427,7 +427,7 @@ class Planner:
             raise VsgateError(DIED_PLANNING) from None
         except PlanTimeout:  # from drain: the worker stopped in the middle of its last answer
             self._replace(worker)
-            raise VsgateError("the planner process stopped answering (request not executed)") from None
+            raise PlanTimeout("the planner process stopped answering (request not executed)") from None
         if message is None:
             self._replace(worker)
             raise PlanTimeout(f"planning took longer than {self.timeout:g} s")
