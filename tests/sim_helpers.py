@@ -19,6 +19,14 @@ from vsgate.profile import PROFILES_DIR
 _channels = itertools.count()
 
 
+def drain_frames(bus: can.BusABC) -> list[can.Message]:
+    """Every frame waiting on an observer bus, without blocking."""
+    out = []
+    while (m := bus.recv(0)) is not None:
+        out.append(m)
+    return out
+
+
 def profile_copy(tmp_path, edit) -> str:
     """ur10.yaml + URDF copied to tmp_path with ``edit(data)`` applied; returns the YAML path."""
     shutil.copy(PROFILES_DIR / "ur10.urdf", tmp_path / "ur10.urdf")

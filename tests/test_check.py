@@ -15,7 +15,7 @@ import pytest
 from drivers.cia402_objects import Cia402State
 from drivers.sim.arm import SimArm
 from drivers.sim.clock import ManualClock
-from sim_helpers import profile_copy
+from sim_helpers import drain_frames, profile_copy
 from vsgate import cli
 from vsgate.profile import load_profile
 
@@ -36,17 +36,10 @@ def drives():
     observer.shutdown()
 
 
-def _frames(bus: can.BusABC) -> list[can.Message]:
-    out = []
-    while (m := bus.recv(0)) is not None:
-        out.append(m)
-    return out
-
-
 def _assert_untouched(arm, observer):
     """Only SDO upload requests (client command specifier 2 initiate, 3 segment, 4 abort) went to the drives,
     and they are as they booted."""
-    frames = _frames(observer)
+    frames = drain_frames(observer)
     requests = [m for m in frames if 0x600 < m.arbitration_id < 0x680]
     assert requests and {m.data[0] >> 5 for m in requests} <= {2, 3, 4}
     assert not [m for m in frames if m.arbitration_id in (0x000, 0x080, 0x77F) or 0x200 < m.arbitration_id < 0x280]
@@ -133,4 +126,4 @@ def test_check_refuses_while_another_master_is_active_and_sends_nothing(drives, 
         thread.join(2.0)
         other.shutdown()
     assert "vsgate check: error: another master is active on CAN bus virtual:" in capsys.readouterr().err
-    assert not [m for m in _frames(observer) if m.arbitration_id != 0x77F]
+    assert not [m for m in drain_frames(observer) if m.arbitration_id != 0x77F]

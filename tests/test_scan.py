@@ -15,6 +15,7 @@ from drivers.cia402_objects import DEFAULT_EDS
 from drivers.scan import parse_node_ids, scan_bus
 from drivers.sim.arm import SimArm
 from drivers.sim.clock import ManualClock
+from sim_helpers import drain_frames
 from vsgate import cli
 from vsgate.errors import RequestError
 from vsgate.profile import load_profile
@@ -34,13 +35,6 @@ def drives():
     yield channel, arm, observer
     arm.close()
     observer.shutdown()
-
-
-def _frames(bus: can.BusABC) -> list[can.Message]:
-    out = []
-    while (m := bus.recv(0)) is not None:
-        out.append(m)
-    return out
 
 
 def _eds_identity():
@@ -65,9 +59,9 @@ def test_scan_lists_the_six_drives_with_their_identity(drives, capsys):
         assert ("csp" in row) == bool(modes >> 7 & 1)
         assert cells[cells.index("csp") + 1] == str(arm.drive(node).position_counts)  # 0x6064, signed counts
     assert lines[-1] == "6 node(s) answer SDO"
-    sent = [m for m in _frames(observer) if 0x600 < m.arbitration_id < 0x680]
+    sent = [m for m in drain_frames(observer) if 0x600 < m.arbitration_id < 0x680]
     assert {m.data[0] for m in sent} <= {0x40}  # SDO upload requests only: nothing was written
-    assert not [m for m in _frames(observer) if m.arbitration_id in (0x000, 0x080)]
+    assert not [m for m in drain_frames(observer) if m.arbitration_id in (0x000, 0x080)]
 
 
 def test_scan_sees_heartbeats_and_lists_a_silent_drive_as_not_answering(capsys):
@@ -124,7 +118,7 @@ def test_scan_refuses_while_another_master_is_active_and_sends_nothing(drives, c
         other.shutdown()
     err = capsys.readouterr().err
     assert "vsgate scan: error: another master is active on CAN bus virtual:" in err and "SYNC (COB-ID 0x080)" in err
-    assert not [m for m in _frames(observer) if m.arbitration_id != 0x80]  # not one frame of ours
+    assert not [m for m in drain_frames(observer) if m.arbitration_id != 0x80]  # not one frame of ours
 
 
 def test_scan_bus_returns_dataclasses(drives):
