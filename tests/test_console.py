@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,6 +156,32 @@ def test_recordings_are_listed_with_their_summary_downloadable_and_dry_run(web, 
     report = tc.post(f"/api/recordings/{newest['name']}/dry-run", json={}).json()
     assert report["ok"] is True and report["samples"] > 0 and len(report["joints"]) == 6
     assert "%" in report["bus_load"]
+
+
+def test_the_demos_recordings_are_listed_beside_the_gateways_each_saying_where_it_comes_from(web, cell):
+    tc, _ = web
+    _gw, client, motion, rec = cell
+    q0 = np.asarray(client.next_state(5.0)["q"])
+    gateway_end = client.execute_and_wait(request=joint_request(q0, q0 + 0.05, scale=0.5))
+    # the demo's store: the recordings directory's demo/ subdirectory, its own retention (vsgate demo's default)
+    store, motion.recordings = motion.recordings, RecordingStore(rec / "demo", keep=3)
+    try:
+        demo_end = client.execute_and_wait(request=joint_request(q0 + 0.05, q0, scale=0.5))
+    finally:
+        motion.recordings = store
+    assert gateway_end["event"] == demo_end["event"] == "finished"
+    assert gateway_end["recording"].startswith(str(rec)) and demo_end["recording"].startswith(str(rec / "demo"))
+    listing = tc.get("/api/recordings").json()
+    assert listing["directories"] == {"gateway": str(rec), "demo": str(rec / "demo")}
+    newest, before = listing["recordings"][:2]  # newest first, across both directories
+    assert (newest["source"], newest["directory"]) == ("demo", str(rec / "demo"))
+    assert newest["log"] == Path(demo_end["recording"]).name and newest["result"] == "finished"
+    assert (before["source"], before["log"]) == ("gateway", Path(gateway_end["recording"]).name)
+    assert all(r["source"] in ("gateway", "demo") for r in listing["recordings"])
+    log = tc.get(f"/api/recordings/{newest['log']}")  # downloadable and replayable like the gateway's own
+    assert log.status_code == 200 and log.text == Path(demo_end["recording"]).read_text()
+    report = tc.post(f"/api/recordings/{newest['name']}/dry-run", json={}).json()
+    assert report["ok"] is True and report["samples"] > 0
 
 
 def test_read_only_console_offers_no_control_but_watches_and_plans(cell):

@@ -29,6 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the profile of a robot whose name is not its profile's (repeatable)")
     parser.add_argument("--record-dir", metavar="DIR", help="the gateway's recordings directory (default "
                                                             "$VSGATE_RECORDINGS or ./recordings)")
+    parser.add_argument("--demo-record-dir", metavar="DIR", help="the demo's recordings directory, listed beside "
+                                                                 "the gateway's (default: its demo/ subdirectory)")
     parser.add_argument("--examples", metavar="DIR", help="directory of example requests (default examples/)")
     parser.add_argument("--frame-rate", type=float, default=25.0, help="live view frames per second (default 25)")
     parser.add_argument("--timeout", type=float, default=60.0, help="per-query timeout (s)")
@@ -60,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     options = ConsoleOptions(read_only=args.read_only, token=args.token, frame_period=1.0 / args.frame_rate,
                              examples_dir=Path(args.examples) if args.examples else None,
                              record_dir=Path(args.record_dir) if args.record_dir else None,
+                             demo_record_dir=Path(args.demo_record_dir) if args.demo_record_dir else None,
                              profiles=_profiles(args.profile))
     cell = None
     if args.sim_cell:

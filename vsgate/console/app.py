@@ -14,7 +14,8 @@ Routes (all JSON unless said otherwise; ROBOT as in ``vsgate/ROBOT/*``):
   ``GET /api/plans/PLAN_ID/path.png``: the demo's 3-D figure of a program planned here.
 - ``POST /api/robots/ROBOT/{execute,enable,stop,resume,override}``: the gateway's answer, refusals included
   (``{"ok", "reply" | "error"}``); 403 ``read_only`` in read-only mode.
-- ``GET /api/recordings``, ``GET /api/recordings/FILE`` (download), ``POST /api/recordings/NAME/dry-run``.
+- ``GET /api/recordings`` (the gateway's and the demo's, each entry with its ``source``),
+  ``GET /api/recordings/FILE`` (download), ``POST /api/recordings/NAME/dry-run``.
 - ``WS /ws?robot=ROBOT``: frames every ``frame_period`` s: ``{"type": "frame", "states": [...], "events": [...]}``
   with every state message and event since the last frame (the first frame carries the event history).
 
@@ -62,6 +63,8 @@ class ConsoleOptions:
     frame_period: float = 0.04
     examples_dir: Path | None = None
     record_dir: Path | None = None
+    #: the demo's recordings directory (default: record_dir's ``demo/``, where ``vsgate demo`` records)
+    demo_record_dir: Path | None = None
     #: robot -> profile name, where the robot's name is not its profile's
     profiles: dict[str, str] = field(default_factory=dict)
 
@@ -75,7 +78,7 @@ class Console:
 
     def __init__(self, bridge: Bridge, profiles: ProfileBook, options: ConsoleOptions):
         self.bridge, self.profiles, self.options = bridge, profiles, options
-        self.recordings = Recordings(options.record_dir)
+        self.recordings = Recordings(options.record_dir, options.demo_record_dir)
         self._plans: OrderedDict[str, Any] = OrderedDict()
         self._plans_lock = threading.Lock()
 
@@ -172,7 +175,8 @@ class Console:
     # ------------------------------------------------------------------ recordings
     async def recordings_list(self, request: Request) -> Response:
         items = await run_in_threadpool(self.recordings.list)
-        return JSONResponse({"directory": str(self.recordings.directory), "recordings": items})
+        return JSONResponse({"directory": str(self.recordings.directory), "directories": self.recordings.directories,
+                             "recordings": items})
 
     async def recording_file(self, request: Request) -> Response:
         name = request.path_params["name"]

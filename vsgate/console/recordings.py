@@ -1,7 +1,10 @@
-"""The gateway's recordings as the console lists them, serves them and replays them as a dry run.
+"""The gateway's and the demo's recordings as the console lists them, serves them and replays them as a dry run.
 
-A recording is a candump ``.log`` and its JSON sidecar in the gateway's recordings directory
-(:class:`vsgate.recording.writer.RecordingStore`; the console reads the same directory, ``--record-dir``).
+A recording is a candump ``.log`` and its JSON sidecar in a recordings directory
+(:class:`vsgate.recording.writer.RecordingStore`). The console reads two, each entry saying which (``source``):
+``gateway``, the gateway's directory (``--record-dir``, default ``$VSGATE_RECORDINGS`` or ``./recordings``), and
+``demo``, the demo's (``--demo-record-dir``, default that directory's ``demo/`` subdirectory, where ``vsgate
+demo`` records with a retention of its own).
 The summary per recording: start time, profile, label, duration (s: samples sent × servo period, else the
 planned samples), result (``finished``, ``stopped``, ``fault`` or ``incomplete``), peak following error
 (rad, the largest over the joints) and the fault or stop cause. The dry run is ``vsgate replay --dry-run``'s:
@@ -19,16 +22,21 @@ from vsgate.recording.format import LOG_SUFFIX, SIDECAR_SUFFIX
 from vsgate.recording.writer import RecordingStore
 from vsgate.replay import ReplayOptions, prepare
 
+#: the sources listed: the gateway's directory, and the demo's (vsgate.commands.demo.DEMO_RECORDINGS, the
+#: subdirectory ``vsgate demo`` records in by default; not imported: that module pulls in the planner)
+GATEWAY, DEMO = "gateway", "demo"
+
 
 def _result(side: dict) -> dict:
     res = side.get("result") or {}
     return res if isinstance(res, dict) else {}
 
 
-def summary(sidecar_path: Path) -> dict[str, Any]:
+def summary(sidecar_path: Path, source: str = GATEWAY) -> dict[str, Any]:
     """One recording's summary (see the module docstring); an unreadable sidecar says so in ``error``."""
     name = sidecar_path.stem
-    out: dict[str, Any] = {"name": name, "log": name + LOG_SUFFIX, "sidecar": name + SIDECAR_SUFFIX}
+    out: dict[str, Any] = {"name": name, "log": name + LOG_SUFFIX, "sidecar": name + SIDECAR_SUFFIX,
+                           "source": source, "directory": str(sidecar_path.parent)}
     try:
         side = json.loads(sidecar_path.read_text())
     except (OSError, ValueError) as exc:
@@ -48,25 +56,42 @@ def summary(sidecar_path: Path) -> dict[str, Any]:
 
 
 class Recordings:
-    """The recordings directory (default: the gateway's default, ``$VSGATE_RECORDINGS`` or ``./recordings``)."""
+    """The gateway's recordings directory (default: the gateway's default, ``$VSGATE_RECORDINGS`` or
+    ``./recordings``) and the demo's (default: its ``demo/`` subdirectory), listed together."""
 
-    def __init__(self, directory: str | Path | None = None):
+    def __init__(self, directory: str | Path | None = None, demo_directory: str | Path | None = None):
         self.store = RecordingStore(directory)
+        demo = Path(demo_directory) if demo_directory is not None else self.store.directory / DEMO
+        #: source name -> its store, in the order a name is looked up (the demo's once, where it is the same)
+        self.stores = {GATEWAY: self.store}
+        if demo.resolve() != self.store.directory.resolve():
+            self.stores[DEMO] = RecordingStore(demo)
 
     @property
     def directory(self) -> Path:
         return self.store.directory
 
+    @property
+    def directories(self) -> dict[str, str]:
+        return {source: str(store.directory) for source, store in self.stores.items()}
+
+    def _sidecars(self) -> list[tuple[str, Path]]:
+        """(source, sidecar) of every recording of every source, oldest first (the names start with the UTC
+        start time, so they sort across directories)."""
+        items = [(source, side) for source, store in self.stores.items() for side in store.recordings()]
+        return sorted(items, key=lambda item: item[1].name)
+
     def list(self) -> list[dict]:
-        """Summaries, newest first."""
-        return [summary(p) for p in reversed(self.store.recordings())]
+        """Summaries of both sources, newest first; each says its ``source`` and ``directory``."""
+        return [summary(side, source) for source, side in reversed(self._sidecars())]
 
     def file(self, name: str) -> Path:
-        """The ``.log`` or ``.json`` file called ``name`` in the directory; refuses any other name."""
-        known = {p.name for side in self.store.recordings() for p in (side, side.with_suffix(LOG_SUFFIX))}
-        if name not in known:
-            raise VsgateError(f"no recording file {name!r} in {self.directory}")
-        return self.directory / name
+        """The ``.log`` or ``.json`` file called ``name`` of a listed recording; refuses any other name."""
+        for _source, side in self._sidecars():
+            for path in (side, side.with_suffix(LOG_SUFFIX)):
+                if path.name == name:
+                    return path
+        raise VsgateError(f"no recording file {name!r} in {' or '.join(self.directories.values())}")
 
     def dry_run(self, name: str) -> dict[str, Any]:
         """The replay dry run of recording ``name`` (its stem or its log's file name): duration, bus load and

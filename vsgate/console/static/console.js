@@ -250,10 +250,10 @@ function showPlan(p) {
 // ------------------------------------------------------------------ recordings
 async function refreshRecordings() {
   const data = await api("/api/recordings");
-  $("recordings-dir").textContent = data.directory ? "directory: " + data.directory : "";
+  $("recordings-dir").textContent = Object.entries(data.directories || {}).map(([s, d]) => `${s}: ${d}`).join(", ");
   const q = token ? `?token=${encodeURIComponent(token)}` : "";
   $("recordings-table").tBodies[0].innerHTML = (data.recordings || []).map(r =>
-    `<tr data-name="${esc(r.name)}"><td>${esc(r.start_time || "")}</td><td>${esc(r.label || "")}</td><td>${fmt(r.duration, 3)}</td>` +
+    `<tr data-name="${esc(r.name)}" data-source="${esc(r.source || "")}"><td>${esc(r.source || "")}</td><td>${esc(r.start_time || "")}</td><td>${esc(r.label || "")}</td><td>${fmt(r.duration, 3)}</td>` +
     `<td>${esc(r.result || r.error || "")}</td><td>${r.peak_following_error === null || r.peak_following_error === undefined ? "–" : fmt(r.peak_following_error * 1e3, 4)}</td>` +
     `<td><a href="/api/recordings/${encodeURIComponent(r.log)}${q}" download>log</a> <a href="/api/recordings/${encodeURIComponent(r.sidecar)}${q}" download>sidecar</a></td>` +
     `<td><button class="dry-run" data-name="${esc(r.name)}">dry run</button></td></tr>`).join("");
