@@ -24,7 +24,8 @@ def test_the_import_linter_contract_holds():
     lint = Path(sys.executable).with_name("lint-imports")
     proc = subprocess.run([str(lint)], cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
-    assert "1 kept, 0 broken" in proc.stdout
+    contracts = (ROOT / "pyproject.toml").read_text().count("[[tool.importlinter.contracts]]")
+    assert contracts >= 1 and f"{contracts} kept, 0 broken" in proc.stdout
 
 
 def _strongly_connected(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -82,6 +83,61 @@ def _module_graph() -> dict[str, set[str]]:
 
 def test_no_import_cycle_between_modules():
     assert _strongly_connected(_module_graph()) == []
+
+
+def _modules_on_disk(packages: tuple[str, ...]) -> dict[str, Path]:
+    """Dotted name -> file of every module under the given top-level folders (namespace packages too)."""
+    out = {}
+    for pkg in packages:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            if "__pycache__" in path.parts:
+                continue
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            out[".".join(parts)] = path
+    return out
+
+
+def _imported(name: str, modules: dict[str, Path]) -> str | None:
+    """The module of ``name`` (a module, or an object in one): its longest prefix that is a module."""
+    while name and name not in modules:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def _every_import_graph(packages: tuple[str, ...]) -> dict[str, set[str]]:
+    """Module -> the modules it imports, read with ast: every import, at module level, in functions and
+    under ``if TYPE_CHECKING`` alike (a type-only circle is still a circle for a reader)."""
+    modules = _modules_on_disk(packages)
+    graph: dict[str, set[str]] = {}
+    for module, path in modules.items():
+        package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets |= {_imported(a.name, modules) for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[:len(package.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([node.module] if node.module else []))
+                targets |= {_imported(f"{base}.{a.name}", modules) for a in node.names}
+        # a package's __init__ is where its submodules' parent lives, not a user of them: leave parents out
+        graph[module] = {t for t in targets if t and t != module and not module.startswith(t + ".")}
+    return graph
+
+
+def test_no_import_cycle_in_vsgate_drivers_and_tools_counting_type_only_and_function_imports():
+    cycles = _strongly_connected(_every_import_graph(("vsgate", "drivers", "tools")))
+    assert cycles == [], "import cycles (modules that import each other, also through others): " + repr(cycles)
+
+
+def test_the_ast_import_graph_sees_function_and_type_checking_imports():
+    graph = _every_import_graph(("tools",))
+    assert "tools.bench_copp" in graph["tools.bench_third_order"]  # a module-level import, for reference
+    graph = _every_import_graph(("drivers",))
+    assert "drivers.sim.link" in graph["drivers.sim.supervision"]
 
 
 def test_the_cycle_finder_finds_a_cycle():

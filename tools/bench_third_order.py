@@ -150,7 +150,7 @@ def format_summary(out: dict) -> str:
 
 def main() -> int:
     """Standalone: the planner benchmark's cases at N = 1000, both jerk methods beside COPP."""
-    from tools.bench_planner import GAP_N, build_case, paper_cases, random_joint_cases
+    from tools.bench_cases import GAP_N, build_case, paper_cases, random_joint_cases
 
     out = run([build_case(c) for c in random_joint_cases(5) + paper_cases()], GAP_N)
     print(format_summary(out))

@@ -19,7 +19,7 @@ from __future__ import annotations
 import functools
 import logging
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Callable, Protocol
 
 from canopen import objectdictionary
 from canopen.node.local import LocalNode
@@ -30,8 +30,25 @@ from drivers.cia402_objects import SdoAbortCode
 from drivers.sim.od_access import fallback_value
 from vsgate.errors import RequestError
 
-if TYPE_CHECKING:
-    from drivers.sim.drive import SimDrive
+
+class LinkedDrive(Protocol):
+    """What this module uses of :class:`~drivers.sim.drive.SimDrive` (a protocol, so that this module,
+    which the drive imports, does not import the drive back, not even for type checking)."""
+
+    name: str
+    _lock: object  # a threading.RLock
+    _handling: bool
+
+    def _rx_dropped(self, can_id: int, data: bytes) -> bool: ...
+
+    def _publish(self, update: bool = True) -> None: ...
+
+    def _transmit(self, can_id: int, data: bytes, remote: bool = False) -> None: ...
+
+    def _before_write(self, index: int, subindex: int, value) -> None: ...
+
+    def _after_write(self, index: int, subindex: int, value) -> None: ...
+
 
 logger = logging.getLogger("drivers.sim.drive")
 
@@ -63,7 +80,7 @@ def frame_handler(fn: Callable) -> Callable:
     docstring). ``fn`` returns False (nothing changed), :data:`VALUES_CURRENT` or None (publish)."""
 
     @functools.wraps(fn)
-    def wrapped(self: "SimDrive", can_id: int, data, timestamp: float) -> None:
+    def wrapped(self: LinkedDrive, can_id: int, data, timestamp: float) -> None:
         try:
             with self._lock:
                 if self._rx_dropped(can_id, data):
@@ -84,7 +101,7 @@ def frame_handler(fn: Callable) -> Callable:
 class DriveLink:
     """The network the node's SDO server and EMCY producer send on: the drive's :meth:`_transmit`."""
 
-    def __init__(self, drive: "SimDrive"):
+    def __init__(self, drive: LinkedDrive):
         self._drive = drive
 
     def send_message(self, can_id: int, data, remote: bool = False) -> None:
@@ -114,7 +131,7 @@ class DriveNode(LocalNode):
     """``LocalNode`` whose object dictionary accesses take the drive's lock and whose
     writes are checked before and acted on after they are stored."""
 
-    def __init__(self, node_id: int, object_dictionary, drive: "SimDrive"):
+    def __init__(self, node_id: int, object_dictionary, drive: LinkedDrive):
         self._drive = drive
         super().__init__(node_id, object_dictionary)
         self.sdo = DriveSdoServer(self.sdo.rx_cobid, self.sdo.tx_cobid, self)
