@@ -70,13 +70,16 @@ class GatewayHeartbeat:
 
     MODES = ("tick",)
 
-    def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "tick"):
+    def __init__(self, network: canopen.Network, period: float, clock: Clock, mode: str = "tick",
+                 send_timeout: float | None = None):
+        """``send_timeout``: s the frame may wait for bus buffer space (default one heartbeat period)."""
         if mode not in self.MODES:
             raise ValueError(f"heartbeat mode {mode!r} must be 'tick': the heartbeat is sent by tick() only")
         self.network = network
         self.period = period
         self.clock = clock
         self.mode = mode
+        self.send_timeout = period if send_timeout is None else send_timeout
         self.cob_id = Heartbeat.cob_id(GATEWAY_NODE_ID)
         self.data = bytes([NmtState.OPERATIONAL])
         self._running = False
@@ -99,7 +102,11 @@ class GatewayHeartbeat:
             return
         self._last = now if self._last is None or now - self._last >= 2 * self.period else self._last + self.period
         try:
-            self.network.send_message(self.cob_id, self.data)
+            # not network.send_message: it sends without a timeout, and a bus whose transmit buffer stays
+            # full (a stalled receiver, no ACK, bus-off) would then hold the servo loop's thread for ever
+            message = can.Message(arbitration_id=self.cob_id, data=self.data, is_extended_id=False)
+            with self.network.send_lock:
+                self.network.bus.send(message, self.send_timeout)
             self.sent += 1
         except can.CanError as exc:
             self.errors += 1
@@ -161,7 +168,8 @@ class Cia402Master:
             for node, mapping, name in zip(nodes, profile.drives, profile.joint_names))
         for drive, mapping in zip(self.drives, profile.drives):
             drive.eds_path = Path(mapping.eds or self.eds)  # named in the configuration's messages
-        self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat)
+        self.heartbeat = GatewayHeartbeat(self.network, profile.streaming.heartbeat_period, clock, heartbeat,
+                                          send_timeout=profile.servo_period)  # sent from the servo loop's thread
         self._connected = False
         #: per node, its heartbeat consumer's restart count when it was last configured (see rebooted_nodes)
         self._configured_restarts: dict[int, int] = {}

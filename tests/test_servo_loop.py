@@ -265,19 +265,46 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
     assert rig.run(rig.quintic([0.05] * 6, duration=0.1)).completed
 
 
-def test_bus_send_error_stops_the_arm():
-    """A receiver on the bus stalls (its queue is full): python-can's send times out with CanOperationError, the
-    arm stops. Run in a process of its own (tests/isolated/run_bus_send_error.py): after the rest of the suite,
-    in the same process, the run did not end within 60 s in two full runs while it passes alone every time;
-    the cause is not found yet (see the closing note of the session that isolated it)."""
-    import subprocess
-    import sys
-    from pathlib import Path
+def test_bus_send_error_stops_the_arm(rig):
+    """A receiver on the bus stalls (its queue is full): python-can's send times out with CanOperationError and
+    the arm stops. Every frame the master sends has a timeout (the gateway heartbeat once had none: its send
+    then held the servo loop's thread for ever, which hung this test under load)."""
+    stall = {}
 
-    script = Path(__file__).parent / "isolated" / "run_bus_send_error.py"
-    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(script)],
-                         capture_output=True, text=True, timeout=300, cwd=Path(__file__).parent.parent)
-    assert out.returncode == 0 and "1 passed" in out.stdout, out.stdout[-3000:] + out.stderr[-2000:]
+    def stall_bus():
+        # no clock-driven sends from this thread while stalled: the simulated drives send without a timeout
+        rig.lockstep.ticking = False
+        rig.lockstep.skip.update(rig.loop.node_ids)  # answers are stuck behind the stalled receiver
+        stall["bus"] = can.Bus(interface="virtual", channel=rig.master.bus.channel_id, rx_queue_size=1)
+
+    def release():  # the stalled receiver goes away during the quick stop
+        bus = stall.pop("bus", None)
+        if bus is not None:
+            # Unbounded first, then shut down. Draining and then shutting down raced: a sender that refilled
+            # the one-frame queue between the two, and the next one blocked in put() on it, stayed blocked
+            # for ever once shutdown() had taken the queue off the channel (the simulated drives send without
+            # a timeout), which hung the run when other threads slowed this one down.
+            rx = bus.queue
+            with rx.not_full:
+                rx.maxsize = 0
+                rx.not_full.notify_all()
+            bus.shutdown()
+        rig.lockstep.ticking = True
+
+    rig.lockstep.at(12, stall_bus)
+    rig.lockstep.at(13, release)
+    rig.lockstep.at(14, release)
+    result = rig.run(rig.quintic([0.2] * 6))
+    release()
+    assert result.cause.kind == "bus_error" and "CanOperationError" in result.cause.message
+    assert result.stats.samples_sent == 12
+    assert result.stats.send_errors >= 1
+    for node in rig.loop.node_ids:  # the quick stop reached every drive anyway
+        assert len(rig.latched(node)) == 12
+    rig.lockstep.skip.clear()
+    assert rig.arm.drives[0].wait_until(lambda d: d.state in STOPPED_SIM_STATES, 5.0)
+    for d in rig.arm:
+        assert d.state in STOPPED_SIM_STATES
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the notifier sees the dead bus
