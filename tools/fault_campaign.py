@@ -8,7 +8,9 @@ independent Zenoh client; prints one row per case: runs, PASS/MISS, the measured
 
 Cases (``--case``, repeatable; default all): stop, following_error, flood, bad_inputs, client_gone,
 drives_killed, sigkill, sigstop, bus_killed, drives_restarted, second_master (the last two in
-``tools/fault_cases_bus.py``). Times come from frame timestamps on the bus (the bus
+``tools/fault_cases_bus.py``). ``--model`` (default ``both``) says on which simulated drives the gateway
+SIGKILL / SIGSTOP cases run: the kinematic axes (rows ``sigkill``, ``sigstop``), the twin (rows
+``sigkill (twin)``, ``sigstop (twin)``), or both; the target is the same (issue #19: 208 ms on the twin too). Times come from frame timestamps on the bus (the bus
 server's clock, ``time.time()``) and from Zenoh arrival times, never from the gateway's logs; every case
 also checks that no process of the rig outlives it (planner workers and resource tracker included) and
 that each process still running at the end exits on SIGTERM.
@@ -474,9 +476,9 @@ RUNNERS: dict[str, tuple[Callable, dict]] = {
     "bad_inputs": (case_bad_inputs, {}),
     "client_gone": (case_client_gone, {}),
     "drives_killed": (case_drives_killed, {}),
-    # the drives' own supervision timers run in the simulator's Python tick thread; the twin's physics in the
-    # same process make them fire up to ~25 ms late on this 2-core VM (5 of 20 runs over 208 ms; 20 of 20 within
-    # 205 ms with the kinematic axes): real drives supervise in firmware, so these cases time the kinematic ones
+    # the drives' own supervision timers run in the simulator's Python tick thread; with the twin's physics in the
+    # same process they fired up to ~25 ms late on this 2-core VM (issue #19: 5 of 20 runs over 208 ms); the
+    # default kinematic axes here, the twin with --model twin / both (main), the same target for both
     "sigkill": (case_sigkill, {"sim_args": ("--model", "kinematic")}),
     "sigstop": (case_sigstop, {"sim_args": ("--model", "kinematic")}),
     "bus_killed": (case_bus_killed, {}),
@@ -485,8 +487,20 @@ RUNNERS: dict[str, tuple[Callable, dict]] = {
 }
 
 
-def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> list[CaseResult]:
+#: the cases whose simulated drives ``--model`` chooses (the gateway SIGKILL / SIGSTOP rows)
+MODEL_CASES = ("sigkill", "sigstop")
+TWIN_SUFFIX = " (twin)"
+
+
+def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None,
+        model: str | None = None) -> list[CaseResult]:
+    """``runs`` runs of ``case`` on fresh rigs; ``model`` (``twin`` / ``kinematic``) overrides the case's
+    simulated drives, and ``twin`` names its rows ``CASE (twin)``."""
     fn, kwargs = RUNNERS[case]
+    suffix = ""
+    if model is not None:
+        kwargs = {**kwargs, "sim_args": ("--model", model)}
+        suffix = TWIN_SUFFIX if model == "twin" else ""
     global PROFILE
     results = []
     for i in range(runs):
@@ -502,14 +516,14 @@ def run(case: str, runs: int, log: Callable[[str], None] = lambda s: None) -> li
             if tmp is not None:
                 tmp.cleanup()
         results.append(r)
-        log(f"  {case} run {i + 1}/{runs}: {'PASS' if r.passed else 'MISS'} "
+        log(f"  {case}{suffix} run {i + 1}/{runs}: {'PASS' if r.passed else 'MISS'} "
             + " ".join(f"{k}={v:.1f}" for k, v in r.figures.items()) + ("" if r.passed else f" ({'; '.join(r.notes)})"))
         for name, sub in r.sub.items():
             log(f"    {name}: {'PASS' if sub.passed else 'MISS'} " + " ".join(f"{k}={v:.1f}" for k, v in sub.figures.items())
                 + ("" if sub.passed else f" ({'; '.join(sub.notes)})"))
     subs = list(dict.fromkeys(name for r in results for name in r.sub))
-    return [CaseResult(case, results)] + [CaseResult(name, [r.sub[name] for r in results if name in r.sub])
-                                          for name in subs]
+    return [CaseResult(case + suffix, results)] + [CaseResult(name + suffix, [r.sub[name] for r in results
+                                                                        if name in r.sub]) for name in subs]
 
 
 def summarize(figures: list[float]) -> str:
@@ -545,7 +559,7 @@ def table(results: list[CaseResult]) -> str:
         figs = "; ".join(f"{k} {summarize([r.figures[k] for r in c.runs if k in r.figures])}" for k in names)
         passed = sum(r.passed for r in c.runs)
         rows.append((c.case, str(len(c.runs)), f"{'PASS' if c.passed else 'MISS'} {passed}/{len(c.runs)}",
-                     target_text[c.case], figs))
+                     target_text[c.case.removesuffix(TWIN_SUFFIX)], figs))
     widths = [max(len(r[i]) for r in rows) for i in range(4)]
     lines = ["  ".join(r[i].ljust(widths[i]) for i in range(4)) + "  " + r[4] for r in rows]
     lines.insert(1, "-" * len(lines[0]))
@@ -559,6 +573,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--case", action="append", choices=CASES, help="run only this case (repeatable)")
     ap.add_argument("--runs", type=int, default=None, help="runs of sigkill and sigstop (default 10, --quick 2)")
     ap.add_argument("--quick", action="store_true", help="2 runs of sigkill and sigstop")
+    ap.add_argument("--model", choices=("kinematic", "twin", "both"), default="both",
+                    help="simulated drives of the sigkill / sigstop cases (default both: a row for each)")
     ap.add_argument("--json", metavar="FILE", help="write every run's figures and notes as JSON")
     ap.add_argument("-q", "--quiet", action="store_true", help="only the table")
     args = ap.parse_args(argv)
@@ -568,8 +584,13 @@ def main(argv: list[str] | None = None) -> int:
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
     for case in args.case or CASES:
-        log(f"{case}:")
-        results += run(case, repeated if case in ("sigkill", "sigstop") else 1, log)
+        if case not in MODEL_CASES:
+            log(f"{case}:")
+            results += run(case, 1, log)
+            continue
+        for model in (("kinematic", "twin") if args.model == "both" else (args.model,)):
+            log(f"{case} ({model}):")
+            results += run(case, repeated, log, model)
     print(table(results), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps([{"case": c.case, "passed": c.passed,

@@ -375,8 +375,13 @@ class Rig:
     """One set of fresh processes: bus server, ``vsgate sim-drives``, ``vsgate serve``; plus sniffer and watcher."""
 
     def __init__(self, profile: str = "ur10", *, robot: str = "ur10", plan_processes: int = 1,
-                 sim_args: tuple[str, ...] = (), log_dir: Path | None = None):
+                 sim_args: tuple[str, ...] = (), log_dir: Path | None = None, bus_realtime: bool = True):
         self.profile = profile
+        #: the bus server's threads at SCHED_FIFO (BUS_SERVER_PRIORITY) where the OS allows, as
+        #: ``vsgate sim-drives --serve-bus`` has them: the "bus" between processes stands for hardware, and at
+        #: normal priority on a loaded 2-core host it delivers frames hundreds of ms late (false faults)
+        self.bus_realtime = bus_realtime
+        self.bus_note = ""
         self.robot = robot
         self.plan_processes = plan_processes
         self.sim_args = sim_args
@@ -430,6 +435,10 @@ class Rig:
     def start_bus(self) -> None:
         self.bus = RemoteBusServer(channel=self.channel, port=self.bus_port).start()
         self._remember(self.bus.process.pid, "bus server")
+        if self.bus_realtime:
+            from drivers.realtime import BUS_SERVER_PRIORITY, process_realtime
+
+            self.bus_note = process_realtime(self.bus.process.pid, BUS_SERVER_PRIORITY)
 
     def start_sim(self) -> None:
         self.sim = Proc("sim-drives", [sys.executable, "-m", "vsgate.cli", "sim-drives", "--profile", self.profile,
