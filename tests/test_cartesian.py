@@ -253,7 +253,7 @@ def test_bad_line_arguments(paper, kwargs, match):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(radius=0.0), r"radius: must be > 0"),
+    (dict(radius=0.0), r"radius: must be ≥ 1e-06 m"),
     (dict(radius=0.05, normal=(0, 0, 0)), r"normal: must be a non-zero"),
     (dict(radius=0.05, sweep=0.0), r"sweep: must be non-zero"),
 ])

@@ -42,7 +42,7 @@ BAD = [
     ({"kind": "joint", "target": [0, 0, 9.0, 0, 0, 0]}, r"path\.moves\[1\]\.target\[2\]: 9 rad outside joint 3"),
     ({"kind": "joint", "waypoints": [A, [0, 0, 0, 0, 0, 7.0]]},
      r"path\.moves\[1\]\.waypoints\[1\]\[5\]: 7 rad outside joint 6"),
-    ({"kind": "joint", "target": B, "blend": -0.1}, r"path\.moves\[1\]\.blend: must be ≥ 0 rad"),
+    ({"kind": "joint", "target": B, "blend": -0.1}, r"path\.moves\[1\]\.blend: must be 0 \(an exact stop\) or at least 1e-06 rad"),
     ({"kind": "joint", "target": B, "speed": 1}, r"path\.moves\[1\]\.speed: unknown field"),
     ({"kind": "joint", "target": B, "limits": {"velocity_scale": 1.5}},
      r"path\.moves\[1\]\.limits\.velocity_scale: must be in \(0, 1\]"),

@@ -40,6 +40,15 @@ class InfeasibleError(VsgateError):
     exit_code = 5
 
 
+class SolverError(VsgateError):
+    """A numerical solver gave no answer (e.g. HiGHS ended with status Unknown or an iteration limit): the
+    request may well be feasible; the message names the solver, its status and what to change. Not
+    an ``InfeasibleError``: nothing was shown to be impossible."""
+
+    code = "solver_failed"
+    exit_code = 17
+
+
 class StuckError(InfeasibleError):
     """A violated segment inequality that lowering either end cannot fix (segment index, point-row index);
     the sinking algorithm turns it into a message naming s, the joint and the limit."""

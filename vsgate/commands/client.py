@@ -48,6 +48,7 @@ EPILOG = """exit codes:
   11  unknown plan id (unknown_plan)              12 busy: the gateway's queue is full, retry (busy)
   13  the gateway is shutting down (shutting_down)
   14  the planner timed out (timeout)             15 internal error of the gateway (internal)
+  17  a solver of the planner gave no answer (solver_failed; not infeasibility)
   130 interrupted (Ctrl-C)                        141 output pipe closed (e.g. | head)"""
 
 #: what vsgate.cli passes to the subparser

@@ -28,7 +28,7 @@ from vsgate.gateway.protocol import Keys, to_json_bytes
 GATEWAY_EXIT_CODES: dict[str, int] = {
     "bad_request": 2, "too_large": 2, "bad_profile": 3, "bad_path": 4, "infeasible": 5, "drive_fault": 6,
     "refused": 7, "bad_config": 8, "unavailable": 9, "other_master": 10, "unknown_plan": 11, "busy": 12,
-    "shutting_down": 13, "timeout": 14, "internal": 15,
+    "shutting_down": 13, "timeout": 14, "internal": 15, "solver_failed": 17,
 }
 
 

@@ -34,6 +34,7 @@ from vsgate.errors import PathError
 from vsgate.planner.ik import IKOptions, ToolKinematics
 from vsgate.planner.orientation import FixedOrientation
 from vsgate.planner.paths import Path, quintic_eval as _quintic_eval
+from vsgate.planner.shortest import MIN_CARTESIAN_LENGTH, short_arc, short_line
 from vsgate.profile import Profile
 
 #: fewest IK samples on any Cartesian path
@@ -272,8 +273,8 @@ class LinePath(CartesianPath):
         self.start = _finite_vector(start, 3, "start", "m")
         self.end = _finite_vector(end, 3, "end", "m")
         self.length = float(np.linalg.norm(self.end - self.start))
-        if self.length < 1e-6:
-            raise PathError(f"line start and end coincide ({_fmt_point(self.start)}): length {self.length:.3g} m")
+        if short_line(self.length):  # the validator's limit (vsgate.planner.shortest)
+            raise PathError(f"line start and end coincide ({_fmt_point(self.start)}): {short_line(self.length)}")
         self.direction = (self.end - self.start) / self.length
         super().__init__(profile, orientation, seed, **kwargs)
 
@@ -296,16 +297,16 @@ class CirclePath(CartesianPath):
                  start_angle: float = 0.0, sweep: float = 2 * math.pi, orientation=None, seed=None, **kwargs):
         self.center = _finite_vector(center, 3, "center", "m")
         self.radius = float(_finite_vector([radius], 1, "radius", "m")[0])
-        if not self.radius > 1e-6:
-            raise PathError(f"radius: must be > 0 m, got {radius!r}")
+        if not self.radius >= MIN_CARTESIAN_LENGTH:  # the validator's limits (vsgate.planner.shortest)
+            raise PathError(f"radius: {short_arc(self.radius, 1.0)[1]}")
         n = _finite_vector(normal, 3, "normal", "direction")
         if np.linalg.norm(n) < 1e-9:
             raise PathError(f"normal: must be a non-zero vector, got {n.tolist()}")
         self.normal = n / np.linalg.norm(n)
         self.start_angle = float(_finite_vector([start_angle], 1, "start_angle", "rad")[0])
         self.sweep = float(_finite_vector([sweep], 1, "sweep", "rad")[0])
-        if abs(self.sweep) < 1e-9:
-            raise PathError(f"sweep: must be non-zero (rad), got {sweep!r}")
+        if short_arc(self.radius, self.sweep):
+            raise PathError("{}: {}".format(*short_arc(self.radius, self.sweep)))
         ref = np.array([1.0, 0.0, 0.0])
         u = ref - (ref @ self.normal) * self.normal
         if np.linalg.norm(u) < 1e-6:

@@ -67,13 +67,36 @@ def unit_quaternion(v: Any, where: str) -> list[float]:
     return q
 
 
+def distinct(values: list[float]) -> list[str]:
+    """``values`` printed with as few significant digits (6 … 17) as tell them apart: a value 1 ulp past a
+    limit must not print as the limit."""
+    for digits in range(6, 18):
+        out = [f"{v:.{digits}g}" for v in values]
+        if len(set(out)) == len(set(values)):
+            return out
+    return [repr(v) for v in values]
+
+
+def outside_limits(x: float, lo: float, hi: float, joint: int, name: str) -> str:
+    """The message for joint position x (rad) outside [lo, hi] of joint index ``joint`` (named ``name``):
+    value and limits printed so they differ, and the excess (value − limit)."""
+    sx, slo, shi = distinct([x, lo, hi])
+    side, excess = ("lower", lo - x) if x < lo else ("upper", x - hi)
+    return (f"{sx} rad outside joint {joint + 1} ({name}) limits [{slo}, {shi}]: "
+            f"{'below' if side == 'lower' else 'above'} the {side} limit by {excess:.3g} rad")
+
+
+def check_position(x: float, profile, joint: int, where: str) -> None:
+    """Fail at ``where`` unless joint position x (rad) is inside the profile's limits of joint index ``joint``."""
+    lo, hi = (float(v) for v in profile.position_limits[joint])
+    if not lo <= x <= hi:
+        fail(where, outside_limits(x, lo, hi, joint, profile.joint_names[joint]))
+
+
 def joint_vector(v: Any, profile, dof: int | None, where: str) -> list[float]:
     """A joint configuration (rad); with a profile, inside its position limits."""
     out = vector(v, dof, where)
     if profile is not None:
-        lim = profile.position_limits
         for j, x in enumerate(out):
-            if not lim[j, 0] <= x <= lim[j, 1]:
-                fail(f"{where}[{j}]", f"{x:.6g} rad outside joint {j + 1} ({profile.joint_names[j]}) "
-                     f"limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]")
+            check_position(x, profile, j, f"{where}[{j}]")
     return out

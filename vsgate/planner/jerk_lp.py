@@ -76,8 +76,12 @@ class HighsLp:
         """The optimal z; InfeasibleError unless HiGHS reports an optimum."""
         self.highs.run()
         status = self.highs.getModelStatus()
-        if status != _hc.HighsModelStatus.kOptimal:
-            raise InfeasibleError(f"jerk-limited profile: the LP failed ({self.highs.modelStatusToString(status)})")
+        if status != _hc.HighsModelStatus.kOptimal:  # only kInfeasible shows there is no profile; else HiGHS gave up
+            from vsgate.errors import SolverError
+            error = InfeasibleError if status == _hc.HighsModelStatus.kInfeasible else SolverError
+            raise error(f"jerk-limited profile: the LP solver HiGHS ended with status "
+                        f"{self.highs.modelStatusToString(status)}" + ("" if error is InfeasibleError else
+                        " (not a proof that no profile exists; another grid size may solve)"))
         return np.array(self.highs.getSolution().col_value)
 
     def basis(self):

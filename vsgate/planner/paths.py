@@ -16,6 +16,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from vsgate.errors import PathError
+from vsgate.planner.shortest import MIN_WAYPOINT_STEP
 
 try:  # q, q', q'' of a path's pieces in one C call (the planner's kernel extension; numpy/scipy without it)
     from vsgate.planner import _vskernel
@@ -91,8 +92,9 @@ class JointSplinePath(Path):
             raise PathError(f"waypoints[{k}][{j}] is not a finite number")
         seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
         for k, d in enumerate(seg):
-            if d < 1e-9:
-                raise PathError(f"waypoints[{k + 1}] duplicates waypoints[{k}] (distance {d:.3g} rad)")
+            if not d >= MIN_WAYPOINT_STEP:  # the validator's limit (vsgate.planner.shortest)
+                raise PathError(f"waypoints[{k + 1}] duplicates waypoints[{k}] (distance {d:.3g} rad; at least "
+                                f"{MIN_WAYPOINT_STEP:g} rad apart)")
         self.waypoints = wp
         self.knots = np.concatenate([[0.0], np.cumsum(seg)])
         self.dof = wp.shape[1]

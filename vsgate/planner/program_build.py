@@ -29,9 +29,10 @@ from vsgate.planner.ik import ToolKinematics
 from vsgate.planner.orientation import FixedOrientation, SlerpOrientation
 from vsgate.planner.paths import JointSplinePath, position_limit_excursion
 from vsgate.planner.program import Piece, ProgramPath, SubPath
+from vsgate.planner.shortest import MIN_CARTESIAN_LENGTH
 
-#: a move shorter than this (m or rad) is a zero-length move
-MIN_LENGTH = 1e-6
+#: a move shorter than this (m or rad) is a zero-length move (m: the paths' own limit, ``vsgate.planner.shortest``)
+MIN_LENGTH = MIN_CARTESIAN_LENGTH
 #: grid segments of a blend, as a fraction of the request's per-move grid (at least MIN_BLEND_GRID)
 BLEND_GRID_SHARE = 0.25
 MIN_BLEND_GRID = 8

@@ -26,6 +26,7 @@ from typing import Any
 
 from vsgate.planner.fields import (LIMIT_FIELDS, check_fields, fail, joint_vector, limit_scales, number,
                                    unit_quaternion, vector)
+from vsgate.planner.shortest import MIN_BLEND
 
 MAX_MOVES = 1000
 COMMON_MOVE_FIELDS = {"kind", "blend", "limits"}
@@ -77,9 +78,10 @@ def _parse_move(m: Any, profile, dof: int, scales: dict, where: str) -> dict:
     if "orientation" in m:
         out["orientation"] = unit_quaternion(m["orientation"], f"{where}.orientation")
     blend = number(m.get("blend", 0.0), f"{where}.blend")
-    if blend < 0:
+    if blend != 0 and not blend >= MIN_BLEND:
         unit = "rad" if kind == "joint" else "m"
-        fail(f"{where}.blend", f"must be ≥ 0 {unit} (0: exact stop), got {blend}")
+        fail(f"{where}.blend", f"must be 0 (an exact stop) or at least {MIN_BLEND:g} {unit} (a smaller blend "
+             f"passes the corner at almost no speed), got {blend:g}")
     out["blend"] = blend
     out["limits"] = limit_scales(m.get("limits", {}), f"{where}.limits", scales)
     return out

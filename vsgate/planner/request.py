@@ -14,7 +14,7 @@ Schema (see README.md for examples)::
                "start_angle": 0.0, "sweep": 6.283}                     # rad
             # line/circle also take "orientation": [x, y, z, w] and "seed": [6 × rad]
             | {"kind": "program", "start": [6 × rad], "moves": [...]}  # see vsgate.planner.program_request
-      "grid": 1000,                                  # segments, 2 … 100000
+      "grid": 1000,                                  # segments, 2 … 100000 (3 … 60000 with jerk limits)
       "limits": {"velocity_scale": 1.0, "acceleration_scale": 1.0, "torque_scale": 1.0, "jerk_scale": 1.0},
       "servo_period": 0.004,                         # s, default from the profile
       "friction": true,                              # use the profile's friction model
@@ -34,12 +34,21 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from vsgate.errors import RequestError
-from vsgate.planner.fields import LIMIT_FIELDS, check_fields, fail, jsonable, limit_scales, number, vector
+from vsgate.planner.fields import (LIMIT_FIELDS, check_fields, check_position, fail, jsonable, limit_scales, number,
+                                   vector)
 from vsgate.planner.program_request import PROGRAM_FIELDS, parse_program
+from vsgate.planner.shortest import MIN_CARTESIAN_LENGTH, MIN_WAYPOINT_STEP, short_arc, short_line, waypoint_step
 from vsgate.planner.sinking import VsOptions
 from vsgate.planner.spacing import SPACINGS
 
-MAX_GRID = 100_000
+#: grid segments of a request (per move of a program): the schema's and the validator's range
+MIN_GRID, MAX_GRID = 2, 100_000
+#: with jerk limits (the third-order stage) the grid must have at least this many segments: the stage's
+#: continuity rows join interior segments, and 2 segments leave none (``vsgate.planner.jerk.ThirdOrder``)
+MIN_JERK_GRID = 3
+#: and at most this many: the largest grid the third-order stage is known to plan within 60 s (issue 20:
+#: 60000 in 6.2 s; 100000 took 149 s and gave no profile). Raise it with the stage (its owner's to measure).
+MAX_JERK_GRID = 60_000
 TOP_FIELDS = {"profile", "path", "grid", "limits", "servo_period", "friction", "method", "label", "return_samples",
               "override"}
 PATH_FIELDS = {
@@ -125,8 +134,10 @@ def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
     grid = d.get("grid", 1000)
     if isinstance(grid, bool) or not isinstance(grid, int):
         _fail("grid", f"must be an integer number of segments, got {grid!r}")
-    if not 2 <= grid <= MAX_GRID:
-        _fail("grid", f"must be in [2, {MAX_GRID}], got {grid}")
+    if not MIN_GRID <= grid <= MAX_GRID:
+        _fail("grid", f"must be in [{MIN_GRID}, {MAX_GRID}], got {grid}")
+    if profile is not None:
+        check_jerk_grid(grid, profile)
 
     period = d.get("servo_period")
     if period is not None:
@@ -150,6 +161,24 @@ def parse_request(payload: str | bytes | dict, profile=None) -> PlanRequest:
     return PlanRequest(profile=d["profile"], path=path, grid=grid, servo_period=period, friction=friction,
                        override=override, method=_parse_method(d.get("method", {})), label=label, return_samples=return_samples,
                        **scales)
+
+
+def third_order(profile) -> bool:
+    """Whether plans on ``profile`` go through the third-order stage (it has jerk limits)."""
+    return getattr(profile, "jerk_limits", None) is not None
+
+
+def check_jerk_grid(grid: int, profile) -> None:
+    """The grid range of the third-order stage (``MIN_JERK_GRID`` … ``MAX_JERK_GRID``), as a request error."""
+    if not third_order(profile):
+        return
+    if grid < MIN_JERK_GRID:
+        _fail("grid", f"{grid} segments: plans on profile {profile.name} are jerk-limited (it has jerk limits), "
+              f"which needs a grid of at least {MIN_JERK_GRID} segments; use \"grid\": {MIN_JERK_GRID} or more")
+    if grid > MAX_JERK_GRID:
+        _fail("grid", f"{grid} segments: plans on profile {profile.name} are jerk-limited (it has jerk limits), "
+              f"and the third-order stage plans at most {MAX_JERK_GRID} segments (within 60 s); "
+              f"use \"grid\": {MAX_JERK_GRID} or less")
 
 
 def _parse_method(m: Any) -> VsOptions:
@@ -198,15 +227,14 @@ def _parse_path(p: Any, profile, scales: dict[str, float]) -> dict:
         n = dof if dof is not None else (len(wps[0]) if isinstance(wps[0], list) else None)
         out["waypoints"] = [_vector(w, n, f"path.waypoints[{k}]") for k, w in enumerate(wps)]
         if profile is not None:
-            lim = profile.position_limits
             for k, w in enumerate(out["waypoints"]):
                 for j, v in enumerate(w):
-                    if not lim[j, 0] <= v <= lim[j, 1]:
-                        _fail(f"path.waypoints[{k}][{j}]", f"{v:.6g} rad outside joint {j + 1} "
-                              f"({profile.joint_names[j]}) limits [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}]")
+                    check_position(v, profile, j, f"path.waypoints[{k}][{j}]")
         for k in range(1, len(out["waypoints"])):
-            if max(abs(a - b) for a, b in zip(out["waypoints"][k], out["waypoints"][k - 1])) < 1e-9:
-                _fail(f"path.waypoints[{k}]", f"duplicates waypoints[{k - 1}] (consecutive waypoints must differ)")
+            step = waypoint_step(out["waypoints"][k - 1], out["waypoints"][k])
+            if not step >= MIN_WAYPOINT_STEP:
+                _fail(f"path.waypoints[{k}]", f"duplicates waypoints[{k - 1}] (distance {step:.3g} rad; consecutive "
+                      f"waypoints must be at least {MIN_WAYPOINT_STEP:g} rad apart)")
         return out
     vec_fields = {"line": ("start", "end"), "circle": ("center",)}[kind]
     for f in vec_fields:
@@ -214,21 +242,23 @@ def _parse_path(p: Any, profile, scales: dict[str, float]) -> dict:
             _fail(f"path.{f}", "missing")
         out[f] = _vector(p[f], 3, f"path.{f}")
     if kind == "line":
-        if math.dist(out["start"], out["end"]) < 1e-9:
-            _fail("path.end", "equals path.start (a line needs two distinct points)")
+        why = short_line(math.dist(out["start"], out["end"]))
+        if why:
+            _fail("path.end", f"too close to path.start: {why}")
     else:
         if "radius" not in p:
             _fail("path.radius", "missing")
         out["radius"] = _number(p["radius"], "path.radius")
-        if out["radius"] <= 0:
-            _fail("path.radius", f"must be > 0 m, got {out['radius']}")
+        if not out["radius"] >= MIN_CARTESIAN_LENGTH:
+            _fail("path.radius", short_arc(out["radius"], 1.0)[1])
         out["normal"] = _vector(p.get("normal", [0.0, 0.0, 1.0]), 3, "path.normal")
         if math.hypot(*out["normal"]) < 1e-9:
             _fail("path.normal", "must be a non-zero vector")
         out["start_angle"] = _number(p.get("start_angle", 0.0), "path.start_angle")
         out["sweep"] = _number(p.get("sweep", 2 * math.pi), "path.sweep")
-        if abs(out["sweep"]) < 1e-9:
-            _fail("path.sweep", "must be non-zero (rad)")
+        why = short_arc(out["radius"], out["sweep"])
+        if why:
+            _fail(f"path.{why[0]}", why[1])
     if "orientation" in p:
         out["orientation"] = _vector(p["orientation"], 4, "path.orientation")
         if abs(math.hypot(*out["orientation"]) - 1.0) > 1e-6:

@@ -8,6 +8,8 @@ geometry (zero-length moves, blend room, reachability) are the validator's and t
 from __future__ import annotations
 
 from vsgate.planner.program_request import MAX_MOVES
+from vsgate.planner.request import MAX_GRID, MAX_JERK_GRID, MIN_GRID, MIN_JERK_GRID
+from vsgate.planner.shortest import MIN_BLEND, MIN_CARTESIAN_LENGTH
 
 SCHEMA_ID = "https://vsgate.invalid/schema/plan-request.json"
 
@@ -53,15 +55,15 @@ def _paths() -> list[dict]:
                     "C2 cubic spline through ≥ 2 joint configurations")
     line = _object({"kind": _kind("line"), "start": VEC3, "end": VEC3, **CARTESIAN_EXTRAS}, ("kind", "start", "end"),
                    "straight tool-point line, orientation fixed")
-    circle = _object({"kind": _kind("circle"), "center": VEC3, "radius": _num("m", exclusiveMinimum=0),
+    circle = _object({"kind": _kind("circle"), "center": VEC3, "radius": _num("m", minimum=MIN_CARTESIAN_LENGTH),
                       "normal": VEC3, "start_angle": _num("rad"), "sweep": _num("rad, non-zero"),
                       **CARTESIAN_EXTRAS}, ("kind", "center", "radius"), "circular arc of the tool point")
     return [joint, line, circle, _program()]
 
 
 def _moves() -> list[dict]:
-    common = {"blend": _num("radius at the move's end (m for linear/circular, rad for joint; 0: exact stop)",
-                            minimum=0), "limits": LIMITS}
+    common = {"blend": _num(f"radius at the move's end (m for linear/circular, rad for joint; 0: exact stop, else "
+                            f"≥ {MIN_BLEND:g})", anyOf=[{"const": 0}, {"minimum": MIN_BLEND}]), "limits": LIMITS}
     joint = _object({"kind": _kind("joint"), "target": JOINTS,
                      "waypoints": _array(JOINTS, description="the last one is the move's end", minItems=1),
                      **common}, ("kind",), "to a configuration, or through waypoints",
@@ -103,8 +105,9 @@ def request_schema() -> dict:
     top = _object({
         "profile": {"type": "string", "minLength": 1, "description": "profile name or path to a profile YAML"},
         "path": {"oneOf": _paths()},
-        "grid": {"type": "integer", "minimum": 2, "maximum": 100_000,
-                 "description": "grid segments (per move of a program)"},
+        "grid": {"type": "integer", "minimum": MIN_GRID, "maximum": MAX_GRID,
+                 "description": f"grid segments (per move of a program); on a profile with jerk limits "
+                                f"{MIN_JERK_GRID} … {MAX_JERK_GRID} (the validator checks it with the profile)"},
         "limits": LIMITS,
         "servo_period": {"type": ["number", "null"], "minimum": 1e-4, "maximum": 0.1, "description": "s"},
         "friction": {"type": "boolean"},
