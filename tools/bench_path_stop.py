@@ -14,7 +14,11 @@ instants, and ``--clients`` client processes planning at full rate meanwhile (ea
   measured from the request (``s_stop`` − ``s_request``: the state of the sample the loop had sent when the
   request came) against the minimum the limits allow from that state
   (:func:`vsgate.planner.retime.reference_stopping_distance`, computed here from the leg's own plan).
-- overrides 100 % → 10 % → 100 % in long moves: the cycle in which each took effect (reply ``start_cycle``).
+- overrides 100 % → 10 % → 100 % in long moves: the cycle in which each took effect, from the reply's
+  ``effect_cycle``: the loop's sample counter at the request against the first setpoint that differs from the
+  samples the loop would have sent without the override (1 = the next cycle), and how the first part was made
+  (``stop table``: a slower override's first part is the stop from the table, taken by the loop thread;
+  ``computed``: by the re-timing process).
 
 Printed: every stop and override, then the target's verdicts. Wall-clock figures come from the replies and
 this machine; nothing here is a test.
@@ -158,7 +162,9 @@ class Bench:
         time.sleep(0.3)
         up = self.w.query("override", {"factor": 1.0}, timeout=60)
         end = self.wait_end(accepted["execution_id"], 120)
-        return {"down": down.get("start_cycle"), "up": up.get("start_cycle"),
+        return {"down": down.get("effect_cycle", down.get("start_cycle")),
+                "up": up.get("effect_cycle", up.get("start_cycle")),
+                "down_first": down.get("first_part_kind", "computed"), "up_first": up.get("first_part_kind", "computed"),
                 "end": None if end is None else end.get("event")}
 
 
@@ -246,6 +252,8 @@ def campaign(args) -> dict:
 
     rng = random.Random(args.seed)
     n_long, n_approach, n_program = (4, 2, 2) if args.quick else (10, 5, 5)
+    if args.overrides_only:
+        n_long = n_approach = n_program = 0
     out = {"stops": [], "overrides": [], "plans": 0}
     with (InprocRig() if args.inproc else ProcRig("ur10", robot="ur10", plan_processes=1,
                                                   sim_args=("--model", "kinematic"))) as rig:
@@ -283,7 +291,7 @@ def campaign(args) -> dict:
                                                     f"{result['minimum']:.5f} ({result['excess'] * 100:+.2f} %)"
                                                     if "distance" in result else f" ({result.get('message')})"),
                       flush=True)
-            for _ in range(2 if args.quick else 3):
+            for _ in range(args.overrides or (2 if args.quick else 3)):
                 q = bench.q()
                 target = far_target(home, sign) if np.max(np.abs(q - home)) < 0.3 else home
                 sign = -sign
@@ -294,8 +302,8 @@ def campaign(args) -> dict:
                     ov = {"down": None, "up": None, "end": str(exc)}
                     bench.recover()
                 out["overrides"].append(ov)
-                print(f"  override 100 % -> 10 % -> 100 %: took effect in cycles {ov['down']} and {ov['up']}; "
-                      f"end {ov['end']}", flush=True)
+                print(f"  override 100 % -> 10 % -> 100 %: took effect in cycles {ov['down']} "
+                      f"({ov.get('down_first')}) and {ov['up']} ({ov.get('up_first')}); end {ov['end']}", flush=True)
         finally:
             stop.set()
             out["plans"] = counter.value
@@ -313,6 +321,8 @@ def main(argv=None) -> int:
     parser.add_argument("--clients", type=int, default=8, help="client processes planning at full rate")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--json", help="write the figures here too")
+    parser.add_argument("--overrides", type=int, default=0, help="overrides (default 3, --quick 2)")
+    parser.add_argument("--overrides-only", action="store_true", help="no stops, only the overrides")
     parser.add_argument("--inproc", action="store_true",
                         help="gateway and simulated drives in this process (a host too loaded for three processes)")
     args = parser.parse_args(argv)
@@ -339,7 +349,11 @@ def main(argv=None) -> int:
           f"request: worst {worst * 100:+.2f} % over {len(excess)} path stops")
     ov = [c for o in out["overrides"] for c in (o["down"], o["up"])]
     print(f"  {'PASS' if ov and all(c is not None and c <= 3 for c in ov) else 'MISS'}  override took effect within "
-          f"3 cycles: {ov}; ends {[o['end'] for o in out['overrides']]}")
+          f"3 cycles (first changed setpoint after the request, loop cycles): {ov}; ends "
+          f"{[o['end'] for o in out['overrides']]}")
+    for kind, key in (("slower (100 % -> 10 %)", "down"), ("faster (10 % -> 100 %)", "up")):
+        cs = [o[key] for o in out["overrides"]]
+        print(f"        {kind}: {cs}, first parts {[o.get(key + '_first') for o in out['overrides']]}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2, default=float))
     return 0

@@ -101,6 +101,9 @@ class Tracked:
     picked: Entry | None = None
     t_request: float = 0.0
     t_pick: float = 0.0
+    #: (the run's samples, the Entry) of an override's first part taken from the stop table: while those samples
+    #: run, the motion is on that stop already, and a path stop keeps it
+    override_stop: tuple | None = None
 
 
 class PathControl:
@@ -255,7 +258,7 @@ class PathControl:
             if run.done or tracked.stop_req is not None:
                 return tracked.stop_req is not None
             old = run.splice_request
-            if old is not None and old.pick is None:  # an override's part: the stop comes first
+            if old is not None:  # an override's part: the stop comes first
                 old.reason = "a stop along the path came first"
                 old.done.set()
             tracked.stopping, tracked.stop_req = True, req
@@ -271,6 +274,12 @@ class PathControl:
             tracked.verdict = None
             return None
         entry, why = tracked.table.lookup(run)
+        if entry is None and tracked.override_stop is not None and tracked.override_stop[0] is run.prepared:
+            entry = on_stop(run, tracked.override_stop[1])  # an override's first part: on that stop already
+            req.after, req.prepared = entry.after, run.prepared
+            tracked.picked, tracked.verdict = entry, True
+            self.motion.mark_path_stop(tracked.execution_id, entry.s_stop)
+            return True
         if entry is None:
             req.reason = f"quick stop instead of a path stop: {why}"
             tracked.verdict = False
@@ -429,6 +438,16 @@ class PathControl:
         if abs(factor - leg.planned_factor) < 1e-12 or leg.key is None:
             return leg.samples
         return self.retimers.from_rest(leg.key, factor)
+
+
+def on_stop(run, entry: Entry) -> Entry:
+    """The rest of the stop ``entry`` (spliced in already) from the sample ``run`` sent last."""
+    k = max(run.sample, entry.after)
+    prepared = run.prepared
+    size = len(prepared.payloads) // prepared.n_samples
+    rest = prepared.trajectory.window(k + 1, prepared.n_samples)
+    return Entry(prepared, k, entry.leg, rest, prepared.counts[k + 1:], prepared.payloads[(k + 1) * size:],
+                 float(prepared.trajectory.s[k]), entry.s_stop)
 
 
 _join = join_samples

@@ -26,6 +26,7 @@ import numpy as np
 from vsgate.errors import VsgateError
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.streaming.motion_run import SpliceRequest
+from vsgate.gateway.stop_table import join
 from vsgate.streaming.prepared import splice_motion
 
 #: s of the first part before its stop along the path
@@ -51,18 +52,80 @@ class OverrideSplicer:
         self.busy = threading.Event()
 
     def run(self, tracked, run, factor: float) -> dict:
+        requested, before = run.sample, run.prepared  # what the loop had sent and would send when it came
         with self._lock:
-            self.busy.set()
-            try:
-                first = self._first(tracked, run, factor)
-            finally:
-                self.busy.clear()
+            first = self._first_from_table(tracked, run, factor, requested) if self.slower(tracked, run, factor) \
+                else None
+            if first is None:
+                self.busy.set()
+                try:
+                    first = self._first(tracked, run, factor)
+                finally:
+                    self.busy.clear()
             tracked.factor = factor
             info = {k: v for k, v in first.items() if k != "part"}
+            info["effect_cycle"] = first_change(before.counts, run.prepared.counts, requested)
             info.update(self._rest(tracked, run, factor, first))
         return info
 
     # ------------------------------------------------------------------ 1. the first part
+    def slower(self, tracked, run, factor: float) -> bool:
+        """True when the sample sent last is faster than ``factor`` × the time-optimal speed there: the override
+        starts as the stop along the path does (the minimum admissible s̈), so its first part is that stop."""
+        k = max(run.sample, 0)
+        traj = run.prepared.trajectory
+        leg = tracked.legs[leg_at(tracked.legs, k)]
+        return float(traj.sd[k]) > factor * nominal_sd(leg, float(traj.s[k])) * (1.0 + 1e-6)
+
+    def _first_from_table(self, tracked, run, factor: float, requested: int) -> dict | None:
+        """The first part of a slower override: the stop from the stop table, spliced by the loop thread at the
+        start of the next cycle (a :class:`SpliceRequest` with a ``pick``, as a path stop); None when the table
+        has no stop at hand for that sample (then the first part is computed)."""
+        c = self.control
+        req = SpliceRequest(-1, None)
+        box: dict = {}
+        req.pick = lambda r: self._pick(tracked, req, r, box)
+        t0 = time.perf_counter()
+        req = self._hand(tracked, run, req)
+        if not req.accepted:
+            return None
+        entry = box["entry"]
+        tracked.override_stop = (req.prepared, entry)
+        leg = tracked.legs[entry.leg]
+        part = entry.rest
+        short = entry.leg < len(tracked.legs) - 1 or entry.s_stop < float(leg.samples.s[-1])
+        leg.length = entry.after - leg.first + 1 + part.n_samples
+        for lg in tracked.legs[entry.leg + 1:]:
+            lg.first, lg.length = leg.last + 1, 0
+        # the rest from the last sample of the stop still at or above the new speed: the same motion as one
+        # re-timing at the factor from the request (both decelerate at the minimum admissible s̈ until then)
+        below = np.nonzero(part.sd < factor * nominal_sd(leg, part.s) * (1.0 - 1e-9))[0]
+        meets = int(below[0]) if below.size else part.n_samples
+        return {"leg": entry.leg, "from_sample": entry.after, "start_cycle": entry.after - requested + 1,
+                "compute_ms": (time.perf_counter() - t0) * 1e3, "attempts": 1, "s_start": entry.s_start,
+                "first_part": part.n_samples, "first_part_kind": "stop table", "part": part, "short": short,
+                "rest_at": max(1, meets)}
+
+    def _pick(self, tracked, req: SpliceRequest, run, box: dict) -> bool | None:
+        """The loop thread, at the start of a cycle: the stop from the sample sent last, from the table (None:
+        not at hand, nothing changes; never a quick stop for an override)."""
+        if tracked.stopping:
+            req.reason = "a stop along the path came first"
+            return None
+        if run.last_sample_sent:
+            req.reason = "the motion is at its end"
+            return None
+        entry, why = tracked.table.lookup(run)
+        if entry is None:
+            req.reason = why
+            return None
+        req.after, req.prepared = entry.after, join(run.prepared, entry)
+        box["entry"] = entry
+        leg = tracked.legs[entry.leg]
+        if entry.leg < len(tracked.legs) - 1 or entry.s_stop < float(leg.samples.s[-1]):
+            self.control.motion.mark_path_stop(tracked.execution_id, entry.s_stop)  # should the rest come late
+        return True
+
     def _first(self, tracked, run, factor: float) -> dict:
         c = self.control
         period = c.period
@@ -116,7 +179,8 @@ class OverrideSplicer:
         reason = ""
         for attempt in range(6):
             lead = max(2, math.ceil(1.5 * self.rest_estimate / period) + 1)
-            a2 = min(max(after + min(samples_half(part), part.n_samples), run.sample + lead), last)
+            a2 = min(max(after + min(first.get("rest_at") or samples_half(part), part.n_samples),
+                         run.sample + lead), last)
             if tracked.stopping:
                 return {"rest": "a stop along the path came first", "s_stop": float(part.s[-1])}
             if run.done or run.sample >= last:
@@ -153,8 +217,11 @@ class OverrideSplicer:
     def _submit(self, tracked, run, after: int, tail) -> SpliceRequest:
         """Hand ``tail`` after sample ``after`` to the loop (checked like a motion first), unless a stop along
         the path came first; returns once the loop answered."""
-        loop = self.control.motion.loop
         req = SpliceRequest(after, splice_motion(run.prepared, after, tail, self.control.profile))
+        return self._hand(tracked, run, req)
+
+    def _hand(self, tracked, run, req: SpliceRequest) -> SpliceRequest:
+        loop = self.control.motion.loop
         with loop._cond:  # the slot the loop takes requests from; a stop along the path replaces it under it too
             if tracked.stopping:
                 req.reason = "a stop along the path came first"
@@ -178,6 +245,21 @@ class OverrideSplicer:
         if room > need:
             return 0
         return max(1, math.ceil((need - room) / self.control.period))
+
+
+def first_change(before: np.ndarray, after: np.ndarray, requested: int) -> int:
+    """Cycles from a request (sample ``requested`` sent last) to the first setpoint of ``after`` that differs
+    from ``before`` (1: the one the next cycle sends)."""
+    n = min(len(before), len(after))
+    differs = np.nonzero((before[:n] != after[:n]).any(axis=1))[0]
+    return (int(differs[0]) if differs.size else n) - requested
+
+
+def nominal_sd(leg, s):
+    """ṡ of the leg's time-optimal profile at path coordinate(s) ``s`` (its samples, at the factor they were
+    planned at, scaled back to 1)."""
+    samples = leg.samples
+    return np.interp(s, samples.s, samples.sd) / leg.planned_factor
 
 
 def samples_half(part) -> int:
