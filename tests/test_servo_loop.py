@@ -720,7 +720,13 @@ def test_any_send_error_is_a_fault_event_then_bus_lost_and_the_session_comes_bac
     def broken(msg, timeout=None):
         raise error
 
-    rig.lockstep.at(15, lambda: setattr(rig.master.bus, "send", broken))
+    def break_bus():
+        rig.master.bus.send = broken
+        # nothing reaches the drives from now on: the pacing need not wait (feedback_timeout per drive and
+        # cycle of real time) for answers that cannot come
+        rig.lockstep.skip.update(rig.loop.node_ids)
+
+    rig.lockstep.at(15, break_bus)
     result = rig.run(rig.quintic([0.2] * 6))
     assert result.cause.kind == "bus_error" and type(error).__name__ in result.cause.message
     assert result.stats.samples_sent == 15 and set(result.unconfirmed_nodes) == set(rig.loop.node_ids)
@@ -730,6 +736,7 @@ def test_any_send_error_is_a_fault_event_then_bus_lost_and_the_session_comes_bac
     with pytest.raises(DriveError, match="bus_lost"):
         rig.loop.enable()
     rig.master.bus.send = real_send
+    rig.lockstep.skip.clear()
     rig.session.reopen()  # a new bus, master and loop; the drives (which saw the master go silent) reboot
     loop = rig.session.loop
     assert loop is not rig.loop and loop.state is LoopState.STOPPED
