@@ -11,11 +11,16 @@ Robots are found by their ``vsgate/ROBOT/alive`` tokens; ``--connect`` / ``--zen
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from vsgate.commands.serve import add_zenoh_arguments, zenoh_settings
 from vsgate.errors import RequestError
+
+#: the console's niceness: a gateway on the same host gets the CPU first (a gateway thread that holds the GIL
+#: and is preempted by the console delays the servo loop, which waits for that GIL, at any priority)
+CONSOLE_NICENESS = 10
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--examples", metavar="DIR", help="directory of example requests (default examples/)")
     parser.add_argument("--frame-rate", type=float, default=25.0, help="live view frames per second (default 25)")
     parser.add_argument("--timeout", type=float, default=60.0, help="per-query timeout (s)")
+    parser.add_argument("--nice", type=int, default=CONSOLE_NICENESS, metavar="N",
+                        help=f"niceness the console runs at (default {CONSOLE_NICENESS}, as the planner workers: on a "
+                             "gateway's host it yields the CPU to the gateway; 0 keeps the caller's)")
     parser.add_argument("--sim-cell", metavar="PROFILE", help="start a simulated cell (vsgate serve --sim-drives "
                                                              "on a virtual bus) and connect to it")
     parser.add_argument("--sim-model", choices=("twin", "kinematic"), default="twin",
@@ -72,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         cell.start()
         if not args.connect and not args.zenoh_config:
             args.connect = [cell.endpoint]
+    if args.nice > 0 and hasattr(os, "nice"):
+        os.nice(args.nice)  # after the simulated cell started: it keeps the caller's niceness
     try:
         settings = zenoh_settings(args)
         if settings.config_file is None and settings.mode is None:

@@ -67,7 +67,7 @@ class SimCell:
                 continue
 
     def __enter__(self) -> "SimCell":
-        return self.start()
+        return self if self.proc is not None else self.start()  # started already: ``with SimCell(...).start(t)``
 
     def __exit__(self, *exc) -> None:
         self.close()
