@@ -10,7 +10,8 @@
    with joint moves between stations, every corner an exact stop, planned as one program; against the
    same 20 moves planned one by one (each as a one-move program from where it starts). Compute time =
    wall clock of ``vsgate.plan`` (parsing, IK, rows, VS, servo samples), the minimum over ``--repeats``
-   runs; the durations must agree (exact stops make the program the moves end to end). The blended
+   rounds, the program and its moves interleaved in each round; printed per stage too, with the CPU time
+   of the process, and the ratio program / moves (issue 20 target ≤ 1.1); the durations must agree (exact stops make the program the moves end to end). The blended
    variant of the same program (2 cm blends at the corners between linear moves) is timed too: its
    sinking iterations (≈ 1300 at N = 1000, the same for 20, 40 or 80 moves) make its VS stage the
    largest; the cost stays linear in the program's length.
@@ -103,20 +104,54 @@ def timed_plan(request: dict, repeats: int):
     return plan, best
 
 
-def one_by_one(program: dict, plan, grid: int, repeats: int) -> tuple[float, float]:
-    """(sum of compute times, sum of durations) of the program's moves planned alone, each from its start."""
-    moves = program["path"]["moves"]
+def move_requests(program: dict, plan, grid: int) -> list[dict]:
+    """The program's moves as one-move programs, each from where the program is at rest before it."""
     starts = [program["path"]["start"]]
-    spans = plan.report["program"]["moves"]
-    for span in spans[:-1]:  # exact stops: each move starts where the program is at rest
+    for span in plan.report["program"]["moves"][:-1]:  # exact stops: each move starts where the program rests
         starts.append(plan.path(np.array([span["s_end"]]))[0].tolist())
-    total_t, total_d = 0.0, 0.0
-    for m, q0 in zip(moves, starts):
-        req = {"profile": "ur10", "grid": grid, "path": {"kind": "program", "start": q0, "moves": [m]}}
-        p, t = timed_plan(req, repeats)
-        total_t += t
-        total_d += p.report["grid_duration"]
-    return total_t, total_d
+    return [{"profile": "ur10", "grid": grid, "path": {"kind": "program", "start": q0, "moves": [m]}}
+            for m, q0 in zip(program["path"]["moves"], starts)]
+
+
+def _stages(plan, wall: float) -> dict:
+    return {**plan.report["compute_time"], "wall": wall}
+
+
+def whole_run(program: dict):
+    """The program's VS as one run over all its rows (``ProgramProblem.segmented = False``, as before issue 20)."""
+    from vsgate.planner.planning import cached_profile, solve_problem
+    from vsgate.planner.program_problem import program_problem
+    from vsgate.planner.request import parse_request
+
+    t0 = time.perf_counter()
+    profile = cached_profile(program["profile"])
+    req = parse_request(program, profile)
+    problem = program_problem(req, profile)
+    problem.segmented = False
+    return solve_problem(problem, req, t0=t0)
+
+
+def program_against_moves(program: dict, grid: int, repeats: int) -> dict:
+    """The program (stretch by stretch between its stops, and as one run), and its moves one by one,
+    interleaved round by round (a stall of this shared machine hits all alike); per stage (and wall clock,
+    CPU time) the minimum over the rounds, the moves' summed."""
+    plan = vsgate.plan(program)
+    singles = move_requests(program, plan, grid)
+    jobs = [lambda: vsgate.plan(program), lambda: whole_run(program)] + [lambda r=r: vsgate.plan(r) for r in singles]
+    best: list[dict] = [{} for _ in jobs]
+    durations = [0.0] * len(jobs)
+    for _ in range(repeats):
+        for k, job in enumerate(jobs):
+            t, c = time.perf_counter(), time.process_time()
+            p = job()
+            st = {**_stages(p, time.perf_counter() - t), "cpu": time.process_time() - c}
+            for name, v in st.items():
+                best[k][name] = min(best[k].get(name, float("inf")), v)
+            durations[k] = p.report["grid_duration"]
+            plan = p if k == 0 else plan
+    summed = {name: sum(b[name] for b in best[2:]) for name in best[0]}
+    return {"plan": plan, "program": best[0], "whole": best[1], "moves": summed, "duration_moves": sum(durations[2:]),
+            "duration_whole": durations[1]}
 
 
 def planning_cost(grid: int, repeats: int) -> dict:
@@ -124,16 +159,22 @@ def planning_cost(grid: int, repeats: int) -> dict:
     kin = ToolKinematics(prof.model, prof.tool_frame)
     vsgate.plan({"profile": "ur10", "path": {"kind": "joint", "waypoints": [HOME, HOME[:5] + [0.5]]}})  # warm up
     program = {**twenty_moves(kin, blend=False), "grid": grid}
-    plan, t_program = timed_plan(program, repeats)
-    t_single, d_single = one_by_one(program, plan, grid, repeats)
+    cmp = program_against_moves(program, grid, repeats)
+    plan = cmp["plan"]
     blended = {**twenty_moves(kin, blend=True), "grid": grid}
     bplan, t_blended = timed_plan(blended, repeats)
+    t_program, t_single = cmp["program"]["wall"], cmp["moves"]["wall"]
     return {"grid_per_move": grid, "moves": len(program["path"]["moves"]), "grid_points": len(plan.grid.s),
             "compute_program": t_program, "compute_one_by_one": t_single, "compute_ratio": t_program / t_single,
-            "duration_program": plan.report["grid_duration"], "duration_one_by_one": d_single,
-            "stage_times": plan.report["compute_time"], "compute_blended": t_blended,
-            "duration_blended": bplan.report["grid_duration"], "peak_program": plan.report["peak"],
-            "peak_blended": bplan.report["peak"]}
+            "cpu_program": cmp["program"]["cpu"], "cpu_one_by_one": cmp["moves"]["cpu"],
+            "cpu_ratio": cmp["program"]["cpu"] / cmp["moves"]["cpu"],
+            "cpu_whole": cmp["whole"]["cpu"], "compute_whole": cmp["whole"]["wall"],
+            "duration_whole": cmp["duration_whole"], "stage_whole": cmp["whole"],
+            "stage_ratio": {k: cmp["program"][k] / cmp["moves"][k] for k in cmp["program"] if cmp["moves"][k] > 0},
+            "duration_program": plan.report["grid_duration"], "duration_one_by_one": cmp["duration_moves"],
+            "stage_times": plan.report["compute_time"], "stage_program": cmp["program"], "stage_moves": cmp["moves"],
+            "compute_blended": t_blended, "duration_blended": bplan.report["grid_duration"],
+            "peak_program": plan.report["peak"], "peak_blended": bplan.report["peak"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,8 +202,17 @@ def main(argv: list[str] | None = None) -> int:
           f"{pc['grid_points']} grid points), best of {repeats}")
     print(f"  compute: one program {pc['compute_program'] * 1e3:.1f} ms, the moves one by one "
           f"{pc['compute_one_by_one'] * 1e3:.1f} ms (sum), ratio {pc['compute_ratio']:.3f}")
-    st = pc["stage_times"]
-    print("  program stages: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in st.items() if k != "total"))
+    print("  per stage (best of the rounds), program / moves one by one (sum): "
+          + ", ".join(f"{k} {pc['stage_program'][k] * 1e3:.1f}/{pc['stage_moves'][k] * 1e3:.1f} ms "
+                      f"({pc['stage_ratio'][k]:.2f})" for k in pc["stage_program"] if k in pc["stage_ratio"]))
+    print(f"  CPU time (this process, less exposed to the other load on the machine): program "
+          f"{pc['cpu_program'] * 1e3:.1f} ms, moves {pc['cpu_one_by_one'] * 1e3:.1f} ms, ratio {pc['cpu_ratio']:.3f}")
+    print(f"  as one VS run over the whole program (before): wall {pc['compute_whole'] * 1e3:.1f} ms "
+          f"(ratio {pc['compute_whole'] / pc['compute_one_by_one']:.3f}), CPU {pc['cpu_whole'] * 1e3:.1f} ms "
+          f"(ratio {pc['cpu_whole'] / pc['cpu_one_by_one']:.3f}), vs stage {pc['stage_whole']['vs'] * 1e3:.1f} ms; "
+          f"duration {pc['duration_whole']:.10f} s (stretch by stretch {pc['duration_program']:.10f} s)")
+    print(f"  target: compute ratio ≤ 1.1: wall {'met' if pc['compute_ratio'] <= 1.1 else 'NOT met'}, "
+          f"CPU {'met' if pc['cpu_ratio'] <= 1.1 else 'NOT met'}")
     print(f"  duration: program {pc['duration_program']:.4f} s, moves one by one {pc['duration_one_by_one']:.4f} s "
           f"(exact stops: the same up to the grid)")
     print(f"  blended variant: compute {pc['compute_blended'] * 1e3:.1f} ms, duration {pc['duration_blended']:.4f} s; "

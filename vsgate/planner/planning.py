@@ -220,7 +220,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
     timings["constraints"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    algorithm = VelocitySinking(rows, s, req.method, mid_rows=mid_rows, rest_points=problem.rest_points)
+    algorithm = problem.sinking(rows, s, req.method, mid_rows)
     grid = algorithm.run()
     timings["vs"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -279,7 +279,7 @@ def solve_problem(problem: Problem, req: PlanRequest, timings: dict | None = Non
         "override": req.override,
         "compute_time": timings,
         "third_order": None if jerk is None else {"second_order_duration": grid.duration(), "lp_rounds": jerk.rounds,
-                                                     "method": problem.jerk_method},
+                                                     "method": getattr(third, "method", problem.jerk_method)},
         "peak_utilization": peaks,
         "peak": float(max(max(v) for v in peaks.values())),
         **problem.describe(timed, samples),

@@ -28,13 +28,17 @@ class Problem:
     constraints: list
     grid: int
     jerk: np.ndarray | None = None  # (dof,) rad/s³ (inf: no limit on that joint); None: second order
-    jerk_method: str = "reduced"  # the jerk stage's method (JerkOptions.method): "reduced" | "lp"
+    jerk_method: str = "vs"  # the jerk stage's method: "vs" (jerk_vs, third-order sinking) | "reduced" | "lp" (the LP)
 
     def third_order(self, s: np.ndarray, rows: Rows, mid: Rows) -> ThirdOrder | None:
         """The jerk stage on the same rows, or None without jerk limits."""
         if self.jerk is None:
             return None
         kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
+        if self.jerk_method == "vs":
+            from vsgate.planner.jerk_vs import JerkSinking
+
+            return JerkSinking(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
         return ThirdOrder(self.path, s, rows, mid, self.jerk, JerkOptions(method=self.jerk_method), kinematic=kinematic)
 
     @property
@@ -45,6 +49,10 @@ class Problem:
         """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``.
         ``spacing``: the request's ``method.spacing`` (``vsgate.planner.spacing``); a single path rests at both ends."""
         return grid_rows(self.path, self.constraints, self.grid, resolve(spacing, self.jerk is not None))
+
+    def sinking(self, rows: Rows, s: np.ndarray, method, mid: Rows) -> VelocitySinking:
+        """The VS algorithm object on given rows (a program's solves between its exact stops apart)."""
+        return VelocitySinking(rows, s, method, mid_rows=mid, rest_points=self.rest_points)
 
     def algorithm(self, method) -> VelocitySinking:
         """The VS algorithm object on this problem's rows (grid points + segment midpoints)."""

@@ -4,8 +4,9 @@ Rows: every piece (``vsgate.planner.program``) gets its own grid of ``piece.grid
 own constraint rows with its move's limit scales, so the work grows linearly with the program. The
 grids are laid end to end (at a boundary the rows of the piece starting there), and one VS run solves
 the whole program: the exact stops are grid points with a velocity cap of 0 (``rest_points``), the
-blends are ordinary stretches of the path. The servo-sample check divides by the scales of the move
-each sample is on (``bound_factor``). The report adds per-move and per-blend s and t (``describe``).
+blends are ordinary stretches of the path; that run goes stretch by stretch between the exact stops
+(``vsgate.planner.program_sinking``: the same result, each stretch's rows in the cache). The servo-sample
+check divides by the scales of the move each sample is on (``bound_factor``). The report adds per-move and per-blend s and t (``describe``).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from vsgate.planner.grid_rows import grid_rows
 from vsgate.planner.spacing import DEFAULT_SPACING
 from vsgate.planner.problem import Problem
 from vsgate.planner.program_build import Program, build_program
+from vsgate.planner.program_sinking import SegmentedSinking
 
 
 def limit_constraints(profile, scales: dict, friction: bool, dynamics: InverseDynamics | None = None) -> list:
@@ -44,6 +46,7 @@ class ProgramProblem(Problem):
                          sum(p.grid for p in program.path.pieces), None)
         self._rest = np.zeros(0, dtype=int)
         self._s: np.ndarray | None = None
+        self.segmented = True  # solve between exact stops apart (see ``sinking``)
 
     @property
     def rest_points(self) -> np.ndarray:
@@ -75,6 +78,13 @@ class ProgramProblem(Problem):
         self._s = s
         self._rest = np.searchsorted(s, np.asarray(self.path.stops, float) - 1e-12)
         return s, _concat(parts_rows), _concat(parts_mid)
+
+    def sinking(self, rows: Rows, s: np.ndarray, method, mid: Rows):
+        """The VS stretch by stretch between exact stops (``program_sinking``: the same profile as one run,
+        at the cost of the moves'); ``segmented = False`` makes it one run over the whole program."""
+        if not self.segmented or not self._rest.size:
+            return super().sinking(rows, s, method, mid)
+        return SegmentedSinking(rows, s, method, mid_rows=mid, rest_points=self._rest)
 
     def bound_factor(self, limit: str, s: np.ndarray) -> np.ndarray:
         key = f"{limit}_scale"

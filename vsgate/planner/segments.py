@@ -117,7 +117,7 @@ class SegmentRows:
         """
         seg, W, p2, q2, p1, q1 = self._coupled
         lam = max_x(W, p2 * Mi + q2 * Mj, p1 * np.sqrt(Mi) + q1 * np.sqrt(Mj))
-        caps = np.full(self.W.shape[0] + 1, np.inf)
+        caps = np.full(len(self.caps), np.inf)  # N + 1; not W's shape: C-built rows would build W for it
         with np.errstate(invalid="ignore"):  # an end estimated at rest stays at rest (no inf·0)
             np.minimum.at(caps, seg, np.where(Mi > 0, lam * Mi, 0.0))
             np.minimum.at(caps, seg + 1, np.where(Mj > 0, lam * Mj, 0.0))
