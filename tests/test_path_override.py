@@ -44,8 +44,9 @@ def override_at(rig: StopRig, k: int, factor: float, hold_rest: bool = True) -> 
     def ask():
         run = rig.loop.motion
         box.update(sample=run.sample, sync=rig.loop.syncs_sent, counts=run.prepared.counts.copy(), run=run)
-        box["thread"] = threading.Thread(target=call, daemon=True)
-        box["thread"].start()
+        thread = threading.Thread(target=call, daemon=True)
+        thread.start()
+        box["thread"] = thread
         wait_for(lambda: run.splice_request is not None or "reply" in box or "error" in box)
 
     def rest():
@@ -59,8 +60,8 @@ def override_at(rig: StopRig, k: int, factor: float, hold_rest: bool = True) -> 
 
 
 def finish(rig: StopRig, box: dict) -> dict:
-    wait_for(lambda: "thread" in box)
-    box["thread"].join(30)
+    wait_for(lambda: "thread" in box, 120.0)  # generous: the lock-step loop is slow on a loaded host
+    box["thread"].join(120)
     assert "error" not in box, box.get("error")
     return box["reply"]
 

@@ -308,15 +308,17 @@ def reference_stopping_distance(retimer: Retimer, s0: float, sd0: float, substep
 
     d = retimer.data
     h = (d.s[1] - d.s[0]) / substeps
-    s_fine = np.arange(s0, d.s[-1], h)
-    pts = PathPoints.of(d.path, s_fine)
-    rows = [c.rows(pts) for c in retimer.constraints]
     x = float(sd0) ** 2
-    for k in range(len(s_fine)):
-        u = max(_u_lower(r, k, x) for r in rows)
-        if not u < 0.0:
-            raise InfeasibleError(f"no deceleration is admissible at s = {s_fine[k]:.6g}")
-        if x + 2.0 * u * h <= 0.0:
-            return float(s_fine[k] - s0 + x / (-2.0 * u))
-        x += 2.0 * u * h
+    chunk = 4096  # the rows of a few thousand points at a time: a stop is short beside the path
+    for start in np.arange(s0, d.s[-1], chunk * h):
+        s_fine = np.arange(start, min(start + chunk * h, d.s[-1]), h)
+        pts = PathPoints.of(d.path, s_fine)
+        rows = [c.rows(pts) for c in retimer.constraints]
+        for k in range(len(s_fine)):
+            u = max(_u_lower(r, k, x) for r in rows)
+            if not u < 0.0:
+                raise InfeasibleError(f"no deceleration is admissible at s = {s_fine[k]:.6g}")
+            if x + 2.0 * u * h <= 0.0:
+                return float(s_fine[k] - s0 + x / (-2.0 * u))
+            x += 2.0 * u * h
     return float(d.s[-1] - s0)
