@@ -203,9 +203,14 @@ class VelocitySinking:
         scale = max(float(np.max(g.x)), 1e-300)
         if inner.size and (np.min(inner) <= 1e-12 * scale or not np.isfinite(g.duration())):
             i = int(np.argmin(np.where(np.isin(np.arange(len(g.x)), self.rest_points), np.inf, g.x)[1:-1])) + 1
+            # the advice must be true: where the limits themselves leave no speed (MVC ≈ 0), no grid helps
+            advice = ("the grid is too coarse for these limits there: use more grid segments"
+                      if self.mmv[i] > 1e-12 * scale else
+                      f"the limits themselves allow almost no speed there (MVC ṡ = "
+                      f"{np.sqrt(max(self.mmv[i], 0.0)):.3g}), which more grid segments cannot change: move the path "
+                      f"away from there or raise the limit")
             raise InfeasibleError(f"the velocity profile comes to rest inside the path at s = {self.s[i]:.6g} "
-                                  f"(ṡ = {np.sqrt(max(g.x[i], 0.0)):.3g}); the grid is too coarse for these limits "
-                                  f"there: use more grid segments")
+                                  f"(ṡ = {np.sqrt(max(g.x[i], 0.0)):.3g}); {advice}")
         return g
 
     def _run(self, mmv: np.ndarray, keep_history: bool) -> GridProfile:
