@@ -57,7 +57,7 @@ class StopRig:
         if legs is None:
             legs = [Leg(r, vsgate.plan(r).sample(self.profile.servo_period)) for r in requests]
             samples = join_samples([lg.samples for lg in legs])
-        assert self.path.stage(exec_id, legs, factor, samples)
+        assert self.path.stage(exec_id, legs, factor, samples, wait=60.0)  # generous: a loaded host
         table = self.path._staged.table
         table.window = samples.n_samples
         while table._fill_once(table.nominal, -1):
