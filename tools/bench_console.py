@@ -36,7 +36,7 @@ DELTA = np.array([0.8, -0.3, 0.4, 0.6, -0.5, 0.8])
 FRAME_RATE = 20.0
 
 
-def plan_twice(client: Client, request: dict, attempts: int = 3) -> dict:
+def plan_twice(client: Client, request: dict, attempts: int = 10) -> dict:
     """The gateway's plan of ``request``, asked again when planning timed out (a loaded host)."""
     for n in range(attempts):
         try:
