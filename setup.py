@@ -3,5 +3,7 @@ from setuptools import Extension, setup
 
 setup(ext_modules=[Extension("vsgate.planner._vskernel", sources=["vsgate/planner/_vskernel.c", "vsgate/planner/_vsrows.c"], extra_compile_args=["-O3"],
                              optional=True),
+                 Extension("vsgate.planner._jerkvs", sources=["vsgate/planner/_jerkvs.c"], extra_compile_args=["-O3"],
+                           optional=True),
                  Extension("drivers.sim._twinstep", sources=["drivers/sim/_twinstep.c"], extra_compile_args=["-O3"],
                            optional=True)])

@@ -31,7 +31,7 @@ def _request(profile: str, **method) -> dict:
 
 
 def test_the_request_chooses_the_jerk_stage_and_both_plans_hold_every_limit(jerk_profile):
-    reduced = vsgate.plan(_request(jerk_profile))
+    reduced = vsgate.plan(_request(jerk_profile, jerk="reduced"))
     lp = vsgate.plan(_request(jerk_profile, jerk="lp"))
     assert reduced.report["third_order"]["method"] == "reduced"
     assert lp.report["third_order"]["method"] == "lp"
@@ -48,7 +48,7 @@ def test_the_request_chooses_the_jerk_stage_and_both_plans_hold_every_limit(jerk
 
 def test_an_unknown_jerk_method_is_refused_by_name():
     ur10 = load_profile("ur10")
-    with pytest.raises(RequestError, match=r"method\.jerk: must be one of reduced, lp, got 'socp'"):
+    with pytest.raises(RequestError, match=r"method\.jerk: must be one of vs, reduced, lp, got 'socp'"):
         parse_request(_request("ur10", jerk="socp"), ur10)
 
 
@@ -57,4 +57,12 @@ def test_the_jerk_method_round_trips_and_is_in_the_schema():
     req = parse_request(_request("ur10", jerk="lp"), ur10)
     assert req.method.jerk == "lp" and req.to_dict()["method"]["jerk"] == "lp"
     assert parse_request(req.to_dict(), ur10).method.jerk == "lp"
-    assert request_schema()["properties"]["method"]["properties"]["jerk"]["enum"] == ["reduced", "lp"]
+    assert request_schema()["properties"]["method"]["properties"]["jerk"]["enum"] == ["vs", "reduced", "lp"]
+
+
+def test_third_order_velocity_sinking_is_the_default_jerk_stage(jerk_profile):
+    vs = vsgate.plan(_request(jerk_profile))
+    assert parse_request(_request("ur10"), load_profile("ur10")).method.jerk == "vs"
+    assert vs.report["third_order"]["method"] == "vs"
+    assert vs.report["peak"] <= 1.001 and max(vs.report["peak_utilization"]["jerk"]) <= 1.001
+    assert vs.report["grid_duration"] >= vs.report["third_order"]["second_order_duration"]

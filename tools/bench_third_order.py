@@ -31,16 +31,19 @@ TARGET_UTILIZATION = 1.001
 TARGET_RATIO = 0.1  # VS compute ≤ this × COPP TOPP3-LP's
 STAGES = ("constraints", "vs", "jerk")
 REPEATS = 3  # runs of VS (the default method) and of COPP per case; compute time = the minimum
-METHODS = ("reduced", "lp")  # vsgate's jerk stage: the LP on a sub-grid (default), the LP on the whole grid
+#: vsgate's jerk stage: third-order velocity sinking (default, ``jerk_vs``), the LP on a sub-grid, the LP on the whole grid
+METHODS = ("vs", "reduced", "lp")
 
 
 @dataclass
 class MethodProblem(Problem):
     """A Problem whose jerk stage uses ``jerk_method`` (``JerkOptions.method``)."""
 
-    jerk_method: str = "reduced"
+    jerk_method: str = "vs"
 
     def third_order(self, s, rows, mid):
+        if self.jerk_method == "vs":
+            return super().third_order(s, rows, mid)
         kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
         return ThirdOrder(self.path, s, rows, mid, self.jerk, JerkOptions(method=self.jerk_method), kinematic=kinematic)
 
@@ -50,7 +53,7 @@ def run_vs(built, req, n: int, jerk, method: str) -> dict:
     rep = plan.report
     return dict(duration=rep["grid_duration"], second_order=rep["third_order"]["second_order_duration"],
                 compute_time=sum(rep["compute_time"][s] for s in STAGES), peak=rep["peak"],
-                repair_rounds=rep["repair_rounds"],
+                repair_rounds=rep["repair_rounds"], method=rep["third_order"]["method"],
                 peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
 
 
@@ -108,7 +111,8 @@ def format_case(r: dict) -> str:
 def _vs_line(label: str, v: dict) -> str:
     return (f"  {label:4s} T3 {v['duration']:.6f} s  T3/T2 {v['duration'] / v['second_order']:.4f}  compute "
             f"{v['compute_time'] * 1e3:.1f} ms  peak util {v['peak']:.5f} ("
-            + ", ".join(f"{k[:3]} {x:.4f}" for k, x in v["peak_by_limit"].items()) + f")  repairs {v['repair_rounds']}")
+            + ", ".join(f"{k[:3]} {x:.4f}" for k, x in v["peak_by_limit"].items()) + f")  repairs {v['repair_rounds']}"
+            + ("" if v.get("method", "vs") in ("vs", "reduced", "lp") else f"  [ran: {v['method']}]"))
 
 
 def summarize(results: list[dict]) -> dict:

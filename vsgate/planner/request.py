@@ -22,7 +22,7 @@ Schema (see README.md for examples)::
       "method": {"variant": "exact" | "paper", "atc": "exact" | "scan", "scan_levels": 1000,
                  "sinking": "exact" | "step", "sink_step": 0.005,
                  "discretization": "interpolation" | "collocation", "pmv": "full" | "paper",
-                 "jerk": "reduced" | "lp",                     # the jerk stage, with jerk limits
+                 "jerk": "vs" | "reduced" | "lp",                     # the jerk stage, with jerk limits
                  "spacing": "auto" | "graded" | "uniform"}     # grid points (vsgate.planner.spacing)
     }
 """
@@ -191,7 +191,7 @@ def _parse_method(m: Any) -> VsOptions:
     opts = VsOptions.paper() if variant == "paper" else VsOptions()
     for key, allowed in (("atc", ("exact", "scan")), ("sinking", ("exact", "step")),
                          ("discretization", ("interpolation", "collocation")), ("pmv", ("full", "paper")),
-                         ("jerk", ("reduced", "lp")), ("spacing", SPACINGS)):
+                         ("jerk", ("vs", "reduced", "lp")), ("spacing", SPACINGS)):
         if key in m:
             if m[key] not in allowed:
                 _fail(f"method.{key}", f"must be one of {', '.join(allowed)}, got {m[key]!r}")

@@ -96,8 +96,9 @@ def _method() -> dict:
                     "spacing": {"enum": ["auto", "graded", "uniform"],
                                 "description": "grid points graded towards the path's rest ends, or uniform; auto: "
                                                "graded for second-order plans, uniform with jerk limits"},
-                    "jerk": {"enum": ["reduced", "lp"],
-                             "description": "the jerk stage (profiles with jerk limits): the LP on a sub-grid or on the whole grid"}})
+                    "jerk": {"enum": ["vs", "reduced", "lp"],
+                             "description": "the jerk stage (profiles with jerk limits): third-order velocity sinking "
+                                            "(default), or the LP on a sub-grid or on the whole grid (a reference)"}})
 
 
 def request_schema() -> dict:

@@ -59,8 +59,9 @@ class VsOptions:
     max_iterations: int = 100_000
     backend: str = "auto"  # "auto" (C kernel when built) | "c" | "python" (the reference)
     #: the jerk stage's method where the profile has jerk limits (``vsgate.planner.jerk.JerkOptions.method``):
-    #: "reduced" (the LP on a sub-grid) | "lp" (the LP on the whole grid); no effect on second-order plans
-    jerk: str = "reduced"
+    #: "vs" (third-order velocity sinking, ``jerk_vs``) | "reduced" (the LP on a sub-grid) | "lp" (the LP on the whole
+    #: grid); no effect on second-order plans
+    jerk: str = "vs"
     #: where the grid points lie (``vsgate.planner.spacing``): "auto" | "graded" towards the rest ends | "uniform"
     spacing: str = DEFAULT_SPACING
 
