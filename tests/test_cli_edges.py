@@ -53,9 +53,11 @@ def imported_after(code: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def gateway():
-    """A drive-less gateway (plans in a planner process; execute/stop answered ``refused``) on a free port."""
+    """A drive-less gateway (plans in a planner process; execute/stop answered ``refused``) on a free port.
+    One for the module: its tests only query it (nothing they do changes what the next one sees), and each
+    start and close of its planner process cost seconds."""
     profile = load_profile("ur10")
     port = free_port()
     gw = Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)), profile, None,

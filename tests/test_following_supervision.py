@@ -99,11 +99,16 @@ def test_a_drive_answering_late_is_no_feedback_yet_not_a_following_error(make_lo
             while rig.loop.syncs_sent < start + 8 and time.monotonic() < deadline:
                 time.sleep(0.001)
             state["behind"] = rig.loop.syncs_sent - start
+            rig.lockstep.feedback_timeout = state["feedback_timeout"]
             rig.lockstep.ticking = True
         return False
 
     def arm():  # no clock-driven services of the drives meanwhile (they wait for the stalled thread)
         rig.lockstep.ticking = False
+        # and only a short pacing wait for their answers, held back until the stall ends however long the
+        # loop waits (the default, 2 s of real time per drive, made the first stalled cycle cost 12 s); a
+        # wait still, so the loop sends about 8 SYNCs, not many more, before the stall sees them
+        state["feedback_timeout"], rig.lockstep.feedback_timeout = rig.lockstep.feedback_timeout, 0.05
         state["armed"] = True
 
     rig.drive(1).drop_frames(stall, direction="rx")
