@@ -50,11 +50,10 @@ class SegmentedSinking:
         self.rows, self.s, self.options = rows, s, options
         self.rest_points = np.zeros(0, dtype=int) if rest_points is None else np.asarray(rest_points, dtype=int)
         self.spans = stretches(len(s), self.rest_points)
-        # each stretch runs its first solve only: the refine rounds are this object's (see the class docstring)
-        first = dataclasses.replace(options, refine_rounds=0)
-        self.parts = [VelocitySinking(take_rows(rows, slice(a, b + 1)), s[a:b + 1], first,
+        self.parts = [VelocitySinking(take_rows(rows, slice(a, b + 1)), s[a:b + 1], options,
                                       mid_rows=None if mid_rows is None else take_rows(mid_rows, slice(a, b)))
                       for a, b in self.spans]
+        self._first = dataclasses.replace(options, refine_rounds=0)  # a stretch's first solve only (lockstep)
         self.backend = self.parts[0].backend
         self.avc = self._joined([p.avc for p in self.parts])
         self.atc = self._joined([p.atc for p in self.parts])
@@ -65,14 +64,22 @@ class SegmentedSinking:
         return np.concatenate([arr[:-1] for arr in arrays[:-1]] + [arrays[-1]])
 
     def run(self, cap: np.ndarray | None = None) -> GridProfile:
-        """Every stretch solved at rest at both ends (``cap``: the whole grid's, as ``VelocitySinking.run``)."""
+        """Every stretch solved at rest at both ends (``cap``: the whole grid's, as ``VelocitySinking.run``).
+
+        First each stretch with its own refine rounds: if none kept a round, none of their round-1 candidates
+        was shorter by 1e-9 relative, so neither was their sum, and one run would have kept none either: done.
+        Otherwise the rounds again in lockstep, judged on the whole program (see the class docstring)."""
         caps = [None if cap is None else cap[a:b + 1] for a, b in self.spans]
-        best = [p.run(c) for p, c in zip(self.parts, caps)]
-        coupled = [p.seg_rows.has_coupled for p in self.parts]
-        rounds, o = 0, self.options
-        if any(coupled):
-            t_best = sum(g.duration() for g in best)
-            for r in range(1, o.refine_rounds + 1):
+        own = [p.run(c) for p, c in zip(self.parts, caps)]
+        if all(g.refine_rounds == 0 for g in own):
+            return self._profile(own, 0)
+        for p in self.parts:
+            p.options = self._first
+        try:
+            best = [p.run(c) for p, c in zip(self.parts, caps)]
+            coupled = [p.seg_rows.has_coupled for p in self.parts]
+            rounds, t_best = 0, sum(g.duration() for g in best)
+            for r in range(1, self.options.refine_rounds + 1):
                 cand = [_with_caps(p, c, p.seg_rows.refined_caps(g.x)) if k else g
                         for p, c, g, k in zip(self.parts, caps, best, coupled)]
                 t = sum(g.duration() for g in cand)
@@ -80,12 +87,19 @@ class SegmentedSinking:
                     break
                 gain = 1 - t / t_best
                 best, t_best, rounds = cand, t, r
-                if gain < o.refine_tolerance:
+                if gain < self.options.refine_tolerance:
                     break
-        return GridProfile(s=self.s, x=self._joined([g.x for g in best]), avc=self._joined([g.avc for g in best]),
-                           atc=self._joined([g.atc for g in best]), mmv=self._joined([g.mmv for g in best]),
-                           pmv=self._joined([g.pmv for g in best]), iterations=max(g.iterations for g in best),
-                           sunk_points=sum(g.sunk_points for g in best), refine_rounds=rounds)
+        finally:
+            for p in self.parts:
+                p.options = self.options
+        return self._profile(best, rounds)
+
+    def _profile(self, parts: list[GridProfile], rounds: int) -> GridProfile:
+        """The stretches' profiles as one on the whole grid."""
+        return GridProfile(s=self.s, x=self._joined([g.x for g in parts]), avc=self._joined([g.avc for g in parts]),
+                           atc=self._joined([g.atc for g in parts]), mmv=self._joined([g.mmv for g in parts]),
+                           pmv=self._joined([g.pmv for g in parts]), iterations=max(g.iterations for g in parts),
+                           sunk_points=sum(g.sunk_points for g in parts), refine_rounds=rounds)
 
 
 def _with_caps(part: VelocitySinking, cap: np.ndarray | None, caps: np.ndarray) -> GridProfile:
