@@ -265,7 +265,12 @@ class RetimeWorker:
                 self._conn.send(None)
             except OSError:
                 pass
-            self._process.join(5.0)
+            # an idle worker ends at once on None; one still importing or warming up reads it only after that
+            # (seconds), and holds nothing worth waiting for: terminate it rather than hold every close
+            self._process.join(0.5)
+            if self._process.is_alive():
+                self._process.terminate()
+                self._process.join(2.0)
             if self._process.is_alive():
                 self._process.kill()
                 self._process.join(1.0)
