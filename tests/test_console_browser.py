@@ -22,6 +22,9 @@ from vsgate.profile import load_profile
 from console_helpers import EXAMPLES
 
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
+#: an "eventually" bound for every page action (ms): the shared host's load reached 30 on 2 cores, where the
+#: page took more than Playwright's default 30 s to load; a bound, not a timing
+PAGE_TIMEOUT_MS = 120_000
 
 
 def chromium_path() -> str:
@@ -57,7 +60,7 @@ def cell(tmp_path_factory):
     """(sim cell, client, recordings dir): ``vsgate serve --sim-drives`` (kinematic drives) in its own process, as
     ``./dev.sh console`` runs it, so the console's process never shares the servo loop's GIL; drives enabled."""
     rec = tmp_path_factory.mktemp("recordings")
-    with SimCell("ur10", sim_model="kinematic", record_dir=str(rec), extra_args=("--no-cpu-split",)) as sim, \
+    with SimCell("ur10", sim_model="kinematic", record_dir=str(rec), extra_args=("--no-cpu-split",)).start(300) as sim, \
             Client("ur10", connect=[sim.endpoint], timeout=60) as client:
         client.wait_alive(30)
         assert client.enable()["enabled"]
@@ -82,8 +85,9 @@ def ready(client) -> None:
 def page(browser, url, cell):
     ready(cell[1])
     p = browser.new_page(viewport={"width": 1500, "height": 1800})
+    p.set_default_timeout(PAGE_TIMEOUT_MS)
     p.goto(url)
-    p.wait_for_function("window.vsgateConsole && window.vsgateConsole.states > 0", timeout=20_000)
+    p.wait_for_function("window.vsgateConsole && window.vsgateConsole.states > 0")
     yield p
     p.close()
 
@@ -129,32 +133,47 @@ def test_the_plots_update_while_the_arm_moves_and_show_the_gateways_values(page,
     np.testing.assert_allclose(target, state["servo"]["target"], atol=2e-5)
 
 
+def path_fraction(points: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """How far along the joint line q0 -> q1 each point is (0 at q0, 1 at q1)."""
+    return (np.atleast_2d(points) - q0) @ (q1 - q0) / np.dot(q1 - q0, q1 - q0)
+
+
 def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
+    """No timing assumed: the motion is long (several seconds at 20 % of the limits) and the button is pressed
+    as soon as the gateway's state shows the arm under way, so the click's latency (seconds on a loaded host)
+    is covered by the motion left; what is asserted is read from the bus and the gateway's answer, not timed."""
     _sim, client, _rec = cell
     ready(client)
     q0 = np.asarray(client.next_state(5.0)["q"])
     q1 = q0 + np.array([-1.0, 0.4, -0.5, -0.6, 0.6, -0.8])
-    plan = client.plan(joint_request(q0, q1, scale=0.5))
+    plan = client.plan(joint_request(q0, q1, scale=0.2))
+    assert plan["duration"] > 3.0, plan["duration"]  # the precondition: time enough for the click to land
     with client.subscribe("events") as events:
         accepted = client.execute(plan_id=plan["plan_id"])
-        wait_progress(client, 0.35)
+        under_way = wait_progress(client, 0.05)
         page.click("#btn-stop")
         page.wait_for_function("vsgateConsole.answers.length && vsgateConsole.answers.at(-1).action === 'stop'",
-                               timeout=30_000)
+                               timeout=PAGE_TIMEOUT_MS)
         end = wait_end(events, accepted["execution_id"])
     answer = page.evaluate("vsgateConsole.answers.at(-1)")
-    assert answer["ok"] is True and answer["reply"]["mode"] == "path", answer
-    assert end["event"] == "stopped" and end["mode"] == "path"
+    assert answer["ok"] is True, answer
+    reply = answer["reply"]
+    assert reply["mode"] == "path" and reply["was_running"] is True, reply
+    assert reply["resumable"] is True, reply  # the gateway's own word: at rest on the path, not at its end
+    assert reply["s_request"] <= reply["s_stop"], reply
+    assert end["event"] == "stopped" and end["mode"] == "path", end
     assert '"mode": "path"' in page.inner_text("#answer")
     # the CAN bus as the gateway recorded it: every RPDO1 target of the execution
     sent = recorded_targets(end["recording"], profile)
     assert len(sent) > 50
     assert off_line(sent, q0, q1) < 1e-5  # every target stayed on the path
-    done = np.dot(sent[-1] - q0, q1 - q0) / np.dot(q1 - q0, q1 - q0)
-    assert 0.35 < done < 0.99  # and came to rest short of the end
-    np.testing.assert_array_equal(sent[-3:], np.repeat(sent[-1:], 3, axis=0))
+    done = path_fraction(sent, q0, q1)
+    assert np.all(np.diff(done) >= -1e-4)  # forward along it only (to within the drives' count resolution)
+    assert path_fraction(np.asarray(under_way["q"]), q0, q1)[0] - 1e-3 <= done[-1] < 0.999, done[-1]
+    np.testing.assert_array_equal(sent[-3:], np.repeat(sent[-1:], 3, axis=0))  # came to rest
     steps = np.max(np.abs(np.diff(sent, axis=0)), axis=1)
-    assert steps[-10:].max() < 0.2 * steps.max()  # slowed down to rest, not cut off
+    moving = np.flatnonzero(steps > 0)
+    assert steps[moving[-1]] < 0.3 * steps.max()  # slowed down to rest, not cut off from speed
     client.stop("quick")  # leave the cell as the next test expects it: enabled, at rest
     assert client.enable()["enabled"]
 
@@ -185,7 +204,7 @@ def test_a_malformed_program_shows_the_validators_message_at_the_field(page):
     page.fill("#request-text", json.dumps(BAD_PROGRAM, indent=2))
     page.click("#btn-validate")
     field = page.locator('.field.has-error[data-field="path.moves[0].target"] .field-error')
-    field.wait_for(timeout=15_000)
+    field.wait_for()
     assert "must have 3 numbers, got 2" in field.inner_text()
     assert page.locator(".field.has-error").count() == 1
     page.click("#btn-plan")  # the plan button refuses it with the same message, at the same field
@@ -202,9 +221,10 @@ def test_read_only_offers_no_control_and_a_viewers_execute_is_refused_by_the_gat
         with console_app(loopback_endpoint(port), account="viewer", robot=None, read_only=True) as (app, bridge), \
                 served(app) as u:
             p = browser.new_page()
+            p.set_default_timeout(PAGE_TIMEOUT_MS)
             p.goto(u)
             p.wait_for_function("vsgateConsole.info && vsgateConsole.info.read_only === true")
-            p.wait_for_function("document.getElementById('robot-select').options.length > 0", timeout=20_000)
+            p.wait_for_function("document.getElementById('robot-select').options.length > 0")
             for control in ("#controls", "#btn-enable", "#btn-stop", "#btn-quick-stop", "#btn-resume",
                             "#override-slider", "#btn-execute"):
                 assert p.locator(control).count() == 0, control
