@@ -19,6 +19,9 @@ as a user would, and its exit code and the end event it waited for are recorded.
 * ``weak``: twin with ``--motor-torque-scale 0.3``, a full-speed move from home to a stretched pose.
   Target: a fault naming the following error, never ``finished``, exit non-zero.
 
+The rig's bus server runs at SCHED_FIFO as ``vsgate sim-drives --serve-bus`` has it; ``--nice -10`` (root) lifts
+the whole cell above unrelated work on a shared host (what ran is printed with the load average).
+
 Runs of one case share a rig (an ``enable`` after a fault, as an operator would; a rig that does not come
 back is started anew, which is reported). The table: case, runs, outcomes (end event and fault kind), client
 exit codes, the sniffed error |0x6064 − 0x607A| per joint at the end event (max over the runs, mrad), whether
@@ -40,7 +43,8 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tools.fault_rig import ENV, ROOT, RPDO1_BASE, TPDO1_BASE, Rig  # noqa: E402
+import tools.fault_rig as fault_rig  # noqa: E402
+from tools.fault_rig import ENV, ROOT, RPDO1_BASE, TPDO1_BASE, Rig, cell_preexec  # noqa: E402
 from vsgate.gateway.client import GatewayError  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
 
@@ -167,7 +171,8 @@ def client_execute(rig: Rig, plan_id: str) -> subprocess.Popen:
     """``vsgate client execute --plan-id`` in a process of its own, as a user runs it."""
     return subprocess.Popen([sys.executable, "-m", "vsgate.cli", "client", "--name", rig.robot, "--connect",
                              rig.endpoint, "--timeout", "60", "execute", "--plan-id", plan_id], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, env=ENV, cwd=ROOT)
+                            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, env=ENV, cwd=ROOT,
+                            preexec_fn=cell_preexec)
 
 
 def judge(case: Case, run: Run) -> None:
@@ -275,15 +280,16 @@ def run_case(case: Case, runs: int, seed: int, log=lambda s: None) -> tuple[list
     rig, rigs = None, 0
     try:
         while len(out) < runs:
-            if rig is None:
-                rig = Rig(PROFILE, sim_args=case.sim_args)
-                rigs += 1
-                rig.start()
             try:
+                if rig is None:
+                    rig = Rig(PROFILE, sim_args=case.sim_args)
+                    rigs += 1
+                    rig.start()
                 r = one_run(rig, case, rng)
             except Exception as exc:  # noqa: BLE001 - a rig that does not come back: a new one, reported
                 r = Run(outcome="error", note=f"{type(exc).__name__}: {str(exc)[:200]}")
-                rig.teardown()
+                if rig is not None:
+                    rig.teardown()
                 rig = None
             out.append(r)
             log(f"  {case.name} run {len(out)}/{runs}: {'PASS' if r.passed else 'MISS'} {r.outcome} exit "
@@ -337,6 +343,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", choices=("twin", "kinematic"), default="twin",
                     help="axis model of sim-drives for freeze and late (default twin; normal and weak: twin)")
     ap.add_argument("--seed", type=int, default=19, help="seed of the freeze durations")
+    ap.add_argument("--nice", type=int, default=0, metavar="N",
+                    help="niceness added to every process of the cell (root: e.g. -10 on a host shared with "
+                         "unrelated work; default 0)")
     ap.add_argument("--json", metavar="FILE", help="write every run as JSON")
     ap.add_argument("-q", "--quiet", action="store_true", help="only the table")
     args = ap.parse_args(argv)
@@ -348,6 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(n < 1 for n in counts.values()):
         ap.error("runs must be ≥ 1")
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    fault_rig.CELL_NICENESS = args.nice
+    if args.nice:  # this process too: its watcher stamps the end events the sniffed frames are cut at
+        cell_preexec()
     specs = cases(args.model)
     results = {}
     for name, n in counts.items():

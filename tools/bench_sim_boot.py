@@ -58,8 +58,12 @@ def one_boot(model: str, gateway_fifo: bool = False) -> dict:
     rig = Rig("ur10", sim_args=("--model", model))
     out: dict = {"booted": False, "enabled": False}
     try:
-        rig.start_bus()
-        rig.start_sim()
+        try:
+            rig.start_bus()
+            rig.start_sim()
+        except Exception as exc:  # noqa: BLE001 - the cell itself did not come up (a loaded host): say so
+            out["error"] = f"before serve: {type(exc).__name__}: {str(exc)[:200]}"
+            return out
         t0 = time.monotonic()
         try:
             start_gateway(rig, gateway_fifo)
@@ -88,9 +92,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=TARGET, help=f"boots against the twin (default {TARGET})")
     ap.add_argument("--kinematic-runs", type=int, default=5, help="boots against the kinematic drives (default 5)")
     ap.add_argument("--model", choices=("twin", "kinematic"), default=None, help="only this model, --runs times")
+    ap.add_argument("--nice", type=int, default=0, metavar="N",
+                    help="niceness added to every process of the cell (root: e.g. -10 on a shared host; default 0)")
     ap.add_argument("--gateway-fifo", action="store_true",
                     help="experiment: serve's threads at SCHED_FIFO 75 from its start (see start_gateway)")
     args = ap.parse_args(argv)
+    import tools.fault_rig as fault_rig
+
+    fault_rig.CELL_NICENESS = args.nice
     plan = [(args.model, args.runs)] if args.model else [("twin", args.runs), ("kinematic", args.kinematic_runs)]
     for model, runs in plan:
         ok_boot = ok_enable = 0
@@ -106,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{model:9s} run {i + 1:2d}/{runs}: booted {r['booted']}, enabled {r['enabled']}; {detail}; "
                   f"sim lag warnings {r.get('sim_lag_warnings', 0)} {' '.join(r.get('sim_dropped_lines', []))}",
                   flush=True)
+        if not runs:
+            continue
         spread = f", boot {min(boots):.2f}-{max(boots):.2f} s" if boots else ""
         verdict = "" if model != "twin" else f" (target {runs} of {runs}: {'PASS' if ok_enable == runs else 'MISS'})"
         print(f"{model}{' (serve at SCHED_FIFO)' if args.gateway_fifo else ''}: booted {ok_boot} of {runs}, enabled {ok_enable} of {runs}{spread}{verdict}", flush=True)

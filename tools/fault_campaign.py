@@ -575,9 +575,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="2 runs of sigkill and sigstop")
     ap.add_argument("--model", choices=("kinematic", "twin", "both"), default="both",
                     help="simulated drives of the sigkill / sigstop cases (default both: a row for each)")
+    ap.add_argument("--nice", type=int, default=0, metavar="N",
+                    help="niceness added to every process of the cell (root: e.g. -10 on a shared host; default 0)")
     ap.add_argument("--json", metavar="FILE", help="write every run's figures and notes as JSON")
     ap.add_argument("-q", "--quiet", action="store_true", help="only the table")
     args = ap.parse_args(argv)
+    import tools.fault_rig as fault_rig
+
+    fault_rig.CELL_NICENESS = args.nice
     repeated = args.runs if args.runs is not None else (2 if args.quick else 10)
     if repeated < 1:
         ap.error("--runs must be ≥ 1")

@@ -33,6 +33,19 @@ from vsgate.gateway.config import LOOPBACK_ENV, free_port, loopback_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"}
+#: niceness added to every process a rig starts (:class:`Proc`; the planner workers add theirs on top). 0 by
+#: default; a benchmark on a host shared with unrelated work may ask for a negative one (root only), so that the
+#: cell is not starved by it: a real cell does not share its computer with a test suite
+CELL_NICENESS = 0
+
+
+def cell_preexec() -> None:
+    """In the child before exec: :data:`CELL_NICENESS` (refused quietly without the right to raise priority)."""
+    if CELL_NICENESS:
+        try:
+            os.nice(CELL_NICENESS)
+        except OSError:
+            pass
 
 # CANopen COB-IDs the sniffer classifies
 SYNC_ID = 0x080
@@ -119,7 +132,7 @@ class Proc:
         self.stderr_path = log_dir / f"{name}-{secrets.token_hex(3)}.err"
         self._err = open(self.stderr_path, "wb")
         self.popen = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._err, stdin=subprocess.DEVNULL,
-                                      text=True, env=ENV, cwd=ROOT)
+                                      text=True, env=ENV, cwd=ROOT, preexec_fn=cell_preexec)
         self.pid = self.popen.pid
         self.start_time = (proc_stat(self.pid) or (0, 0, ""))[1]
         self._reader = threading.Thread(target=self._read, name=f"rig-{name}-stdout", daemon=True)
