@@ -139,14 +139,14 @@ def path_fraction(points: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndar
 
 
 def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
-    """No timing assumed: the motion is long (several seconds at 20 % of the limits) and the button is pressed
+    """No timing assumed: the motion is long (about 5 s at 10 % of the limits) and the button is pressed
     as soon as the gateway's state shows the arm under way, so the click's latency (seconds on a loaded host)
     is covered by the motion left; what is asserted is read from the bus and the gateway's answer, not timed."""
     _sim, client, _rec = cell
     ready(client)
     q0 = np.asarray(client.next_state(5.0)["q"])
     q1 = q0 + np.array([-1.0, 0.4, -0.5, -0.6, 0.6, -0.8])
-    plan = client.plan(joint_request(q0, q1, scale=0.2))
+    plan = client.plan(joint_request(q0, q1, scale=0.1))  # 2.6 s at 0.2 (seen): about 5 s here
     assert plan["duration"] > 3.0, plan["duration"]  # the precondition: time enough for the click to land
     with client.subscribe("events") as events:
         accepted = client.execute(plan_id=plan["plan_id"])
