@@ -57,7 +57,7 @@ AVAILABLE = _lib is not None
 #: fractions of a segment where the rows hold (the kernel's F[])
 POINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: sinkings allowed per grid segment before the kernel gives up (a solver failure, not infeasibility)
-SINKS_PER_SEGMENT = 20
+SINKS_PER_SEGMENT = 2
 
 
 def _c(a) -> np.ndarray:
