@@ -10,7 +10,7 @@ VENV=${VSGATE_VENV:-.venv}
 if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"
 fi
-stamp="$VENV/.installed-$(cat pyproject.toml setup.py vsgate/planner/_vskernel.c vsgate/planner/_vsrows.c drivers/sim/_twinstep.c | sha1sum | cut -c1-12)"
+stamp="$VENV/.installed-$(cat pyproject.toml setup.py vsgate/planner/native/_vskernel.c vsgate/planner/native/_vsrows.c drivers/sim/_twinstep.c | sha1sum | cut -c1-12)"
 if [ ! -f "$stamp" ]; then
   echo "dev.sh: installing vsgate and its dependencies into $VENV (log: $VENV/install.log)" >&2
   if ! { "$VENV/bin/python" -m pip install --upgrade pip && "$VENV/bin/python" -m pip install -e ".[test,bench,console]"; } \

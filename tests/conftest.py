@@ -41,7 +41,7 @@ def ur10():
 @pytest.fixture(scope="module")
 def kin(ur10):
     """The UR10's tool kinematics (pose and Jacobian of its tool frame)."""
-    from vsgate.planner.ik import ToolKinematics
+    from vsgate.planner.geometry.ik import ToolKinematics
 
     return ToolKinematics(ur10.model, ur10.tool_frame)
 
@@ -151,7 +151,7 @@ def gateway_rig(profile, plan_processes: int = 0, enable: bool = True, **drive_s
     ``enable``: the client sends ``enable`` once the gateway is alive (it starts with its drives not enabled)."""
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-    from vsgate.gateway.loop_motion import open_drive_side
+    from vsgate.gateway.motion_control.loop_motion import open_drive_side
     from vsgate.gateway.service import Gateway, GatewayOptions
 
     motion = open_drive_side(profile, f"virtual:gw-test-{secrets.token_hex(4)}", sim_drives=True, **drive_side)

@@ -6,7 +6,7 @@ import pytest
 
 import vsgate
 from vsgate.errors import PathError
-from vsgate.planner.blend import QuinticHermite, distance_cut
+from vsgate.planner.geometry.blend import QuinticHermite, distance_cut
 
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]
 A = [0.8, -1.6, 1.6, -1.5708, -1.5708, 0.4]

@@ -1,4 +1,4 @@
-"""vsgate.planner.bounds: the closed-form bound of one inequality in ṡ."""
+"""vsgate.planner.vs.bounds: the closed-form bound of one inequality in ṡ."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from vsgate.planner.bounds import max_x
+from vsgate.planner.vs.bounds import max_x
 
 
 @pytest.mark.parametrize("rho,gamma,delta", [(2.0, 0.5, 0.0), (2.0, 0.5, 0.3), (2.0, 0.5, -0.3), (1.0, -0.2, 1.5),

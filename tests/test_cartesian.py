@@ -9,9 +9,9 @@ import pinocchio as pin
 import pytest
 
 import vsgate
-from vsgate.planner.cartesian import CirclePath, LinePath
+from vsgate.planner.geometry.cartesian import CirclePath, LinePath
 from vsgate.errors import PathError
-from vsgate.planner.ik import IKOptions, ToolKinematics
+from vsgate.planner.geometry.ik import IKOptions, ToolKinematics
 
 PAPER_LINE = ((1.4507, 0.2558, 0.4899), (-0.3334, -0.9160, -0.1551))
 PAPER_CIRCLE = dict(center=(0.80, 0.10, 0.36), radius=0.08)

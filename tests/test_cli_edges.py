@@ -209,7 +209,7 @@ def end_event(**stats) -> dict:
 
 
 def test_result_warns_about_overruns_and_following_error_only_beyond_the_windows():
-    from vsgate.commands.progress import format_result
+    from vsgate.commands.output.progress import format_result
 
     assert "WARNING" not in format_result(end_event())
     assert "WARNING" not in format_result(end_event(overruns=5))  # 0.5 %: not more than

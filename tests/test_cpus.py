@@ -7,7 +7,7 @@ import threading
 from vsgate.gateway.client import Client
 from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
 from vsgate.gateway.cpus import CpuSplit, ProcessPin, split_cpus, usable_cpus
-from vsgate.gateway.planner_pool import Planner
+from vsgate.gateway.planning.planner_pool import Planner
 from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
 

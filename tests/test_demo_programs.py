@@ -17,7 +17,7 @@ import pytest
 
 import vsgate
 from vsgate.commands import demo
-from vsgate.commands.program_figures import blend_excursion, figure_data, stem_of, write_figures
+from vsgate.commands.output.program_figures import blend_excursion, figure_data, stem_of, write_figures
 from vsgate.gateway.config import LOOPBACK_ENV
 from vsgate.profile import load_profile
 

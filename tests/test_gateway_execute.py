@@ -12,7 +12,7 @@ from gateway_helpers import profile, rig  # noqa: F401 - the ur10 gateway fixtur
 from gateway_helpers import actual_q, joint_request, wait_end
 from vsgate.gateway.client import Client, GatewayError
 from vsgate.gateway.config import loopback_endpoint
-from vsgate.gateway.loop_motion import open_drive_side
+from vsgate.gateway.motion_control.loop_motion import open_drive_side
 
 
 def request_from(q0, q1, **extra) -> dict:

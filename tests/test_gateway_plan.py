@@ -133,7 +133,7 @@ def test_plans_are_kept_in_a_bounded_lru_store():
 
 def _local_error(payload: bytes, encoding: str | None) -> VsgateError:
     """What the gateway's own checks, then the planner, say about a plan body, in this process."""
-    from vsgate.gateway.plan_wire import parse_plan_payload
+    from vsgate.gateway.planning.plan_wire import parse_plan_payload
 
     with pytest.raises(VsgateError) as info:
         request, _ = parse_plan_payload(payload, encoding, "ur10")
@@ -180,7 +180,7 @@ def test_an_idle_worker_gets_the_query_from_the_callback_and_the_plan_is_kept_fo
     gateway's profile set, the gateway-only field taken out), decoded when first asked for."""
     import json
 
-    from vsgate.gateway.planner_pool import DISPATCH_MAX_BYTES
+    from vsgate.gateway.planning.planner_pool import DISPATCH_MAX_BYTES
 
     gw, _ = gateway_and_port
     assert gw.wait_planners_warm(120)

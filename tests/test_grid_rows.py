@@ -1,13 +1,13 @@
-"""vsgate.planner.grid_rows: rows at grid points and midpoints, torque midpoints only where they can bind."""
+"""vsgate.planner.vs.grid_rows: rows at grid points and midpoints, torque midpoints only where they can bind."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vsgate.planner.constraints import JointTorqueConstraint, PathPoints, Rows
-from vsgate.planner.grid_rows import _state_bounds, grid_rows
+from vsgate.planner.constraint.constraints import JointTorqueConstraint, PathPoints, Rows
+from vsgate.planner.vs.grid_rows import _state_bounds, grid_rows
 from vsgate.planner.planning import build_constraints, build_path, cached_profile
-from vsgate.planner.request import parse_request
+from vsgate.planner.spec.request import parse_request
 
 CASES = {
     "ur10 joint": {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
@@ -65,7 +65,7 @@ def test_torque_limited_paths_keep_their_midpoint_rows():
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_planners_constraints_take_the_in_place_assembly_with_the_same_rows(name):
-    from vsgate.planner.grid_rows import grid_and_midpoints, rows_of
+    from vsgate.planner.vs.grid_rows import grid_and_midpoints, rows_of
 
     path, constraints = problem(name)
     for grid, spacing in ((7, "uniform"), (200, "uniform"), (200, "graded")):
@@ -84,8 +84,8 @@ def test_the_c_rows_are_the_python_rows_to_the_last_bit(name, spacing):
     """``rows_kernel.standard_rows`` (one C call) against ``_standard_rows`` (numpy), with friction, and a
     joint that does not move (q'_j = 0 everywhere: no velocity bound from it, its acceleration rows left out of
     may_bind's state bounds)."""
-    from vsgate.planner import grid_rows as gr
-    from vsgate.planner import rows_kernel
+    from vsgate.planner.vs import grid_rows as gr
+    from vsgate.planner.constraint import rows_kernel
 
     if name.endswith("still"):
         req = {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57, 1.57, 0, 1.57, 0],
@@ -123,7 +123,7 @@ def test_rows_from_the_c_call_carry_their_addresses_but_a_pickle_or_copy_does_no
     import copy
     import pickle
 
-    from vsgate.planner.kernel import CBackend, row_pointers
+    from vsgate.planner.vs.kernel import CBackend, row_pointers
 
     path, constraints = problem("paper line", grid=60)
     _, rows, mid = grid_rows(path, constraints, 60)

@@ -160,3 +160,18 @@ def test_modules_are_under_500_lines_and_functions_under_80():
                 if length > 80:
                     long_functions.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({length} lines)")
     assert long_modules == [] and long_functions == []
+
+
+# --- package size rule (issue #20 item 5; written by restructure.py) ---
+MAX_MODULES_PER_PACKAGE = 15
+
+
+def test_no_package_folder_of_vsgate_holds_over_15_modules():
+    """Every package folder of vsgate/ holds at most 15 modules, its __init__.py counted: a reader finds a
+    module by its package's role (as toppra's constraint/, algorithm/, solverwrapper/)."""
+    crowded = {}
+    for folder in sorted({p.parent for p in (ROOT / "vsgate").rglob("__init__.py")}):
+        count = len(list(folder.glob("*.py")))
+        if count > MAX_MODULES_PER_PACKAGE:
+            crowded[str(folder.relative_to(ROOT))] = count
+    assert crowded == {}, f"package folders over {MAX_MODULES_PER_PACKAGE} modules: {crowded}"

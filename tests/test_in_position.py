@@ -55,7 +55,7 @@ def test_finished_waits_until_every_joint_is_in_position(make_loop_rig):
 def test_not_in_position_after_the_settle_timeout_is_a_fault_naming_the_final_error_per_joint(make_loop_rig, tmp_path):
     import json
 
-    from vsgate.commands.progress import format_result
+    from vsgate.commands.output.progress import format_result
     from vsgate.recording.writer import RecordingStore
 
     timeout = 0.1  # s

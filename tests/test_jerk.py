@@ -1,4 +1,4 @@
-"""vsgate.planner.jerk (+ jerk_rows, jerk_trajectory): jerk-limited profiles on top of velocity sinking."""
+"""vsgate.planner.third_order.jerk (+ jerk_rows, jerk_trajectory): jerk-limited profiles on top of velocity sinking."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,11 +7,11 @@ import yaml
 from hypothesis import given, settings, strategies as st
 
 import vsgate
-from vsgate.planner import sinking as vs
-from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint
-from vsgate.planner.jerk import JerkOptions, ThirdOrder
-from vsgate.planner.jerk_trajectory import JerkTimedProfile
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.vs import sinking as vs
+from vsgate.planner.constraint.constraints import JointAccelerationConstraint, JointVelocityConstraint
+from vsgate.planner.third_order.jerk import JerkOptions, ThirdOrder
+from vsgate.planner.third_order.jerk_trajectory import JerkTimedProfile
+from vsgate.planner.geometry.paths import JointSplinePath
 from vsgate.planner.trajectory import resample
 from vsgate.profile import PROFILES_DIR
 from vs_cases import rows_for

@@ -1,4 +1,4 @@
-"""vsgate.planner.jerk_lp: the warm-started HiGHS model against linprog on the same LPs."""
+"""vsgate.planner.third_order.jerk_lp: the warm-started HiGHS model against linprog on the same LPs."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 from scipy import sparse
 
 from vsgate.errors import InfeasibleError
-from vsgate.planner import jerk_lp
-from vsgate.planner.jerk_lp import HighsLp, LinprogLp
+from vsgate.planner.third_order import jerk_lp
+from vsgate.planner.third_order.jerk_lp import HighsLp, LinprogLp
 
 
 def _random_lp(seed: int, n: int = 30, m: int = 200):
@@ -63,7 +63,7 @@ def test_an_infeasible_lp_raises(cls):
 @pytest.mark.parametrize("method", ["reduced", "lp"])
 def test_the_jerk_stage_gives_the_same_profile_with_the_linprog_fallback(method, monkeypatch):
     import test_jerk as tj
-    from vsgate.planner.paths import JointSplinePath
+    from vsgate.planner.geometry.paths import JointSplinePath
 
     path = JointSplinePath([[0.0, 0.0], [1.0, -0.5], [2.0, 0.3]])
     args = (path, 200, [1.0, 1.5], [2.0, 2.0], [20.0, 20.0], method)
@@ -78,8 +78,8 @@ def test_the_jerk_stage_gives_the_same_profile_with_the_linprog_fallback(method,
 @pytest.mark.parametrize("waypoints", [[[0.0, 0.0], [1.0, -0.5], [2.0, 0.3]], [[0.0], [3.0]]])
 def test_the_chain_start_gives_the_all_slack_starts_profile_in_fewer_pivots(waypoints, monkeypatch):
     import test_jerk as tj
-    from vsgate.planner import jerk
-    from vsgate.planner.paths import JointSplinePath
+    from vsgate.planner.third_order import jerk
+    from vsgate.planner.geometry.paths import JointSplinePath
 
     pivots = []
     solve = HighsLp.solve
@@ -105,7 +105,7 @@ def test_the_chain_start_gives_the_all_slack_starts_profile_in_fewer_pivots(wayp
 
 @needs_highs
 def test_dropping_rows_far_from_binding_keeps_the_optimal_basis_a_basis():
-    from vsgate.planner.jerk_lp import drop_rows
+    from vsgate.planner.third_order.jerk_lp import drop_rows
 
     cost, lb, ub, A_eq, b_eq, A, b = _random_lp(3)
     full = HighsLp(cost, lb, ub, A_eq, b_eq, A, b)

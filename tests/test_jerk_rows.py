@@ -1,10 +1,10 @@
-"""vsgate.planner.jerk_rows: the candidate row sets of the jerk LP against the rows they stand for."""
+"""vsgate.planner.third_order.jerk_rows: the candidate row sets of the jerk LP against the rows they stand for."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vsgate.planner.jerk_rows import Block, JerkTangents, PointMap, RowBlocks, RowSet, jerk_rows
+from vsgate.planner.third_order.jerk_rows import Block, JerkTangents, PointMap, RowBlocks, RowSet, jerk_rows
 
 N, DOF = 12, 3
 FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)

@@ -1,4 +1,4 @@
-"""vsgate.planner.jerk_vs: third-order velocity sinking (the C kernel _jerkvs), against closed forms and the LP."""
+"""vsgate.planner.third_order.jerk_vs: third-order velocity sinking (the C kernel _jerkvs), against closed forms and the LP."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,12 +7,12 @@ import yaml
 
 import vsgate
 from vsgate.errors import RequestError
-from vsgate.planner import jerk_vs
-from vsgate.planner import sinking as vs
-from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint
-from vsgate.planner.jerk import JerkOptions, ThirdOrder
-from vsgate.planner.jerk_vs import JerkSinking
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.third_order import jerk_vs
+from vsgate.planner.vs import sinking as vs
+from vsgate.planner.constraint.constraints import JointAccelerationConstraint, JointVelocityConstraint
+from vsgate.planner.third_order.jerk import JerkOptions, ThirdOrder
+from vsgate.planner.third_order.jerk_vs import JerkSinking
+from vsgate.planner.geometry.paths import JointSplinePath
 from vsgate.profile import PROFILES_DIR
 from test_jerk import sampled_peaks
 from vs_cases import rows_for

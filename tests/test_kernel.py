@@ -1,12 +1,12 @@
-"""vsgate.planner.kernel: the C backend against the Python reference (vsgate.planner.backend), stage by stage."""
+"""vsgate.planner.vs.kernel: the C backend against the Python reference (vsgate.planner.vs.backend), stage by stage."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vsgate.planner import kernel
-from vsgate.planner import sinking as vs
-from vsgate.planner.backend import PythonBackend, make_backend
+from vsgate.planner.vs import kernel
+from vsgate.planner.vs import sinking as vs
+from vsgate.planner.vs.backend import PythonBackend, make_backend
 from vs_cases import multi_joint_rows, viscous_rows
 
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="C kernel not built")
@@ -109,7 +109,7 @@ def test_the_c_segment_rows_build_their_full_width_arrays_on_use_and_copy_as_pla
     import copy
     import pickle
 
-    from vsgate.planner.segments import SegmentRows
+    from vsgate.planner.vs.segments import SegmentRows
 
     s, rows, mid = viscous_rows(60)
     mmv = np.minimum(*C.avc_atc(rows))

@@ -1,13 +1,13 @@
-"""vsgate.planner.limit_curves: AVC, ATC (closed form and the paper's scan), static feasibility."""
+"""vsgate.planner.vs.limit_curves: AVC, ATC (closed form and the paper's scan), static feasibility."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 from vsgate.errors import InfeasibleError
-from vsgate.planner import sinking as vs
-from vsgate.planner.constraints import Rows
-from vsgate.planner.limit_curves import atc_scan, avc_atc
+from vsgate.planner.vs import sinking as vs
+from vsgate.planner.constraint.constraints import Rows
+from vsgate.planner.vs.limit_curves import atc_scan, avc_atc
 from vs_cases import multi_joint_rows
 
 

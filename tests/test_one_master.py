@@ -21,7 +21,7 @@ from drivers.bus_guard import OtherMasterActive, ensure_no_other_master, listen,
 from gateway_helpers import joint_request, profile, settled_q, wait_end  # noqa: F401 - fixtures
 from vsgate.gateway.client import Client
 from vsgate.gateway.config import free_port, loopback_endpoint
-from vsgate.gateway.loop_motion import open_drive_side
+from vsgate.gateway.motion_control.loop_motion import open_drive_side
 from vsgate.recording.reader import write_plan_npz
 from vsgate.streaming.session import DriveSession
 

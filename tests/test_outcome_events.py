@@ -1,4 +1,4 @@
-"""Every execution gets its outcome (vsgate.gateway.loop_motion over the servo loop): one ``fault`` at detection and
+"""Every execution gets its outcome (vsgate.gateway.motion_control.loop_motion over the servo loop): one ``fault`` at detection and
 one ``result`` once the stop is over, both with the execution id, whatever else faults meanwhile. Here every drive
 dies mid-motion: the loop keeps seeing them silent while it stops, which must not become a second, idle-style fault
 that takes the execution's result away. Lock-step pacing (tests/conftest.py), no Zenoh needed: the gateway's event
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import time
 
-from vsgate.gateway.loop_motion import LoopMotion
+from vsgate.gateway.motion_control.loop_motion import LoopMotion
 
 
 def test_drives_dying_mid_motion_give_exactly_one_fault_and_one_result_with_the_execution_id(loop_rig):

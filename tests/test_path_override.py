@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from test_path_stop_table import PROGRAM, StopRig, joint, wait_for
-from vsgate.planner.retime import SAMPLE_TOLERANCE
+from vsgate.planner.retiming.retime import SAMPLE_TOLERANCE
 
 
 @pytest.fixture

@@ -642,8 +642,8 @@ def test_override_across_a_program_exact_stop_and_blends_ends_at_the_program_end
 
 @pytest.fixture(scope="module")
 def program_retimer(profile):
-    from vsgate.gateway.planner_pool import retime_request
-    from vsgate.planner.retime import Retimer
+    from vsgate.gateway.planning.planner_pool import retime_request
+    from vsgate.planner.retiming.retime import Retimer
 
     data, _ = retime_request({**program_request(), "profile": "ur10"})
     return Retimer(data, profile.model)

@@ -21,11 +21,11 @@ import pytest
 import vsgate
 from drivers.cia402_objects import Cia402State, Statusword
 from drivers.sim.clock import Lockstep
-from vsgate.gateway.loop_motion import LoopMotion
-from vsgate.gateway.path_control import Leg, PathControl, join_samples
+from vsgate.gateway.motion_control.loop_motion import LoopMotion
+from vsgate.gateway.motion_control.path_control import Leg, PathControl, join_samples
 from vsgate.planner.planning import cached_profile
-from vsgate.planner.retime import Retimer
-from vsgate.planner.retime_data import RetimeData
+from vsgate.planner.retiming.retime import Retimer
+from vsgate.planner.retiming.retime_data import RetimeData
 from vsgate.profile import load_profile
 from vsgate.streaming.checks import to_counts
 from vsgate.streaming.session import DriveSession

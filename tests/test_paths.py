@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vsgate.planner import paths
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.geometry import paths
+from vsgate.planner.geometry.paths import JointSplinePath
 from vsgate.planner.planning import build_path, cached_profile
-from vsgate.planner.request import parse_request
+from vsgate.planner.spec.request import parse_request
 
 WAYPOINTS = [[0, 0, 0, 0, 0, 0], [1, -.5, .3, .2, .1, 0], [0.2, .8, .3, -.4, .5, 1], [1.5, 0, -1, 0, 0, .3]]
 

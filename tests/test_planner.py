@@ -48,7 +48,7 @@ def toppra_duration(plan, N):
     inst = algo.TOPPRA(cs, path, gridpoints=grid,
                        parametrizer="ParametrizeConstAccel")
     sdd, sd, _ = inst.compute_parameterization(0, 0)
-    from vsgate.planner.sinking import segment_durations
+    from vsgate.planner.vs.sinking import segment_durations
 
     return float(segment_durations(inst.gridpoints, sd ** 2).sum())
 

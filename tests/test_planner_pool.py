@@ -1,4 +1,4 @@
-"""vsgate.gateway.planner_pool: planner worker processes, and that none outlives the gateway."""
+"""vsgate.gateway.planning.planner_pool: planner worker processes, and that none outlives the gateway."""
 from __future__ import annotations
 
 import json
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.planner_pool import PLANNER_NICENESS, Planner, plan_request
+from vsgate.gateway.planning.planner_pool import PLANNER_NICENESS, Planner, plan_request
 from vsgate.planner.samples import SampledTrajectory
 
 REPO = Path(__file__).resolve().parents[1]
@@ -25,7 +25,7 @@ REQUEST = {"profile": "ur10", "path": {"kind": "joint", "waypoints": [[0, -1.57,
 PARENT = textwrap.dedent("""
     import json, sys, time
     from multiprocessing import resource_tracker
-    from vsgate.gateway.planner_pool import Planner
+    from vsgate.gateway.planning.planner_pool import Planner
 
     if __name__ == "__main__":
         planner = Planner(2, express=True)
@@ -168,7 +168,7 @@ def test_dispatch_takes_only_an_idle_warm_worker_and_an_abandoned_one_comes_back
     plan_payload."""
     import json as json_
 
-    from vsgate.gateway.planner_pool import DISPATCH_MAX_BYTES
+    from vsgate.gateway.planning.planner_pool import DISPATCH_MAX_BYTES
 
     body = json_.dumps({**REQUEST, "return_samples": True}).encode()
     planner = Planner(1, timeout=120, express=False)
@@ -227,7 +227,7 @@ def test_arrays_lost_with_their_worker_raise_a_clear_error_and_nothing_is_wedged
     import multiprocessing
     import threading
 
-    from vsgate.gateway.plan_wire import PendingSamples, pack_head, plan_request as plan_here, unpack_head
+    from vsgate.gateway.planning.plan_wire import PendingSamples, pack_head, plan_request as plan_here, unpack_head
 
     ours, theirs = multiprocessing.Pipe()
     worker = type("W", (), {})()
@@ -252,7 +252,7 @@ def test_a_long_plans_arrays_in_the_pipe_do_not_block_the_next_large_request():
     import socket
     import threading
 
-    from vsgate.gateway.plan_wire import pack_samples
+    from vsgate.gateway.planning.plan_wire import pack_samples
 
     planner = Planner(1, timeout=120, express=False)
     try:
@@ -300,7 +300,7 @@ def _hand_worker(conn):
     import collections
     import threading
 
-    from vsgate.gateway.planner_pool import _Worker
+    from vsgate.gateway.planning.planner_pool import _Worker
 
     worker = _Worker.__new__(_Worker)
     worker.niceness, worker.warm, worker.conn = PLANNER_NICENESS, True, conn
@@ -313,7 +313,7 @@ def test_arrays_that_do_not_follow_their_result_in_time_fail_and_the_worker_is_k
     plans waiting for arrays get the timeout, and the worker is killed, so it never answers anyone again."""
     import multiprocessing
 
-    import vsgate.gateway.plan_wire as wire
+    import vsgate.gateway.planning.plan_wire as wire
 
     monkeypatch.setattr(wire, "SAMPLES_TIMEOUT", 0.05)
     ours, theirs = multiprocessing.Pipe()
@@ -334,7 +334,7 @@ def test_a_worker_answering_out_of_turn_is_replaced_and_the_request_fails_clearl
     import multiprocessing
     import time as time_
 
-    from vsgate.gateway.plan_wire import pack_samples
+    from vsgate.gateway.planning.plan_wire import pack_samples
 
     planner = Planner(1, timeout=120, express=False)
     try:

@@ -13,9 +13,9 @@ import pytest
 
 import vsgate
 from vsgate.errors import PathError, RequestError
-from vsgate.planner.cartesian import quaternion_to_rotation
-from vsgate.planner.ik import ToolKinematics
-from vsgate.planner.request import parse_request
+from vsgate.planner.geometry.cartesian import quaternion_to_rotation
+from vsgate.planner.geometry.ik import ToolKinematics
+from vsgate.planner.spec.request import parse_request
 
 ROOT = Path(__file__).resolve().parent.parent
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]
@@ -105,7 +105,7 @@ def test_bad_geometry_names_the_move_and_plans_nothing(home_point, moves, match)
 
 
 def test_programs_refuse_jerk_limited_profiles(ur10):
-    from vsgate.planner.program_problem import program_problem
+    from vsgate.planner.programs.program_problem import program_problem
 
     import dataclasses
 
@@ -223,7 +223,7 @@ def test_cli_names_the_move_on_bad_input(tmp_path):
 
 def test_the_gateway_plan_path_takes_programs_unchanged():
     """The gateway's planner workers call ``planner_pool.plan_request``: a program goes through as it is."""
-    from vsgate.gateway.planner_pool import plan_request
+    from vsgate.gateway.planning.planner_pool import plan_request
 
     res = plan_request(program([{"kind": "joint", "target": A, "blend": 0.1}, {"kind": "joint", "target": B}]))
     assert res.report["path_kind"] == "program" and len(res.report["program"]["blends"]) == 1

@@ -1,4 +1,4 @@
-"""A program's VS stretch by stretch between its exact stops (``vsgate.planner.program_sinking``) is the
+"""A program's VS stretch by stretch between its exact stops (``vsgate.planner.programs.program_sinking``) is the
 one run over the whole program: the same grid profile, the same plan (issue 20 item 4)."""
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 
 import vsgate
 from vsgate.planner.planning import cached_profile, solve_problem
-from vsgate.planner.program_problem import program_problem
-from vsgate.planner.program_sinking import SegmentedSinking, stretches
-from vsgate.planner.request import parse_request
-from vsgate.planner.sinking import VelocitySinking
+from vsgate.planner.programs.program_problem import program_problem
+from vsgate.planner.programs.program_sinking import SegmentedSinking, stretches
+from vsgate.planner.spec.request import parse_request
+from vsgate.planner.vs.sinking import VelocitySinking
 
 ROOT = Path(__file__).resolve().parent.parent
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]

@@ -1,10 +1,10 @@
-"""vsgate/commands/progress.py: one progress display (tqdm) for client execute, demo and replay; redrawn in place
+"""vsgate/commands/output/progress.py: one progress display (tqdm) for client execute, demo and replay; redrawn in place
 on a terminal, one line per motion elsewhere."""
 from __future__ import annotations
 
 import io
 
-from vsgate.commands.progress import ProgressDisplay
+from vsgate.commands.output.progress import ProgressDisplay
 
 
 class Terminal(io.StringIO):

@@ -6,8 +6,8 @@ import yaml
 
 import vsgate
 from vsgate.errors import RequestError
-from vsgate.planner.request import parse_request
-from vsgate.planner.schema import request_schema
+from vsgate.planner.spec.request import parse_request
+from vsgate.planner.spec.schema import request_schema
 from vsgate.profile import PROFILES_DIR, load_profile
 
 WAYPOINTS = [[0.0, -1.6, 1.4, -1.4, -1.57, 0.0], [0.5, -1.3, 1.1, -1.2, -1.3, 0.4]]

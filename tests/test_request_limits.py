@@ -1,6 +1,6 @@
 """Request limits are request errors, checked up front with the field and the limit named (issue 20 item 3):
 the jerk stage's grid range, joint-limit excess, the shortest paths the planner builds (the validator and
-the paths share ``vsgate.planner.shortest``), and a solver that gives no answer is not infeasibility."""
+the paths share ``vsgate.planner.geometry.shortest``), and a solver that gives no answer is not infeasibility."""
 from __future__ import annotations
 
 import math
@@ -13,12 +13,12 @@ from scipy import sparse
 import vsgate
 from vsgate.errors import InfeasibleError, PathError, RequestError, SolverError, VsgateError
 from vsgate.gateway.client import GATEWAY_EXIT_CODES
-from vsgate.planner import jerk_lp
-from vsgate.planner.cartesian import CirclePath, LinePath
-from vsgate.planner.paths import JointSplinePath
-from vsgate.planner.request import MAX_JERK_GRID, MIN_JERK_GRID, parse_request
-from vsgate.planner.schema import request_schema
-from vsgate.planner.shortest import MIN_BLEND, MIN_CARTESIAN_LENGTH, MIN_WAYPOINT_STEP
+from vsgate.planner.third_order import jerk_lp
+from vsgate.planner.geometry.cartesian import CirclePath, LinePath
+from vsgate.planner.geometry.paths import JointSplinePath
+from vsgate.planner.spec.request import MAX_JERK_GRID, MIN_JERK_GRID, parse_request
+from vsgate.planner.spec.schema import request_schema
+from vsgate.planner.geometry.shortest import MIN_BLEND, MIN_CARTESIAN_LENGTH, MIN_WAYPOINT_STEP
 from vsgate.profile import PROFILES_DIR, load_profile
 
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]

@@ -1,4 +1,4 @@
-"""Re-timing a planned motion along its path (vsgate.planner.retime): stop at the minimum admissible s̈,
+"""Re-timing a planned motion along its path (vsgate.planner.retiming.retime): stop at the minimum admissible s̈,
 override transitions inside every limit, resume from rest, the plan-time override."""
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 
 import vsgate
 from vsgate.errors import RequestError
-from vsgate.planner.retime import Retimer, check_factor, reference_stopping_distance
-from vsgate.planner.retime_data import RetimeData
+from vsgate.planner.retiming.retime import Retimer, check_factor, reference_stopping_distance
+from vsgate.planner.retiming.retime_data import RetimeData
 
 ROOT = Path(__file__).resolve().parents[1]
 LINE = {"kind": "line", "start": [1.4507, 0.2558, 0.4899], "end": [-0.3334, -0.9160, -0.1551]}

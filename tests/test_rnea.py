@@ -1,13 +1,13 @@
-"""vsgate.planner.rnea: the C sweep of the torque path coefficients against Pinocchio's rnea (the reference)."""
+"""vsgate.planner.constraint.rnea: the C sweep of the torque path coefficients against Pinocchio's rnea (the reference)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from vsgate.planner import kernel
-from vsgate.planner.dynamics import InverseDynamics
+from vsgate.planner.vs import kernel
+from vsgate.planner.constraint.dynamics import InverseDynamics
 from vsgate.planner.planning import cached_profile
-from vsgate.planner.rnea import RneaKernel
+from vsgate.planner.constraint.rnea import RneaKernel
 
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="C kernel not built")
 

@@ -12,7 +12,7 @@ import pytest
 from drivers.cia402_objects import Cia402State
 from gateway_helpers import joint_request, profile, wait_end  # noqa: F401 - fixtures
 from vsgate.gateway.client import GatewayError
-from vsgate.gateway.loop_motion import NOT_ENABLED, open_drive_side
+from vsgate.gateway.motion_control.loop_motion import NOT_ENABLED, open_drive_side
 
 
 def enabled_ever(arm) -> list[int]:

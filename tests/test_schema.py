@@ -16,10 +16,10 @@ from pathlib import Path
 import pytest
 
 from vsgate.errors import RequestError
-from vsgate.planner.fields import LIMIT_FIELDS
-from vsgate.planner.program_request import MOVE_FIELDS, PROGRAM_FIELDS
-from vsgate.planner.request import METHOD_FIELDS, PATH_FIELDS, TOP_FIELDS, parse_request
-from vsgate.planner.schema import request_schema
+from vsgate.planner.spec.fields import LIMIT_FIELDS
+from vsgate.planner.spec.program_request import MOVE_FIELDS, PROGRAM_FIELDS
+from vsgate.planner.spec.request import METHOD_FIELDS, PATH_FIELDS, TOP_FIELDS, parse_request
+from vsgate.planner.spec.schema import request_schema
 
 ROOT = Path(__file__).resolve().parent.parent
 TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}

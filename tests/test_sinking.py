@@ -1,4 +1,4 @@
-"""vsgate.planner.sinking: the algorithm object on hand-solvable cases; maximality, sinking, refinement."""
+"""vsgate.planner.vs.sinking: the algorithm object on hand-solvable cases; maximality, sinking, refinement."""
 from __future__ import annotations
 
 import math
@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from vsgate.planner import sinking as vs
-from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.vs import sinking as vs
+from vsgate.planner.constraint.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
+from vsgate.planner.geometry.paths import JointSplinePath
 from vs_cases import multi_joint_rows, rows_for
 
 

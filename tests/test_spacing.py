@@ -1,4 +1,4 @@
-"""Grid spacing (``vsgate.planner.spacing``): the points themselves, and what graded ends buy a plan."""
+"""Grid spacing (``vsgate.planner.vs.spacing``): the points themselves, and what graded ends buy a plan."""
 from __future__ import annotations
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 
 import vsgate
 from vsgate.errors import RequestError
-from vsgate.planner.request import parse_request
-from vsgate.planner.spacing import LEVELS, RATIO, grid_points, with_midpoints
+from vsgate.planner.spec.request import parse_request
+from vsgate.planner.vs.spacing import LEVELS, RATIO, grid_points, with_midpoints
 from vsgate.profile import load_profile
 
 # a long UR10 joint path cruising at the velocity limits for most of it (the planner benchmark's random 3)

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vsgate.planner.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
-from vsgate.planner.paths import JointSplinePath
+from vsgate.planner.constraint.constraints import JointAccelerationConstraint, JointVelocityConstraint, PathPoints, Rows
+from vsgate.planner.geometry.paths import JointSplinePath
 
 
 def rows_for(path, s, vmax=None, amax=None) -> Rows:

@@ -17,7 +17,7 @@ if __package__ in (None, ""):  # imported from a script run by path: make the re
 
 from vsgate.errors import VsgateError  # noqa: E402
 from vsgate.planner.planning import build_constraints, build_path, cached_profile  # noqa: E402
-from vsgate.planner.request import PlanRequest, parse_request  # noqa: E402
+from vsgate.planner.spec.request import PlanRequest, parse_request  # noqa: E402
 from vsgate.profile import Profile  # noqa: E402
 
 #: the paper's line (m, paper-arm base frame)
@@ -85,8 +85,8 @@ def build_case(case: Case, rnea_threads: int | None = None) -> Built:
     req = plan_request(case, 10)
     constraints = build_constraints(req, profile)
     if rnea_threads is not None:
-        from vsgate.planner.constraints import JointTorqueConstraint
-        from vsgate.planner.dynamics import InverseDynamics
+        from vsgate.planner.constraint.constraints import JointTorqueConstraint
+        from vsgate.planner.constraint.dynamics import InverseDynamics
 
         constraints = [JointTorqueConstraint(profile.model, c.tau_max, c.coulomb, c.viscous,
                                              InverseDynamics(profile.model, threads=rnea_threads))

@@ -147,8 +147,8 @@ def plan_stages(gw, client, profile, n: int) -> dict:
     client. ``planner_call_minus_local`` is the planner call less the same plan in-process (alternating);
     ``lane_start_after_send`` when the lane thread started the job, from the request's write (it overlaps
     the planning when the callback wrote the request); ``direct`` the share of requests the callback wrote."""
-    import vsgate.gateway.plan_queries as queries
-    import vsgate.gateway.planner_pool as pool
+    import vsgate.gateway.planning.plan_queries as queries
+    import vsgate.gateway.planning.planner_pool as pool
     import vsgate.gateway.service as service
 
     stamps: dict[str, float] = {}
@@ -406,7 +406,7 @@ def bench_streaming(profile, seconds: float, cpu_split: bool = True) -> dict:
     8 clients plan at full rate, alternating twice."""
     import secrets
 
-    from vsgate.gateway.loop_motion import open_drive_side
+    from vsgate.gateway.motion_control.loop_motion import open_drive_side
 
     out: dict = {}
     port = free_port()

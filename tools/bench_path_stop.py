@@ -13,7 +13,7 @@ instants, and ``--clients`` client processes planning at full rate meanwhile (ea
   went out: 1 = the next cycle) and ``mode`` (a quick stop instead counts as a miss); the stopping distance
   measured from the request (``s_stop`` − ``s_request``: the state of the sample the loop had sent when the
   request came) against the minimum the limits allow from that state
-  (:func:`vsgate.planner.retime.reference_stopping_distance`, computed here from the leg's own plan).
+  (:func:`vsgate.planner.retiming.retime.reference_stopping_distance`, computed here from the leg's own plan).
 - overrides 100 % → 10 % → 100 % in long moves: the cycle in which each took effect, from the reply's
   ``effect_cycle``: the loop's sample counter at the request against the first setpoint that differs from the
   samples the loop would have sent without the override (1 = the next cycle), and how the first part was made
@@ -42,8 +42,8 @@ sys.path.insert(0, str(ROOT / "tools"))
 import vsgate  # noqa: E402
 from vsgate.gateway.client import Client, GatewayError  # noqa: E402
 from vsgate.planner.planning import cached_profile  # noqa: E402
-from vsgate.planner.retime import Retimer, reference_stopping_distance  # noqa: E402
-from vsgate.planner.retime_data import RetimeData  # noqa: E402
+from vsgate.planner.retiming.retime import Retimer, reference_stopping_distance  # noqa: E402
+from vsgate.planner.retiming.retime_data import RetimeData  # noqa: E402
 from vsgate.profile import load_profile  # noqa: E402
 
 PROGRAM = json.loads((ROOT / "examples" / "ur10-pick-place.json").read_text())
@@ -195,7 +195,7 @@ class InprocRig:
 
         from fault_rig import Watcher
         from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-        from vsgate.gateway.loop_motion import open_drive_side
+        from vsgate.gateway.motion_control.loop_motion import open_drive_side
         from vsgate.gateway.service import Gateway, GatewayOptions
 
         profile = load_profile("ur10")

@@ -18,7 +18,7 @@ the paper's line and circle on ``paper-arm``. Every case is solved at each grid 
 * **Third order** (``tools/bench_third_order.py``, skipped with ``--no-jerk``): jerk limits of 10× and 50× the
   acceleration limits at N = 1000, vsgate against COPP's TOPP3-LP.
 
-VS plans on its default grid (``method.spacing`` "auto": graded towards the rest ends, ``vsgate.planner.spacing``),
+VS plans on its default grid (``method.spacing`` "auto": graded towards the rest ends, ``vsgate.planner.vs.spacing``),
 TOPP-RA and COPP on the uniform grid they are given here, all with N segments: the targets compare plans
 at equal N. Where VS's grid is not uniform, a TOPP-RA solve on VS's own grid is printed beside them
 (duration, peak sampled utilization; not a target), so what the grid alone is worth can be read off.
@@ -58,8 +58,8 @@ if __package__ in (None, ""):  # run as a script: make the repo importable
 from vsgate.errors import VsgateError  # noqa: E402
 from vsgate.planner.planning import Plan, Problem, solve_problem  # noqa: E402
 from vsgate.profile import Profile  # noqa: E402
-from vsgate.planner.sinking import segment_durations  # noqa: E402
-from vsgate.planner.spacing import grid_points, resolve  # noqa: E402
+from vsgate.planner.vs.sinking import segment_durations  # noqa: E402
+from vsgate.planner.vs.spacing import grid_points, resolve  # noqa: E402
 from tools import bench_copp, bench_third_order  # noqa: E402
 from tools.bench_cases import (GAP_N, PAPER_CIRCLE, PAPER_LINE, Built, Case, build_case,  # noqa: E402,F401
                                paper_cases, plan_request, random_joint_cases)

@@ -35,7 +35,7 @@ if __package__ in (None, ""):  # run as a script: make the repo importable
     sys.path.insert(0, str(FsPath(__file__).resolve().parent.parent))
 
 import vsgate  # noqa: E402
-from vsgate.planner.ik import ToolKinematics  # noqa: E402
+from vsgate.planner.geometry.ik import ToolKinematics  # noqa: E402
 
 ROOT = FsPath(__file__).resolve().parent.parent
 HOME = [0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0]
@@ -120,8 +120,8 @@ def _stages(plan, wall: float) -> dict:
 def whole_run(program: dict):
     """The program's VS as one run over all its rows (``ProgramProblem.segmented = False``, as before issue 20)."""
     from vsgate.planner.planning import cached_profile, solve_problem
-    from vsgate.planner.program_problem import program_problem
-    from vsgate.planner.request import parse_request
+    from vsgate.planner.programs.program_problem import program_problem
+    from vsgate.planner.spec.request import parse_request
 
     t0 = time.perf_counter()
     profile = cached_profile(program["profile"])

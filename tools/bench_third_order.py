@@ -19,10 +19,10 @@ from tools import bench_copp
 from vsgate.errors import VsgateError
 from dataclasses import dataclass
 
-from vsgate.planner.constraints import JointTorqueConstraint
-from vsgate.planner.jerk import JerkOptions, ThirdOrder
+from vsgate.planner.constraint.constraints import JointTorqueConstraint
+from vsgate.planner.third_order.jerk import JerkOptions, ThirdOrder
 from vsgate.planner.planning import Problem, solve_problem
-from vsgate.planner.request import parse_request
+from vsgate.planner.spec.request import parse_request
 
 JERK_FACTORS = (10.0, 50.0)
 SAMPLE_PERIOD = 1e-3  # s: the jerk check's sample period

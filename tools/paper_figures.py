@@ -42,8 +42,8 @@ from tools.bench_planner import (Built, Case, build_case, machine_description, p
                                  toppra_trajectory, vs_compute_time)
 from vsgate.errors import VsgateError  # noqa: E402
 from vsgate.planner.planning import Plan, Problem, build_path, plan, solve_problem  # noqa: E402
-from vsgate.planner.request import parse_request  # noqa: E402
-from vsgate.planner.sinking import segment_durations  # noqa: E402
+from vsgate.planner.spec.request import parse_request  # noqa: E402
+from vsgate.planner.vs.sinking import segment_durations  # noqa: E402
 
 #: the paper's Table 2 (MATLAB, 2.59 GHz industrial PC), CPU time in s
 PAPER_TABLE2 = {"line": {"VS": 0.24, "SQP": 0.75, "GA": 1.71}, "circle": {"VS": 0.87, "SQP": 1.32, "GA": 1.85}}

@@ -109,7 +109,7 @@ def client_settings(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsgate.commands.log_format import configure
+    from vsgate.commands.output.log_format import configure
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import build_config
 
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
             if args.json:
                 print(json.dumps(reply, indent=2))
             else:
-                from vsgate.commands.plan_text import reply_lines
+                from vsgate.commands.output.plan_text import reply_lines
 
                 print("\n".join(reply_lines(reply)))
         elif args.action == "execute":
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
 
 def execute(client, args: argparse.Namespace) -> int:
     """``execute``: with a progress bar until the end event; the result and its warnings; the exit code."""
-    from vsgate.commands.progress import ProgressDisplay, format_result
+    from vsgate.commands.output.progress import ProgressDisplay, format_result
 
     request = read_json(args.request) if args.request else None
     if args.no_wait:

@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from vsgate.commands.plan_text import program_lines  # noqa: F401 - the demo's move table (tests use it here)
+from vsgate.commands.output.plan_text import program_lines  # noqa: F401 - the demo's move table (tests use it here)
 
 #: the paper's Cartesian paths on paper-arm (base frame, m; see profiles/paper-arm.yaml)
 PAPER_PATHS = {
@@ -77,7 +77,7 @@ def paper_program(profile) -> dict:
     orientation)."""
     import pinocchio as pin
 
-    from vsgate.planner.ik import ToolKinematics
+    from vsgate.planner.geometry.ik import ToolKinematics
 
     line, circle = PAPER_PATHS["line"], PAPER_PATHS["circle"]
     x, y, z, w = (float(v) for v in profile.tool_orientation)
@@ -117,13 +117,13 @@ def demo_requests(profile, grid: int) -> list[tuple[str, dict]]:
 
 def show_plan(plan: dict) -> None:
     """The plan's summary as text: duration, compute, peaks, the moves and blends as a table."""
-    from vsgate.commands.plan_text import reply_lines
+    from vsgate.commands.output.plan_text import reply_lines
 
     print("\n".join(reply_lines(plan)))
 
 
 def write_program_figures(plan: dict, request: dict, profile, label: str, directory: str) -> None:
-    from vsgate.commands.program_figures import figure_data, stem_of, write_figures
+    from vsgate.commands.output.program_figures import figure_data, stem_of, write_figures
 
     data = figure_data(plan, request, profile, label=label)
     for path in write_figures(data, directory, stem_of(label)):
@@ -132,7 +132,7 @@ def write_program_figures(plan: dict, request: dict, profile, label: str, direct
 
 def execute(client, plan: dict) -> bool:
     """Execute ``plan`` (approach move first), with a progress bar; print the result; True if it finished."""
-    from vsgate.commands.progress import ProgressDisplay, format_result
+    from vsgate.commands.output.progress import ProgressDisplay, format_result
 
     bar = ProgressDisplay(sys.stdout)
     try:
@@ -180,10 +180,10 @@ def run(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
     from vsgate.commands.demo_sim import SimDrivesProcess
-    from vsgate.commands.log_format import configure
+    from vsgate.commands.output.log_format import configure
     from vsgate.gateway.client import Client
     from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
-    from vsgate.gateway.loop_motion import open_drive_side
+    from vsgate.gateway.motion_control.loop_motion import open_drive_side
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile
 

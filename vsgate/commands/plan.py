@@ -1,6 +1,6 @@
 """`vsgate plan REQUEST.json [--out FILE]`: plan one request, print a summary, write the samples.
 
-The summary (:mod:`vsgate.commands.plan_text`) is text for people: duration, samples, compute time, peak
+The summary (:mod:`vsgate.commands.output.plan_text`) is text for people: duration, samples, compute time, peak
 utilization, and a program's moves and blends as a table; ``--json`` prints the full report as JSON.
 """
 from __future__ import annotations
@@ -34,7 +34,7 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(p.report, indent=2))
     else:
-        from vsgate.commands.plan_text import report_lines
+        from vsgate.commands.output.plan_text import report_lines
 
         print("\n".join(report_lines(p.report, duration=p.duration)))
     if args.out:

@@ -32,7 +32,7 @@ import threading
 from pathlib import Path
 from typing import TextIO
 
-from vsgate.commands.progress import ProgressDisplay
+from vsgate.commands.output.progress import ProgressDisplay
 from vsgate.errors import DriveError, RequestError, VsgateError
 from vsgate.profile import Profile, load_profile
 from vsgate.replay.execute import (COMPLETED, INTERRUPTED_BEFORE_MOTION, INTERRUPTED_BETWEEN_RUNS, STOPPED,
@@ -263,7 +263,7 @@ def read_overrides(stdin: TextIO, control: OverrideControl, warn) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``vsgate replay ...`` (errors are printed by :mod:`vsgate.cli`)."""
-    from vsgate.commands.log_format import configure
+    from vsgate.commands.output.log_format import configure
 
     configure("vsgate replay")
     return replay(options_from_args(args), prog="vsgate replay",

@@ -10,7 +10,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from vsgate.planner.schema import request_schema
+    from vsgate.planner.spec.schema import request_schema
 
     print(json.dumps(request_schema(), indent=None if args.compact else 2, ensure_ascii=False))
     return 0

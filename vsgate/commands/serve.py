@@ -70,7 +70,7 @@ def zenoh_settings(args: argparse.Namespace) -> ZenohSettings:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vsgate.gateway.loop_motion import NOT_ENABLED, open_drive_side
+    from vsgate.gateway.motion_control.loop_motion import NOT_ENABLED, open_drive_side
     from vsgate.gateway.protocol import Keys
     from vsgate.gateway.service import Gateway, GatewayOptions
     from vsgate.profile import load_profile

@@ -2,7 +2,7 @@
 
 From a plan reply with samples (``return_samples``) and its request: per-move durations and how each move
 ends, the blends, ṡ(s) with the move boundaries and blends (s in m of tool arc on Cartesian moves, rad on
-joint moves; rebuilt from the servo samples by :func:`vsgate.commands.program_figures.figure_data`, as the
+joint moves; rebuilt from the servo samples by :func:`vsgate.commands.output.program_figures.figure_data`, as the
 demo does), and the tool path in 3-D (m, base frame), split into moves and blends, with the programmed corners.
 A request that is not a program (one joint, line or circle path) is drawn as a single move without ṡ(s).
 Point lists are thinned to at most :data:`MAX_POINTS` per series for the page.
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from vsgate.commands.program_figures import ToolPoints, figure_data, path_figure
+from vsgate.commands.output.program_figures import ToolPoints, figure_data, path_figure
 
 #: most points of one series sent to the page
 MAX_POINTS = 1500
@@ -67,7 +67,7 @@ def plan_view(reply: dict, request: dict, profile, label: str = "") -> tuple[dic
 
 
 def path_png(data) -> bytes:
-    """The demo's 3-D tool-path figure (:func:`vsgate.commands.program_figures.path_figure`) as PNG bytes."""
+    """The demo's 3-D tool-path figure (:func:`vsgate.commands.output.program_figures.path_figure`) as PNG bytes."""
     with tempfile.TemporaryDirectory(prefix="vsgate-console-") as tmp:
         file = Path(tmp) / "path.png"
         path_figure(data, file)

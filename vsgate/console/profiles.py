@@ -54,7 +54,7 @@ class ProfileBook:
                 profile = self.profile(robot)
             except VsgateError:
                 return None
-            from vsgate.commands.program_figures import ToolPoints
+            from vsgate.commands.output.program_figures import ToolPoints
 
             tool = ToolPoints(profile)
             with self._lock:

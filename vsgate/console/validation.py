@@ -1,7 +1,7 @@
 """Checking a pasted or uploaded plan request with the gateway's own validator, its messages tied to fields.
 
-The validator (:func:`vsgate.planner.request.parse_request`, with the profile, as the gateway's planner
-runs it after :func:`vsgate.gateway.plan_wire.checked_request`) names the field first in every message,
+The validator (:func:`vsgate.planner.spec.request.parse_request`, with the profile, as the gateway's planner
+runs it after :func:`vsgate.gateway.planning.plan_wire.checked_request`) names the field first in every message,
 ``"path.moves[1].target: must have 3 numbers, got 2"``; :func:`field_of` takes that name apart so the page
 can show the message next to the field. A message without a field name (malformed JSON, a planner error
 about the geometry) belongs to the whole request (field ``""``). The gateway's answer to a plan query
@@ -13,8 +13,8 @@ import re
 from typing import Any
 
 from vsgate.errors import VsgateError
-from vsgate.gateway.plan_wire import checked_request
-from vsgate.planner.request import decode, parse_request
+from vsgate.gateway.planning.plan_wire import checked_request
+from vsgate.planner.spec.request import decode, parse_request
 
 #: a field path at the start of a message: name(.name | [index])* then ": "
 _FIELD = re.compile(r"^([A-Za-z_]\w*(?:\.[A-Za-z_]\w*|\[\d+\])*): ")

@@ -29,10 +29,10 @@ Threading: Zenoh callbacks only size-check a query and hand it to a bounded
 :class:`~vsgate.gateway.lanes.WorkerPool` (plan lane, execute lane, stop
 lane, so a queue of plans never delays a stop); a plan query's callback also
 writes its payload to an idle planner process, if there is one
-(:mod:`vsgate.gateway.plan_queries`), so the lane thread only collects the result. A full lane is answered
+(:mod:`vsgate.gateway.planning.plan_queries`), so the lane thread only collects the result. A full lane is answered
 ``busy`` at once. Every query is answered (reply or ``reply_err`` with
 ``{code, message}``) and then dropped, so no client waits for a timeout.
-Planning runs in spawned processes (:mod:`vsgate.gateway.planner_pool`) so it does
+Planning runs in spawned processes (:mod:`vsgate.gateway.planning.planner_pool`) so it does
 not take the GIL from the servo thread. Motion events from the servo loop go
 through a queue to a publisher thread: a congested Zenoh link never blocks the
 servo loop. An execution belongs to the gateway, not to the client that asked
@@ -55,10 +55,10 @@ import zenoh
 from vsgate.errors import RequestError, SafetyError, VsgateError
 from vsgate.gateway.config import ZenohConfigError
 from vsgate.gateway.control import ControlHandlers
-from vsgate.gateway.path_control import Leg, PathControl
-from vsgate.gateway.motion import MotionController, MotionSnapshot
-from vsgate.gateway.plan_queries import PlanHandlers, PlanRecord
-from vsgate.gateway.planner_pool import Planner, PlanResult
+from vsgate.gateway.motion_control.path_control import Leg, PathControl
+from vsgate.gateway.motion_control.motion import MotionController, MotionSnapshot
+from vsgate.gateway.planning.plan_queries import PlanHandlers, PlanRecord
+from vsgate.gateway.planning.planner_pool import Planner, PlanResult
 from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Keys, UnknownPlan, check_payload_size,
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
 from vsgate.gateway.control import wants_path_stop

@@ -3,18 +3,18 @@
 Guarantee: the samples a Plan hands out never exceed any joint's velocity, acceleration or
 torque limit (as scaled by the request) by more than 1e-6 relative, and never leave the
 joint position limits. The limit rows are imposed at grid points and at segment midpoints
-(``vsgate.planner.sinking.SegmentRows``), so the grid profile is admissible between grid points too;
+(``vsgate.planner.vs.sinking.SegmentRows``), so the grid profile is admissible between grid points too;
 every servo sample is then checked, and where one exceeds a limit the velocity cap of its
 segment's end points is lowered by the excess and the sinking re-run
 (``report["repair_rounds"]``).
 
 With jerk limits (a profile's ``jerk`` keys × the request's ``limits.jerk_scale``) the VS profile is the
-upper bound of the jerk stage (``vsgate.planner.jerk``), which makes the plan: continuous joint
+upper bound of the jerk stage (``vsgate.planner.third_order.jerk``), which makes the plan: continuous joint
 accelerations, |q⃛| ≤ J at every sample (checked by finite differences of the sampled q̈, limit kind
 "jerk"). Without them plans are second order, as before.
 
 Robot programs (``"path": {"kind": "program"}``) are one ``ProgramProblem``
-(``vsgate.planner.program_problem``) through the same ``solve_problem``: exact stops are rest points of
+(``vsgate.planner.programs.program_problem``) through the same ``solve_problem``: exact stops are rest points of
 the one VS run, per-move limits are in the rows and in the sample check (``Problem.bound_factor``), and
 the report gains a ``"program"`` entry (``Problem.describe``).
 """
@@ -25,17 +25,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from vsgate.planner.constraints import JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint
+from vsgate.planner.constraint.constraints import JointAccelerationConstraint, JointTorqueConstraint, JointVelocityConstraint
 from vsgate.errors import InfeasibleError, PathError, VsgateError
-from vsgate.planner.paths import JointSplinePath, Path, position_limit_excursion
+from vsgate.planner.geometry.paths import JointSplinePath, Path, position_limit_excursion
 from vsgate.profile import Profile, load_profile
-from vsgate.planner.request import PlanRequest, decode, parse_request
-from vsgate.planner.spacing import resolve
+from vsgate.planner.spec.request import PlanRequest, decode, parse_request
+from vsgate.planner.vs.spacing import resolve
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.trajectory import TimedProfile, resample
 from vsgate.planner.problem import Problem
-from vsgate.planner.program_problem import program_problem
-from vsgate.planner.sinking import GridProfile, VelocitySinking
+from vsgate.planner.programs.program_problem import program_problem
+from vsgate.planner.vs.sinking import GridProfile, VelocitySinking
 
 #: relative excess over a limit that triggers a repair round (the hand-out bound is 1.001)
 REPAIR_TOLERANCE = 1e-6
@@ -72,7 +72,7 @@ def build_path(request: PlanRequest, profile: Profile) -> Path:
         path = JointSplinePath(spec["waypoints"])
         _check_spline_limits(path, profile)
         return path
-    from vsgate.planner.cartesian import CirclePath, LinePath
+    from vsgate.planner.geometry.cartesian import CirclePath, LinePath
 
     common = dict(orientation=spec.get("orientation"), seed=spec.get("seed"))
     if spec["kind"] == "line":
@@ -190,7 +190,7 @@ class Plan:
 
 
 def plan(request: dict | str | bytes | PlanRequest) -> Plan:
-    """Plan a time-optimal trajectory for a request (see ``vsgate.planner.request`` for the schema)."""
+    """Plan a time-optimal trajectory for a request (see ``vsgate.planner.spec.request`` for the schema)."""
     t0 = time.perf_counter()
     if isinstance(request, PlanRequest):
         req = request

@@ -1,6 +1,6 @@
 """The planner's input after parsing: a path with its limits on a grid (SI units, scaled limits).
 
-``Problem`` is one path with one set of limits; ``vsgate.planner.program_problem.ProgramProblem`` is a
+``Problem`` is one path with one set of limits; ``vsgate.planner.programs.program_problem.ProgramProblem`` is a
 robot program (per-move limits, exact stops as interior rest points) with the same interface, which
 ``vsgate.planner.planning.solve_problem`` runs unchanged.
 """
@@ -10,12 +10,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vsgate.planner.constraints import JointTorqueConstraint, Rows
-from vsgate.planner.grid_rows import grid_rows
-from vsgate.planner.jerk import JerkOptions, ThirdOrder
-from vsgate.planner.paths import Path
-from vsgate.planner.sinking import VelocitySinking
-from vsgate.planner.spacing import DEFAULT_SPACING, resolve
+from vsgate.planner.constraint.constraints import JointTorqueConstraint, Rows
+from vsgate.planner.vs.grid_rows import grid_rows
+from vsgate.planner.third_order.jerk import JerkOptions, ThirdOrder
+from vsgate.planner.geometry.paths import Path
+from vsgate.planner.vs.sinking import VelocitySinking
+from vsgate.planner.vs.spacing import DEFAULT_SPACING, resolve
 from vsgate.profile import Profile
 
 
@@ -36,7 +36,7 @@ class Problem:
             return None
         kinematic = [c for c in self.constraints if not isinstance(c, JointTorqueConstraint)]
         if self.jerk_method == "vs":
-            from vsgate.planner.jerk_vs import JerkSinking
+            from vsgate.planner.third_order.jerk_vs import JerkSinking
 
             return JerkSinking(self.path, s, rows, mid, self.jerk, kinematic=kinematic)
         return ThirdOrder(self.path, s, rows, mid, self.jerk, JerkOptions(method=self.jerk_method), kinematic=kinematic)
@@ -46,8 +46,8 @@ class Problem:
         return next(c for c in self.constraints if isinstance(c, JointTorqueConstraint))
 
     def grid_rows(self, spacing: str = DEFAULT_SPACING) -> tuple[np.ndarray, Rows, Rows]:
-        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.grid_rows``.
-        ``spacing``: the request's ``method.spacing`` (``vsgate.planner.spacing``); a single path rests at both ends."""
+        """(s, rows at the N+1 grid points, rows at the N segment midpoints); see ``vsgate.planner.vs.grid_rows``.
+        ``spacing``: the request's ``method.spacing`` (``vsgate.planner.vs.spacing``); a single path rests at both ends."""
         return grid_rows(self.path, self.constraints, self.grid, resolve(spacing, self.jerk is not None))
 
     def sinking(self, rows: Rows, s: np.ndarray, method, mid: Rows) -> VelocitySinking:

@@ -18,7 +18,7 @@ import numpy as np
 
 from vsgate.errors import InfeasibleError
 from vsgate.planner.samples import SampledTrajectory
-from vsgate.planner.sinking import segment_durations
+from vsgate.planner.vs.sinking import segment_durations
 
 #: longest trajectory resample() produces (10^7 samples: 11 h at 4 ms)
 MAX_SAMPLES = 10_000_000

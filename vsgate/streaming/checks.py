@@ -174,7 +174,7 @@ def joint_torques(traj: SampledTrajectory, profile: Profile) -> np.ndarray:
     """Worst-case joint torque magnitudes (n, dof) in N·m of the setpoints as sent: rigid-body inverse
     dynamics (Pinocchio) on finite-difference velocity (central) and acceleration (rest-padded), plus the
     profile's Coulomb and viscous friction at their worst sign."""
-    from vsgate.planner.dynamics import InverseDynamics
+    from vsgate.planner.constraint.dynamics import InverseDynamics
 
     q = sent_positions(traj, profile)
     v, a = rest_padded_differences(q, traj.period)

@@ -37,7 +37,7 @@ class SpliceRequest:
     done: threading.Event = field(default_factory=threading.Event)
     accepted: bool = False
     reason: str = ""
-    #: a path stop chosen in the loop thread when the request is taken (``vsgate.gateway.stop_table``):
+    #: a path stop chosen in the loop thread when the request is taken (``vsgate.gateway.motion_control.stop_table``):
     #: pick(run) sets ``after`` and ``prepared`` and answers True, or answers False (no stop at hand: the loop
     #: quick-stops in that same cycle, ``reason`` saying why) or None (nothing to do: at the end)
     pick: Callable[["MotionRun"], bool | None] | None = None

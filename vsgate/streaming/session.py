@@ -128,7 +128,7 @@ class DriveSession:
         """Power-cycle the simulated drives (``sim_drives``): close them and start new ones on the same bus,
         standing at ``initial`` (rad; default where the old ones stood, as absolute encoders would), with
         their power-on parameters and boot-up messages: what a restarted ``vsgate sim-drives`` does. The
-        master is not told: it has to notice (:mod:`vsgate.gateway.reboots`)."""
+        master is not told: it has to notice (:mod:`vsgate.gateway.motion_control.reboots`)."""
         if self.arm is None:
             raise VsgateError("restart_sim_drives: this session has no simulated drives")
         old = self.arm

@@ -1,0 +1,1 @@
+"""Third order: joint jerk limits on top of the second-order profile."""
