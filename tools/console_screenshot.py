@@ -24,7 +24,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 #: the page shows the program (not the approach move) running, past a third, and no fault
 MOVING = ("vsgateConsole.last && vsgateConsole.last.status === 'moving' && !vsgateConsole.last.cause"
           " && vsgateConsole.last.execution && vsgateConsole.plan"
-          " && Math.abs(vsgateConsole.last.execution.duration - vsgateConsole.plan.duration) < 0.05"
+          # the program, not the approach move: an execution's duration counts its whole sample stream
+          # (resampled and settled), a little longer than the plan's own, so no equality here
+          " && vsgateConsole.last.execution.duration > 0.8 * vsgateConsole.plan.duration"
           " && vsgateConsole.last.execution.progress > 0.35"
           " && document.getElementById('status').textContent === 'moving'"
           " && document.getElementById('cause').classList.contains('hidden')")
