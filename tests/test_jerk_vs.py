@@ -116,3 +116,30 @@ def test_grid_2_on_a_jerk_profile_is_a_request_error_naming_the_limit(jerk_profi
     with pytest.raises(RequestError, match="at least 3 segments") as err:
         vsgate.plan({"profile": jerk_profile, "path": {"kind": "joint", "waypoints": wp}, "grid": 2})
     assert err.value.exit_code == 2
+
+
+# ------------------------------------------------------------------ tiny moves (issue #20: every grid second order plans)
+@pytest.mark.parametrize("move", [1e-7, 1e-8])
+@pytest.mark.parametrize("grid", [10, 100, 1000, 10000])
+def test_tiny_jerk_limited_moves_plan_at_every_grid_within_every_limit(jerk_profile, move, grid):
+    # solved in a rescaled path parameter (jerk_scale), and by the LP where the move never reaches the
+    # second-order bound (below_the_bound): before, 1000 and 10000 segments ended in "the profile stops between
+    # s = 1e-10 and s = 2e-10; use more grid segments"
+    wp = [[0, -1.57, 1.57, 0, 1.57, 0], [move, -1.57, 1.57, 0, 1.57, 0]]
+    p = vsgate.plan({"profile": jerk_profile, "path": {"kind": "joint", "waypoints": wp}, "grid": grid})
+    assert p.report["peak"] <= 1.001 and max(p.report["peak_utilization"]["jerk"]) <= 1.001
+    assert np.abs(p.samples.qdd[[0, -1]]).max() < 1e-9
+    assert np.abs(p.samples.q[-1] - wp[-1]).max() == 0.0
+    # never faster than the time-optimal one-joint motion: four phases of ±J (V and A are out of reach)
+    jerk = yaml.safe_load(open(jerk_profile).read())["joints"][0]["jerk"]
+    exact = 4.0 * (move / (2.0 * jerk)) ** (1.0 / 3.0)
+    assert exact * (1 - 1e-9) <= p.report["grid_duration"] <= 1.15 * exact, (p.report["grid_duration"], exact)
+    assert p.report["third_order"]["method"].startswith("reduced (vs: a move too short")
+
+
+def test_a_move_too_short_for_the_bound_is_told_from_one_that_reaches_it():
+    s = np.linspace(0.0, 1.0, 101)
+    dq = np.ones((100, 1))
+    x_upper = np.minimum(np.minimum(2.0 * s, 2.0 * (1.0 - s)), 0.25)  # V = 0.5, A = 1 on a unit move
+    assert not jerk_vs.below_the_bound(s, dq, np.array([10.0]), x_upper)
+    assert jerk_vs.below_the_bound(s, dq, np.array([0.01]), x_upper)  # peak ṡ² ≈ 0.017: jerk alone shapes it

@@ -21,7 +21,8 @@
  * the failure is found by a backward doubling search and bisection, the profile is replaced by that braking arc
  * up to where braking is no longer needed, and the forward pass continues from there.
  *
- * Return codes: 0 ok, 1 out of memory, 2 infeasible (no braking departure works), 3 iteration limit.
+ * Return codes: 0 ok, 1 out of memory, 2 infeasible (no braking departure works), 3 iteration limit (max_sinks
+ * sinkings or max_steps steps, whichever comes first).
  */
 #include <Python.h>
 #include <math.h>
@@ -47,6 +48,8 @@ typedef struct {
     const double *xup;                             /* N+1: the second-order profile */
     double *cap;                                   /* N+1: node caps (xup and the end's braking curve) */
     double *ucap;                                  /* N+1: u of the end's braking curve where it is the cap, else inf */
+    long *steps;                                   /* steps taken so far (the work budget's count) */
+    long max_steps;                                /* the budget: past it braking fails and the solve gives up */
 } Prob;
 
 /* a point of a segment: (sddot, x, k) = (Uc + Uz z, Xc + Xz z, Kc + Kz z); which rows hold there */
@@ -292,6 +295,7 @@ static int end_set(const Prob *P, double x0, double u0, double *zlo, double *zhi
 /* One step from node i to i+1; mode +1 (largest u) or -1 (smallest); returns 1 and sets *z if admissible. */
 static int step(const Prob *P, int i, double x0, double u0, int mode, double *z, double *zlo_out) {
     Pt pts[MAXPTS];
+    if (++*P->steps > P->max_steps) return 0;
     int n = fwd_points(P, i, x0, u0, pts);
     double zmin = -INFINITY, zmax = INFINITY, lo, hi;
     if (i + 1 == P->N - 1 && !end_set(P, x0, u0, &zmin, &zmax)) return 0;
@@ -394,9 +398,11 @@ int jvs_solve(int N, int dof, int m, int mq, const double *h,
               const double *ma, const double *mb, const double *me, const double *mlo, const double *mhi,
               const double *qa, const double *qb, const double *qe, const double *qlo, const double *qhi,
               const double *dq, const double *ddq, const double *dddq, const double *J, double jend0, double jend1,
-              const double *xup, double *cap, double *x, double *u, int max_sinks, int *stats) {
+              const double *xup, double *cap, double *x, double *u, int max_sinks, long max_steps, int *stats) {
     Prob P = {N, dof, m, mq, h, na, nb, ne, nlo, nhi, ma, mb, me, mlo, mhi, qa, qb, qe, qlo, qhi, dq, ddq, dddq, J,
-              {jend0, jend1}, xup, cap, NULL};
+              {jend0, jend1}, xup, cap, NULL, NULL, max_steps};
+    long steps = 0;
+    P.steps = &steps;
     if (N < 3) return 2;
     double *bx = malloc(sizeof(double) * (N + 1)), *bu = malloc(sizeof(double) * (N + 1));
     P.ucap = malloc(sizeof(double) * (N + 1));
@@ -413,7 +419,7 @@ int jvs_solve(int N, int dof, int m, int mq, const double *h,
             i++;
             continue;
         }
-        if (++sinks > max_sinks) { rc = 3; break; }
+        if (++sinks > max_sinks || steps > max_steps) { rc = 3; break; }
         /* sink: the latest departure j <= i from which braking passes node i (doubling search back, then bisection) */
         int good = -1, bad = i + 1, r = -1;
         for (long back = 0;; back = 2 * back + 1) {  /* j = i, i-1, i-3, i-7, ... and node 1 last */
@@ -477,8 +483,9 @@ int jvs_solve(int N, int dof, int m, int mq, const double *h,
         i = r;
     }
 done:
+    if (rc == 2 && steps > max_steps) rc = 3;  /* braking failed for want of budget, not of a departure */
     x[0] = x[N] = 0; u[0] = u[N] = 0;
-    if (stats) { stats[0] = sinks; stats[1] = trials; stats[2] = i; }
+    if (stats) { stats[0] = sinks; stats[1] = trials; stats[2] = i; stats[3] = (int)(steps < 2000000000L ? steps : 2000000000L); }
     free(bx); free(bu); free(P.ucap);
     return rc;
 }

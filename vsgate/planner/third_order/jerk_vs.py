@@ -40,6 +40,7 @@ import numpy as np
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraint.constraints import PathPoints, Rows
 from vsgate.planner.third_order.jerk import END_JERK_SHARE, ROW_MARGIN, JerkOptions, JerkProfile, ThirdOrder, _INSIDE
+from vsgate.planner.third_order.jerk_scale import ScaledPath, scale_of, scaled_rows
 from vsgate.planner.third_order.jerk_trajectory import JerkTimedProfile
 
 try:
@@ -47,7 +48,7 @@ try:
 
     _lib = ctypes.CDLL(_jerkvs.__file__)
     _d, _i = ctypes.c_void_p, ctypes.c_int
-    _lib.jvs_solve.argtypes = [_i] * 4 + [_d] * 20 + [ctypes.c_double] * 2 + [_d] * 4 + [_i, _d]
+    _lib.jvs_solve.argtypes = [_i] * 4 + [_d] * 20 + [ctypes.c_double] * 2 + [_d] * 4 + [_i, ctypes.c_long, _d]
     _lib.jvs_solve.restype = _i
 except (ImportError, OSError):  # pragma: no cover - depends on the install
     _lib = None
@@ -58,6 +59,10 @@ AVAILABLE = _lib is not None
 POINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: sinkings allowed per grid segment before the kernel gives up (a solver failure, not infeasibility)
 SINKS_PER_SEGMENT = 2
+#: steps (one admissible-interval search each) allowed per grid node before the kernel gives up: braking arcs
+#: that never join (a move too short to reach the bound, whose forward pass zig-zags along the end's braking curve)
+#: cost O(N) steps per sinking, and the LP on a sub-grid answers faster
+STEPS_PER_NODE = 400
 
 
 def _c(a) -> np.ndarray:
@@ -72,6 +77,29 @@ def _margined(rows: Rows) -> list[np.ndarray]:
     return [_c(rows.a), _c(rows.b), _c(rows.e), _c(lo), _c(hi)]
 
 
+def below_the_bound(s: np.ndarray, dq: np.ndarray, jerk: np.ndarray, x_upper: np.ndarray) -> bool:
+    """Whether the pure-jerk rest-to-rest S-curve in s (path jerk ±j in four equal phases, j = END_JERK_SHARE of
+    the least J/|q'| on the path) stays below x_upper at every interior node: a move too short to reach the
+    second-order bound, where jerk alone shapes the profile. The kernel's forward pass and the end's braking
+    curve then never join with equal s̈ (each sinking gains about one node, O(N²) work), so the LP answers.
+    s (N+1,); dq (n, dof) q' at points along the path; jerk (dof,); x_upper (N+1,)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(np.abs(dq) > 0, jerk / np.abs(dq), np.inf)
+    j = END_JERK_SHARE * float(np.min(ratio))
+    length = float(s[-1] - s[0])
+    if not (np.isfinite(j) and j > 0 and length > 0):
+        return False
+    t = (length / (2.0 * j)) ** (1.0 / 3.0)  # each phase: the half-move covers j·t³
+    tau = np.linspace(0.0, t, 400)
+    s1, v1 = j * tau ** 3 / 6.0, 0.5 * j * tau ** 2  # jerk +j
+    s2 = j * t ** 3 / 6.0 + 0.5 * j * t * t * tau + 0.5 * j * t * tau ** 2 - j * tau ** 3 / 6.0  # jerk −j
+    v2 = 0.5 * j * t * t + j * t * tau - 0.5 * j * tau ** 2
+    half_s, half_v = np.concatenate([s1, s2[1:]]), np.concatenate([v1, v2[1:]])
+    sigma = s[1:-1] - s[0]
+    v = np.interp(np.minimum(sigma, length - sigma), half_s, half_v)
+    return bool(np.all(v * v <= x_upper[1:-1]))
+
+
 class JerkSinking:
     """Third-order VS of one problem (the interface of ``jerk.ThirdOrder``: ``solve(x_upper) -> JerkProfile``).
 
@@ -82,7 +110,13 @@ class JerkSinking:
     method = "vs"
 
     def __init__(self, path, s: np.ndarray, rows: Rows, mid_rows: Rows, jerk: np.ndarray, kinematic: tuple = ()):
-        self.path, self.s, self.rows, self.mid_rows = path, np.asarray(s, float), rows, mid_rows
+        # solved in σ = (s − s_0)/c, c the path's length (``jerk_scale``: a 1e-7 rad move is then the same numbers
+        # as a 1 rad one); profiles map back in ``_back``
+        self.s_given = np.asarray(s, float)
+        self.c = scale_of(self.s_given)
+        self.path = ScaledPath(path, self.s_given[0], self.c)
+        self.s = (self.s_given - self.s_given[0]) / self.c
+        self.rows, self.mid_rows = scaled_rows(rows, self.c), scaled_rows(mid_rows, self.c)
         self.jerk = np.asarray(jerk, dtype=float)
         self.kinematic = tuple(kinematic)
         self.N = len(self.s) - 1
@@ -140,8 +174,17 @@ class JerkSinking:
             bound = np.where(only, hi / np.where(only, b, 1.0), np.inf)
         return bound.min(axis=1) if bound.shape[1] else np.full(self.N + 1, np.inf)
 
+    def _back(self, prof: JerkProfile) -> JerkProfile:
+        """A profile in σ as one in s (x = c²·x_σ, u = c·u_σ; the same times)."""
+        x, u = prof.x * (self.c * self.c), prof.u * self.c
+        return JerkProfile(self.s_given, x, u, JerkTimedProfile(self.s_given, x, u), prof.rounds)
+
     def solve(self, x_upper: np.ndarray) -> JerkProfile:
         """The jerk-limited profile below x_upper (N+1,), the second-order profile (see the module docstring)."""
+        return self._back(self._solve(np.asarray(x_upper, float) / (self.c * self.c)))
+
+    def _solve(self, x_upper: np.ndarray) -> JerkProfile:
+        """solve in σ."""
         if not AVAILABLE:
             opts = JerkOptions(method="reduced")
             return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, opts,
@@ -150,13 +193,17 @@ class JerkSinking:
             raise InfeasibleError("jerk limits need a grid of at least 3 segments")
         a = self._arrays
         xup = _c(np.minimum(np.maximum(x_upper, 0.0), self._x_rows))
+        if below_the_bound(self.s, self.derivs[0][0], self.jerk, xup):
+            self.method = "reduced (vs: a move too short to reach the second-order bound)"
+            return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, JerkOptions(method="reduced"),
+                              kinematic=self.kinematic).solve(x_upper)
         cap, x, u = (np.zeros(self.N + 1) for _ in range(3))
-        stats = np.zeros(3, dtype=np.int32)
+        stats = np.zeros(4, dtype=np.int32)
         ptr = [v.ctypes.data for v in (a["h"], *a["node"], *a["mid"], *a["quarter"], a["dq"], a["ddq"], a["dddq"],
                                          a["J"])]
         rc = _lib.jvs_solve(self.N, len(self.jerk), a["node"][0].shape[1], a["mq"], *ptr, *a["jend"],
                             xup.ctypes.data, cap.ctypes.data, x.ctypes.data, u.ctypes.data,
-                            SINKS_PER_SEGMENT * self.N + 100, stats.ctypes.data)
+                            SINKS_PER_SEGMENT * self.N + 100, STEPS_PER_NODE * (self.N + 1), stats.ctypes.data)
         self.stats = tuple(int(v) for v in stats)
         if rc == 1:
             raise MemoryError("third-order velocity sinking: out of memory")
@@ -167,7 +214,7 @@ class JerkSinking:
                 rc = 2
         # the sinking found no braking it can show admissible (rc 2) or gave up (rc 3): neither shows that no
         # profile exists, so the LP on a sub-grid answers (its own errors are the planner's), and the report says so
-        at = self.s[min(max(self.stats[2], 0), self.N)]
+        at = self.s_given[min(max(self.stats[2], 0), self.N)]
         self.method = f"reduced (vs: {'no admissible braking' if rc == 2 else 'sinking limit'} at s = {at:.6g})"
         return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, JerkOptions(method="reduced"),
                           kinematic=self.kinematic).solve(x_upper)
