@@ -59,10 +59,11 @@ AVAILABLE = _lib is not None
 POINTS = (0.0, 0.25, 0.5, 0.75, 1.0)
 #: sinkings allowed per grid segment before the kernel gives up (a solver failure, not infeasibility)
 SINKS_PER_SEGMENT = 2
-#: steps (one admissible-interval search each) allowed per grid node before the kernel gives up: braking arcs
+#: steps (one admissible-interval search each) allowed per grid node before the kernel gives up (about what
+#: SINKS_PER_SEGMENT allows, ~900 steps a sinking, measured; a safety net): braking arcs
 #: that never join (a move too short to reach the bound, whose forward pass zig-zags along the end's braking curve)
 #: cost O(N) steps per sinking, and the LP on a sub-grid answers faster
-STEPS_PER_NODE = 400
+STEPS_PER_NODE = 2000
 
 
 def _c(a) -> np.ndarray:
@@ -77,10 +78,12 @@ def _margined(rows: Rows) -> list[np.ndarray]:
     return [_c(rows.a), _c(rows.b), _c(rows.e), _c(lo), _c(hi)]
 
 
-def below_the_bound(s: np.ndarray, dq: np.ndarray, jerk: np.ndarray, x_upper: np.ndarray) -> bool:
+def below_the_bound(s: np.ndarray, dq: np.ndarray, jerk: np.ndarray, x_upper: np.ndarray,
+                    share: float = 0.75) -> bool:
     """Whether the pure-jerk rest-to-rest S-curve in s (path jerk ±j in four equal phases, j = END_JERK_SHARE of
-    the least J/|q'| on the path) stays below x_upper at every interior node: a move too short to reach the
-    second-order bound, where jerk alone shapes the profile. The kernel's forward pass and the end's braking
+    the least J/|q'| on the path) stays below ``share`` × x_upper at every interior node: a move too short to reach
+    the second-order bound, where jerk alone shapes the profile (share: on ur10's base joint at J = 10 × A, a move
+    whose S-curve peaks at 71 % of the bound defeated the kernel, 81 % did not, measured at grid 1000). The kernel's forward pass and the end's braking
     curve then never join with equal s̈ (each sinking gains about one node, O(N²) work), so the LP answers.
     s (N+1,); dq (n, dof) q' at points along the path; jerk (dof,); x_upper (N+1,)."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -97,7 +100,7 @@ def below_the_bound(s: np.ndarray, dq: np.ndarray, jerk: np.ndarray, x_upper: np
     half_s, half_v = np.concatenate([s1, s2[1:]]), np.concatenate([v1, v2[1:]])
     sigma = s[1:-1] - s[0]
     v = np.interp(np.minimum(sigma, length - sigma), half_s, half_v)
-    return bool(np.all(v * v <= x_upper[1:-1]))
+    return bool(np.all(v * v <= share * x_upper[1:-1]))
 
 
 class JerkSinking:
