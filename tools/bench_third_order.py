@@ -57,14 +57,14 @@ def run_vs(built, req, n: int, jerk, method: str) -> dict:
                 peak_by_limit={key: max(v) for key, v in rep["peak_utilization"].items()})
 
 
-def run_case(built, n: int, k: float, repeats: int = REPEATS) -> dict:
+def run_case(built, n: int, k: float, repeats: int = REPEATS, others: tuple = METHODS[1:]) -> dict:
     """One case at one N and jerk factor k: vsgate and COPP (JSON-able dict), compute times the minimum over
-    ``repeats`` alternating runs."""
+    ``repeats`` alternating runs; ``others``: the reference methods run once beside VS."""
     jerk = k * built.profile.acceleration_limits
     req = parse_request(dict(built.case.request, grid=n, friction=False, servo_period=SAMPLE_PERIOD), built.profile)
     out = {"name": built.case.name, "n": n, "k": k}
     try:
-        for method in METHODS[1:]:
+        for method in others:
             out[method] = run_vs(built, req, n, jerk, method)
         out.update(run_vs(built, req, n, jerk, METHODS[0]))
     except VsgateError as exc:
@@ -87,7 +87,7 @@ def run_case(built, n: int, k: float, repeats: int = REPEATS) -> dict:
         return out
     out.update(copp_duration=c.duration, copp_time=copp_time, copp_second_order=c.second_order_duration,
                gap=out["duration"] / c.duration - 1.0, ratio=out["compute_time"] / copp_time)
-    for method in METHODS[1:]:
+    for method in others:
         out[method].update(gap=out[method]["duration"] / c.duration - 1.0,
                            ratio=out[method]["compute_time"] / copp_time)
     return out
@@ -97,13 +97,13 @@ def format_case(r: dict) -> str:
     head = f"{r['name']}  N={r['n']}  J = {r['k']:g} x acceleration limits"
     if "duration" not in r:
         return f"{head}\n  FAILED: {r['error']}"
-    lines = [head] + [_vs_line(label, v) for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:]))
+    lines = [head] + [_vs_line(label, v) for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:] if m in r))
                       if "duration" in v]
     if "copp_duration" not in r:
         return "\n".join(lines + [f"  COPP FAILED: {r['error']}"])
     lines.append(f"  COPP T3 {r['copp_duration']:.6f} s  T3/T2 {r['copp_duration'] / r['copp_second_order']:.4f}"
                  f"  compute {r['copp_time'] * 1e3:.1f} ms")
-    for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:])):
+    for label, v in (("VS", r), *((m.upper(), r[m]) for m in METHODS[1:] if m in r)):
         lines.append(f"  {label} vs COPP duration {v['gap'] * 100:+.3f} %, compute ratio {label}/COPP {v['ratio']:.3f}")
     return "\n".join(lines)
 
@@ -134,11 +134,12 @@ def summarize(results: list[dict]) -> dict:
             "t3_over_t2": {f"{r['name']} k={r['k']:g}": r["duration"] / r["second_order"] for r in ok}}
 
 
-def run(builts: list, n: int, log=print) -> dict:
+def run(builts: list, n: int, log=print, factors: tuple = JERK_FACTORS, repeats: int = REPEATS,
+        others: tuple = METHODS[1:]) -> dict:
     results = []
     for built in builts:
-        for k in JERK_FACTORS:
-            results.append(run_case(built, n, k))
+        for k in factors:
+            results.append(run_case(built, n, k, repeats, others))
             log(format_case(results[-1]))
     return {"n": n, "results": results, "summary": summarize(results)}
 
@@ -152,11 +153,27 @@ def format_summary(out: dict) -> str:
     return "\n".join(lines)
 
 
-def main() -> int:
-    """Standalone: the planner benchmark's cases at N = 1000, both jerk methods beside COPP."""
+def main(argv: list[str] | None = None) -> int:
+    """Standalone: the planner benchmark's cases at N = 1000, both jerk methods beside COPP (``--case``, ``--k``,
+    ``--others``, ``--repeats``: a subset, e.g. ``--case "paper circle" --k 10 --others reduced --repeats 1``)."""
+    import argparse
+    import os
+
     from tools.bench_cases import GAP_N, build_case, paper_cases, random_joint_cases
 
-    out = run([build_case(c) for c in random_joint_cases(5) + paper_cases()], GAP_N)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", help="only the cases whose name contains this")
+    ap.add_argument("--k", type=float, action="append", help="jerk factor (repeatable; default 10 and 50)")
+    ap.add_argument("--others", default=",".join(METHODS[1:]), help="reference methods beside vs, comma-separated")
+    ap.add_argument("--repeats", type=int, default=REPEATS)
+    ap.add_argument("--nice", type=int, default=0, help="lower this process's priority first (a shared host)")
+    a = ap.parse_args(argv)
+    if a.nice:
+        os.nice(a.nice)
+    cases = [c for c in random_joint_cases(5) + paper_cases() if a.case is None or a.case in c.name]
+    others = tuple(m for m in a.others.split(",") if m)
+    out = run([build_case(c) for c in cases], GAP_N, factors=tuple(a.k or JERK_FACTORS), repeats=a.repeats,
+              others=others)
     print(format_summary(out))
     return 0
 
