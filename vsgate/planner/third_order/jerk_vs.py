@@ -64,6 +64,10 @@ SINKS_PER_SEGMENT = 2
 #: that never join (a move too short to reach the bound, whose forward pass zig-zags along the end's braking curve)
 #: cost O(N) steps per sinking, and the LP on a sub-grid answers faster
 STEPS_PER_NODE = 2000
+#: and at most this many in all (~7 s at ~7 µs a step on six joints): the sinkings a switch needs grow with N (each
+#: gains about a node there), so the kernel's work grows as ~N^2.5 (a ur10 spline: 1.1 s at N = 3000, 22.5 s at
+#: 10000, measured), while the LP on a sub-grid stays near O(N); past this the LP answers
+MAX_STEPS = 1_000_000
 
 
 def _c(a) -> np.ndarray:
@@ -206,7 +210,8 @@ class JerkSinking:
                                          a["J"])]
         rc = _lib.jvs_solve(self.N, len(self.jerk), a["node"][0].shape[1], a["mq"], *ptr, *a["jend"],
                             xup.ctypes.data, cap.ctypes.data, x.ctypes.data, u.ctypes.data,
-                            SINKS_PER_SEGMENT * self.N + 100, STEPS_PER_NODE * (self.N + 1), stats.ctypes.data)
+                            SINKS_PER_SEGMENT * self.N + 100, min(STEPS_PER_NODE * (self.N + 1), MAX_STEPS),
+                            stats.ctypes.data)
         self.stats = tuple(int(v) for v in stats)
         if rc == 1:
             raise MemoryError("third-order velocity sinking: out of memory")
