@@ -190,20 +190,26 @@ class JerkSinking:
         """The jerk-limited profile below x_upper (N+1,), the second-order profile (see the module docstring)."""
         return self._back(self._solve(np.asarray(x_upper, float) / (self.c * self.c)))
 
+    def _lp(self, x_upper: np.ndarray) -> JerkProfile:
+        """The LP on a sub-grid (``jerk.ThirdOrder`` "reduced"), in σ; its errors name s, not σ."""
+        try:
+            return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, JerkOptions(method="reduced"),
+                              kinematic=self.kinematic).solve(x_upper)
+        except InfeasibleError as exc:
+            raise InfeasibleError(f"{exc} (s here: (s - {self.s_given[0]:g}) / {self.c:g}, the jerk stage's "
+                                  "rescaled path parameter)") from None
+
     def _solve(self, x_upper: np.ndarray) -> JerkProfile:
         """solve in σ."""
         if not AVAILABLE:
-            opts = JerkOptions(method="reduced")
-            return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, opts,
-                              kinematic=self.kinematic).solve(x_upper)
+            return self._lp(x_upper)
         if self.N < 3:
             raise InfeasibleError("jerk limits need a grid of at least 3 segments")
         a = self._arrays
         xup = _c(np.minimum(np.maximum(x_upper, 0.0), self._x_rows))
         if below_the_bound(self.s, self.derivs[0][0], self.jerk, xup):
             self.method = "reduced (vs: a move too short to reach the second-order bound)"
-            return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, JerkOptions(method="reduced"),
-                              kinematic=self.kinematic).solve(x_upper)
+            return self._lp(x_upper)
         cap, x, u = (np.zeros(self.N + 1) for _ in range(3))
         stats = np.zeros(4, dtype=np.int32)
         ptr = [v.ctypes.data for v in (a["h"], *a["node"], *a["mid"], *a["quarter"], a["dq"], a["ddq"], a["dddq"],
@@ -224,5 +230,4 @@ class JerkSinking:
         # profile exists, so the LP on a sub-grid answers (its own errors are the planner's), and the report says so
         at = self.s_given[min(max(self.stats[2], 0), self.N)]
         self.method = f"reduced (vs: {'no admissible braking' if rc == 2 else 'sinking limit'} at s = {at:.6g})"
-        return ThirdOrder(self.path, self.s, self.rows, self.mid_rows, self.jerk, JerkOptions(method="reduced"),
-                          kinematic=self.kinematic).solve(x_upper)
+        return self._lp(x_upper)
