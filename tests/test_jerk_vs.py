@@ -143,3 +143,23 @@ def test_a_move_too_short_for_the_bound_is_told_from_one_that_reaches_it():
     x_upper = np.minimum(np.minimum(2.0 * s, 2.0 * (1.0 - s)), 0.25)  # V = 0.5, A = 1 on a unit move
     assert not jerk_vs.below_the_bound(s, dq, np.array([10.0]), x_upper)
     assert jerk_vs.below_the_bound(s, dq, np.array([0.01]), x_upper)  # peak ṡ² ≈ 0.017: jerk alone shapes it
+
+
+def test_the_rescaled_parameter_is_exact_for_a_power_of_two_and_keeps_the_rows():
+    from vsgate.planner.third_order.jerk_scale import ScaledPath, scale_of, scaled_rows
+
+    path = JointSplinePath([[0.0, 0.0], [3e-7, 1e-7], [5e-7, -2e-7]])
+    s = np.linspace(*path.path_interval, 11)
+    c = scale_of(s)
+    assert c == 2.0 ** np.round(np.log2(s[-1])) and scale_of(np.linspace(0.0, 1.0, 5)) == 1.0
+    sp = ScaledPath(path, s[0], c)
+    sigma = (s - s[0]) / c
+    for k in (0, 1, 2, 3):
+        assert np.array_equal(sp(sigma, k), path(s, k) * c ** k)  # a power of two: exact
+    # a row's value is the same in both parameters: a·s̈ + b·ṡ² + e·ṡ with σ̇ = ṡ/c, σ̈ = s̈/c
+    rows = rows_for(path, s, [1.0, 1.0], [2.0, 2.0])
+    r = scaled_rows(rows, c)
+    sd, sdd = 1e-4, 3e-2
+    v_s = rows.a * sdd + rows.b * sd ** 2 + rows.e * sd
+    v_sigma = r.a * (sdd / c) + r.b * (sd / c) ** 2 + r.e * (sd / c)
+    assert np.allclose(v_s, v_sigma, rtol=1e-12, atol=0.0)
