@@ -221,6 +221,8 @@ class JerkSinking:
         self.stats = tuple(int(v) for v in stats)
         if rc == 1:
             raise MemoryError("third-order velocity sinking: out of memory")
+        if rc == 0 and np.any((x[1:-1] <= 1e-9 * xup[1:-1]) & (xup[1:-1] > 0.0)):
+            rc = 2  # a profile at rest inside the path where the bound leaves speed: no answer (the LP's below)
         if rc == 0:
             try:
                 return JerkProfile(self.s, x, u, JerkTimedProfile(self.s, x, u), 1)
