@@ -282,7 +282,7 @@ def run_case(case: Case, runs: int, seed: int, log=lambda s: None) -> tuple[list
         while len(out) < runs:
             try:
                 if rig is None:
-                    rig = Rig(PROFILE, sim_args=case.sim_args)
+                    rig = Rig(PROFILE, sim_args=case.sim_args, bus_realtime=True)
                     rigs += 1
                     rig.start()
                 r = one_run(rig, case, rng)

@@ -55,7 +55,7 @@ def start_gateway(rig: Rig, fifo: bool) -> None:
 
 def one_boot(model: str, gateway_fifo: bool = False) -> dict:
     """One fresh rig: boot and enable; times in s."""
-    rig = Rig("ur10", sim_args=("--model", model))
+    rig = Rig("ur10", sim_args=("--model", model), bus_realtime=True)
     out: dict = {"booted": False, "enabled": False}
     try:
         try:

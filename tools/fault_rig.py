@@ -388,11 +388,13 @@ class Rig:
     """One set of fresh processes: bus server, ``vsgate sim-drives``, ``vsgate serve``; plus sniffer and watcher."""
 
     def __init__(self, profile: str = "ur10", *, robot: str = "ur10", plan_processes: int = 1,
-                 sim_args: tuple[str, ...] = (), log_dir: Path | None = None, bus_realtime: bool = True):
+                 sim_args: tuple[str, ...] = (), log_dir: Path | None = None, bus_realtime: bool = False):
         self.profile = profile
         #: the bus server's threads at SCHED_FIFO (BUS_SERVER_PRIORITY) where the OS allows, as
         #: ``vsgate sim-drives --serve-bus`` has them: the "bus" between processes stands for hardware, and at
-        #: normal priority on a loaded 2-core host it delivers frames hundreds of ms late (false faults)
+        #: normal priority on a loaded 2-core host it delivers frames hundreds of ms late (false faults).
+        #: Off by default: with the bus server, the drives and the servo loop all real-time on 2 cores, the
+        #: gateway's Zenoh threads starved (queries timed out in the test suite); benchmarks ask for it
         self.bus_realtime = bus_realtime
         self.bus_note = ""
         self.robot = robot
