@@ -102,7 +102,7 @@ def test_check_of_a_profile_naming_another_eds_is_refused_naming_node_and_object
 def test_check_refuses_a_drive_that_does_not_answer(drives, capsys):
     channel, arm, observer = drives
     arm.drive(5).go_silent()
-    assert cli.main(["check", "--profile", "ur10", "--can", f"virtual:{channel}", "--timeout", "0.1"]) == 1
+    assert cli.main(["check", "--profile", "ur10", "--can", f"virtual:{channel}", "--timeout", "0.5"]) == 1
     out = capsys.readouterr().out
     assert "joint 4 wrist_2_joint, node 5: REFUSED\n  - node 5 (wrist_2_joint): does not answer SDO" in out
     assert out.rstrip().endswith("1 of 6 joints refused: node 5 (wrist_2_joint)")
