@@ -102,7 +102,7 @@ class Supervision:
     def _check_heartbeat_consumer(self, now: float) -> None:
         if self._hb_last_rx is None or not self._hb_consumer_timeout:
             return
-        if now - self._hb_last_rx > self._hb_consumer_timeout:
+        if now - self._hb_last_rx > self._hb_consumer_timeout and not self._rx_backlog():
             logger.warning("%s: heartbeat of node %d lost (%.3f s > %.3f s)", self.name, self._hb_consumer_id,
                            now - self._hb_last_rx, self._hb_consumer_timeout)
             self._hb_last_rx = None
@@ -119,12 +119,23 @@ class Supervision:
         elif behaviour == ErrorBehaviour.STOPPED:
             self._set_nmt(NmtState.STOPPED)
 
+    def _rx_backlog(self) -> int:
+        """Frames that arrived on this process's end of the bus and wait for the notifier (python-can's
+        ``virtual`` interface shows them; other interfaces 0: not known). A drive's firmware takes each frame
+        as it arrives, so a deadline judged while frames that arrived in time still wait in this process's
+        queue (its threads stalled) would fault on a SYNC or RPDO that did come: judged once they are taken."""
+        queue = getattr(getattr(self.network, "bus", None), "queue", None)
+        try:
+            return queue.qsize() if queue is not None else 0
+        except (AttributeError, TypeError):
+            return 0
+
     def _check_sync(self, now: float) -> None:
         window = self.sync_loss_window()
         if not window or self._sync_watched_since is None:
             return
         silent = now - self._last_sync_time  # set by that first SYNC at the latest
-        if silent > window:
+        if silent > window and not self._rx_backlog():
             logger.warning("%s: SYNC lost (%.3f s without one > %.3f s)", self.name, silent, window)
             self._sync_watched_since = None
             self._fault(EmcyCode.SYNC_LOST)
@@ -134,7 +145,7 @@ class Supervision:
             last = self._rpdo_last.get(cfg.number)
             if last is None or not cfg.event_timer_ms:
                 continue
-            if now - last > cfg.event_timer_ms / 1000.0:
+            if now - last > cfg.event_timer_ms / 1000.0 and not self._rx_backlog():
                 logger.warning("%s: RPDO%d timeout (%.3f s without one > %d ms)", self.name, cfg.number,
                                now - last, cfg.event_timer_ms)
                 self._rpdo_last = {}
