@@ -5,9 +5,11 @@ VS stages do on one side of it reaches the other: the forward pass restarts from
 pass ends in 0, and every sinking step and refine re-split is local to a segment (only whether a refine
 round is kept depends on the whole program's duration: decided here as in one run). Solving each stretch
 [stop_k, stop_{k+1}] as a path of its own, at rest at both ends, therefore gives the same profile as
-one run over the whole program, while its rows (a few MB per 1000 segments) stay in the cache; one run
-over 20 moves' rows (20 × the size) does not, and its passes and sinking sweeps cost ~1.7 × the sum of
-the moves' own (issue 20 item 4). ``tests/test_program_speed.py`` checks the two agree.
+one run over the whole program, while its rows (a few MB per 1000 segments) stay in the cache (issue 20
+item 4 measured one run at 1.51 × the moves' sum). Measured here (docs/bench-program.txt, a loaded host)
+it did not pay: one run was already 0.975 × the moves' CPU, this 0.98 ×, and the VS stage alone costs more
+stretch by stretch (setting up a VelocitySinking per stretch; with refine rounds each stretch is solved
+twice, once alone, once in lockstep). ``tests/test_program_speed.py`` checks the two agree.
 
 ``SegmentedSinking`` has the interface ``vsgate.planner.planning.solve_problem`` uses of a
 ``VelocitySinking`` (``run(cap)``, ``backend``, ``s``, ``rows``, ``avc``, ``atc``, ``mmv``); the grid profile
