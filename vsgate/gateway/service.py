@@ -63,6 +63,7 @@ from vsgate.gateway.protocol import (MAX_PAYLOAD_BYTES, Busy, GatewayClosing, Ke
                                      pop_bool, query_json, reply_error, reply_ok, to_json_bytes)
 from vsgate.gateway.control import wants_path_stop
 from vsgate.gateway.cpus import ProcessPin, split_cpus
+from vsgate.gateway.priority import ProcessPriority
 from vsgate.gateway.store import LruStore, new_id
 from vsgate.profile import Profile
 
@@ -150,8 +151,14 @@ class Gateway(ControlHandlers, PlanHandlers):
         # last: the helper processes above were started from threads not yet pinned, and a failure above
         # leaves this process as it was
         self._pin = ProcessPin(split.gateway) if split is not None else None
+        # on its one CPU, nothing at normal priority preempts a thread that holds the GIL the servo loop waits for
+        self._priority = ProcessPriority() if split is not None else None
+        if self._priority is not None:
+            log.info("%s", self._priority.note)
 
     def _unpin(self) -> None:
+        if self._priority is not None:
+            self._priority.restore()
         if self._pin is not None:
             self._pin.restore()
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import sys
 import threading
 
 import can
@@ -39,6 +40,11 @@ class LoopState(str, enum.Enum):
 
 ENABLED_STATES = (LoopState.HOLDING, LoopState.MOVING)
 
+#: the GIL switch interval while a real-time loop runs, as a fraction of its period: the loop thread woken
+#: for its cycle waits this long for a thread running Python code to hand the GIL over (CPython's default,
+#: 5 ms, is more than a 4 ms period; at 0.05 a wake-up waits at most 0.2 ms of a 4 ms period for it)
+GIL_SWITCH_FRACTION = 0.05
+
 
 def rpdo1_frame(node_id: int) -> can.Message:
     """An RPDO1 frame for ``node_id``, refilled in place every cycle (every python-can backend copies on send)."""
@@ -53,6 +59,9 @@ class LoopCycle:
         rt, note, restore = realtime_on(self.rt_priority) if self.realtime else (False, "realtime off", None)
         self.realtime_note = (note, rt)
         threshold = self.overrun_threshold * self.period
+        switch_interval = sys.getswitchinterval()
+        if rt:  # process-wide; put back when this loop ends
+            sys.setswitchinterval(min(switch_interval, GIL_SWITCH_FRACTION * self.period))
         try:
             deadline = self.clock()
             while not self._closing.is_set():
@@ -75,6 +84,7 @@ class LoopCycle:
         finally:
             if restore is not None:
                 restore()
+                sys.setswitchinterval(switch_interval)
             with self._cond:
                 if self.state is not LoopState.BUS_LOST:
                     self.state = LoopState.CLOSED

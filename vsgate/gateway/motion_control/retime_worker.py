@@ -35,6 +35,7 @@ import numpy as np
 
 from vsgate.errors import VsgateError
 from vsgate.gateway.cpus import pin_child
+from vsgate.gateway.priority import normal_scheduling
 from vsgate.planner.samples import SampledTrajectory
 
 #: legs kept (an execution has at most two; a resumed one reuses them)
@@ -198,7 +199,8 @@ class RetimeWorker:
         self._conn, child = self._ctx.Pipe()
         self._process = self._ctx.Process(target=_serve, args=(child, self.cpus, self.profile), name="vsgate-retimer",
                                           daemon=True)
-        self._process.start()
+        with normal_scheduling():  # not the gateway threads' SCHED_FIFO (vsgate.gateway.priority)
+            self._process.start()
         pin_child(self._process.pid, self.cpus)
         child.close()
 

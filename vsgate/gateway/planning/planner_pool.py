@@ -33,6 +33,7 @@ import time
 
 from vsgate.errors import VsgateError
 from vsgate.gateway.cpus import CpuSplit, pin_child, pin_this_process, usable_cpus
+from vsgate.gateway.priority import normal_scheduling
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
 from vsgate.gateway.planning.plan_wire import (QUIT, WARM, PendingSamples, PlanResult, PlanTimeout, answer,  # noqa: F401
                                       is_error, is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
@@ -177,7 +178,8 @@ class _Worker:
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(target=_worker_main, args=(child, niceness, cpus), name="vsgate-planner",
                                    daemon=True)
-        self.process.start()
+        with normal_scheduling():  # not the gateway threads' SCHED_FIFO (vsgate.gateway.priority)
+            self.process.start()
         pin_child(self.process.pid, cpus)
         child.close()
 
