@@ -112,15 +112,18 @@ def with_console(browser, endpoint: str, client: Client, plan: dict, nice: int |
         page.goto(console.url)
         page.wait_for_function("window.vsgateConsole && vsgateConsole.states > 0", timeout=60_000)
         time.sleep(1.0)  # the page settled (first frames, the plots drawn once): measure its steady state
-        probe = "[vsgateConsole.frames, vsgateConsole.states, vsgateConsole.draws || 0, performance.now()]"
-        f0, s0, d0, t0 = page.evaluate(probe)
+        # frames counted between two frame arrivals (the page's own times of them), so the rate is not off by
+        # the fraction of a frame period a probe falls between frames
+        probe = ("[vsgateConsole.frames, vsgateConsole.states, vsgateConsole.draws || 0, "
+                 "vsgateConsole.lastFrameAt, performance.now()]")
+        f0, s0, d0, a0, t0 = page.evaluate(probe)
         row = motion(client, plan)
-        f1, s1, d1, t1 = page.evaluate(probe)
+        f1, s1, d1, a1, t1 = page.evaluate(probe)
         page.close()
     finally:
         console.close()
     dt = (t1 - t0) / 1e3
-    return row, {"frames": (f1 - f0) / dt, "states": (s1 - s0) / dt, "draws": (d1 - d0) / dt}
+    return row, {"frames": (f1 - f0) / ((a1 - a0) / 1e3), "states": (s1 - s0) / dt, "draws": (d1 - d0) / dt}
 
 
 def fmt(r: dict) -> str:

@@ -198,12 +198,21 @@ class Console:
         robot = ws.query_params.get("robot", "")
         await ws.accept()
         state_seq = event_seq = 0
+        loop = asyncio.get_running_loop()
+        period = self.options.frame_period
+        due = loop.time()
         try:
             while True:
                 states, events, state_seq, event_seq = self.bridge.since(robot, state_seq, event_seq)
                 await ws.send_text(json.dumps({"type": "frame", "robot": robot, "states": states, "events": events},
                                               allow_nan=False, default=str))
-                await asyncio.sleep(self.options.frame_period)
+                # frames on a fixed schedule (a sleep of one period after each send ran at 19.2 of 20 Hz);
+                # behind it by more than a period (a stalled host), start again from now: no burst
+                due += period
+                now = loop.time()
+                if due < now - period:
+                    due = now
+                await asyncio.sleep(max(0.0, due - now))
         except (WebSocketDisconnect, RuntimeError, ConnectionError):
             return
 

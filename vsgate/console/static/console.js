@@ -117,7 +117,7 @@ function connect(robot) {
   ws.onclose = () => { $("conn").textContent = "disconnected"; $("conn").className = "badge bad"; setTimeout(() => connect(robot), 1000); };
   ws.onmessage = m => {
     const f = JSON.parse(m.data); C.frames++;
-    const now = performance.now(); C.frameTimes.push(now); while (C.frameTimes.length > 50) C.frameTimes.shift();
+    const now = performance.now(); C.lastFrameAt = now; C.frameTimes.push(now); while (C.frameTimes.length > 50) C.frameTimes.shift();
     for (const s of f.states) { pushState(s); C.states++; if (s.tool) trail.push(s.tool); }
     if (trail.length > 600) trail.splice(0, trail.length - 600);
     if (f.states.length) { C.last = f.states[f.states.length - 1]; scheduleDraw(); }
