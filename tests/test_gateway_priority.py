@@ -37,6 +37,11 @@ def _fifo_allowed() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+def _others() -> dict[int, tuple[int, int]]:
+    """:func:`_policies` but the calling thread."""
+    return {t: p for t, p in _policies().items() if t != threading.get_native_id()}
+
+
 FIFO = (os.SCHED_FIFO, GATEWAY_THREAD_PRIORITY)
 NORMAL = (os.SCHED_OTHER, 0)
 
@@ -51,10 +56,15 @@ def test_every_normal_thread_raised_those_started_meanwhile_inherit_and_restore_
     try:
         policies = _policies()
         if not _fifo_allowed():
-            assert not prio.granted and "refused" in prio.note
+            assert not prio.granted and "refused" in prio.note and prio.sweep() == 0
             assert policies[early.native_id] == NORMAL
             return
         assert prio.granted and "SCHED_FIFO 1" in prio.note
+        with normal_scheduling():
+            newcomer = threading.Thread(target=stop.wait, daemon=True)  # started at normal scheduling
+            newcomer.start()
+        assert _policies()[newcomer.native_id] == NORMAL
+        assert prio.sweep() == 1 and _policies()[newcomer.native_id] == FIFO
         assert policies[early.native_id] == policies[late.native_id] == policies[threading.get_native_id()] == FIFO
         with normal_scheduling():  # a child process started here starts at normal scheduling
             assert os.sched_getscheduler(0) == os.SCHED_OTHER
@@ -91,9 +101,14 @@ def test_a_gateway_with_the_cpu_split_runs_its_threads_real_time_its_planners_no
                         break
                 except GatewayError:  # the request a dead worker had taken
                     continue
-        policies = set(_policies().values())
+            # threads started at normal scheduling meanwhile (the client session's) are raised by the next sweep
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and allowed and set(_others().values()) != {FIFO}:
+                time.sleep(0.1)
         workers = gw._planner.worker_pids()
         assert workers and not set(workers) & set(first)
+        assert _policies()[threading.get_native_id()] == NORMAL  # the thread that started it is the caller's
+        policies = set(_others().values())
         if allowed:
             assert policies == {FIFO}  # Zenoh's threads and the lanes included
         else:

@@ -12,8 +12,9 @@ SCHED_FIFO thread on this host wakes within 0.12 ms with two busy processes besi
 
 At :data:`GATEWAY_THREAD_PRIORITY` (1, the lowest real-time priority) those threads are above every normal
 process and below every thread that asks for its own priority (the servo loop 80, the fieldbus notifier 75,
-simulated drives 70; :mod:`drivers.realtime`). Threads started later inherit it from the thread that starts
-them. Child processes must not: a planner worker importing at SCHED_FIFO on the gateway's CPU would hold it
+simulated drives 70; :mod:`drivers.realtime`). They are raised once the gateway has started them (the
+end of :meth:`Gateway.start <vsgate.gateway.service.Gateway.start>`), and threads started later inherit it from
+the thread that starts them. Child processes must not: a planner worker importing at SCHED_FIFO on the gateway's CPU would hold it
 for a second, so they start under :func:`normal_scheduling` and set their own niceness as before.
 """
 from __future__ import annotations
@@ -38,37 +39,55 @@ def _thread_ids() -> list[int]:
 
 class ProcessPriority:
     """Every thread of this process at normal scheduling raised to SCHED_FIFO ``priority`` until
-    :meth:`restore` (threads already real-time keep theirs). :attr:`note` says what the OS granted;
-    :meth:`restore` puts the raised threads that still run back to normal scheduling, and is idempotent."""
+    :meth:`restore` (threads already real-time keep theirs; ``exclude``: native thread ids left as they are,
+    e.g. the thread that started the gateway, which is the caller's: a demo's figures, a test).
+    :attr:`note` says what the OS granted; :meth:`restore` puts the raised threads, and those started from
+    them meanwhile, back to normal scheduling, and is idempotent."""
 
-    def __init__(self, priority: int = GATEWAY_THREAD_PRIORITY):
+    def __init__(self, priority: int = GATEWAY_THREAD_PRIORITY, exclude: frozenset[int] = frozenset()):
         self.priority = priority
+        self.exclude = exclude
         self.raised: list[int] = []
+        self.refused = False
         if not hasattr(os, "sched_setscheduler"):
+            self.refused = True
             self.note = "SCHED_FIFO not available on this OS; the gateway's threads at normal scheduling"
             return
-        refused: OSError | None = None
+        self.sweep()
+        if self.refused:
+            self.note = "SCHED_FIFO refused by the OS; the gateway's threads at normal scheduling"
+        else:
+            self.note = f"the gateway's threads at SCHED_FIFO {priority} or above"
+
+    def sweep(self) -> int:
+        """Raise the threads at normal scheduling not raised yet (Zenoh's runtime starts threads when it needs
+        them, from whatever thread asks, e.g. a client session the caller opens); how many. Nothing once
+        the OS refused."""
+        if self.refused:
+            return 0
+        count = 0
         for tid in _thread_ids():
+            if tid in self.exclude:
+                continue
             try:
                 if os.sched_getscheduler(tid) != os.SCHED_OTHER:
                     continue
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-                self.raised.append(tid)
-            except PermissionError as exc:
-                refused = exc
-                break
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.priority))
+            except PermissionError:
+                self.refused = True
+                return count
             except OSError:  # a thread that has just exited
                 continue
-        if refused is not None:
-            self.note = f"SCHED_FIFO refused by the OS ({refused}); the gateway's threads at normal scheduling"
-        else:
-            self.note = f"the gateway's threads at SCHED_FIFO {priority} or above"
+            self.raised.append(tid)
+            count += 1
+        return count
 
     @property
     def granted(self) -> bool:
         return bool(self.raised)
 
     def restore(self) -> None:
+        self.refused = True  # no sweep after it
         raised, self.raised = self.raised, []
         for tid in raised + [t for t in _thread_ids() if t not in raised and _is_fifo_at(t, self.priority)]:
             try:

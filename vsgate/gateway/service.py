@@ -69,6 +69,9 @@ from vsgate.profile import Profile
 
 log = logging.getLogger(__name__)
 
+#: s between two sweeps for threads started at normal scheduling meanwhile (vsgate.gateway.priority)
+PRIORITY_SWEEP = 1.0
+
 
 class FarFromStart(SafetyError):
     """The path starts away from where the arm is; an approach move is offered."""
@@ -151,10 +154,7 @@ class Gateway(ControlHandlers, PlanHandlers):
         # last: the helper processes above were started from threads not yet pinned, and a failure above
         # leaves this process as it was
         self._pin = ProcessPin(split.gateway) if split is not None else None
-        # on its one CPU, nothing at normal priority preempts a thread that holds the GIL the servo loop waits for
-        self._priority = ProcessPriority() if split is not None else None
-        if self._priority is not None:
-            log.info("%s", self._priority.note)
+        self._priority: ProcessPriority | None = None  # at the end of start()
 
     def _unpin(self) -> None:
         if self._priority is not None:
@@ -212,6 +212,11 @@ class Gateway(ControlHandlers, PlanHandlers):
             t.start()
             self._threads.append(t)
         self._token = s.liveliness().declare_token(self.keys.alive)
+        if self._pin is not None:
+            # on its one CPU, nothing at normal priority preempts a gateway thread holding the GIL the servo loop
+            # waits for; the caller's thread stays as it is (vsgate.gateway.priority)
+            self._priority = ProcessPriority(exclude=frozenset({threading.get_native_id()}))
+            log.info("%s", self._priority.note)
         log.info("gateway %s serving on %s/*", o.robot, self.keys.prefix)
 
     def close(self) -> None:
@@ -474,11 +479,15 @@ class Gateway(ControlHandlers, PlanHandlers):
     def _state_loop(self) -> None:
         period = self.options.state_period
         next_t = self._clock()
+        next_sweep = next_t + PRIORITY_SWEEP
         while not self._closing.is_set():
             try:
                 self._state_pub.put(to_json_bytes(self.state_message()))
             except Exception:  # noqa: BLE001
                 log.exception("publishing state failed")
+            if self._priority is not None and next_t >= next_sweep:
+                self._priority.sweep()
+                next_sweep = next_t + PRIORITY_SWEEP
             next_t += period
             now = self._clock()
             if next_t <= now:  # late (machine stall): re-anchor, never catch up in a burst
