@@ -3,7 +3,15 @@ Zenoh client (loopback) of a real gateway over simulated CiA 402 drives (python-
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
+import subprocess
+import sys
 import time
+import urllib.error
+import urllib.request
+from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
@@ -12,10 +20,15 @@ from starlette.testclient import TestClient
 
 from conftest import gateway_rig
 from console_helpers import EXAMPLES, console_app, gateway_endpoint
-from gateway_helpers import joint_request, wait_end
-from vsgate.console.server import is_loopback_host, required_token
+from gateway_helpers import joint_request, wait_end, wait_progress, wait_state
+from vsgate import cli
+from vsgate.commands.console import console_settings
+from vsgate.console.app import ConsoleOptions, build_app
+from vsgate.console.bridge import Bridge
+from vsgate.console.profiles import ProfileBook
+from vsgate.console.server import announcement, is_loopback_host, required_token
 from vsgate.console.validation import field_of
-from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
+from vsgate.gateway.config import LOOPBACK_ENV, ZenohSettings, build_config, free_port, loopback_endpoint
 from vsgate.gateway.service import Gateway, GatewayOptions
 from vsgate.profile import load_profile
 from vsgate.recording.writer import RecordingStore
@@ -66,14 +79,22 @@ def test_websocket_frames_carry_the_gateways_state_and_the_motion_as_it_runs(web
         first = json.loads(ws.receive_text())
         assert first["type"] == "frame" and first["robot"] == "ur10"
         accepted = client.execute(plan_id=plan["plan_id"])
-        progress, frames = [], 0
+        progress, during, frames = [], [], 0
         while frames < 400 and not (progress and progress[-1] > 0.5):
             frame = json.loads(ws.receive_text())
             frames += 1
-            progress += [s["execution"]["progress"] for s in frame["states"] if s.get("execution")]
+            running = [s for s in frame["states"] if s.get("execution")]
+            progress += [s["execution"]["progress"] for s in running]
+            during += running
         end = wait_end(events, accepted["execution_id"])
         assert end["event"] == "finished", (end.get("kind"), end.get("message"))
         assert progress == sorted(progress) and progress[-1] > 0.5
+        # what the page shows of the loop while the arm moves: lateness, overruns of cycles, the override
+        streaming = [s for s in during if s["execution"]["progress"] > 0]
+        assert streaming and all(s["servo"]["lateness"] is not None and s["override"] == 1.0 for s in streaming)
+        cycles = [s["servo"]["cycles"] for s in during]
+        assert cycles == sorted(cycles) and cycles[-1] > 0
+        assert all(0 <= s["servo"]["overruns"] <= s["servo"]["cycles"] for s in during)
         time.sleep(0.3)
         at_rest = time.time()
         frame = json.loads(ws.receive_text())
@@ -184,6 +205,96 @@ def test_the_demos_recordings_are_listed_beside_the_gateways_each_saying_where_i
     assert report["ok"] is True and report["samples"] > 0
 
 
+def ready(client) -> None:
+    """Drives enabled (a stall of this shared host can fault the simulated drives between tests: SYNC lost;
+    enable clears it, as an operator would)."""
+    if client.next_state(5.0)["status"] != "enabled":
+        assert client.enable()["enabled"]
+
+
+def frames_until(ws, predicate, limit: int = 500) -> dict:
+    """The first WebSocket frame (of at most ``limit``) with a state message for which ``predicate`` holds;
+    that state."""
+    for _ in range(limit):
+        match = [s for s in json.loads(ws.receive_text())["states"] if predicate(s)]
+        if match:
+            return match[-1]
+    raise AssertionError(f"no such state in {limit} frames")
+
+
+def test_a_pasted_program_is_planned_and_executed_through_the_console_with_the_approach_move(web, cell):
+    tc, _ = web
+    _gw, client, _motion, _ = cell
+    ready(client)
+    q0 = np.asarray(client.next_state(5.0)["q"])
+    start, end_q = q0 + 0.15, q0 + np.array([0.35, -0.05, 0.3, 0.25, 0.1, 0.3])  # the path starts away from the arm
+    text = json.dumps(joint_request(start, end_q, scale=0.5), indent=2)  # as pasted into the page
+    planned = tc.post("/api/robots/ur10/plan", json={"text": text, "override": 1.0}).json()
+    assert planned["ok"] is True, planned
+    plan_id = planned["plan"]["plan_id"]
+    far = tc.post("/api/robots/ur10/execute", json={"plan_id": plan_id}).json()
+    assert far["ok"] is False and far["error"]["code"] == "refused" and far["error"]["approach_available"] is True
+    with client.subscribe("events") as events:
+        accepted = tc.post("/api/robots/ur10/execute", json={"plan_id": plan_id, "approach": True}).json()
+        assert accepted["ok"] is True, accepted
+        reply = accepted["reply"]
+        assert reply["plan_id"] == plan_id and reply["approach"]["duration"] > 0
+        end = wait_end(events, reply["execution_id"])
+    assert end["event"] == "finished", (end.get("kind"), end.get("message"))
+    np.testing.assert_allclose(end["statistics"]["final_positions"], end_q, atol=2e-3)
+
+
+def test_stop_along_the_path_resume_and_quick_stop_from_the_console(web, cell):
+    tc, _ = web
+    _gw, client, _motion, _ = cell
+    ready(client)
+    q0 = np.asarray(client.next_state(5.0)["q"])
+    q1 = q0 + np.array([0.9, 0.4, -0.5, 0.6, 0.5, -0.7])
+    plan = client.plan(joint_request(q0, q1, scale=0.3))
+    with client.subscribe("events") as events:
+        started = tc.post("/api/robots/ur10/execute", json={"plan_id": plan["plan_id"]}).json()
+        assert started["ok"] is True, started
+        accepted = started["reply"]
+        wait_progress(client, 0.3)
+        stopped = tc.post("/api/robots/ur10/stop", json={"mode": "path"}).json()
+        assert stopped["ok"] is True and stopped["reply"]["mode"] == "path" and stopped["reply"]["resumable"], stopped
+        assert wait_end(events, accepted["execution_id"])["event"] == "stopped"
+        resumed = tc.post("/api/robots/ur10/resume", json={}).json()
+        assert resumed["ok"] is True and resumed["reply"]["resumed"] == accepted["execution_id"], resumed
+        wait_progress(client, 0.3)
+        quick = tc.post("/api/robots/ur10/stop", json={"mode": "quick"}).json()
+        assert quick["ok"] is True and quick["reply"]["mode"] == "quick", quick
+        end = wait_end(events, resumed["reply"]["execution_id"])
+    assert end["event"] == "stopped" and end.get("mode") != "path"
+    wait_state(client, lambda st: st["execution"] is None)
+    nothing = tc.post("/api/robots/ur10/resume", json={}).json()  # the refusal is the answer the page shows
+    assert nothing["ok"] is False and nothing["error"]["code"] == "refused", nothing
+    assert tc.post("/api/robots/ur10/enable", json={}).json()["reply"]["enabled"] is True
+
+
+def test_a_drive_fault_shows_its_cause_and_the_event_history_in_the_live_view(web, cell):
+    tc, _ = web
+    _gw, client, motion, _ = cell
+    ready(client)
+    drive = motion.sim_arm.drives[4]
+    with tc.websocket_connect("/ws?robot=ur10") as ws:  # its first frame holds the states of the last seconds
+        injected = time.time()
+        drive.inject_fault(0x7300)
+        faulted = frames_until(ws, lambda st: st["received"] > injected and st.get("cause") is not None)
+    cause = faulted["cause"]
+    assert cause["node"] == drive.node_id and cause["kind"] and cause["message"], cause
+    assert faulted["drives"][4]["state"] == "fault"
+    with tc.websocket_connect("/ws?robot=ur10") as ws:  # a page opened later: the history comes in its first frame
+        history = json.loads(ws.receive_text())["events"]
+    assert any(e["event"] == "fault" and e["node"] == drive.node_id and e["code"] == 0x7300 for e in history)
+    assert tc.post("/api/robots/ur10/enable", json={}).json()["reply"]["enabled"] is True
+    enabled = time.time()
+    with tc.websocket_connect("/ws?robot=ur10") as ws:
+        cleared = frames_until(ws, lambda st: st["received"] > enabled)
+    assert cleared["cause"] is None and cleared["status"] == "enabled", cleared
+    assert {d["state"] for d in cleared["drives"]} == {"operation_enabled"}
+
+
 def test_read_only_console_offers_no_control_but_watches_and_plans(cell):
     gw, client, _motion, _ = cell
     with console_app(gateway_endpoint(gw), read_only=True) as (app, _bridge), TestClient(app) as tc:
@@ -222,3 +333,81 @@ def test_beyond_loopback_a_token_is_required(cell):
         page = tc.get("/?token=s3cret")
         assert page.status_code == 200 and "vsgate_console_token=s3cret" in page.headers["set-cookie"]
         assert tc.get("/api/info").status_code == 200  # the cookie set above
+
+
+def test_a_console_connected_to_several_gateways_lists_and_reaches_each_robot():
+    """``vsgate console --connect A --connect B``: a Zenoh client would hold one session, to one of them; the
+    console is then a peer that listens nowhere, connected to both."""
+    profile = load_profile("ur10")
+    ports = {"left": free_port(), "right": free_port()}
+    gateways = [Gateway(build_config(ZenohSettings(listen=(loopback_endpoint(port),), loopback_only=True)), profile,
+                        None, GatewayOptions(robot=robot, plan_processes=0)) for robot, port in ports.items()]
+    args = Namespace(zenoh_config=None, mode=None, listen=None,
+                     connect=[loopback_endpoint(port) for port in ports.values()])
+    settings = console_settings(args)
+    assert settings.mode == "peer" and settings.listen == () and settings.connect == tuple(args.connect)
+    assert console_settings(Namespace(zenoh_config=None, mode=None, listen=None, connect=None)).mode == "client"
+    try:
+        for gw in gateways:
+            gw.start()
+        bridge = Bridge(build_config(settings), timeout=10.0)
+        try:
+            assert bridge.wait_robot("left", 15.0) and bridge.wait_robot("right", 15.0)
+            with TestClient(build_app(bridge, ProfileBook({"left": "ur10", "right": "ur10"}), ConsoleOptions())) as tc:
+                listed = tc.get("/api/robots").json()["robots"]
+                assert [(r["robot"], r["alive"]) for r in listed] == [("left", True), ("right", True)]
+                for robot in ports:  # each gateway answers for its own robot (no drives: refused, by name)
+                    answer = tc.post(f"/api/robots/{robot}/stop", json={"mode": "path"}).json()
+                    assert answer["error"]["code"] == "refused" and f"gateway {robot} " in answer["error"]["message"]
+        finally:
+            bridge.close()
+    finally:
+        for gw in gateways:
+            gw.close()
+
+
+def test_the_start_lines_say_when_a_token_is_required_and_the_url_carries_it():
+    beyond = ConsoleOptions(token=required_token("0.0.0.0", None))
+    lines = announcement("0.0.0.0", beyond, f"http://0.0.0.0:8470/?token={beyond.token}")
+    assert "bound to 0.0.0.0, beyond loopback: every request needs the token" in lines[0]
+    assert lines[1] == f"vsgate console: open http://0.0.0.0:8470/?token={beyond.token}"
+    assert announcement("127.0.0.1", ConsoleOptions(read_only=True), "http://127.0.0.1:8470/") == \
+        ["vsgate console: read-only, open http://127.0.0.1:8470/"]
+
+
+def test_vsgate_console_starts_says_what_it_requires_and_serves_the_page(cell):
+    """The command itself, as a process, on a free loopback port: its start lines, then the page behind the token."""
+    gw = cell[0]
+    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "console", "--connect", gateway_endpoint(gw),
+                             "--port", "0", "--token", "s3cret", "--read-only", "--frame-rate", "20", "--nice", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"})
+    try:
+        lines = []
+        for line in proc.stdout:  # until the URL (or the process ends, which fails below)
+            lines.append(line.rstrip())
+            if " open http" in line:
+                break
+        assert "vsgate console: every request needs the token given with --token" in lines, lines
+        url = re.search(r"open (http://127\.0\.0\.1:\d+/)\?token=s3cret$", lines[-1])
+        assert url, lines
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(url.group(1) + "api/info", timeout=30)
+        assert refused.value.code == 401
+        ask = urllib.request.Request(url.group(1) + "api/info", headers={"X-Console-Token": "s3cret"})
+        info = json.loads(urllib.request.urlopen(ask, timeout=30).read())
+        assert info == {"read_only": True, "token_required": True, "frame_period": 0.05}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.mark.parametrize("args, message", [(["--frame-rate", "200"], "--frame-rate: 200.0 must be in [1, 100]"),
+                                           (["--profile", "ur10"], "--profile 'ur10': expected ROBOT=PROFILE")])
+def test_vsgate_console_refuses_bad_options_naming_them(capsys, args, message):
+    assert cli.main(["console", *args]) == 2
+    assert message in capsys.readouterr().err

@@ -6,7 +6,8 @@
     vsgate console --host 0.0.0.0 --token SECRET     # beyond loopback: a token is required (made up if not given)
 
 Robots are found by their ``vsgate/ROBOT/alive`` tokens; ``--connect`` / ``--zenoh-config`` as for
-``vsgate client``. ``--read-only`` offers no control; the gateway's access control stays the authority.
+``vsgate client`` (``--connect`` repeated: several gateways, see :func:`console_settings`). ``--read-only``
+offers no control; the gateway's access control stays the authority.
 """
 from __future__ import annotations
 
@@ -59,11 +60,28 @@ def _profiles(pairs: list[str]) -> dict[str, str]:
     return out
 
 
+def console_settings(args: argparse.Namespace):
+    """The console's Zenoh settings: the command line's (``--zenoh-config``, ``--mode``: as given); else client
+    mode to ``--connect`` (default tcp/127.0.0.1:7447), as ``vsgate client``; with several ``--connect``
+    endpoints, peer mode listening nowhere instead: a Zenoh client holds one session, to the first endpoint
+    that answers, so it would see one of the gateways only."""
+    from vsgate.gateway.config import DEFAULT_ENDPOINT
+
+    settings = zenoh_settings(args)
+    if settings.config_file is not None or settings.mode is not None:
+        return settings
+    connect = settings.connect or (DEFAULT_ENDPOINT,)
+    several = len(connect) > 1
+    return type(settings)(mode="peer" if several else "client", connect=connect,
+                          listen=settings.listen if settings.listen is not None or not several else (),
+                          loopback_only=settings.loopback_only)
+
+
 def run(args: argparse.Namespace) -> int:
     from vsgate.console.app import ConsoleOptions
     from vsgate.console.cell import SimCell
     from vsgate.console.server import serve
-    from vsgate.gateway.config import DEFAULT_ENDPOINT, build_config
+    from vsgate.gateway.config import build_config
 
     if not 1.0 <= args.frame_rate <= 100.0:
         raise RequestError(f"--frame-rate: {args.frame_rate} must be in [1, 100] frames per second")
@@ -83,12 +101,7 @@ def run(args: argparse.Namespace) -> int:
     if args.nice > 0 and hasattr(os, "nice"):
         os.nice(args.nice)  # after the simulated cell started: it keeps the caller's niceness
     try:
-        settings = zenoh_settings(args)
-        if settings.config_file is None and settings.mode is None:
-            settings = type(settings)(mode="client", listen=settings.listen,
-                                      connect=settings.connect or (DEFAULT_ENDPOINT,),
-                                      loopback_only=settings.loopback_only)
-        serve(build_config(settings), args.host, args.port, options, timeout=args.timeout,
+        serve(build_config(console_settings(args)), args.host, args.port, options, timeout=args.timeout,
               say=lambda line: print(line, flush=True))
     finally:
         if cell is not None:

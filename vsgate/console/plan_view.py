@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from vsgate.commands.output.program_figures import ToolPoints, figure_data, path_figure
 
 #: most points of one series sent to the page
 MAX_POINTS = 1500
@@ -35,6 +34,8 @@ def _rounded(a, digits: int = 5) -> list:
 
 def plan_view(reply: dict, request: dict, profile, label: str = "") -> tuple[dict[str, Any], Any]:
     """(the page's view of the plan, the figure data or None) for a plan reply carrying ``samples``."""
+    from vsgate.commands.output.program_figures import ToolPoints, figure_data  # matplotlib: not at start
+
     view: dict[str, Any] = {"plan_id": reply.get("plan_id"), "duration": reply.get("duration"),
                             "summary": {k: v for k, v in (reply.get("summary") or {}).items() if k != "samples"},
                             "override": request.get("override", 1.0), "label": label,
@@ -68,6 +69,8 @@ def plan_view(reply: dict, request: dict, profile, label: str = "") -> tuple[dic
 
 def path_png(data) -> bytes:
     """The demo's 3-D tool-path figure (:func:`vsgate.commands.output.program_figures.path_figure`) as PNG bytes."""
+    from vsgate.commands.output.program_figures import path_figure
+
     with tempfile.TemporaryDirectory(prefix="vsgate-console-") as tmp:
         file = Path(tmp) / "path.png"
         path_figure(data, file)

@@ -20,7 +20,6 @@ from vsgate.errors import VsgateError
 from vsgate.profile import load_profile
 from vsgate.recording.format import LOG_SUFFIX, SIDECAR_SUFFIX
 from vsgate.recording.writer import RecordingStore
-from vsgate.replay import ReplayOptions, prepare
 
 #: the sources listed: the gateway's directory, and the demo's (vsgate.commands.demo.DEMO_RECORDINGS, the
 #: subdirectory ``vsgate demo`` records in by default; not imported: that module pulls in the planner)
@@ -96,6 +95,8 @@ class Recordings:
     def dry_run(self, name: str) -> dict[str, Any]:
         """The replay dry run of recording ``name`` (its stem or its log's file name): duration, bus load and
         peaks per joint, or the refusal (``ok`` false, ``error``), as ``vsgate replay --dry-run`` prints."""
+        from vsgate.replay import ReplayOptions, prepare  # here: it pulls in scipy and the CAN stack (s at start)
+
         log = self.file(name if name.endswith(LOG_SUFFIX) else name + LOG_SUFFIX)
         try:
             side = json.loads(log.with_suffix(SIDECAR_SUFFIX).read_text())

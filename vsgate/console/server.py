@@ -60,6 +60,18 @@ def bind(host: str, port: int, token: str | None) -> Listening:
     return Listening(sock, url)
 
 
+def announcement(host: str, options: ConsoleOptions, url: str) -> list[str]:
+    """The lines the console prints at start: whether a token is required and why, then the URL to open
+    (carrying the token, if any). ``options.token`` as :func:`required_token` left it."""
+    lines = []
+    if options.token:
+        lines.append(f"vsgate console: bound to {host}, beyond loopback: every request needs the token "
+                     "(header X-Console-Token, or the URL below)" if not is_loopback_host(host)
+                     else "vsgate console: every request needs the token given with --token")
+    lines.append(f"vsgate console: {'read-only, ' if options.read_only else ''}open {url}")
+    return lines
+
+
 def serve(config: zenoh.Config, host: str, port: int, options: ConsoleOptions, *,
           say: Callable[[str], None] = print, timeout: float = 30.0) -> None:
     """Run the console until interrupted (uvicorn handles SIGINT/SIGTERM)."""
@@ -71,11 +83,8 @@ def serve(config: zenoh.Config, host: str, port: int, options: ConsoleOptions, *
     try:
         app = build_app(bridge, profiles, options)
         listening = bind(host, port, options.token)
-        if options.token:
-            say(f"vsgate console: bound to {host}, beyond loopback: every request needs the token "
-                f"(header X-Console-Token, or the URL below)" if not is_loopback_host(host)
-                else "vsgate console: every request needs the token given with --token")
-        say(f"vsgate console: {'read-only, ' if options.read_only else ''}open {listening.url}")
+        for line in announcement(host, options, listening.url):
+            say(line)
         server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
         server.run(sockets=[listening.sock])
     finally:
