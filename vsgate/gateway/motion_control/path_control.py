@@ -14,9 +14,11 @@ loop ready in this process. With it:
   setpoint goes out in that very cycle: the reply's ``start_cycle`` 1), or, when that stop is not at hand
   (the re-timing data not loaded, the table not filled that far after an override), quick-stops in that same
   cycle; never a wait. The later legs are dropped; the motion ends at rest on the path, drives enabled.
-- **override** (:meth:`PathControl.override`): a short first splice (the rest at f × the time-optimal speed
-  for 0.5 s, then a stop along the path, computed in a few milliseconds), then the whole rest re-timed behind
-  it, spliced from a sample of the first part (later legs run at f too); 0 is a path stop.
+- **override** (:meth:`PathControl.override`): a short first splice taken by the loop thread from the stop
+  table at the start of the next cycle (a slower one: the stop from the sample sent last; a faster one: the
+  speed-up part of the highest factor ≤ f kept for one of the next 3 samples), else computed on request (the
+  rest at f × the time-optimal speed for 0.5 s, then a stop along the path); then the whole rest re-timed
+  behind it, spliced from a sample of the first part (later legs run at f too); 0 is a path stop.
 - **resume** (:meth:`PathControl.resume_samples`): after a path stop, the rest of the leg is planned again from
   rest (velocity sinking on the leg's rows from the stop on) and the later legs follow, at the factor in
   force; a quick stop or a fault leaves nothing to resume (the arm may have left the path).
@@ -137,7 +139,7 @@ class PathControl:
             leg.first, first = first, first + leg.length
         tracked = Tracked(execution_id, legs, factor, previous_run=self.motion.run)
         tracked.table = StopTable(self.profile, legs, self.retimers, lambda: self._run_of(tracked),
-                                  paused=self.overrides.busy.is_set)
+                                  paused=self.overrides.busy.is_set, factor=lambda: tracked.factor)
         tracked.table.set_nominal(samples)
         with self._lock:
             self._staged = tracked
@@ -161,7 +163,7 @@ class PathControl:
             for leg in legs:
                 leg.first, first = first, first + leg.length
             staged.table = StopTable(self.profile, legs, self.retimers, lambda: self._run_of(staged),
-                                    paused=self.overrides.busy.is_set)
+                                    paused=self.overrides.busy.is_set, factor=lambda: staged.factor)
             staged.table.set_nominal(samples)
             self._fetch_in_background(legs)
         staged.factor = factor

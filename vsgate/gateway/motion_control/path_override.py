@@ -3,11 +3,16 @@
 Re-timing the whole rest of a motion at a low factor means sampling it all (ten times its samples at 0.1), which
 takes longer than a few servo periods. So an override is spliced in two parts:
 
-1. **first part** (:func:`vsgate.planner.retiming.stop_batch.first_part`): the rest at f × the time-optimal speed
-   (the transition at the extreme admissible s̈, then f·ṡ*) for ``FIRST_PART`` s, then a stop along the path;
-   computed in a few milliseconds and spliced from the sample the loop sends next or soon after (the reply's
-   ``start_cycle``), so the override takes effect within a few cycles. Spliced alone, it ends at rest on the
-   path: the execution is marked as a path stop until the rest follows.
+1. **first part**, from the stop table (:mod:`vsgate.gateway.motion_control.stop_table`), taken by the loop thread
+   at the start of the next cycle whatever the re-timing process is doing: for a slower override the stop
+   from the sample sent last (the same minimum admissible s̈ the re-timing at f starts with); for a faster one
+   the speed-up part of the highest factor f' ≤ f kept for one of the next ``UP_EVERY`` samples (the largest
+   admissible s̈, the same as the re-timing at f until it meets f'·ṡ*, then f'·ṡ* for a while, then a stop
+   along the path), so the first changed setpoint goes out within 3 cycles. Only when the table has nothing
+   at hand is it computed on request (:func:`vsgate.planner.retiming.stop_batch.first_part`: the rest at f for
+   ``FIRST_PART`` s, then a stop along the path), spliced from the sample the loop sends next or soon after
+   (the reply's ``start_cycle``). Spliced alone, a first part ends at rest on the path: the execution is
+   marked as a path stop until the rest follows.
 2. **the rest**: the whole rest of the leg at f from a sample of the first part the loop has not sent yet,
    and the later legs at f, spliced behind it; it replaces the first part's stop. Should it come too late
    (the first part ran out), the motion is at rest on the path and a resume continues it.
@@ -50,16 +55,22 @@ class OverrideSplicer:
         self._lock = threading.Lock()
         #: set while a first part is computed: the stop tables' feeders leave the re-timing process to it
         self.busy = threading.Event()
+        #: why the last faster override found no speed-up part in the table (its first part was computed)
+        self.table_miss = ""
 
     def run(self, tracked, run, factor: float) -> dict:
         requested, before = run.sample, run.prepared  # what the loop had sent and would send when it came
         with self._lock:
-            first = self._first_from_table(tracked, run, factor, requested) if self.slower(tracked, run, factor) \
-                else None
+            self.table_miss = ""
+            if self.slower(tracked, run, factor):
+                first = self._first_from_table(tracked, run, factor, requested)
+            else:
+                first = self._first_up_from_table(tracked, run, factor, requested)
             if first is None:
                 self.busy.set()
                 try:
                     first = self._first(tracked, run, factor)
+                    first["first_part_kind"], first["table_miss"] = "computed", self.table_miss
                 finally:
                     self.busy.clear()
             tracked.factor = factor
@@ -88,6 +99,7 @@ class OverrideSplicer:
         t0 = time.perf_counter()
         req = self._hand(tracked, run, req)
         if not req.accepted:
+            self.table_miss = req.reason
             return None
         entry = box["entry"]
         tracked.override_stop = (req.prepared, entry)
@@ -105,6 +117,52 @@ class OverrideSplicer:
                 "compute_ms": (time.perf_counter() - t0) * 1e3, "attempts": 1, "s_start": entry.s_start,
                 "first_part": part.n_samples, "first_part_kind": "stop table", "part": part, "short": short,
                 "rest_at": max(1, meets)}
+
+    def _first_up_from_table(self, tracked, run, factor: float, requested: int) -> dict | None:
+        """The first part of a faster override: the speed-up part of the highest factor ≤ ``factor`` from the
+        stop table, spliced by the loop thread at the start of the next cycle; None when the table has none at
+        hand (then the first part is computed; ``table_miss`` says why)."""
+        req = SpliceRequest(-1, None)
+        box: dict = {}
+        req.pick = lambda r: self._pick_up(tracked, req, r, factor, box)
+        t0 = time.perf_counter()
+        req = self._hand(tracked, run, req)
+        if not req.accepted:
+            self.table_miss = req.reason
+            return None
+        entry = box["entry"]
+        legs = tracked.legs
+        leg = legs[entry.leg]
+        part = entry.rest
+        ends_short = entry.leg < len(legs) - 1 or entry.s_stop < float(leg.samples.s[-1])
+        leg.length = entry.after - leg.first + 1 + part.n_samples
+        for lg in legs[entry.leg + 1:]:
+            lg.first, lg.length = leg.last + 1, 0
+        return {"leg": entry.leg, "from_sample": entry.after, "start_cycle": entry.after - requested + 1,
+                "compute_ms": (time.perf_counter() - t0) * 1e3, "attempts": 1, "s_start": entry.s_start,
+                "first_part": part.n_samples, "first_part_kind": "speed-up table", "first_part_factor": entry.factor,
+                "part": part, "short": ends_short or entry.factor < factor, "ends_short": ends_short,
+                "rest_at": rest_from(leg, part, entry.factor, factor)}
+
+    def _pick_up(self, tracked, req: SpliceRequest, run, factor: float, box: dict) -> bool | None:
+        """The loop thread, at the start of a cycle: the speed-up part from one of the next samples, from the
+        table (None: not at hand, nothing changes)."""
+        if tracked.stopping:
+            req.reason = "a stop along the path came first"
+            return None
+        if run.last_sample_sent:
+            req.reason = "the motion is at its end"
+            return None
+        entry, why = tracked.table.lookup_up(run, factor)
+        if entry is None:
+            req.reason = why
+            return None
+        req.after, req.prepared = entry.after, join(run.prepared, entry)
+        box["entry"] = entry
+        leg = tracked.legs[entry.leg]
+        if entry.leg < len(tracked.legs) - 1 or entry.s_stop < float(leg.samples.s[-1]):
+            self.control.motion.mark_path_stop(tracked.execution_id, entry.s_stop)  # should the rest come late
+        return True
 
     def _pick(self, tracked, req: SpliceRequest, run, box: dict) -> bool | None:
         """The loop thread, at the start of a cycle: the stop from the sample sent last, from the table (None:
@@ -208,7 +266,7 @@ class OverrideSplicer:
                 break
         # the first part runs out: the motion comes to rest on the path, and a resume continues it
         result = run.wait(c.stop_timeout)
-        if result is not None and result.completed:
+        if result is not None and result.completed and first.get("ends_short", True):
             c.set_resumable(tracked, index, float(part.s[-1]))
         return {"rest": f"the rest came too late ({reason or 'the first part ran out'}): stopped on the path; "
                         "resume to continue", "s_stop": float(part.s[-1]), "duration_left": part.duration}
@@ -260,6 +318,24 @@ def nominal_sd(leg, s):
     planned at, scaled back to 1)."""
     samples = leg.samples
     return np.interp(s, samples.s, samples.sd) / leg.planned_factor
+
+
+def rest_from(leg, part, part_factor: float, factor: float) -> int:
+    """Where (``rest_at``: part index + 1) the rest at ``factor`` is first tried from behind a speed-up part at
+    ``part_factor``: the last sample before the part leaves the re-timing at ``factor`` (before it meets
+    f'·ṡ* when f' < f; the last one on f·ṡ* before its stop when f' = f; before its stop when it never
+    meets its target)."""
+    target = part_factor * nominal_sd(leg, part.s)
+    on = part.sd >= target * (1.0 - 1e-6)
+    on[-1] = False  # the last sample, at rest
+    met = np.nonzero(on)[0]
+    if not met.size:
+        slowing = np.nonzero(part.sdd < 0.0)[0]
+        return max(1, int(slowing[0]) if slowing.size else 1)
+    if part_factor < factor * (1.0 - 1e-9):
+        return max(1, int(met[0]))
+    off = np.nonzero(~on[met[0]:])[0]
+    return max(1, int(met[0] + off[0]) if off.size else part.n_samples - 1)
 
 
 def samples_half(part) -> int:

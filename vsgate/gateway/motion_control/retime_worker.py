@@ -19,6 +19,9 @@ samples at once (:func:`vsgate.planner.retiming.stop_batch.stop_tails`: a few te
 :meth:`Retimer.retime` takes milliseconds), each prepared as the servo loop sends it (counts, payloads, checked
 with the gateway's profile, given once by ``("set_profile", profile)``) or an error message: the gateway's stop
 table asks for the samples ahead of the servo loop (:mod:`vsgate.gateway.motion_control.stop_table`) and only keeps them.
+``("speedups", key, heads, held, profile, factors, horizon)`` answers, per factor, the speed-up parts from those
+states (:func:`vsgate.planner.retiming.speedup_batch.speedup_tails`: an override's first splice when it raises
+the speed), prepared the same way.
 
 The process runs at the gateway's priority, not at the planners' niceness: the stops it computes are what a
 path stop is handed over from, and a planner burst must not hold them back (the work is bounded: a batch of
@@ -101,6 +104,19 @@ class LocalRetimers:
 
         tails = stop_tails(self._get(key), np.asarray(heads.s, float), np.asarray(heads.sd, float))
         return prepared_stops(tails, heads, np.asarray(held), profile if profile is not None else self._profile)
+
+    def speedups(self, key: str, heads: SampledTrajectory, held: np.ndarray, profile, factors, horizon: float) -> list:
+        """Per factor of ``factors``, the speed-up parts from the state of every sample of ``heads`` (accelerate
+        towards f·ṡ*, follow it ``horizon`` s, stop along the path), each prepared as the servo loop sends it
+        (:func:`vsgate.gateway.motion_control.stop_table.prepared_stops`) or why there is none (a str)."""
+        from vsgate.gateway.motion_control.stop_table import prepared_stops
+        from vsgate.planner.retiming.speedup_batch import speedup_tails
+
+        r = self._get(key)
+        s, sd = np.asarray(heads.s, float), np.asarray(heads.sd, float)
+        profile = profile if profile is not None else self._profile
+        return [prepared_stops(speedup_tails(r, s, sd, float(f), float(horizon)), heads, np.asarray(held), profile)
+                for f in factors]
 
     def first_part(self, key: str, s: float, sd: float, factor: float, samples: int) -> SampledTrajectory:
         """An override's first splice: the rest at ``factor`` for ``samples`` samples, then a stop along the
@@ -243,6 +259,12 @@ class RetimeWorker:
             self._call("set_profile", profile)
             self._profile_sent = profile
         return self._call("stops", key, heads, held, None)
+
+    def speedups(self, key: str, heads: SampledTrajectory, held: np.ndarray, profile, factors, horizon: float) -> list:
+        if profile is not self._profile_sent:
+            self._call("set_profile", profile)
+            self._profile_sent = profile
+        return self._call("speedups", key, heads, held, None, tuple(map(float, factors)), float(horizon))
 
     def first_part(self, key: str, s: float, sd: float, factor: float, samples: int) -> SampledTrajectory:
         return self._call("first_part", key, float(s), float(sd), float(factor), int(samples))

@@ -17,6 +17,16 @@ in that very cycle; when there is none for that sample (the table not filled tha
 re-timing data, a stop that failed its check) the loop quick-stops in that same cycle and the request says
 why. Entries belong to the samples they were prepared against: a splice (an override) makes them stale, and
 the feeder starts again from the new samples.
+
+**Speed-up parts** sit beside the stops while the motion runs below full speed (the factor in force under
+1): for every ``UP_EVERY``-th sample up to ``UP_AHEAD`` s ahead of the loop, the first splice of an override
+that raises the speed, for the factors of :func:`ladder` (the part accelerates at the largest admissible s̈
+towards f·ṡ*, follows it for ``UP_HORIZON`` s, then stops along the path:
+:func:`vsgate.planner.retiming.speedup_batch.speedup_tails`), prepared as the stops are. An override to f
+takes, in the loop thread at the start of the next cycle, the part of the highest factor ≤ f from the nearest
+of the next ``UP_EVERY`` samples (:meth:`StopTable.lookup_up`): its first setpoint goes out within
+``UP_EVERY`` cycles whatever the re-timing process is doing. They are asked for once the stops are
+``LEAD`` s ahead (a stop comes first).
 """
 from __future__ import annotations
 
@@ -50,6 +60,15 @@ STAGE_LEAD = 0.2
 #: s ahead filled as fast as it goes (beyond it, up to AHEAD, at twice the loop's pace)
 LEAD = 0.3
 
+#: a speed-up part for every UP_EVERY-th sample (an override then takes effect within UP_EVERY cycles), up to
+#: UP_AHEAD s ahead of the loop, UP_BATCH of them per message; each accelerates and follows f·ṡ* for UP_HORIZON s
+UP_EVERY = 3
+UP_AHEAD = 0.3
+UP_BATCH = 6
+UP_HORIZON = 0.15
+#: factors in force at or above this have no speed-up parts
+FULL_SPEED = 0.99
+
 ARRAYS = ("q", "qd", "qdd", "tau", "s", "sd", "sdd")
 
 
@@ -77,6 +96,16 @@ class Entry:
     payloads: bytes
     s_start: float
     s_stop: float
+    #: the override factor of a speed-up part (0: a stop)
+    factor: float = 0.0
+
+
+def ladder(factor: float) -> tuple[float, ...]:
+    """The factors of the speed-up parts kept while ``factor`` is in force: half-way to full speed and full
+    speed (none at full speed)."""
+    if factor >= FULL_SPEED:
+        return ()
+    return (round(0.5 * (factor + 1.0), 6), 1.0)
 
 
 def prepare_tail(head: SampledTrajectory, held: np.ndarray, tail: SampledTrajectory,
@@ -166,7 +195,8 @@ class StopTable:
     """
 
     def __init__(self, profile: Profile, legs: list, retimers, run: Callable[[], object | None],
-                 ahead: float = AHEAD, batch: int | None = None, paused: Callable[[], bool] = lambda: False):
+                 ahead: float = AHEAD, batch: int | None = None, paused: Callable[[], bool] = lambda: False,
+                 factor: Callable[[], float] = lambda: 1.0):
         self.profile = profile
         self.legs = legs
         self.retimers = retimers
@@ -175,7 +205,13 @@ class StopTable:
         self.batch = batch or (LOCAL_BATCH if getattr(retimers, "local", False) else BATCH)
         #: True while an override's first part has the re-timing process (the feeder waits)
         self.paused = paused
+        #: the override factor in force (the speed-up parts are for factors above it)
+        self.factor = factor
         self.entries: dict[int, Entry] = {}
+        #: anchor sample -> {factor: speed-up part}, and anchor -> why it has none
+        self.ups: dict[int, dict[float, Entry]] = {}
+        self.up_errors: dict[int, str] = {}
+        self.up_window = max(UP_EVERY, math.ceil(UP_AHEAD / profile.servo_period))
         #: sample -> why there is no stop for it (a stop that failed its check)
         self.errors: dict[int, str] = {}
         self.nominal: Nominal | None = None
@@ -183,7 +219,7 @@ class StopTable:
         self._base: object | None = None
         self._thread: threading.Thread | None = None
         #: stops at hand so far, and the seconds the feeder waited for them (re-timing process)
-        self.stats = {"stops": 0, "compute_s": 0.0}
+        self.stats = {"stops": 0, "compute_s": 0.0, "ups": 0, "up_compute_s": 0.0}
 
     # ------------------------------------------------------------------ feeding
     def set_nominal(self, samples: SampledTrajectory) -> None:
@@ -226,6 +262,8 @@ class StopTable:
                 continue
             try:
                 busy = self._fill_once(base, k)
+                if not busy or self.covered(max(k, 0)) >= lead:  # the stops first
+                    busy = self._fill_ups(base, k) or busy
             except Exception as exc:  # noqa: BLE001 - a stop then is a quick stop, which says why
                 log.warning("stop table: %s", exc)
                 busy = False
@@ -248,6 +286,7 @@ class StopTable:
         """One batch of the missing stops nearest to sample ``k``; False when none is missing."""
         if base is not self._base:  # new samples (a splice): the stops of the old ones are stale
             self.entries, self.errors, self._base = {}, {}, base
+            self.ups, self.up_errors = {}, {}
         for idx in [i for i in list(self.entries) if i < k]:
             self.entries.pop(idx, None)
         lo = max(k, 0)
@@ -280,6 +319,48 @@ class StopTable:
             self.stats["stops"] += 1
         return True
 
+    def _fill_ups(self, base, k: int) -> bool:
+        """One batch of the missing speed-up parts nearest to sample ``k`` (every ``UP_EVERY``-th sample, the
+        factors of :func:`ladder`); False when none is missing or none is wanted (full speed)."""
+        if base is not self._base:
+            return False
+        factors = ladder(float(self.factor()))
+        for idx in [i for i in list(self.ups) if i < k - UP_EVERY]:
+            self.ups.pop(idx, None)
+        lo = max(k, 0)
+        first = -(-lo // UP_EVERY) * UP_EVERY
+        want = [i for i in range(first, min(lo + self.up_window, base.n_samples), UP_EVERY)
+                if i not in self.ups and i not in self.up_errors]
+        if not factors or not want or not hasattr(self.retimers, "speedups"):
+            return False
+        leg_index = self._leg_at(want[0])
+        leg = self.legs[leg_index]
+        if not leg.ready.is_set() or leg.key is None:
+            return False
+        want = [i for i in want[:UP_BATCH] if self._leg_at(i) == leg_index]
+        t0 = time.perf_counter()
+        heads = SampledTrajectory(period=base.trajectory.period, **{
+            name: None if getattr(base.trajectory, name) is None else getattr(base.trajectory, name)[want]
+            for name in ARRAYS})
+        parts = self.retimers.speedups(leg.key, heads, base.counts[want], self.profile, factors, UP_HORIZON)
+        self.stats["up_compute_s"] += time.perf_counter() - t0
+        if self.closed.is_set() or base is not self._base:
+            return True
+        for n, idx in enumerate(want):
+            got: dict[float, Entry] = {}
+            for f, per_factor in zip(factors, parts):
+                part = per_factor[n]
+                if isinstance(part, str):
+                    continue
+                rest, counts, payloads, s_stop = part
+                got[f] = Entry(base, idx, leg_index, rest, counts, payloads, float(base.trajectory.s[idx]), s_stop, f)
+            if got:
+                self.ups[idx] = got
+                self.stats["ups"] += len(got)
+            else:
+                self.up_errors[idx] = next(p[n] for p in parts)
+        return True
+
     def _leg_at(self, sample: int) -> int:
         for i, leg in enumerate(self.legs):
             if leg.first <= sample <= leg.first + leg.length - 1:
@@ -301,3 +382,23 @@ class StopTable:
         if leg.key is None:
             return None, leg.error or "no re-timing data for this motion"
         return None, f"no stop along the path at hand for sample {k} (the stop table is being filled)"
+
+    def lookup_up(self, run, factor: float) -> tuple[Entry | None, str]:
+        """The speed-up part for an override to ``factor`` from the nearest of the next ``UP_EVERY`` samples
+        (the one sent last first), of the highest factor ≤ ``factor``, if one is at hand for the samples
+        running (else why not)."""
+        k = max(run.sample, 0)
+        for a in range(k, min(k + UP_EVERY, run.prepared.n_samples)):
+            parts = self.ups.get(a)
+            if not parts:
+                continue
+            usable = [f for f, e in parts.items() if f <= factor * (1.0 + 1e-9)
+                      and (e.base is run.prepared or (e.base is self.nominal and run.splices == 0))]
+            if usable:
+                return parts[max(usable)], ""
+        lowest = min(ladder(float(self.factor())), default=None)
+        if lowest is None:
+            return None, "no speed-up parts at full speed"
+        if factor < lowest:
+            return None, f"no speed-up part at hand up to {factor:g} (the lowest kept is {lowest:g})"
+        return None, f"no speed-up part at hand for samples {k} to {k + UP_EVERY - 1}"
