@@ -213,6 +213,46 @@ def test_a_malformed_program_shows_the_validators_message_at_the_field(page):
     assert page.locator('.field.has-error[data-field="path.moves[0].target"]').count() == 1
 
 
+def test_a_program_from_examples_or_a_file_is_planned_with_its_moves_blends_and_figures(page, tmp_path):
+    """The programs part as an operator uses it: pick an example of examples/, or upload a file; plan it at a
+    plan-time override; the page shows per-move durations adding up to the plan's, the blends, ṡ(s) and the
+    3-D figure."""
+    import json
+
+    example = json.loads((EXAMPLES.parent / "ur10-pick-place.json").read_text())
+    page.wait_for_function("document.getElementById('example-select').options.length > 1")  # loaded on connect
+    names = page.eval_on_selector_all("#example-select option", "os => os.map(o => o.value)")
+    assert names[0] == "demo" and "ur10-pick-place.json" in names and "paper-line.json" not in names
+    page.select_option("#example-select", "ur10-pick-place.json")
+    page.click("#btn-load-example")
+    page.wait_for_function("document.getElementById('request-text').value.includes('pick and place')")
+    assert json.loads(page.input_value("#request-text")) == example
+    upload = tmp_path / "uploaded.json"
+    upload.write_text(json.dumps({**example, "label": "uploaded pick and place"}))
+    page.set_input_files("#request-file", str(upload))
+    page.wait_for_function("document.getElementById('request-text').value.includes('uploaded pick and place')")
+    page.fill("#plan-override", "50")
+    page.click("#btn-plan")
+    page.wait_for_function("vsgateConsole.planAnswers > 0 && vsgateConsole.plan !== null")
+    plan = page.evaluate("vsgateConsole.plan")
+    assert plan["override"] == 0.5 and plan["label"] == "uploaded pick and place"
+    rows = page.locator("#moves tbody tr")
+    assert rows.count() == 6 and page.locator("#blends tbody tr").count() == 3
+    durations = [float(rows.nth(i).locator("td").nth(2).inner_text()) for i in range(6)]
+    assert abs(sum(durations) - plan["duration"]) < 6 * 1e-4 + 0.004  # shown at 4 decimals; one servo period
+    assert page.locator("#sdot-plot canvas").count() >= 1  # uPlot drew ṡ(s)
+    page.wait_for_function("document.getElementById('path-png').complete && "
+                           "document.getElementById('path-png').naturalWidth > 300")
+    assert page.locator("#btn-execute").is_enabled()
+
+
+def test_without_chromium_the_browser_tests_fail_saying_what_to_install(monkeypatch):
+    monkeypatch.setenv("PATH", "")
+    monkeypatch.delenv("VSGATE_CHROMIUM", raising=False)
+    with pytest.raises(pytest.fail.Exception, match="no Chromium on this machine.*tools/install_browser.sh"):
+        chromium_path()
+
+
 def test_read_only_offers_no_control_and_a_viewers_execute_is_refused_by_the_gateway(browser, profile):
     port = free_port()
     settings = ZenohSettings(config_file=str(EXAMPLES / "gateway-acl.json5"), listen=(loopback_endpoint(port),),
