@@ -411,3 +411,12 @@ def test_vsgate_console_starts_says_what_it_requires_and_serves_the_page(cell):
 def test_vsgate_console_refuses_bad_options_naming_them(capsys, args, message):
     assert cli.main(["console", *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_without_the_console_extra_vsgate_console_says_what_to_install():
+    code = ("import sys; sys.modules['uvicorn'] = None\n"  # as if not installed
+            "from vsgate.cli import main; sys.exit(main(['console', '--port', '0']))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "vsgate console: error: the console needs uvicorn (not installed here): pip install -e '.[console]'" \
+        in proc.stderr

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from vsgate.commands.serve import add_zenoh_arguments, zenoh_settings
-from vsgate.errors import RequestError
+from vsgate.errors import RequestError, VsgateError
 
 #: the console's niceness: a gateway on the same host gets the CPU first (a gateway thread that holds the GIL
 #: and is preempted by the console delays the servo loop, which waits for that GIL, at any priority)
@@ -77,7 +77,29 @@ def console_settings(args: argparse.Namespace):
                           loopback_only=settings.loopback_only)
 
 
+#: the packages of the console extra (pyproject.toml ``[project.optional-dependencies] console``)
+CONSOLE_EXTRA = ("starlette", "uvicorn", "websockets")
+
+
+def _require_console_extra() -> None:
+    """Refuse, saying what to install, where the console's web stack is missing (a plain ``pip install``)."""
+    import importlib.util
+
+    missing = []
+    for name in CONSOLE_EXTRA:
+        try:
+            found = importlib.util.find_spec(name) is not None
+        except (ImportError, ValueError):  # e.g. a module set to None in sys.modules
+            found = False
+        if not found:
+            missing.append(name)
+    if missing:
+        raise VsgateError(f"the console needs {', '.join(missing)} (not installed here): pip install -e '.[console]' "
+                          "(./dev.sh installs it)")
+
+
 def run(args: argparse.Namespace) -> int:
+    _require_console_extra()
     from vsgate.console.app import ConsoleOptions
     from vsgate.console.cell import SimCell
     from vsgate.console.server import serve
