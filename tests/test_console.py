@@ -375,11 +375,12 @@ def test_the_start_lines_say_when_a_token_is_required_and_the_url_carries_it():
         ["vsgate console: read-only, open http://127.0.0.1:8470/"]
 
 
-def test_vsgate_console_starts_says_what_it_requires_and_serves_the_page(cell):
-    """The command itself, as a process, on a free loopback port: its start lines, then the page behind the token."""
-    gw = cell[0]
-    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "console", "--connect", gateway_endpoint(gw),
-                             "--port", "0", "--token", "s3cret", "--read-only", "--frame-rate", "20", "--nice", "0"],
+def test_vsgate_console_with_a_simulated_cell_says_what_it_requires_and_serves_the_page(tmp_path):
+    """The command as ``./dev.sh console`` runs it (``--sim-cell``: the gateway on simulated drives in a process of
+    its own), on a free loopback port: its start lines, the page behind the token, the cell's robot listed."""
+    proc = subprocess.Popen([sys.executable, "-m", "vsgate.cli", "console", "--sim-cell", "ur10", "--sim-model",
+                             "kinematic", "--record-dir", str(tmp_path), "--port", "0", "--token", "s3cret",
+                             "--read-only", "--frame-rate", "20", "--nice", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"})
     try:
@@ -388,22 +389,32 @@ def test_vsgate_console_starts_says_what_it_requires_and_serves_the_page(cell):
             lines.append(line.rstrip())
             if " open http" in line:
                 break
+        assert lines[0].startswith("vsgate console: starting the simulated cell (ur10, drives on virtual:"), lines
         assert "vsgate console: every request needs the token given with --token" in lines, lines
         url = re.search(r"open (http://127\.0\.0\.1:\d+/)\?token=s3cret$", lines[-1])
         assert url, lines
         with pytest.raises(urllib.error.HTTPError) as refused:
             urllib.request.urlopen(url.group(1) + "api/info", timeout=30)
         assert refused.value.code == 401
-        ask = urllib.request.Request(url.group(1) + "api/info", headers={"X-Console-Token": "s3cret"})
-        info = json.loads(urllib.request.urlopen(ask, timeout=30).read())
-        assert info == {"read_only": True, "token_required": True, "frame_period": 0.05}
+
+        def get(route: str) -> dict:
+            ask = urllib.request.Request(url.group(1) + route, headers={"X-Console-Token": "s3cret"})
+            return json.loads(urllib.request.urlopen(ask, timeout=30).read())
+
+        assert get("api/info") == {"read_only": True, "token_required": True, "frame_period": 0.05}
+        deadline = time.monotonic() + 60  # an "eventually" bound: the cell's alive token comes after its ready line
+        while not get("api/robots")["robots"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert [r["robot"] for r in get("api/robots")["robots"]] == ["ur10"]
+        assert get("api/recordings")["directory"] == str(tmp_path)
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGINT)  # the console closes the cell it started
         try:
-            proc.wait(20)
+            proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+    assert "vsgate console: simulated cell stopped" in proc.stdout.read()
 
 
 @pytest.mark.parametrize("args, message", [(["--frame-rate", "200"], "--frame-rate: 200.0 must be in [1, 100]"),
