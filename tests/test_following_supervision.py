@@ -83,20 +83,16 @@ def test_a_drive_whose_feedback_freezes_while_its_target_moves_is_a_fault(loop_r
     assert 5 < result.stats.samples_sent < traj.n_samples
 
 
-def test_a_drive_answering_late_is_no_feedback_yet_not_a_following_error(make_loop_rig):
-    """The drives' receive thread stalls until the loop has sent 8 more SYNCs: their answers then come in a
-    burst, each for its own SYNC. Comparing the latest answer with the latest target would be off by 8 steps
-    (far beyond the window); the loop compares matching cycles and the motion finishes."""
-    window = 0.02
-    rig = make_loop_rig(profile_with(following_error_window=window))
-    traj = elbow_only(rig, 0.3)
+def stall_answers(rig, syncs: int) -> dict:
+    """From sample 40 on, the drives' receive thread stalls until the loop has sent ``syncs`` more SYNCs: their
+    answers then come in a burst. The returned dict gets ``behind`` (SYNCs sent during the stall)."""
     state = {"armed": False}
 
     def stall(cid, data):  # runs in the drives' receive thread: holds every drive's frames back
         if cid == 0x80 and state.get("armed") and "behind" not in state:
             start = rig.loop.syncs_sent
             deadline = time.monotonic() + 60
-            while rig.loop.syncs_sent < start + 8 and time.monotonic() < deadline:
+            while rig.loop.syncs_sent < start + syncs and time.monotonic() < deadline:
                 time.sleep(0.001)
             state["behind"] = rig.loop.syncs_sent - start
             rig.lockstep.feedback_timeout = state["feedback_timeout"]
@@ -113,10 +109,43 @@ def test_a_drive_answering_late_is_no_feedback_yet_not_a_following_error(make_lo
 
     rig.drive(1).drop_frames(stall, direction="rx")
     rig.lockstep.at(40, arm)
+    return state
+
+
+def test_a_drive_answering_late_is_no_feedback_yet_not_a_following_error(make_loop_rig):
+    """Answers 8 SYNCs late, in a burst, each for its own SYNC: comparing the latest answer with the latest
+    target would be off by 8 steps (over 0.02 rad; the loop measures less); the loop compares matching cycles,
+    the target moved less than the window during the silence, and the motion finishes."""
+    window = 0.1
+    rig = make_loop_rig(profile_with(following_error_window=window))
+    traj = elbow_only(rig, 0.3)
+    state = stall_answers(rig, 8)
     result = rig.run(traj)
     rig.drive(1).clear_drops()
     assert state["behind"] >= 8
     assert result.completed, result.cause
     steps = np.abs(np.diff(traj.q[40:60, 2]))
-    assert state["behind"] * steps.min() > window  # what a comparison of unmatched cycles would have seen
-    assert result.stats.peak_following_error[2] < window
+    unmatched = state["behind"] * steps.min()  # what a comparison of unmatched cycles would have seen
+    assert unmatched < window
+    # a window of 0.02 rad: exceeded by unmatched cycles, not by the matched ones the loop compares
+    assert result.stats.peak_following_error[2] < 0.02 < unmatched
+
+
+def test_a_drive_silent_while_its_target_moves_beyond_the_window_is_a_fault_before_the_feedback_timeout(
+        make_loop_rig):
+    """Answers held back for 40 SYNCs mid-motion (less than the feedback timeout, 50): once the target has moved
+    beyond the window from the last position actual the drive answered, the loop stops the arm."""
+    window = 0.1
+    rig = make_loop_rig(profile_with(following_error_window=window))
+    traj = elbow_only(rig, 0.3)
+    stall_answers(rig, 40)
+    result = rig.run(traj)
+    rig.drive(1).clear_drops()
+    cause = result.cause
+    assert (cause.kind, cause.node_id) == ("feedback_lost", 3), cause
+    silent = int(cause.message.split("no TPDO1 for ")[1].split(" SYNCs")[0])
+    gap = float(cause.message.split("target moved ")[1].split(" rad")[0])
+    assert gap > window and silent < 40 < rig.profile.streaming.feedback_timeout / rig.profile.servo_period
+    assert "node 3 (elbow_joint)" in cause.message and "of the motion" in cause.message
+    assert not result.completed and result.to_dict()["outcome"] == "fault"
+    assert result.stats.samples_sent < traj.n_samples

@@ -249,7 +249,9 @@ def test_silent_drive_is_detected_by_missing_feedback(rig):
         rig.lockstep.skip.add(5)
 
     rig.lockstep.at(10, silence)
-    result = rig.run(rig.quintic([0.2] * 6))
+    # a motion shorter than the following window: silence while the target moves beyond the window from the
+    # last answer stops the arm before the timeout (tests/test_following_supervision.py)
+    result = rig.run(rig.quintic([0.08] * 6))
     assert result.cause.kind == "feedback_lost" and result.cause.node_id == 5
     limit = rig.loop.feedback_cycles(rig.profile.servo_period)
     assert limit == round(rig.profile.streaming.feedback_timeout / rig.profile.servo_period)
@@ -799,7 +801,7 @@ def test_when_every_drive_goes_silent_the_fault_names_them_all(rig):
         rig.lockstep.skip.update(rig.loop.node_ids)
 
     rig.lockstep.at(10, silence)
-    result = rig.run(rig.quintic([0.2] * 6))
+    result = rig.run(rig.quintic([0.08] * 6))  # within the following window (see the test above)
     assert result.cause.kind == "feedback_lost" and result.cause.message.startswith("nodes 1, 2, 3, 4, 5, 6:")
     assert rig.loop.silent_nodes() == list(rig.loop.node_ids)
     assert set(result.unconfirmed_nodes) == set(rig.loop.node_ids)  # nobody could confirm, SDO neither

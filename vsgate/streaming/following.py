@@ -16,7 +16,13 @@ Faults (:class:`drivers.cia402_monitor.DriveFault`), whatever the drive supervis
 * ``following_error``: |position actual − matched target| above the joint's window (rad; the profile's
   ``streaming.following_error_window``, what the master writes to 0x6065);
 * ``frozen_feedback``: a drive that keeps answering with the same position actual for at least
-  ``FROZEN_ANSWERS`` answers while its matched target moved by more than half its window.
+  ``FROZEN_ANSWERS`` answers while its matched target moved by more than half its window;
+* ``feedback_lost`` before the feedback timeout: drives that stop answering while their targets move on beyond
+  the window from the last position actual they answered (counted from ``FROZEN_ANSWERS`` + the feedback
+  delay SYNCs of silence on; every such drive named). Late answers within that are matched as above; beyond
+  it the master no longer knows the arm is within its window of the commanded path (a real drive that misses
+  its setpoints holds the last one, then sees a jump). The feedback timeout (:mod:`vsgate.streaming.feedback`)
+  stays for drives that stop answering while the arm holds or moves slowly.
 
 In position: a joint whose answers were within ``streaming.position_window`` (rad) of its held target,
 matched, for the last n answers (:meth:`FollowingWatch.in_position`). Errors are in rad at the joint.
@@ -64,6 +70,7 @@ class FollowingWatch:
         self._frozen = [0] * n
         self._frozen_at: list[tuple[int, int] | None] = [None] * n  # (position, target) when it froze
         self._in_window = [0] * n
+        self._last: list[tuple[int, int] | None] = [None] * n  # (position actual, SYNCs sent) of the last answer
 
     def reset_peak(self) -> None:
         self.peak = [0.0] * len(self.node_ids)
@@ -120,12 +127,17 @@ class FollowingWatch:
         ``held``: the targets the drives hold now (for in-position); ``first_sync``: the running motion's
         first SYNC (0 while holding), for the cycle named in a fault."""
         cause = None
+        silent: list[tuple[int, int, float]] = []
         for j, f in enumerate(self.feedback):
             count = f.count
             position = f.position
             if count == self._seen[j]:
+                gap = self._silence_gap(j, syncs)
+                if gap is not None:
+                    silent.append((j, syncs - self._last[j][1], gap))
                 continue
             self._seen[j] = count
+            self._last[j] = (position, syncs)
             match = self._matched(j, position, *self._answered_sync(j, syncs, count))
             if match is None:
                 continue
@@ -139,6 +151,8 @@ class FollowingWatch:
             fault = self._frozen_check(j, position, target, now, answered, first_sync) \
                 or self._window_check(j, err, now, answered, target_sync, first_sync)
             cause = cause or fault
+        if cause is None and silent:
+            cause = self._silence_fault(silent, now, syncs, first_sync)
         return cause
 
     def _window_check(self, j: int, err: float, now: float, answered: int, target_sync: int,
@@ -164,6 +178,30 @@ class FollowingWatch:
                           f"{self._who(j)}: position actual frozen for {self._frozen[j] + 1} answers while the target "
                           f"moved {moved:.4g} rad (more than half the window {self.windows[j]:g} rad; "
                           f"{self._when(answered, first_sync)})", now)
+
+    def _silence_gap(self, j: int, syncs: int) -> float | None:
+        """|latest target − last position actual answered| of a drive silent for more than FROZEN_ANSWERS +
+        delay SYNCs (rad), when beyond its window; None otherwise."""
+        last = self._last[j]
+        if last is None or not self._targets or syncs - last[1] <= FROZEN_ANSWERS + self.delay:
+            return None
+        gap = abs(self._targets[-1][1][j] - last[0]) / self.counts_per_rad[j]
+        return gap if gap > self.windows[j] else None
+
+    def _silence_fault(self, silent: list[tuple[int, int, float]], now: float, syncs: int,
+                       first_sync: int) -> DriveFault:
+        """One fault naming every drive in ``silent`` ((joint, SYNCs without an answer, gap rad))."""
+        joints = [j for j, _, _ in silent]
+        counts = sorted({n for _, n, _ in silent})
+        span = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+        gap = max(g for _, _, g in silent)
+        who = self._who(joints[0]) if len(joints) == 1 else \
+            "nodes " + ", ".join(str(self.node_ids[j]) for j in joints)
+        window = max(self.windows[j] for j in joints)
+        return DriveFault("feedback_lost", self.node_ids[joints[0]], None,
+                          f"{who}: no TPDO1 for {span} SYNCs while the target moved {gap:.4g} rad from the last "
+                          f"position actual answered (beyond the following window {window:g} rad; "
+                          f"{self._when(syncs, first_sync)})", now)
 
     def in_position(self, answers: int) -> bool:
         """Every joint within the position window of its held target for the last ``answers`` answers."""
