@@ -265,7 +265,11 @@ def one_run(rig: Rig, case: Case, rng: random.Random) -> Run:
         got = rig.watcher.wait_event(lambda e: e.get("event") == "result"
                                      and e.get("execution_id") == run.execution_id, 15, mark)
         run.result_event = got is not None
-    time.sleep(0.05)  # the sniffer's frames up to the event's arrival
+    # the sniffer's frames up to the event's arrival: wait until it has one stamped after it (the bus carries SYNCs
+    # every cycle), not a fixed time: on a loaded host this process reads the bus seconds behind, and a fixed
+    # 50 ms judged the last frame it had read (mid-motion, or none: nan) as the arm at the end event
+    if rig.sniffer.wait_for(lambda f: f.t > t_end, 30, smark) is None:
+        run.note = (run.note + "; " if run.note else "") + "the sniffer did not catch up with the end event in 30 s"
     run.final_error = sniffed_error(rig, t_end, max(t_begin, rig.sniffer.frames[smark].t if
                                                     len(rig.sniffer.frames) > smark else t_begin))
     judge(case, run)
