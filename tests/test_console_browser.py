@@ -69,7 +69,7 @@ def cell(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def url(cell):
-    with console_app(cell[0].endpoint) as (app, _bridge), served(app) as u:
+    with console_app(cell[0].endpoint, record_dir=cell[2]) as (app, _bridge), served(app) as u:  # the cell's
         yield u
 
 
@@ -244,6 +244,30 @@ def test_a_program_from_examples_or_a_file_is_planned_with_its_moves_blends_and_
     page.wait_for_function("document.getElementById('path-png').complete && "
                            "document.getElementById('path-png').naturalWidth > 300")
     assert page.locator("#btn-execute").is_enabled()
+
+
+def test_recordings_are_listed_downloadable_and_dry_run_in_the_page(page, cell):
+    _sim, client, rec = cell
+    ready(client)
+    q0 = np.asarray(client.next_state(5.0)["q"])
+    end = client.execute_and_wait(request=joint_request(q0, q0 + 0.05, scale=0.5))
+    assert end["event"] == "finished", (end.get("kind"), end.get("message"))
+    name = os.path.basename(end["recording"])
+    page.click("#btn-refresh-recordings")
+    row = page.locator(f'#recordings-table tbody tr[data-name="{name[:-len(".log")]}"]')
+    row.wait_for()
+    cells = row.locator("td")
+    assert cells.nth(0).inner_text() == "gateway" and cells.nth(4).inner_text() == "finished"
+    assert float(cells.nth(3).inner_text()) > 0 and float(cells.nth(5).inner_text()) >= 0
+    href = row.locator("a", has_text="log").get_attribute("href")
+    log = page.evaluate("href => fetch(href).then(r => r.text())", href)
+    assert log == open(end["recording"]).read()
+    row.locator("button.dry-run").click()
+    page.wait_for_function("vsgateConsole.lastDryRun && !document.getElementById('dry-run-report')"
+                           ".textContent.startsWith('checking')")
+    assert page.evaluate("vsgateConsole.lastDryRun.ok") is True
+    report = page.inner_text("#dry-run-report")
+    assert "replayable: every check passed (dry run, nothing sent on the bus)" in report and "bus load:" in report
 
 
 def test_without_chromium_the_browser_tests_fail_saying_what_to_install(monkeypatch):
