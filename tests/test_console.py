@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from starlette.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from conftest import gateway_rig
 from console_helpers import EXAMPLES, console_app, gateway_endpoint
@@ -330,6 +331,11 @@ def test_beyond_loopback_a_token_is_required(cell):
         assert tc.get("/api/robots").status_code == 401
         assert tc.get("/api/robots", headers={"X-Console-Token": "wrong"}).status_code == 401
         assert tc.get("/api/robots", headers={"X-Console-Token": "s3cret"}).status_code == 200
+        with pytest.raises(WebSocketDisconnect) as closed, tc.websocket_connect("/ws?robot=ur10"):
+            pass
+        assert closed.value.code == 4401  # the live view too: nothing without the token
+        with tc.websocket_connect("/ws?robot=ur10&token=s3cret") as ws:
+            assert json.loads(ws.receive_text())["type"] == "frame"
         page = tc.get("/?token=s3cret")
         assert page.status_code == 200 and "vsgate_console_token=s3cret" in page.headers["set-cookie"]
         assert tc.get("/api/info").status_code == 200  # the cookie set above
