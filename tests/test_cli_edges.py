@@ -305,6 +305,7 @@ def test_an_unknown_key_in_a_joint_is_refused_naming_it_and_the_known_ones(tmp_p
 
 
 def test_a_profile_given_by_path_is_planned_by_the_gateways_planner_processes(tmp_path, monkeypatch):
+    from vsgate.commands.demo import demo_requests
     from vsgate.profile_files import ENV as PROFILE_FILES
 
     monkeypatch.setenv(PROFILE_FILES, "")  # restored afterwards: the name stays this test's
@@ -320,6 +321,10 @@ def test_a_profile_given_by_path_is_planned_by_the_gateways_planner_processes(tm
             reply = client.plan({"path": {"kind": "joint", "waypoints": [home, [home[0] + 0.4] + home[1:]]},
                                  "grid": 100})
             assert reply["report"]["profile"] == "ur5e" and reply["duration"] > 0
+            (_label, program), = demo_requests(profile, 100)  # what `vsgate demo --profile some/dir/ur5e.yaml` plans
+            assert program["profile"] == "ur5e"
+            planned = client.plan(program)
+            assert planned["report"]["profile"] == "ur5e" and len(planned["report"]["program"]["moves"]) >= 3
     finally:
         gw.close()
 
