@@ -117,9 +117,12 @@ def test_the_plots_update_while_the_arm_moves_and_show_the_gateways_values(page,
         accepted = client.execute(plan_id=plan["plan_id"])
         page.wait_for_function("vsgateConsole.last.status === 'moving' && vsgateConsole.last.execution"
                                " && vsgateConsole.last.execution.progress > 0.1")
-        page.wait_for_function("document.getElementById('status').textContent === 'moving'"
-                               " && document.getElementById('progress-text').textContent.includes(' % of ')")
-        moving = shown_q(page)
+        # the positions shown, read in the page in one go with the status beside them (polled there each animation
+        # frame): reading them one by one from here took seconds on a loaded host, the arm at its end by then
+        moving = np.array(page.wait_for_function(
+            "document.getElementById('status').textContent === 'moving'"
+            " && document.getElementById('progress-text').textContent.includes(' % of ')"
+            " && [0, 1, 2, 3, 4, 5].map(j => Number(document.getElementById('q-' + j).textContent))").json_value())
         end = wait_end(events, accepted["execution_id"])
     assert end["event"] == "finished", (end.get("kind"), end.get("message"))
     state = wait_state(client, lambda s: s["execution"] is None and s["status"] == "enabled")
@@ -182,19 +185,21 @@ def test_the_override_slider_changes_the_override_in_the_gateways_state(page, ce
     _sim, client, _rec = cell
     ready(client)
     q0 = np.asarray(client.next_state(5.0)["q"])
-    plan = client.plan(joint_request(q0, q0 + np.array([0.9, -0.3, 0.4, 0.6, -0.5, 0.8]), scale=0.4))
+    # slow enough (about 3.5 s) that the slider's answer lands while the arm moves on a loaded host (at 0.4 it had
+    # finished first)
+    plan = client.plan(joint_request(q0, q0 + np.array([0.9, -0.3, 0.4, 0.6, -0.5, 0.8]), scale=0.15))
     with client.subscribe("events") as events:
         accepted = client.execute(plan_id=plan["plan_id"])
-        wait_progress(client, 0.1)
+        wait_progress(client, 0.1, timeout=60)
         page.locator("#override-slider").fill("40")
-        state = wait_state(client, lambda s: s["override"] is not None and abs(s["override"] - 0.4) < 1e-9)
+        state = wait_state(client, lambda s: s["override"] is not None and abs(s["override"] - 0.4) < 1e-9, timeout=60)
         assert state["execution"] is not None
         page.wait_for_function("document.getElementById('override-now').textContent === '40 %'")
         answer = page.evaluate("vsgateConsole.answers.at(-1)")
         assert answer["action"] == "override" and answer["ok"] is True, answer
         page.locator("#override-slider").fill("100")
-        wait_state(client, lambda s: s["override"] == 1.0)
-        end = wait_end(events, accepted["execution_id"])
+        wait_state(client, lambda s: s["override"] == 1.0, timeout=60)
+        end = wait_end(events, accepted["execution_id"], timeout=120)
     assert end["event"] == "finished", (end.get("kind"), end.get("message"))
 
 
