@@ -186,3 +186,30 @@ def test_a_speed_up_after_a_resume_takes_effect_within_3_cycles(rig):
     start(rig, "exec-up-resume", legs=legs, samples=samples, factor=point.factor)
     reply = check(rig, box, 0.8, 0.5)
     assert_runs_at(rig, box["run"], legs, reply, 0.8)
+
+
+def test_speed_up_parts_start_as_the_retiming_at_their_factor_and_keep_every_limit():
+    """The batch's speed-up parts against Retimer.profile at the same factor (the same grid x until the cut),
+    their stop at the end, within every limit; a state at or above f·ṡ* has none."""
+    from vsgate.planner.planning import cached_profile
+    from vsgate.planner.retiming.retime import SAMPLE_TOLERANCE, Retimer
+    from vsgate.planner.retiming.retime_data import RetimeData
+    from vsgate.planner.retiming.speedup_batch import speedup_profiles, speedup_tails
+
+    home = cached_profile("ur10").home
+    plan = vsgate.plan(with_override(joint(home, home + np.array([1.0, -0.5, 0.5, 0.7, -0.6, 0.8])), 0.1))
+    samples = plan.sample(0.004)
+    r = Retimer(RetimeData.from_plan(plan), cached_profile("ur10").model)
+    ks = np.array([0, 1, 150, 301, 1500, samples.n_samples - 1])
+    for f in (0.55, 1.0):
+        profiles = speedup_profiles(r, samples.s[ks], samples.sd[ks], f, 0.15)
+        tails = speedup_tails(r, samples.s[ks], samples.sd[ks], f, 0.15)
+        assert isinstance(profiles[0], str) and isinstance(profiles[-1], str)  # at rest at both ends: none
+        for k, prof, tail in zip(ks[1:-1], profiles[1:-1], tails[1:-1]):
+            s, x = r.profile(float(samples.s[k]), float(samples.sd[k]), f)
+            grid, xg = prof
+            cut = int(np.searchsorted(s, grid[np.argmax(xg)], side="right"))  # up to the fastest point
+            np.testing.assert_allclose(xg[:cut], x[:cut], rtol=1e-12)
+            assert xg[-1] == 0.0 and tail.sd[-1] == 0.0 and tail.sd[0] > samples.sd[k]
+            assert r.utilization(tail).max() <= SAMPLE_TOLERANCE
+            assert (tail.sd <= f * np.interp(tail.s, samples.s, samples.sd) / 0.1 * 1.005 + 1e-9).all()

@@ -139,7 +139,8 @@ class PathControl:
             leg.first, first = first, first + leg.length
         tracked = Tracked(execution_id, legs, factor, previous_run=self.motion.run)
         tracked.table = StopTable(self.profile, legs, self.retimers, lambda: self._run_of(tracked),
-                                  paused=self.overrides.busy.is_set, factor=lambda: tracked.factor)
+                                  paused=self.overrides.busy.is_set, factor=lambda: tracked.factor,
+                                  ups_paused=self.overrides.active.is_set)
         tracked.table.set_nominal(samples)
         with self._lock:
             self._staged = tracked
@@ -163,7 +164,8 @@ class PathControl:
             for leg in legs:
                 leg.first, first = first, first + leg.length
             staged.table = StopTable(self.profile, legs, self.retimers, lambda: self._run_of(staged),
-                                    paused=self.overrides.busy.is_set, factor=lambda: staged.factor)
+                                    paused=self.overrides.busy.is_set, factor=lambda: staged.factor,
+                                    ups_paused=self.overrides.active.is_set)
             staged.table.set_nominal(samples)
             self._fetch_in_background(legs)
         staged.factor = factor

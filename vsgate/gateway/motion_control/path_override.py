@@ -22,6 +22,7 @@ asked for meanwhile wins: nothing is spliced after it.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -55,12 +56,15 @@ class OverrideSplicer:
         self._lock = threading.Lock()
         #: set while a first part is computed: the stop tables' feeders leave the re-timing process to it
         self.busy = threading.Event()
+        #: set while an override runs: the stop tables' feeders ask for no speed-up parts meanwhile (the rest's
+        #: re-timing must not wait behind a batch of them in the re-timing process)
+        self.active = threading.Event()
         #: why the last faster override found no speed-up part in the table (its first part was computed)
         self.table_miss = ""
 
     def run(self, tracked, run, factor: float) -> dict:
         requested, before = run.sample, run.prepared  # what the loop had sent and would send when it came
-        with self._lock:
+        with self._lock, _flag(self.active):
             self.table_miss = ""
             if self.slower(tracked, run, factor):
                 first = self._first_from_table(tracked, run, factor, requested)
@@ -303,6 +307,15 @@ class OverrideSplicer:
         if room > need:
             return 0
         return max(1, math.ceil((need - room) / self.control.period))
+
+
+@contextlib.contextmanager
+def _flag(event: threading.Event):
+    event.set()
+    try:
+        yield
+    finally:
+        event.clear()
 
 
 def first_change(before: np.ndarray, after: np.ndarray, requested: int) -> int:

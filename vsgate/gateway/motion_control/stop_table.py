@@ -196,7 +196,7 @@ class StopTable:
 
     def __init__(self, profile: Profile, legs: list, retimers, run: Callable[[], object | None],
                  ahead: float = AHEAD, batch: int | None = None, paused: Callable[[], bool] = lambda: False,
-                 factor: Callable[[], float] = lambda: 1.0):
+                 factor: Callable[[], float] = lambda: 1.0, ups_paused: Callable[[], bool] = lambda: False):
         self.profile = profile
         self.legs = legs
         self.retimers = retimers
@@ -207,6 +207,8 @@ class StopTable:
         self.paused = paused
         #: the override factor in force (the speed-up parts are for factors above it)
         self.factor = factor
+        #: True while an override runs (no speed-up parts asked for meanwhile: its rest comes first)
+        self.ups_paused = ups_paused
         self.entries: dict[int, Entry] = {}
         #: anchor sample -> {factor: speed-up part}, and anchor -> why it has none
         self.ups: dict[int, dict[float, Entry]] = {}
@@ -322,7 +324,7 @@ class StopTable:
     def _fill_ups(self, base, k: int) -> bool:
         """One batch of the missing speed-up parts nearest to sample ``k`` (every ``UP_EVERY``-th sample, the
         factors of :func:`ladder`); False when none is missing or none is wanted (full speed)."""
-        if base is not self._base:
+        if base is not self._base or self.ups_paused():
             return False
         factors = ladder(float(self.factor()))
         for idx in [i for i in list(self.ups) if i < k - UP_EVERY]:
