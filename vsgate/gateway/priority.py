@@ -30,6 +30,22 @@ log = logging.getLogger(__name__)
 GATEWAY_THREAD_PRIORITY = 1
 
 
+def fifo_allowed() -> bool:
+    """Whether this process may take SCHED_FIFO (root, or an RLIMIT_RTPRIO of at least 1; CAP_SYS_NICE alone
+    is not seen here and counts as not allowed)."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        return True
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    except (ImportError, AttributeError, OSError, ValueError):
+        return False
+    return soft == resource.RLIM_INFINITY or soft >= 1
+
+
 def _thread_ids() -> list[int]:
     try:
         return [int(t) for t in os.listdir("/proc/self/task")]

@@ -33,7 +33,7 @@ import time
 
 from vsgate.errors import VsgateError
 from vsgate.gateway.cpus import CpuSplit, pin_child, pin_this_process, usable_cpus
-from vsgate.gateway.priority import normal_scheduling
+from vsgate.gateway.priority import fifo_allowed, normal_scheduling
 from vsgate.gateway.jsonbytes import MAX_PAYLOAD_BYTES
 from vsgate.gateway.planning.plan_wire import (QUIT, WARM, PendingSamples, PlanResult, PlanTimeout, answer,  # noqa: F401
                                       is_error, is_head, pack_dict_request, pack_payload_request, parse_plan_payload,
@@ -66,14 +66,17 @@ DIED_PLANNING = "the planner process died while planning this request (request n
 PLANNER_NICENESS = 10
 
 
-def _init_worker(niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None) -> None:
+def _init_worker(niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None,
+                 warm_niceness: int = PLANNER_NICENESS) -> None:
     """Worker process setup: die with the gateway; lower priority by ``niceness`` (0 for the express
     worker); ignore SIGINT (a Ctrl-C in the terminal reaches the whole process group; the gateway process
-    decides when its planners stop); warm the planner, always at :data:`PLANNER_NICENESS`: the express
-    worker warms up in a thread of its own at that niceness (Linux nices threads one by one), because a
-    warm-up at full priority takes a CPU for about a second while the gateway starts its drives (simulated
-    drives in the gateway's process missed heartbeats that way). ``cpus``: the CPUs to run on (None: as
-    inherited; see :mod:`vsgate.gateway.cpus`), set first, so every thread started here inherits them."""
+    decides when its planners stop); warm the planner. The express worker warms up in a thread of its own
+    at ``warm_niceness`` (Linux nices threads one by one): :data:`PLANNER_NICENESS` where the gateway's
+    threads cannot be real-time, because a warm-up at full priority takes a CPU for about a second while the
+    gateway starts its drives (simulated drives in the gateway's process missed heartbeats that way); 0 where
+    they can (:mod:`vsgate.gateway.priority`), since a warm-up at niceness +10 on a loaded host took 45 s
+    and the first plan request waited for it. ``cpus``: the CPUs to run on (None: as inherited; see
+    :mod:`vsgate.gateway.cpus`), set first, so every thread started here inherits them."""
     import signal
 
     pin_this_process(cpus)
@@ -83,7 +86,7 @@ def _init_worker(niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None =
         _lower_priority(niceness)
         _warm_up()
         return
-    warm = threading.Thread(target=lambda: (_lower_priority(PLANNER_NICENESS), _warm_up()),
+    warm = threading.Thread(target=lambda: (_lower_priority(warm_niceness), _warm_up()),
                             name="vsgate-planner-warm-up")
     warm.start()
     warm.join()
@@ -143,11 +146,12 @@ def _warm_up() -> bool:
 warm_up = _warm_up
 
 
-def _worker_main(conn, niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None) -> None:
+def _worker_main(conn, niceness: int = PLANNER_NICENESS, cpus: frozenset[int] | None = None,
+                 warm_niceness: int = PLANNER_NICENESS) -> None:
     """A planner worker: requests (:mod:`vsgate.gateway.planning.plan_wire` messages) over its own pipe, one at a
     time, until :data:`~vsgate.gateway.planning.plan_wire.QUIT` or the pipe closes; each answered with an error or a
     result's two messages."""
-    _init_worker(niceness, cpus)
+    _init_worker(niceness, cpus, warm_niceness)
     try:
         conn.send_bytes(WARM)
     except OSError:
@@ -176,7 +180,8 @@ class _Worker:
         self.unread: collections.deque[PendingSamples] = collections.deque()
         self.reads = threading.Lock()
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_worker_main, args=(child, niceness, cpus), name="vsgate-planner",
+        warm = 0 if niceness == 0 and fifo_allowed() else PLANNER_NICENESS  # see _init_worker
+        self.process = ctx.Process(target=_worker_main, args=(child, niceness, cpus, warm), name="vsgate-planner",
                                    daemon=True)
         with normal_scheduling():  # not the gateway threads' SCHED_FIFO (vsgate.gateway.priority)
             self.process.start()
