@@ -18,7 +18,12 @@ pass moves x towards a **target** T = f²·x* (x* the plan's time-optimal profil
 The deceleration curve starts at or below the running profile and the running profile's s̈ is at least the
 minimum admissible, so the curve stays below it (and below the limit curves): the pass never needs to look
 ahead. A stop (f = 0) ends inside the segment where rest becomes reachable, at the shortest distance the
-segment's rows allow: the stopping distance is that of the minimum admissible s̈ from (s0, ṡ0).
+segment's rows allow: the stopping distance is that of the minimum admissible s̈ from (s0, ṡ0). A stop runs on
+a finer grid than the plan's (:attr:`Retimer.stopper`, on :func:`vsgate.planner.retiming.retime_data.stop_grid`):
+a constant s̈ per plan segment meets the worst of the segment's rows, which cost up to +14 % of stopping
+distance in a blend where the admissible deceleration falls to zero on the way; the sub-segments (where the
+binding row changes along a segment, up to 24 per segment) bring it within 1 % of a fine integration of the
+limits (:func:`reference_stopping_distance`; tests/test_stop_grid.py).
 
 Samples of a re-timed rest start one servo period after the state they start from (that sample is already
 at the drives) and end on the first sample at or after the end, at rest; they are checked against every
@@ -29,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from vsgate.errors import InfeasibleError, RequestError
-from vsgate.planner.retiming.retime_data import RetimeData, rows_at, slice_rows, stack_points
+from vsgate.planner.retiming.retime_data import RetimeData, rows_at, slice_rows, stack_points, stop_grid
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.vs.segments import SegmentRows
 from vsgate.planner.trajectory import TimedProfile
@@ -57,8 +62,10 @@ class Retimer:
     """Re-timing of one planned motion (see the module docstring); ``model`` is the profile's Pinocchio model
     (for the torque check of the samples)."""
 
-    def __init__(self, data: RetimeData, model):
+    def __init__(self, data: RetimeData, model, stop_data: bool = False):
         self.data = data
+        self.model = model
+        self._stopper: Retimer | None = self if stop_data else None
         self.constraints = data.constraints(model)
         self.torque = self.constraints[2]
         # the plan's segment inequalities, once; the ṡ²-dominated rows become caps split in the ratio of the
@@ -67,6 +74,15 @@ class Retimer:
         if self.seg.has_coupled:
             self.seg.caps = self.seg.refined_caps(data.x)
         self._fast = _fast_arrays(self.seg)
+        self._low = None if self._fast is None else _packed_lower(*self._fast[:2])
+
+    @property
+    def stopper(self) -> "Retimer":
+        """The Retimer that computes stops along the path: this motion on the stop grid (see the module
+        docstring), built on first use; itself when it is that one."""
+        if self._stopper is None:
+            self._stopper = Retimer(stop_grid(self.data), self.model, stop_data=True)
+        return self._stopper
 
     # ------------------------------------------------------------------ public
     def retime(self, s0: float, sd0: float, factor: float) -> SampledTrajectory:
@@ -81,6 +97,8 @@ class Retimer:
         s0 = float(min(max(s0, d.s[0]), d.s[-1]))
         x0 = max(float(sd0), 0.0) ** 2
         f2 = float(factor) ** 2
+        if f2 == 0.0 and self.stopper is not self:
+            return self.stopper.profile(s0, sd0, 0.0)
         if s0 >= d.s[-1] or (x0 == 0.0 and f2 == 0.0):
             return np.array([s0]), np.array([0.0])
         i, s0 = self._start(s0)
@@ -237,7 +255,7 @@ class Retimer:
         """Smallest x_{i+1} the inequalities of plan segment i allow given x_i = xi."""
         if self._fast is None:
             return _lower_bound(self.seg, i, xi)
-        la, lb = self._fast[0], self._fast[1]
+        la, lb = self._low
         return max(0.0, float((la[i] * xi + lb[i]).max()))
 
     # ------------------------------------------------------------------ stopping
@@ -266,6 +284,18 @@ def _fast_arrays(seg: SegmentRows):
     ua = np.where(high, seg.p2, 0.0)
     uw = np.where(high, seg.W, 1.0)
     return la, lb, ua, np.where(high, ub, np.inf), uw
+
+
+def _packed_lower(la: np.ndarray, lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(la, lb) with each segment's rows that bound x_{i+1} from below first and only as many columns as the
+    segment with most of them has (the rest la = 0, lb = −inf): the same max, at a third of the work in the
+    stop pass (most rows bound from above or are neutral)."""
+    useful = np.isfinite(lb)
+    width = max(1, int(useful.sum(axis=1).max())) if useful.size else 1
+    order = np.argsort(~useful, axis=1, kind="stable")[:, :width]
+    pla, plb = np.take_along_axis(la, order, axis=1), np.take_along_axis(lb, order, axis=1)
+    keep = np.take_along_axis(useful, order, axis=1)
+    return np.ascontiguousarray(np.where(keep, pla, 0.0)), np.ascontiguousarray(np.where(keep, plb, -np.inf))
 
 
 def _generic_bounds(seg: SegmentRows, j: int, xi: float) -> tuple[float, float]:
@@ -302,23 +332,31 @@ def _u_lower(rows, i: int, x: float) -> float:
 
 def reference_stopping_distance(retimer: Retimer, s0: float, sd0: float, substeps: int = 40) -> float:
     """The shortest stop the limits allow from (s0, sd0), as a yardstick for :meth:`Retimer.retime` at
-    factor 0: a forward integration of dx/ds = 2·s̈_min(s, x) with the constraints' own rows evaluated
-    every 1/``substeps`` of a grid segment (no segments, no midpoint rows). Path units."""
-    from vsgate.planner.constraint.constraints import PathPoints
+    factor 0: a forward integration of dx/ds = 2·s̈_min(s, x) with the constraints' own rows (at the bounds
+    times the move's factors) evaluated every 1/``substeps`` of each plan segment (no segments, no midpoint
+    rows, no interpolation). Path units."""
+    from vsgate.planner.constraint.constraints import PathPoints, Rows
 
     d = retimer.data
-    h = (d.s[1] - d.s[0]) / substeps
     x = float(sd0) ** 2
-    chunk = 4096  # the rows of a few thousand points at a time: a stop is short beside the path
-    for start in np.arange(s0, d.s[-1], chunk * h):
-        s_fine = np.arange(start, min(start + chunk * h, d.s[-1]), h)
-        pts = PathPoints.of(d.path, s_fine)
-        rows = [c.rows(pts) for c in retimer.constraints]
-        for k in range(len(s_fine)):
-            u = max(_u_lower(r, k, x) for r in rows)
-            if not u < 0.0:
-                raise InfeasibleError(f"no deceleration is admissible at s = {s_fine[k]:.6g}")
-            if x + 2.0 * u * h <= 0.0:
+    if x <= 0.0:
+        return 0.0
+    i = int(d.segment(s0))
+    while i < len(d.s) - 1:
+        a, b = max(float(s0), float(d.s[i])), float(d.s[i + 1])
+        n = max(1, int(np.ceil(substeps * (b - a) / (d.s[i + 1] - d.s[i]) - 1e-9)))
+        s_fine, h = a + (b - a) * np.arange(n) / n, (b - a) / n
+        parts = []
+        for c in retimer.constraints:
+            rows, f = c.rows(PathPoints.of(d.path, s_fine)), float(d.factors[c.limit][i])
+            room = (1.0 - f) * (np.asarray(c.bounds(), float) if c.limit != "velocity" else 0.0)
+            parts.append(Rows(rows.a, rows.b, rows.e, rows.lo + room, rows.hi - room, rows.limit, rows.joint))
+        rows = Rows(*(np.hstack([getattr(r, k) for r in parts]) for k in ("a", "b", "e", "lo", "hi")),
+                    sum((r.limit for r in parts), ()), sum((r.joint for r in parts), ()))
+        for k in range(n):
+            u = _u_lower(rows, k, x)  # ≥ 0 where the path admits no deceleration (x then grows, as the stop's)
+            if u < 0.0 and x + 2.0 * u * h <= 0.0:
                 return float(s_fine[k] - s0 + x / (-2.0 * u))
             x += 2.0 * u * h
+        i += 1
     return float(d.s[-1] - s0)

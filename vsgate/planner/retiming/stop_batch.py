@@ -6,6 +6,8 @@ arrays (the rows of the partial first segment, its inequalities). A servo loop t
 the next cycle needs one for every sample ahead, one per cycle, so they are computed here for a batch of
 states in one go, with the same arithmetic:
 
+- on the stop grid (:attr:`Retimer.stopper`: plan segments split where their rows change, as
+  :meth:`Retimer.profile` stops);
 - the rows at every start s0 and at the midpoints of the partial first segments, interpolated as
   :func:`vsgate.planner.retiming.retime_data.rows_at` does, for all starts at once (:func:`rows_at_many`);
 - the first segments' inequalities in one :meth:`SegmentRows._build` over pairs of points, and their
@@ -17,7 +19,7 @@ states in one go, with the same arithmetic:
 - the samples of all the stops: one path evaluation, one torque evaluation and one limit check (1.001) for
   all of them, then split per stop.
 
-The profiles equal :meth:`Retimer.profile`'s to rounding (tests/test_stop_batch.py). Plans with viscous
+The profiles equal :meth:`Retimer.profile`'s to rounding (tests/test_stop_grid.py). Plans with viscous
 friction rows (no linear bounds) fall back to one :meth:`Retimer.profile` per state.
 """
 from __future__ import annotations
@@ -27,42 +29,12 @@ import numpy as np
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraint.constraints import Rows
 from vsgate.planner.retiming.retime import SAMPLE_TOLERANCE, Retimer
-from vsgate.planner.retiming.retime_data import RetimeData
+from vsgate.planner.retiming.retime_data import RetimeData, rows_at_many  # noqa: F401 - rows_at_many: here for callers
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.vs.segments import SegmentRows
 from vsgate.planner.trajectory import TimedProfile
 
 FIELDS = ("a", "b", "e", "lo", "hi")
-
-
-def rows_at_many(data: RetimeData, s: np.ndarray) -> Rows:
-    """The rows at path coordinates ``s`` (one point each), as :func:`rows_at` interpolates them."""
-    s = np.asarray(s, float)
-    i = data.segment(s)
-    s0, s1 = data.s[i], data.s[i + 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(s1 > s0, (s - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)[:, None]
-    w0, wm, w1 = (1 - t) * (1 - 2 * t), 4 * t * (1 - t), t * (2 * t - 1)
-    rest = np.zeros(len(data.s), bool)
-    rest[data.rest_points[(data.rest_points >= 0) & (data.rest_points < len(data.s))]] = True
-    stop0, stop1 = rest[i][:, None], rest[i + 1][:, None]
-    mid_ok = np.isfinite(data.mid.lo[i]) & np.isfinite(data.mid.hi[i])
-    out = []
-    for name in FIELDS:
-        g0, g1 = getattr(data.rows, name)[i], getattr(data.rows, name)[i + 1]
-        gm = getattr(data.mid, name)[i]
-        with np.errstate(invalid="ignore"):
-            both0 = np.isfinite(gm) & np.isfinite(g1)
-            g0 = np.where(stop0, np.where(both0, 2.0 * gm - g1, g1), g0)
-            both1 = np.isfinite(gm) & np.isfinite(g0)
-            g1 = np.where(stop1, np.where(both1, 2.0 * gm - g0, g0), g1)
-            same = g0 == g1
-            lin = np.where(same, g0, (1 - t) * g0 + t * g1)
-            quad = np.where(same & (gm == g0), g0, w0 * g0 + wm * gm + w1 * g1)
-            ok = mid_ok & np.isfinite(gm) & np.isfinite(quad)
-            out.append(np.where(ok, quad, lin))
-    return Rows(*out, data.rows.limit, data.rows.joint)
 
 
 def _interleave(a: Rows, b: Rows) -> Rows:
@@ -120,7 +92,9 @@ def _stop_distance_many(r: Retimer, i: np.ndarray, s: np.ndarray, x: np.ndarray)
 
 
 def stop_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(s, x) grid profiles of the stops along the path from every state (s0, ṡ0): ``Retimer.profile(s, ṡ, 0)``."""
+    """(s, x) grid profiles of the stops along the path from every state (s0, ṡ0): ``Retimer.profile(s, ṡ, 0)``,
+    on the stop grid as that one (:attr:`Retimer.stopper`)."""
+    r = r.stopper
     d = r.data
     s0 = np.clip(np.asarray(s0, float), d.s[0], d.s[-1])
     x0 = np.maximum(np.asarray(sd0, float), 0.0) ** 2
@@ -140,52 +114,56 @@ def stop_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray) -> list[tuple[np.
     i = np.where(snap, i + 1, i)
     s0 = np.where(snap, d.s[i], s0)
     partial = s0 > d.s[i]
-    la, lb = r._fast[0], r._fast[1]
-    xs = [x0]  # x at the grid points reached, per step
-    x = x0.copy()
+    la, lb = r._low  # the rows that bound x from below, packed (Retimer._low)
     first_lo = np.zeros(len(s0))
     if partial.any():
         first_lo[partial] = _first_lower(r, s0[partial], i[partial], x0[partial])
-    active = np.ones(len(s0), bool)
-    resting: list[np.ndarray] = []
-    ends = np.zeros(len(s0), int)  # step j at which each state leaves
-    s_end = np.zeros(len(s0))
     n_last = len(d.s) - 1
-    j = 0
-    while active.any():
-        a = np.nonzero(active)[0]
-        seg = i[a] + j
-        beyond = seg >= n_last  # the pass reached the path's end (rest there): Retimer.profile's loop ends
-        if j == 0:
-            lo = np.where(partial[a], first_lo[a], np.maximum((la[seg] * x[a, None] + lb[seg]).max(axis=1), 0.0))
-        else:
-            safe = np.minimum(seg, n_last - 1)
-            lo = np.maximum((la[safe] * x[a, None] + lb[safe]).max(axis=1), 0.0)
-        stop = (lo <= 0.0) & ~beyond
-        if stop.any():  # rest is reachable in this segment: its stopping distance once the pass is over
-            b = a[stop]
-            ends[b] = j
-            active[b] = False
-            resting.append(b)
-        done = a[beyond]
-        ends[done] = j
-        s_end[done] = np.nan  # ends on the last grid point
-        active[done] = False
-        go = active[a]
-        x_next = x.copy()
-        x_next[a[go]] = lo[go]
-        x = x_next
-        xs.append(x.copy())
-        j += 1
-    if resting:
-        b = np.concatenate(resting)
+    lo0 = np.where(partial, first_lo, np.maximum((la[i] * x0[:, None] + lb[i]).max(axis=1), 0.0))
+    xs, ends, at_end = _stop_pass(la, lb, i, x0, lo0, n_last)
+    s_end = np.where(at_end, np.nan, 0.0)  # nan: ends on the last grid point
+    b = np.nonzero(~at_end)[0]
+    if b.size:  # rest is reachable in segment i + ends: its stopping distance
         seg = i[b] + ends[b]
         here = np.where(ends[b] == 0, s0[b], d.s[np.minimum(seg, n_last)])
-        x_at = np.array([xs[e][n] for e, n in zip(ends[b], b)])
-        s_end[b] = here + _stop_distance_many(r, seg, here, x_at)
+        s_end[b] = here + _stop_distance_many(r, seg, here, xs[ends[b], b])
     for n, b in enumerate(idx):
-        out[b] = _assemble(d, s0[n], int(i[n]), int(ends[n]), [xs[k][n] for k in range(ends[n] + 1)], s_end[n])
+        out[b] = _assemble(d, s0[n], int(i[n]), int(ends[n]), xs[:ends[n] + 1, n], s_end[n])
     return out
+
+
+def _stop_pass(la: np.ndarray, lb: np.ndarray, i: np.ndarray, x0: np.ndarray, lo0: np.ndarray, n_last: int):
+    """The forward pass at the minimum admissible s̈ for every state in step: from x0 in segment i, x at the
+    end of each segment max(0, max(la·x + lb)) (lo0 for the first) until it is 0 (rest is reachable in that
+    segment) or the path's end is reached. (xs, ends, at_end): xs[j, n] the x of state n at the start of its
+    j-th segment, ends[n] its last step, at_end[n] whether it reached the path's end. The active states are
+    only compacted when one leaves: a step costs a handful of array operations (the stop grid is fine)."""
+    xs = np.empty((int(n_last - i.min()) + 2, len(x0)))
+    xs[0] = x0
+    ends, at_end = np.zeros(len(x0), int), np.zeros(len(x0), bool)
+    a, seg, lo = np.arange(len(x0)), i.copy(), lo0
+    next_end = int((n_last - seg).min())  # the first step at which a state reaches the path's end
+    j = 0
+    while True:
+        xs[j + 1, a] = lo
+        stop = lo <= 0.0
+        if stop.any():
+            ends[a[stop]] = j
+            keep = ~stop
+            a, seg, lo = a[keep], seg[keep], lo[keep]
+            if not a.size:
+                break
+        j += 1
+        seg = seg + 1
+        if j >= next_end:
+            end = seg >= n_last
+            ends[a[end]], at_end[a[end]] = j, True
+            a, seg, lo = a[~end], seg[~end], lo[~end]
+            if not a.size:
+                break
+            next_end = j + int((n_last - seg).min())
+        lo = np.maximum((la[seg] * lo[:, None] + lb[seg]).max(axis=1), 0.0)
+    return xs, ends, at_end
 
 
 def _assemble(d: RetimeData, s0: float, i: int, j: int, xs: list[float], s_end: float):
