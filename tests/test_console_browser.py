@@ -195,6 +195,8 @@ def test_the_override_slider_changes_the_override_in_the_gateways_state(page, ce
         state = wait_state(client, lambda s: s["override"] is not None and abs(s["override"] - 0.4) < 1e-9, timeout=60)
         assert state["execution"] is not None
         page.wait_for_function("document.getElementById('override-now').textContent === '40 %'")
+        # the page's own answer may come after the live view showed the override in force
+        page.wait_for_function("vsgateConsole.answers.length && vsgateConsole.answers.at(-1).action === 'override'")
         answer = page.evaluate("vsgateConsole.answers.at(-1)")
         assert answer["action"] == "override" and answer["ok"] is True, answer
         page.locator("#override-slider").fill("100")
