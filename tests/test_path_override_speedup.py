@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import vsgate
-from test_path_override import _ARM, assert_limits, first_change
+from test_path_override import _ARM, assert_limits, finish, first_change, override_at
 from test_path_stop_table import PROGRAM, StopRig, joint, wait_for
 from vsgate.gateway.motion_control.path_control import Leg, join_samples
 from vsgate.gateway.motion_control.stop_table import UP_EVERY
@@ -186,6 +186,19 @@ def test_a_speed_up_after_a_resume_takes_effect_within_3_cycles(rig):
     start(rig, "exec-up-resume", legs=legs, samples=samples, factor=point.factor)
     reply = check(rig, box, 0.8, 0.5)
     assert_runs_at(rig, box["run"], legs, reply, 0.8)
+
+
+def test_a_speed_up_below_the_lowest_part_kept_is_computed_on_request_and_says_why(rig):
+    """0.3 -> 0.4: the lowest speed-up part kept is a quarter of the way to full speed (0.475), too fast for it;
+    the first part is computed on request (the re-timers answering), within the limits, and the reply says why."""
+    q0 = rig.q()
+    request = with_override(joint(q0, q0 + np.array([0.8, -0.4, 0.5, 0.6, -0.5, 0.7])), 0.3)
+    box = override_at(rig, 50, 0.4)
+    start(rig, "exec-up-small", [request], factor=0.3)
+    reply = finish(rig, box)
+    assert reply["first_part_kind"] == "computed" and "the lowest kept is 0.475" in reply["table_miss"], reply
+    assert "rest_from_sample" in reply
+    assert_limits(rig, box["run"], 0.5)
 
 
 def test_speed_up_parts_start_as_the_retiming_at_their_factor_and_keep_every_limit():

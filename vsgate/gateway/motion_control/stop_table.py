@@ -66,7 +66,9 @@ UP_EVERY = 3
 UP_AHEAD = 0.3
 UP_BATCH = 6
 UP_HORIZON = 0.15
-#: factors in force at or above this have no speed-up parts
+#: the speed-up parts' factors, as fractions of the way from the factor in force to full speed (an override
+#: below the first one has its first part computed on request); factors in force at or above FULL_SPEED have none
+UP_STEPS = (0.25, 0.5, 1.0)
 FULL_SPEED = 0.99
 
 ARRAYS = ("q", "qd", "qdd", "tau", "s", "sd", "sdd")
@@ -101,11 +103,11 @@ class Entry:
 
 
 def ladder(factor: float) -> tuple[float, ...]:
-    """The factors of the speed-up parts kept while ``factor`` is in force: half-way to full speed and full
-    speed (none at full speed)."""
+    """The factors of the speed-up parts kept while ``factor`` is in force: ``UP_STEPS`` of the way from it to
+    full speed (none at full speed)."""
     if factor >= FULL_SPEED:
         return ()
-    return (round(0.5 * (factor + 1.0), 6), 1.0)
+    return tuple(round(factor + step * (1.0 - factor), 6) for step in UP_STEPS)
 
 
 def prepare_tail(head: SampledTrajectory, held: np.ndarray, tail: SampledTrajectory,
