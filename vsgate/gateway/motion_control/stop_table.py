@@ -346,7 +346,11 @@ class StopTable:
         heads = SampledTrajectory(period=base.trajectory.period, **{
             name: None if getattr(base.trajectory, name) is None else getattr(base.trajectory, name)[want]
             for name in ARRAYS})
-        parts = self.retimers.speedups(leg.key, heads, base.counts[want], self.profile, factors, UP_HORIZON)
+        try:
+            parts = self.retimers.speedups(leg.key, heads, base.counts[want], self.profile, factors, UP_HORIZON)
+        except Exception as exc:  # noqa: BLE001 - those overrides' first parts are computed on request, saying why
+            self.up_errors.update({i: f"no speed-up part: {exc}" for i in want})
+            return True
         self.stats["up_compute_s"] += time.perf_counter() - t0
         if self.closed.is_set() or base is not self._base:
             return True
@@ -405,4 +409,5 @@ class StopTable:
             return None, "no speed-up parts at full speed"
         if factor < lowest:
             return None, f"no speed-up part at hand up to {factor:g} (the lowest kept is {lowest:g})"
-        return None, f"no speed-up part at hand for samples {k} to {k + UP_EVERY - 1}"
+        why = next((f": {self.up_errors[a]}" for a in range(k, k + UP_EVERY) if a in self.up_errors), "")
+        return None, f"no speed-up part at hand for samples {k} to {k + UP_EVERY - 1}{why}"
