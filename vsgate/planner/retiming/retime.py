@@ -288,14 +288,17 @@ def _fast_arrays(seg: SegmentRows):
 
 def _packed_lower(la: np.ndarray, lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(la, lb) with each segment's rows that bound x_{i+1} from below first and only as many columns as the
-    segment with most of them has (the rest la = 0, lb = −inf): the same max, at a third of the work in the
-    stop pass (most rows bound from above or are neutral)."""
+    segment with most of them has (the rest la = 0, lb = −inf), then a column la = lb = 0 (x_{i+1} ≥ 0): the
+    same max(0, max(la·x_i + lb)) as one max, at a third of the work in the stop pass (most rows bound
+    from above or are neutral)."""
     useful = np.isfinite(lb)
     width = max(1, int(useful.sum(axis=1).max())) if useful.size else 1
     order = np.argsort(~useful, axis=1, kind="stable")[:, :width]
     pla, plb = np.take_along_axis(la, order, axis=1), np.take_along_axis(lb, order, axis=1)
     keep = np.take_along_axis(useful, order, axis=1)
-    return np.ascontiguousarray(np.where(keep, pla, 0.0)), np.ascontiguousarray(np.where(keep, plb, -np.inf))
+    zero = np.zeros((len(la), 1))
+    return (np.ascontiguousarray(np.hstack([np.where(keep, pla, 0.0), zero])),
+            np.ascontiguousarray(np.hstack([np.where(keep, plb, -np.inf), zero])))
 
 
 def _generic_bounds(seg: SegmentRows, j: int, xi: float) -> tuple[float, float]:

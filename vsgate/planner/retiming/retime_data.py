@@ -202,7 +202,8 @@ def stop_counts(data: RetimeData, tolerance: float = STOP_TOLERANCE, cap: int = 
     scale = float(np.nanmedian(np.abs(bound))) if np.isfinite(bound).any() else 0.0
     if not scale > 0.0:
         return np.ones(n, int)
-    return np.clip(np.ceil(spread / (tolerance * scale)), 1, cap).astype(int)
+    local = np.maximum(scale, np.nan_to_num(np.abs(bound)))  # a hard deceleration loses less of its distance
+    return np.clip(np.ceil(spread / (tolerance * local)), 1, cap).astype(int)
 
 
 def stop_grid(data: RetimeData, counts: np.ndarray | None = None) -> RetimeData:

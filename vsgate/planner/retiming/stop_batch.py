@@ -154,7 +154,7 @@ def _stop_pass(la: np.ndarray, lb: np.ndarray, i: np.ndarray, x0: np.ndarray, lo
             if not a.size:
                 break
         j += 1
-        seg = seg + 1
+        seg += 1
         if j >= next_end:
             end = seg >= n_last
             ends[a[end]], at_end[a[end]] = j, True
@@ -162,7 +162,7 @@ def _stop_pass(la: np.ndarray, lb: np.ndarray, i: np.ndarray, x0: np.ndarray, lo
             if not a.size:
                 break
             next_end = j + int((n_last - seg).min())
-        lo = np.maximum((la[seg] * lo[:, None] + lb[seg]).max(axis=1), 0.0)
+        lo = (la[seg] * lo[:, None] + lb[seg]).max(axis=1)  # ≥ 0: the packed rows end with x ≥ 0
     return xs, ends, at_end
 
 
