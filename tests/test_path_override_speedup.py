@@ -226,3 +226,47 @@ def test_speed_up_parts_start_as_the_retiming_at_their_factor_and_keep_every_lim
             assert xg[-1] == 0.0 and tail.sd[-1] == 0.0 and tail.sd[0] > samples.sd[k]
             assert r.utilization(tail).max() <= SAMPLE_TOLERANCE
             assert (tail.sd <= f * np.interp(tail.s, samples.s, samples.sd) / 0.1 * 1.005 + 1e-9).all()
+
+
+def test_a_path_stop_asked_for_while_a_speed_up_waits_for_the_loop_wins_with_the_retimers_blocked(rig):
+    """The speed-up's part is with the loop (not taken yet) when a path stop is asked for, the re-timers
+    blocked throughout: the loop takes the stop from the table at its next cycle (start_cycle 1), and the
+    override is refused without waiting for the re-timers."""
+    q0 = rig.q()
+    request = with_override(joint(q0, q0 + np.array([1.0, -0.5, 0.5, 0.7, -0.6, 0.8])), 0.2)
+    box: dict = {}
+    retimers = rig.path.retimers
+
+    def call():
+        try:
+            box["reply"] = rig.path.override(1.0)
+        except Exception as exc:  # noqa: BLE001 - the test reads it
+            box["error"] = exc
+
+    def ask():
+        run = rig.loop.motion
+        table = rig.path._tracked.table
+        box["kept"] = _wait(lambda: run.sample in table.entries
+                            and any(a in table.ups for a in range(run.sample, run.sample + UP_EVERY)), 60.0)
+        retimers._lock.acquire()
+        box.update(sample=run.sample, sync=rig.loop.syncs_sent)
+        thread = threading.Thread(target=call, daemon=True)
+        thread.start()
+        box["thread"] = thread
+        box["handed"] = _wait(lambda: run.splice_request is not None, 20.0)
+        box["asked"] = rig.path.request_stop()  # replaces the override's part in the loop's slot
+        box["refused"] = _wait(lambda: "error" in box, 20.0)  # with the re-timers still blocked
+
+    def release():
+        retimers._lock.release()
+
+    rig.at_cycle(60, ask)
+    rig.at_cycle(61, release)
+    start(rig, "exec-up-stop", [request], factor=0.2)
+    wait_for(lambda: "refused" in box, 120.0)  # the hook has run
+    box["thread"].join(60)
+    assert box["kept"] and box["handed"] and box["asked"] and box["refused"], box
+    assert "a stop along the path came first" in str(box["error"])
+    reply = rig.path.path_stop()
+    assert reply["mode"] == "path" and reply["start_cycle"] == 1 and reply["from_sample"] == box["sample"], reply
+    assert rig.motion.run.splices == 1 and reply["resumable"] is True

@@ -70,6 +70,8 @@ class OverrideSplicer:
                 first = self._first_from_table(tracked, run, factor, requested)
             else:
                 first = self._first_up_from_table(tracked, run, factor, requested)
+            if first is None and tracked.stopping:  # nothing to compute: the stop wins
+                raise NoRetiming("a stop along the path came first")
             if first is None:
                 self.busy.set()
                 try:
