@@ -28,6 +28,8 @@ log = logging.getLogger(__name__)
 
 #: SCHED_FIFO priority of the gateway process's threads that do not ask for their own
 GATEWAY_THREAD_PRIORITY = 1
+#: s between two sweeps (:meth:`ProcessPriority.sweep_due`) for threads started at normal scheduling meanwhile
+SWEEP_PERIOD = 1.0
 
 
 def fifo_allowed() -> bool:
@@ -65,6 +67,7 @@ class ProcessPriority:
         self.exclude = exclude
         self.raised: list[int] = []
         self.refused = False
+        self._next_sweep: float | None = None
         if not hasattr(os, "sched_setscheduler"):
             self.refused = True
             self.note = "SCHED_FIFO not available on this OS; the gateway's threads at normal scheduling"
@@ -97,6 +100,14 @@ class ProcessPriority:
             self.raised.append(tid)
             count += 1
         return count
+
+    def sweep_due(self, now: float) -> None:
+        """:meth:`sweep` once every :data:`SWEEP_PERIOD` s of ``now`` (monotonic s; the gateway's state
+        publisher calls it every period)."""
+        if self._next_sweep is None or now >= self._next_sweep:
+            if self._next_sweep is not None:
+                self.sweep()
+            self._next_sweep = now + SWEEP_PERIOD
 
     @property
     def granted(self) -> bool:

@@ -69,9 +69,6 @@ from vsgate.profile import Profile
 
 log = logging.getLogger(__name__)
 
-#: s between two sweeps for threads started at normal scheduling meanwhile (vsgate.gateway.priority)
-PRIORITY_SWEEP = 1.0
-
 
 class FarFromStart(SafetyError):
     """The path starts away from where the arm is; an approach move is offered."""
@@ -479,15 +476,13 @@ class Gateway(ControlHandlers, PlanHandlers):
     def _state_loop(self) -> None:
         period = self.options.state_period
         next_t = self._clock()
-        next_sweep = next_t + PRIORITY_SWEEP
         while not self._closing.is_set():
             try:
                 self._state_pub.put(to_json_bytes(self.state_message()))
             except Exception:  # noqa: BLE001
                 log.exception("publishing state failed")
-            if self._priority is not None and next_t >= next_sweep:
-                self._priority.sweep()
-                next_sweep = next_t + PRIORITY_SWEEP
+            if self._priority is not None:
+                self._priority.sweep_due(next_t)
             next_t += period
             now = self._clock()
             if next_t <= now:  # late (machine stall): re-anchor, never catch up in a burst
