@@ -56,7 +56,7 @@ def _instants(plan, r: Retimer, n: int = 10) -> np.ndarray:
 
 
 def _excess(r: Retimer, s0: float, sd0: float, s_end: float) -> float:
-    ref = reference_stopping_distance(r, s0, sd0, substeps=60)
+    ref = reference_stopping_distance(r, s0, sd0, substeps=10)  # midpoint rule: converged to 1e-6 there
     return (s_end - s0) / ref - 1.0
 
 

@@ -335,9 +335,9 @@ def _u_lower(rows, i: int, x: float) -> float:
 
 def reference_stopping_distance(retimer: Retimer, s0: float, sd0: float, substeps: int = 40) -> float:
     """The shortest stop the limits allow from (s0, sd0), as a yardstick for :meth:`Retimer.retime` at
-    factor 0: a forward integration of dx/ds = 2·s̈_min(s, x) with the constraints' own rows (at the bounds
-    times the move's factors) evaluated every 1/``substeps`` of each plan segment (no segments, no midpoint
-    rows, no interpolation). Path units."""
+    factor 0: an integration of dx/ds = 2·s̈_min(s, x) (the midpoint rule: second order) with the
+    constraints' own rows (at the bounds times the move's factors) evaluated every 1/``substeps`` of each
+    plan segment and halfway (no segments, no interpolated rows). Path units."""
     from vsgate.planner.constraint.constraints import PathPoints, Rows
 
     d = retimer.data
@@ -349,15 +349,20 @@ def reference_stopping_distance(retimer: Retimer, s0: float, sd0: float, substep
         a, b = max(float(s0), float(d.s[i])), float(d.s[i + 1])
         n = max(1, int(np.ceil(substeps * (b - a) / (d.s[i + 1] - d.s[i]) - 1e-9)))
         s_fine, h = a + (b - a) * np.arange(n) / n, (b - a) / n
+        at = np.stack([s_fine, s_fine + 0.5 * h], axis=1).ravel()  # each step's start, then its middle
         parts = []
         for c in retimer.constraints:
-            rows, f = c.rows(PathPoints.of(d.path, s_fine)), float(d.factors[c.limit][i])
+            rows, f = c.rows(PathPoints.of(d.path, at)), float(d.factors[c.limit][i])
             room = (1.0 - f) * (np.asarray(c.bounds(), float) if c.limit != "velocity" else 0.0)
             parts.append(Rows(rows.a, rows.b, rows.e, rows.lo + room, rows.hi - room, rows.limit, rows.joint))
         rows = Rows(*(np.hstack([getattr(r, k) for r in parts]) for k in ("a", "b", "e", "lo", "hi")),
                     sum((r.limit for r in parts), ()), sum((r.joint for r in parts), ()))
         for k in range(n):
-            u = _u_lower(rows, k, x)  # ≥ 0 where the path admits no deceleration (x then grows, as the stop's)
+            # s̈_min ≥ 0 where the path admits no deceleration: x then grows, as the stop's does
+            u = _u_lower(rows, 2 * k, x)
+            if u < 0.0 and x + u * h <= 0.0:  # at rest before the middle of the step
+                return float(s_fine[k] - s0 + x / (-2.0 * u))
+            u = _u_lower(rows, 2 * k + 1, x + u * h)
             if u < 0.0 and x + 2.0 * u * h <= 0.0:
                 return float(s_fine[k] - s0 + x / (-2.0 * u))
             x += 2.0 * u * h
