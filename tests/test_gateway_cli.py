@@ -14,6 +14,7 @@ import pytest
 
 from vsgate.gateway.client import Client
 from vsgate.gateway.config import LOOPBACK_ENV, free_port, loopback_endpoint
+from vsgate.gateway.priority import fifo_allowed
 
 ENV = {**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"}
 
@@ -140,6 +141,19 @@ def test_client_without_a_gateway_says_so():
     assert "Traceback" not in result.stderr
 
 
+def thread_policies(pid: int, others: bool) -> list[int]:
+    """The scheduling policies of process ``pid``'s threads: every one but its main thread (``others``), or
+    only its main thread."""
+    out = []
+    for t in os.listdir(f"/proc/{pid}/task"):
+        if (int(t) != pid) == others:
+            try:
+                out.append(os.sched_getscheduler(int(t)))
+            except OSError:  # exited meanwhile
+                continue
+    return out
+
+
 def test_serve_drives_whatever_is_on_a_cross_process_bus(tmp_path):
     """`vsgate sim-drives` serves its drives on a loopback python-can-remote bus in one process;
     `vsgate serve` (no --sim-drives) boots and drives them from another; the client executes."""
@@ -159,6 +173,13 @@ def test_serve_drives_whatever_is_on_a_cross_process_bus(tmp_path):
         assert "ready" in line and "simulated" not in line, line
         conn = ["--name", "ur10", "--connect", loopback_endpoint(zenoh_port)]
         assert vsgate("client", *conn, "enable").returncode == 0  # serve starts with the drives not enabled
+        # both processes' threads above every normal process where the OS allows it, each main thread aside
+        # (vsgate.gateway.priority; the gateway's are raised at its start, a sweep catches later ones)
+        if fifo_allowed():
+            for proc in (sim, srv):
+                assert eventually(lambda: all(pol == os.SCHED_FIFO for pol in thread_policies(proc.pid, True)),
+                                  timeout=10.0), (proc.args[3], thread_policies(proc.pid, True))
+                assert thread_policies(proc.pid, False) == [os.SCHED_OTHER]
         q0 = json.loads(vsgate("client", *conn, "state").stdout)["q"]
         request = tmp_path / "r.json"
         request.write_text(json.dumps({"path": {"kind": "joint", "waypoints": [q0, [q0[0] + 0.3] + q0[1:]]},

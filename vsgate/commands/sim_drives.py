@@ -97,6 +97,22 @@ def _log_lag(report) -> None:
         report.stale_syncs_dropped, report.syncs, 1e3 * report.peak_tick_lag)
 
 
+def _raise_the_rest() -> None:
+    """The process's other threads (python-can's and the bus client's) above normal processes, and a short GIL
+    switch interval, as the gateway does (vsgate.gateway.priority): a thread at normal scheduling preempted
+    while it held the GIL kept the drives' notifier from a SYNC for a time slice of whatever else ran."""
+    from vsgate.gateway.priority import ProcessPriority
+
+    prio = ProcessPriority(exclude=frozenset({threading.get_native_id()}), what="the other threads")
+    if prio.granted:
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+    _log_realtime("sim-drives", prio.note)
+
+
+#: s, the GIL switch interval of a real-time sim-drives process (5 % of a 4 ms period, as the servo loop's)
+SWITCH_INTERVAL = 0.0002
+
+
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import RemoteBusServer, format_can_spec, open_bus, parse_can_spec
     from drivers.realtime import BUS_SERVER_PRIORITY, process_realtime
@@ -150,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         arm.start()
         arm.start_realtime(args.tick)
         _log_realtime("drives' tick and notifier threads", arm.realtime_note)
+        _raise_the_rest()
         nodes = ",".join(str(d.node_id) for d in arm.drives)
         print(f"vsgate sim-drives: ready: {profile.name} drives {nodes} on {format_can_spec(config)}", flush=True)
         while not stop.wait(0.2):

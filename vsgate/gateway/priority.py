@@ -62,7 +62,8 @@ class ProcessPriority:
     :attr:`note` says what the OS granted; :meth:`restore` puts the raised threads, and those started from
     them meanwhile, back to normal scheduling, and is idempotent."""
 
-    def __init__(self, priority: int = GATEWAY_THREAD_PRIORITY, exclude: frozenset[int] = frozenset()):
+    def __init__(self, priority: int = GATEWAY_THREAD_PRIORITY, exclude: frozenset[int] = frozenset(),
+                 what: str = "the gateway's threads"):
         self.priority = priority
         self.exclude = exclude
         self.raised: list[int] = []
@@ -70,13 +71,13 @@ class ProcessPriority:
         self._next_sweep: float | None = None
         if not hasattr(os, "sched_setscheduler"):
             self.refused = True
-            self.note = "SCHED_FIFO not available on this OS; the gateway's threads at normal scheduling"
+            self.note = f"SCHED_FIFO not available on this OS; {what} at normal scheduling"
             return
         self.sweep()
         if self.refused:
-            self.note = "SCHED_FIFO refused by the OS; the gateway's threads at normal scheduling"
+            self.note = f"SCHED_FIFO refused by the OS; {what} at normal scheduling"
         else:
-            self.note = f"the gateway's threads at SCHED_FIFO {priority} or above"
+            self.note = f"{what} at SCHED_FIFO {priority} or above"
 
     def sweep(self) -> int:
         """Raise the threads at normal scheduling not raised yet (Zenoh's runtime starts threads when it needs
