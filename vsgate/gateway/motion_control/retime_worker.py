@@ -110,13 +110,11 @@ class LocalRetimers:
         towards f·ṡ*, follow it ``horizon`` s, stop along the path), each prepared as the servo loop sends it
         (:func:`vsgate.gateway.motion_control.stop_table.prepared_stops`) or why there is none (a str)."""
         from vsgate.gateway.motion_control.stop_table import prepared_stops
-        from vsgate.planner.retiming.speedup_batch import speedup_tails
+        from vsgate.planner.retiming.speedup_batch import speedup_tails_many
 
-        r = self._get(key)
-        s, sd = np.asarray(heads.s, float), np.asarray(heads.sd, float)
+        tails = speedup_tails_many(self._get(key), heads.s, heads.sd, factors, float(horizon))
         profile = profile if profile is not None else self._profile
-        return [prepared_stops(speedup_tails(r, s, sd, float(f), float(horizon)), heads, np.asarray(held), profile)
-                for f in factors]
+        return [prepared_stops(per_factor, heads, np.asarray(held), profile) for per_factor in tails]
 
     def first_part(self, key: str, s: float, sd: float, factor: float, samples: int) -> SampledTrajectory:
         """An override's first splice: the rest at ``factor`` for ``samples`` samples, then a stop along the

@@ -273,8 +273,18 @@ class StopTable:
                 busy = False
             if not busy:
                 time.sleep(min(0.05, max(period, self.window * period / 8)))
-            elif self.covered(max(k, 0)) >= lead:
-                time.sleep(self.batch * period / 2)
+            elif self.covered(max(k, 0)) >= lead and self.ups_ahead(max(k, 0)) >= self.up_window // 2:
+                time.sleep(self.batch * period / 2)  # (speed-up parts less than half their window ahead: no rest)
+
+    def ups_ahead(self, k: int) -> int:
+        """Samples from ``k`` on whose anchors have their speed-up parts (or a reason for none) at hand, one
+        anchor after the other; the whole window when none are wanted (full speed, an override running)."""
+        if not ladder(float(self.factor())) or self.ups_paused():
+            return self.up_window
+        a = -(-k // UP_EVERY) * UP_EVERY
+        while a in self.ups or a in self.up_errors:
+            a += UP_EVERY
+        return a - k
 
     def covered(self, k: int, base=None) -> int:
         """Samples from ``k`` on whose stops are at hand, one after the other (prepared against ``base``, when

@@ -54,16 +54,18 @@ def _first_upper(r: Retimer, s0: np.ndarray, i: np.ndarray, x0: np.ndarray) -> n
     return np.minimum(up, r.seg.caps[i + 1])
 
 
-def speedup_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor: float,
+def speedup_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor,
                      horizon: float) -> list[tuple[np.ndarray, np.ndarray] | str]:
-    """(s, x) grid profiles of the speed-up parts at ``factor`` from every state (s0, ṡ0) (see the module
-    docstring), each ending at rest; a state without one is the reason instead (a str)."""
+    """(s, x) grid profiles of the speed-up parts at ``factor`` (one for all, or one per state) from every
+    state (s0, ṡ0) (see the module docstring), each ending at rest; a state without one is the reason instead
+    (a str)."""
     d = r.data
     if r._fast is None:
         return ["no linear bounds (viscous friction rows): computed on request"] * len(s0)
     la, lb, ua, ub, uw = r._fast
-    f2 = float(factor) ** 2
     s0 = np.clip(np.asarray(s0, float), d.s[0], d.s[-1])
+    factor = np.broadcast_to(np.asarray(factor, float), s0.shape)
+    f2 = factor ** 2
     x0 = np.maximum(np.asarray(sd0, float), 0.0) ** 2
     n_last = len(d.s) - 1
     i = np.minimum(d.segment(s0), n_last - 1)
@@ -75,11 +77,11 @@ def speedup_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor: float,
     out: list = [None] * len(s0)
     below = (x0 < target0 * (1 - ABOVE_TOL)) & (s0 < d.s[-1])
     for b in np.nonzero(~below)[0]:
-        out[b] = f"already at or above {factor:g} x the time-optimal speed: no speed-up part"
+        out[b] = f"already at or above {factor[b]:g} x the time-optimal speed: no speed-up part"
     idx = np.nonzero(below)[0]
     if not idx.size:
         return out
-    s0, x0, i = s0[idx], x0[idx], i[idx]
+    s0, x0, i, f2 = s0[idx], x0[idx], i[idx], f2[idx]
     partial = s0 > d.s[i]
     first_up = np.full(len(s0), np.inf)
     if partial.any():
@@ -94,7 +96,7 @@ def speedup_profiles(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor: float,
     while active.any():
         a = np.nonzero(active)[0]
         seg = i[a] + j
-        want = f2 * d.x[seg + 1]
+        want = f2[a] * d.x[seg + 1]
         if j == 0:
             up = np.where(partial[a], first_up[a], _fast_up(r, seg, x[a]))
         else:
@@ -171,7 +173,19 @@ def profile_tails(r: Retimer, profiles: list) -> list[SampledTrajectory | str]:
     return out
 
 
-def speedup_tails(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor: float,
+def speedup_tails(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factor,
                   horizon: float) -> list[SampledTrajectory | str]:
-    """The samples of the speed-up parts at ``factor`` from every state (or why there is none)."""
+    """The samples of the speed-up parts at ``factor`` (one, or one per state) from every state (or why there
+    is none)."""
     return profile_tails(r, speedup_profiles(r, s0, sd0, factor, horizon))
+
+
+def speedup_tails_many(r: Retimer, s0: np.ndarray, sd0: np.ndarray, factors,
+                       horizon: float) -> list[list[SampledTrajectory | str]]:
+    """Per factor of ``factors``, :func:`speedup_tails` from every state: all in one pass (the states repeated
+    once per factor)."""
+    s0, sd0 = np.asarray(s0, float), np.asarray(sd0, float)
+    n = len(s0)
+    f = np.repeat(np.asarray(factors, float), n)
+    tails = speedup_tails(r, np.tile(s0, len(factors)), np.tile(sd0, len(factors)), f, horizon)
+    return [tails[j * n:(j + 1) * n] for j in range(len(factors))]
