@@ -67,10 +67,13 @@ def served(app, token: str | None = None):
 
 
 class TargetSniffer(can.Listener):
-    """Every RPDO1 0x607A target (bytes 2..5, little-endian int32) per node, from a second virtual-bus handle."""
+    """Every RPDO1 0x607A target (bytes 2..5, little-endian int32) per node, from a bus handle of its own
+    (``spec`` as ``--can`` takes it: a second handle of a virtual bus, a client of a python-can-remote one)."""
 
-    def __init__(self, channel: str, node_ids):
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    def __init__(self, spec: str, node_ids):
+        from drivers.bus import open_bus
+
+        self.bus = open_bus(spec)
         self.cob = {0x200 + n: n for n in node_ids}
         self.targets: dict[int, list[int]] = {n: [] for n in node_ids}
         self._lock = threading.Lock()

@@ -4,15 +4,17 @@ on simulated drives. A machine without Chromium fails these tests, naming what t
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import time
 
 import numpy as np
 import pytest
 
-from console_helpers import console_app, recorded_targets, served
+from console_helpers import TargetSniffer, console_app, recorded_targets, served
 from gateway_helpers import joint_request, off_line, wait_end, wait_progress, wait_state
 from test_console import BAD_PROGRAM
+from drivers.bus import RemoteBusServer
 from vsgate.console.cell import SimCell
 from vsgate.gateway.client import Client
 from vsgate.gateway.config import ZenohSettings, build_config, free_port, loopback_endpoint
@@ -56,11 +58,20 @@ def profile():
 
 
 @pytest.fixture(scope="module")
-def cell(tmp_path_factory):
+def bus_server():
+    """A python-can-remote bus (loopback) for the cell, so this process can listen to its CAN bus."""
+    with RemoteBusServer(channel=f"console-{secrets.token_hex(4)}") as server:
+        yield server
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory, bus_server):
     """(sim cell, client, recordings dir): ``vsgate serve --sim-drives`` (kinematic drives) in its own process, as
-    ``./dev.sh console`` runs it, so the console's process never shares the servo loop's GIL; drives enabled."""
+    ``./dev.sh console`` runs it, so the console's process never shares the servo loop's GIL; its drives and
+    master on the python-can-remote bus of :func:`bus_server`; drives enabled."""
     rec = tmp_path_factory.mktemp("recordings")
-    with SimCell("ur10", sim_model="kinematic", record_dir=str(rec), extra_args=("--no-cpu-split",)).start(300) as sim, \
+    with SimCell("ur10", sim_model="kinematic", record_dir=str(rec), extra_args=("--no-cpu-split",),
+                 can=bus_server.spec).start(300) as sim, \
             Client("ur10", connect=[sim.endpoint], timeout=60) as client:
         client.wait_alive(30)
         assert client.enable()["enabled"]
@@ -141,7 +152,7 @@ def path_fraction(points: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndar
     return (np.atleast_2d(points) - q0) @ (q1 - q0) / np.dot(q1 - q0, q1 - q0)
 
 
-def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
+def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile, bus_server):
     """No timing assumed: the motion is long (about 5 s at 10 % of the limits) and the button is pressed
     as soon as the gateway's state shows the arm under way, so the click's latency (seconds on a loaded host)
     is covered by the motion left; what is asserted is read from the bus and the gateway's answer, not timed."""
@@ -151,13 +162,37 @@ def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
     q1 = q0 + np.array([-1.0, 0.4, -0.5, -0.6, 0.6, -0.8])
     plan = client.plan(joint_request(q0, q1, scale=0.1))  # 2.6 s at 0.2 (seen): about 5 s here
     assert plan["duration"] > 3.0, plan["duration"]  # the precondition: time enough for the click to land
+    sniffer = TargetSniffer(bus_server.spec, [d.node_id for d in profile.drives])  # the bus, heard from here
+    try:
+        heard, end, under_way = _stop_pressed(page, client, plan, sniffer, profile)
+    finally:
+        sniffer.close()
+    _check_stopped_along_the_path(page, heard, end, under_way, profile, q0, q1)
+    client.stop("quick")  # leave the cell as the next test expects it: enabled, at rest
+    assert client.enable()["enabled"]
+
+
+def _stop_pressed(page, client, plan, sniffer, profile):
+    """Execute ``plan``, press stop once it is under way; (RPDO1 targets heard from then on, the end event, the
+    state that showed it under way)."""
     with client.subscribe("events") as events:
+        since = sniffer.mark()
         accepted = client.execute(plan_id=plan["plan_id"])
         under_way = wait_progress(client, 0.05)
         page.click("#btn-stop")
         page.wait_for_function("vsgateConsole.answers.length && vsgateConsole.answers.at(-1).action === 'stop'",
                                timeout=PAGE_TIMEOUT_MS)
         end = wait_end(events, accepted["execution_id"])
+        # every RPDO1 target on the CAN bus from the request on, heard by this process's own bus client (the
+        # gateway keeps sending the held target after the stop: wait until the sniffer has a few of those)
+        n = len(recorded_targets(end["recording"], profile))
+        deadline = time.monotonic() + 60
+        while len(sniffer.rad(profile, since)) <= n + 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    return sniffer.rad(profile, since), end, under_way
+
+
+def _check_stopped_along_the_path(page, heard, end, under_way, profile, q0, q1):
     answer = page.evaluate("vsgateConsole.answers.at(-1)")
     assert answer["ok"] is True, answer
     reply = answer["reply"]
@@ -166,8 +201,13 @@ def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
     assert reply["s_request"] <= reply["s_stop"], reply
     assert end["event"] == "stopped" and end["mode"] == "path", end
     assert '"mode": "path"' in page.inner_text("#answer")
-    # the CAN bus as the gateway recorded it: every RPDO1 target of the execution
-    sent = recorded_targets(end["recording"], profile)
+    # the CAN bus as this process heard it, from the execution's first target on; the gateway's own recording
+    # of the frames it sent must be a stretch of it
+    recorded = recorded_targets(end["recording"], profile)
+    first = next((k for k in range(len(heard) - len(recorded) + 1)
+                  if np.array_equal(heard[k:k + len(recorded)], recorded)), None)
+    assert first is not None, (len(heard), len(recorded))
+    sent = heard[first:]
     assert len(sent) > 50
     assert off_line(sent, q0, q1) < 1e-5  # every target stayed on the path
     done = path_fraction(sent, q0, q1)
@@ -177,8 +217,6 @@ def test_the_stop_button_stops_the_arm_along_the_path(page, cell, profile):
     steps = np.max(np.abs(np.diff(sent, axis=0)), axis=1)
     moving = np.flatnonzero(steps > 0)
     assert steps[moving[-1]] < 0.3 * steps.max()  # slowed down to rest, not cut off from speed
-    client.stop("quick")  # leave the cell as the next test expects it: enabled, at rest
-    assert client.enable()["enabled"]
 
 
 def test_the_override_slider_changes_the_override_in_the_gateways_state(page, cell):

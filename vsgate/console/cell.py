@@ -23,11 +23,13 @@ class SimCell:
     """One ``vsgate serve --sim-drives`` process (see the module docstring)."""
 
     def __init__(self, profile: str, *, sim_model: str = "twin", record_dir: str | None = None,
-                 extra_args: tuple[str, ...] = ()):
+                 extra_args: tuple[str, ...] = (), can: str | None = None):
         self.profile = profile
         self.port = free_port()
         self.endpoint = loopback_endpoint(self.port)
-        self.bus = f"virtual:console-cell-{secrets.token_hex(4)}"
+        # a fresh in-process virtual bus by default; ``can`` (e.g. a python-can-remote bus, remote:ws://...)
+        # puts the cell's drives and master on a bus another process can listen to
+        self.bus = can or f"virtual:console-cell-{secrets.token_hex(4)}"
         self.args = [sys.executable, "-m", "vsgate.cli", "serve", "--profile", profile, "--can", self.bus,
                      "--sim-drives", "--sim-model", sim_model, "--listen", self.endpoint, *extra_args]
         if record_dir:
