@@ -107,6 +107,15 @@ class CspServo:
         """Fill the integrator so that the loop at rest, without error, commands ``torque`` (N·m)."""
         self._integral = float(torque) / (self.kv * self.wi)
 
+    def restart(self, position: float, velocity: float) -> None:
+        """The demand taken over at ``position`` (rad), moving at ``velocity`` (rad/s), at rest in no segment:
+        where a stop ramp starts (from the joint's actual motion). The integrator keeps the torque it
+        holds, so the load stays carried."""
+        self._start = self._end = float(position)
+        self._slope = float(velocity)
+        self._accel = 0.0
+        self._period = self._elapsed = 0.0
+
     def latch(self, target: float, period: float) -> None:
         """A new target (rad) at a SYNC: the next segment runs from the current demand end to it."""
         start = self._end

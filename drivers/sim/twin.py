@@ -156,6 +156,7 @@ class TwinAxis:
         self.joint = joint
         self.scale = twin.scales[joint]
         self._rated: float | None = None
+        self._stopping = False  # a stop ramp runs (set by decelerate, cleared by track and hold)
 
     def _counts(self, q: float) -> float:
         return q * self.scale.counts_per_rad + self.scale.zero_offset
@@ -194,6 +195,7 @@ class TwinAxis:
 
     def track(self, demand: float, dt: float) -> AxisState:
         """A SYNC in operation enabled: move the arm up to now, then latch ``demand`` (counts) for the next ``dt`` s."""
+        self._stopping = False
         self.twin.release(self.joint)
         self.twin.advance(self.joint, dt)
         self.twin.servos[self.joint].latch(self._rad(demand), dt)
@@ -201,14 +203,23 @@ class TwinAxis:
 
     def decelerate(self, deceleration: float, dt: float) -> bool:
         """Quick stop / fault reaction: the demand ramps to rest at ``deceleration`` (counts/s²; ≤ 0:
-        at once, and the brake falls). True once the demand stands."""
-        twin, servo = self.twin, self.twin.servos[self.joint]
-        twin.advance(self.joint, dt)
-        if deceleration <= 0 or twin.dynamics.brakes[self.joint] or dt <= 0:
-            stopped = deceleration <= 0 or twin.dynamics.brakes[self.joint]
+        at once, and the brake falls), from the joint's actual position and velocity when the stop
+        began. True once the demand stands.
+
+        Not from the slope of the last latched segment: that is one period's step between two targets,
+        which after SYNCs dropped in a backlog (the drives' process frozen, :mod:`drivers.sim.csp`) is the
+        catch-up from the coasted demand to the master's held target, 10 rad/s and more; a ramp from it
+        ran the shoulder 8-28 rad away (tools/bench_honest_motion.py ``--case late``)."""
+        twin, servo, j = self.twin, self.twin.servos[self.joint], self.joint
+        twin.advance(j, dt)
+        if deceleration <= 0 or twin.dynamics.brakes[j] or dt <= 0:
+            stopped = deceleration <= 0 or twin.dynamics.brakes[j]
             if stopped:
-                twin.engage(self.joint)
+                twin.engage(j)
             return stopped
+        if not self._stopping:  # the ramp takes over from how the joint moves now
+            self._stopping = True
+            servo.restart(twin.dynamics.q[j], twin.dynamics.qd[j])
         slope = servo._slope
         dv = deceleration / abs(self.scale.counts_per_rad) * dt
         new = 0.0 if abs(slope) <= dv else slope - np.sign(slope) * dv
@@ -217,6 +228,7 @@ class TwinAxis:
 
     def hold(self) -> None:
         """Not in operation: the brake holds the joint."""
+        self._stopping = False
         self.twin.advance(self.joint, 0.0)
         self.twin.engage(self.joint)
 
