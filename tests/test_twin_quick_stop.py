@@ -25,7 +25,6 @@ from drivers.sim.clock import Lockstep, ManualClock
 from vsgate.profile import load_profile
 
 _channels = itertools.count()
-TWIN = None
 SHOULDER = 1  # shoulder_lift: the joint that carries the most gravity
 ENABLE, QUICK_STOP = 0x0F, 0x0B  # controlwords: enable operation; quick stop (bit 2 clear)
 
@@ -40,7 +39,7 @@ class FrozenRig:
         self.clock = ManualClock(30.0)
         self.arrived_at: float | None = None
         ticker = Lockstep(self.clock)
-        self.arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=self.clock, model="twin", twin=TWIN,
+        self.arm = SimArm(profile, can.Bus(interface="virtual", channel=channel), clock=self.clock, model="twin",
                           arrival_time=lambda _stamp: self.clock() if self.arrived_at is None else self.arrived_at)
         self.master = Cia402Master(can.Bus(interface="virtual", channel=channel), profile, clock=self.clock,
                                    sleep=ticker, timeout=5.0, sdo_timeout=1.0)
