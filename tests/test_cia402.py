@@ -2,6 +2,8 @@
 drive-side simulated drives (drivers.sim.drive) on a python-can virtual bus with the real canopen stack."""
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from drivers.cia402_objects import (
@@ -269,7 +271,11 @@ def test_foreign_eds_on_master_and_simulator_boot_enable_and_csp_motion(caplog):
             assert sim.wait_until(lambda s: s.sync_count > syncs, 2.0)
             clock.advance(profile.servo_period)
         assert sim.latched_targets[-len(targets):] == targets
-        assert master.monitor.feedback[node].count >= len(targets)  # TPDO1 answers every SYNC
+        # TPDO1 answers every SYNC (the last answer may still be on its way to the master's notifier thread)
+        deadline = time.monotonic() + 10
+        while master.monitor.feedback[node].count < len(targets) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert master.monitor.feedback[node].count >= len(targets)
         assert start + 2000 * 20 < master.drives[node - 1].position_actual() <= targets[-1]
         assert sim.state is Cia402State.OPERATION_ENABLED
     finally:

@@ -59,7 +59,7 @@ import can
 import numpy as np
 
 from drivers.cia402_monitor import DriveFault
-from drivers.cia402_objects import Sync
+from drivers.cia402_objects import Cia402State, Statusword, Sync
 from drivers.master import Cia402Master
 from vsgate.errors import DriveError, SafetyError
 from vsgate.planner.samples import SampledTrajectory
@@ -210,6 +210,13 @@ class ServoLoop(LoopCycle):
         with self._cond:
             self._hold_request = [int(c) for c in actual]
         self._wait_for(lambda: self._hold_request is None or not self.pacing, timeout)
+        # the SDO sequence confirmed it; wait (bounded) for the cyclic feedback to say so too, so what a caller
+        # reads next (TPDO1 statuswords: the state's drives) is not an answer to a SYNC from before the enable
+        settle = time.monotonic() + min(timeout, 1.0)
+        while self.state in ENABLED_STATES and time.monotonic() < settle and not all(
+                Statusword.state(f.statusword) is Cia402State.OPERATION_ENABLED
+                for f in self.master.monitor.feedback.values()):
+            time.sleep(0.002)
         if self.state not in ENABLED_STATES:
             why = f": {self.fault.message}" if self.fault else ""
             raise DriveError(f"the servo loop did not take over the enabled drives (state {self.state.value}{why})",
