@@ -115,10 +115,16 @@ def test_figures_are_png_files(planned, tmp_path):
         assert p.stat().st_size > 20_000  # drawn, not blank
 
 
-@pytest.mark.parametrize("profile", ["paper-arm", "ur10"])
+@pytest.mark.parametrize("profile", ["paper-arm", "some/dir/ur5e.yaml"])
 def test_demo_end_to_end(profile, tmp_path):
     """The demo as a process: gateway, kinematic sim drives, Zenoh client on loopback; it prints per-move
-    durations adding up to the program's duration and the figure paths, and the execution finishes."""
+    durations adding up to the program's duration and the figure paths, and the execution finishes. The UR10
+    case is a copy of its profile named ur5e, given by a path (issue 21: ``--profile some/dir/ur5e.yaml`` once
+    failed with "unknown profile 'ur5e'")."""
+    if profile.endswith(".yaml"):
+        from test_cli_edges import profile_copy
+
+        profile = str(profile_copy(tmp_path, "ur5e"))
     figures = tmp_path / "figures"
     env = {**os.environ, LOOPBACK_ENV: "1", "PYTHONUNBUFFERED": "1"}
     result = subprocess.run([sys.executable, "-m", "vsgate.cli", "demo", "--profile", profile, "--grid", "200",
