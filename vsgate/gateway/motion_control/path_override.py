@@ -153,33 +153,22 @@ class OverrideSplicer:
     def _pick_up(self, tracked, req: SpliceRequest, run, factor: float, box: dict) -> bool | None:
         """The loop thread, at the start of a cycle: the speed-up part from one of the next samples, from the
         table (None: not at hand, nothing changes)."""
-        if tracked.stopping:
-            req.reason = "a stop along the path came first"
-            return None
-        if run.last_sample_sent:
-            req.reason = "the motion is at its end"
-            return None
-        entry, why = tracked.table.lookup_up(run, factor)
-        if entry is None:
-            req.reason = why
-            return None
-        req.after, req.prepared = entry.after, join(run.prepared, entry)
-        box["entry"] = entry
-        leg = tracked.legs[entry.leg]
-        if entry.leg < len(tracked.legs) - 1 or entry.s_stop < float(leg.samples.s[-1]):
-            self.control.motion.mark_path_stop(tracked.execution_id, entry.s_stop)  # should the rest come late
-        return True
+        return self._take(tracked, req, run, box, lambda: tracked.table.lookup_up(run, factor))
 
     def _pick(self, tracked, req: SpliceRequest, run, box: dict) -> bool | None:
         """The loop thread, at the start of a cycle: the stop from the sample sent last, from the table (None:
         not at hand, nothing changes; never a quick stop for an override)."""
+        return self._take(tracked, req, run, box, lambda: tracked.table.lookup(run))
+
+    def _take(self, tracked, req: SpliceRequest, run, box: dict, lookup) -> bool | None:
+        """The entry ``lookup()`` gives ((entry, why)), joined to the running motion into ``req`` (loop thread)."""
         if tracked.stopping:
             req.reason = "a stop along the path came first"
             return None
         if run.last_sample_sent:
             req.reason = "the motion is at its end"
             return None
-        entry, why = tracked.table.lookup(run)
+        entry, why = lookup()
         if entry is None:
             req.reason = why
             return None

@@ -23,11 +23,9 @@ from __future__ import annotations
 import numpy as np
 
 from vsgate.errors import InfeasibleError
-from vsgate.planner.constraint.constraints import Rows
 from vsgate.planner.retiming.retime import MEET_TOL, SAMPLE_TOLERANCE, Retimer
-from vsgate.planner.retiming.stop_batch import FIELDS, _interleave, rows_at_many, sample_many, stop_profiles
+from vsgate.planner.retiming.stop_batch import partial_segment_rows, sample_many, stop_profiles
 from vsgate.planner.samples import SampledTrajectory
-from vsgate.planner.vs.segments import SegmentRows
 
 #: a state within this of f·ṡ* (relative) is not below it: no speed-up
 ABOVE_TOL = 1e-6
@@ -36,17 +34,7 @@ ABOVE_TOL = 1e-6
 def _first_upper(r: Retimer, s0: np.ndarray, i: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """Largest admissible x at s_{i+1} from x0 at s0 inside segment i, for every start (the rows with q2 > 0 of
     the partial segment's inequalities, as ``_fast_arrays`` reads them), capped by the plan's caps there."""
-    d = r.data
-    end = d.s[i + 1]
-    start_rows = rows_at_many(d, s0)
-    end_rows = Rows(*(getattr(d.rows, f)[i + 1] for f in FIELDS), d.rows.limit, d.rows.joint)
-    points = _interleave(start_rows, end_rows)
-    grid = np.empty(2 * len(s0))
-    grid[0::2], grid[1::2] = s0, end
-    mids = rows_at_many(d, np.repeat(0.5 * (s0 + end), 2)[:-1])  # the odd segments join two starts: unused
-    seg = SegmentRows._build(points, grid, d.options.discretization, mids)
-    k = np.arange(0, 2 * len(s0), 2)
-    q2, p2, W = seg.q2[k], seg.p2[k], seg.W[k]
+    q2, p2, W = partial_segment_rows(r, s0, i)
     high = q2 > 0
     room = W - p2 * x0[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):

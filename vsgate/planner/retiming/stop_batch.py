@@ -29,7 +29,7 @@ import numpy as np
 from vsgate.errors import InfeasibleError
 from vsgate.planner.constraint.constraints import Rows
 from vsgate.planner.retiming.retime import SAMPLE_TOLERANCE, Retimer
-from vsgate.planner.retiming.retime_data import RetimeData, rows_at_many  # noqa: F401 - rows_at_many: here for callers
+from vsgate.planner.retiming.retime_data import RetimeData, rows_at_many, u_lower_many  # noqa: F401 - rows_at_many: here for callers
 from vsgate.planner.samples import SampledTrajectory
 from vsgate.planner.vs.segments import SegmentRows
 from vsgate.planner.trajectory import TimedProfile
@@ -48,9 +48,10 @@ def _interleave(a: Rows, b: Rows) -> Rows:
     return Rows(*parts, a.limit, a.joint)
 
 
-def _first_lower(r: Retimer, s0: np.ndarray, i: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """Smallest admissible x at s_{i+1} from x0 at s0 inside segment i, for every start (the inequalities
-    :meth:`Retimer._first_segment` builds: rows at s0, at s_{i+1} and at the partial segment's midpoint)."""
+def partial_segment_rows(r: Retimer, s0: np.ndarray, i: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q2, p2, W) of the inequalities of the partial segment from s0 to s_{i+1} for every start (rows at s0,
+    at s_{i+1} and at the partial segment's midpoint, as :meth:`Retimer._first_segment` builds them): row by
+    row q2·x1 ≤ W − p2·x0 between x0 = ṡ² at s0 and x1 at s_{i+1}."""
     d = r.data
     end = d.s[i + 1]
     start_rows = rows_at_many(d, s0)
@@ -61,31 +62,25 @@ def _first_lower(r: Retimer, s0: np.ndarray, i: np.ndarray, x0: np.ndarray) -> n
     mids = rows_at_many(d, np.repeat(0.5 * (s0 + end), 2)[:-1])  # the odd segments join two starts: unused
     seg = SegmentRows._build(points, grid, d.options.discretization, mids)
     k = np.arange(0, 2 * len(s0), 2)
-    q2, p2, W = seg.q2[k], seg.p2[k], seg.W[k]
+    return seg.q2[k], seg.p2[k], seg.W[k]
+
+
+def _first_lower(r: Retimer, s0: np.ndarray, i: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """Smallest admissible x at s_{i+1} from x0 at s0 inside segment i, for every start (the inequalities
+    :meth:`Retimer._first_segment` builds: rows at s0, at s_{i+1} and at the partial segment's midpoint)."""
+    q2, p2, W = partial_segment_rows(r, s0, i)
     low = q2 < 0
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = np.where(low, (p2 * x0[:, None] - W) / np.where(low, -q2, 1.0), -np.inf)
     return np.maximum(bound.max(axis=1), 0.0)
 
 
-def _u_lower_many(rows: Rows, i: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Per state, the largest lower bound on s̈ of point i's rows at x = ṡ² (−inf if none)."""
-    y = np.sqrt(np.maximum(x, 0.0))[:, None]
-    a = rows.a[i]
-    rest = rows.b[i] * x[:, None] + rows.e[i] * y
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lb = np.where(a > 0, (rows.lo[i] - rest) / np.where(a > 0, a, 1.0),
-                      np.where(a < 0, (rows.hi[i] - rest) / np.where(a < 0, a, 1.0), -np.inf))
-    lb = np.where(np.isfinite(lb), lb, -np.inf)
-    return lb.max(axis=1)
-
-
 def _stop_distance_many(r: Retimer, i: np.ndarray, s: np.ndarray, x: np.ndarray) -> np.ndarray:
     """:meth:`Retimer._stop_distance` for every state."""
     d = r.data
     span = np.maximum(d.s[i + 1] - s, 0.0)
-    u = np.maximum(np.maximum(_u_lower_many(d.rows, i, x), _u_lower_many(d.mid, i, 0.5 * x)),
-                   _u_lower_many(d.rows, i + 1, np.zeros_like(x)))
+    u = np.maximum(np.maximum(u_lower_many(d.rows, i, x), u_lower_many(d.mid, i, 0.5 * x)),
+                   u_lower_many(d.rows, i + 1, np.zeros_like(x)))
     with np.errstate(divide="ignore", invalid="ignore"):
         dist = np.where(u < 0.0, np.minimum(span, x / (2.0 * -np.where(u < 0.0, u, -1.0))), span)
     return np.where((x <= 0.0) | (span <= 0.0), 0.0, dist)
