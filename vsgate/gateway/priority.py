@@ -6,9 +6,9 @@ loop's thread is at SCHED_FIFO 80, but each cycle it needs the GIL, and the GIL 
 process's other threads (Zenoh's callbacks, the query lanes, the state publisher, simulated drives' helpers).
 At normal scheduling such a thread shares its CPU with any other process there (a browser showing the
 console, the console itself, a compiler), and a thread preempted while it holds the GIL keeps the servo loop
-waiting for the rest of the other process's time slice: ``tools/bench_console.py`` measured 2 overruns in
-2538 cycles with nothing else running and 14 with one busy process beside the gateway, although a bare
-SCHED_FIFO thread on this host wakes within 0.12 ms with two busy processes beside it.
+waiting for the rest of the other process's time slice: ``tools/bench_console.py``'s motion, with a busy Python
+loop in place of the console (a one-off run before this module), had 2 overruns in 2538 cycles without it and 14
+with it, although a bare SCHED_FIFO thread on this host woke within 0.12 ms with one or two busy processes beside it.
 
 At :data:`GATEWAY_THREAD_PRIORITY` (1, the lowest real-time priority) those threads are above every normal
 process and below every thread that asks for its own priority (the servo loop 80, the fieldbus notifier 75,
