@@ -116,3 +116,18 @@ def test_a_gateway_with_the_cpu_split_runs_its_threads_real_time_its_planners_no
         # planner workers import and plan at normal scheduling, whatever thread started them
         assert workers and all(os.sched_getscheduler(pid) == os.SCHED_OTHER for pid in workers)
     assert set(_policies().values()) == {NORMAL}
+
+
+def test_the_gil_switch_interval_is_short_while_any_real_time_loop_runs_and_back_after_the_last():
+    import sys
+
+    from vsgate.streaming.loop_cycle import _short_switch_interval
+
+    before = sys.getswitchinterval()
+    _short_switch_interval(0.0002)  # loop A (4 ms period)
+    _short_switch_interval(0.0005)  # loop B (10 ms period)
+    assert abs(sys.getswitchinterval() - 0.0002) < 1e-9  # the shortest (stored in microseconds)
+    _short_switch_interval(None)  # A ends: B still runs
+    assert sys.getswitchinterval() < before
+    _short_switch_interval(None)  # B ends
+    assert abs(sys.getswitchinterval() - before) < 1e-9

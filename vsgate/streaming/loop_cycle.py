@@ -51,6 +51,27 @@ def rpdo1_frame(node_id: int) -> can.Message:
     return can.Message(arbitration_id=rpdo1_cob_id(node_id), data=bytes(RPDO1_STRUCT.size), is_extended_id=False)
 
 
+_switch_lock = threading.Lock()
+_switch_users: list[float] = []  # the intervals asked for by the real-time loops running in this process
+_switch_before: list[float] = []  # the process's interval before the first of them
+
+
+def _short_switch_interval(interval: float | None) -> None:
+    """A real-time loop starts (``interval``: the GIL switch interval it wants, s) or ends (None): the
+    process's interval is the shortest asked for while any runs, and what it was before once none does."""
+    with _switch_lock:
+        if interval is not None:
+            if not _switch_users:
+                _switch_before[:] = [sys.getswitchinterval()]
+            _switch_users.append(interval)
+        elif _switch_users:
+            _switch_users.pop()  # every loop asks for the same fraction of its period: any one entry will do
+        if _switch_users:
+            sys.setswitchinterval(min(_switch_before[0], *_switch_users))
+        elif _switch_before:
+            sys.setswitchinterval(_switch_before.pop())
+
+
 class LoopCycle:
     """The loop-thread half of :class:`ServoLoop` (see the module docstring)."""
 
@@ -59,9 +80,8 @@ class LoopCycle:
         rt, note, restore = realtime_on(self.rt_priority) if self.realtime else (False, "realtime off", None)
         self.realtime_note = (note, rt)
         threshold = self.overrun_threshold * self.period
-        switch_interval = sys.getswitchinterval()
-        if rt:  # process-wide; put back when this loop ends
-            sys.setswitchinterval(min(switch_interval, GIL_SWITCH_FRACTION * self.period))
+        if rt:  # process-wide; put back when the last real-time loop of the process ends
+            _short_switch_interval(GIL_SWITCH_FRACTION * self.period)
         try:
             deadline = self.clock()
             while not self._closing.is_set():
@@ -84,7 +104,7 @@ class LoopCycle:
         finally:
             if restore is not None:
                 restore()
-                sys.setswitchinterval(switch_interval)
+                _short_switch_interval(None)
             with self._cond:
                 if self.state is not LoopState.BUS_LOST:
                     self.state = LoopState.CLOSED
