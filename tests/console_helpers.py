@@ -89,6 +89,11 @@ class TargetSniffer(can.Listener):
         with self._lock:
             return {n: len(t) for n, t in self.targets.items()}
 
+    def columns(self, profile, since: dict[int, int]) -> list[np.ndarray]:
+        """Per joint (joint order), the targets (rad) sent since ``since``, each column as long as it is."""
+        with self._lock:
+            return [np.array([d.to_rad(c) for c in self.targets[d.node_id][since[d.node_id]:]]) for d in profile.drives]
+
     def rad(self, profile, since: dict[int, int]) -> np.ndarray:
         """(N, dof) targets (rad) sent since ``since``, joint order, cut to the shortest column."""
         with self._lock:

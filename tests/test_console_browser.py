@@ -187,9 +187,9 @@ def _stop_pressed(page, client, plan, sniffer, profile):
         # gateway keeps sending the held target after the stop: wait until the sniffer has a few of those)
         n = len(recorded_targets(end["recording"], profile))
         deadline = time.monotonic() + 60
-        while len(sniffer.rad(profile, since)) <= n + 3 and time.monotonic() < deadline:
+        while min(len(c) for c in sniffer.columns(profile, since)) <= n + 3 and time.monotonic() < deadline:
             time.sleep(0.05)
-    return sniffer.rad(profile, since), end, under_way
+    return sniffer.columns(profile, since), end, under_way
 
 
 def _check_stopped_along_the_path(page, heard, end, under_way, profile, q0, q1):
@@ -204,10 +204,14 @@ def _check_stopped_along_the_path(page, heard, end, under_way, profile, q0, q1):
     # the CAN bus as this process heard it, from the execution's first target on; the gateway's own recording
     # of the frames it sent must be a stretch of it
     recorded = recorded_targets(end["recording"], profile)
-    first = next((k for k in range(len(heard) - len(recorded) + 1)
-                  if np.array_equal(heard[k:k + len(recorded)], recorded)), None)
-    assert first is not None, (len(heard), len(recorded))
-    sent = heard[first:]
+    cols = []
+    for j, col in enumerate(heard):  # joint by joint: the sniffer's mark may fall between one cycle's frames
+        first = next((k for k in range(len(col) - len(recorded) + 1)
+                      if np.array_equal(col[k:k + len(recorded)], recorded[:, j])), None)
+        assert first is not None, (j, len(col), len(recorded))
+        cols.append(col[first:])
+    n = min(len(c) for c in cols)
+    sent = np.stack([c[:n] for c in cols], axis=1)
     assert len(sent) > 50
     assert off_line(sent, q0, q1) < 1e-5  # every target stayed on the path
     done = path_fraction(sent, q0, q1)
